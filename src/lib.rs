@@ -1,0 +1,35 @@
+//! # liga-ref — the reference implementation (oracle) of LIGA-Stereo
+//!
+//! Deterministic, single-threaded, f64 implementations of the equations of
+//! *LIGA-Stereo: Learning LiDAR Geometry Aware Representations for Stereo-based 3D
+//! Detector* (Guo, Shi, Wang, Li, ICCV 2021), each with a hand-written backward, checked
+//! by finite differences and adjoint tests, and golden fixtures for other
+//! implementations to be checked against.
+//!
+//! Start at `spec/README.md` (one row per equation), then read the modules below in
+//! paper order:
+//!
+//! | module | paper | spec page |
+//! |---|---|---|
+//! | [`depth_bins`] | `d(w)`, Sec. 3.1 | `spec/notation.md` |
+//! | [`plane_sweep`] | Eq. 1, plane-sweep volume | `spec/plane_sweep.md` |
+//!
+//! Infrastructure: [`profile`] (the `paper` and `upstream` readings), [`gradcheck`]
+//! (finite differences and adjoint tests), [`rng`] (the seeded portable generator),
+//! [`tensor`] (layouts and checks), [`fixtures`] (the golden-file format), [`cases`]
+//! (the named case functions that generate it), [`verify`] (judging a candidate),
+//! [`npz`] (NumPy files for `run`/`compare`), [`ops`] (the registry behind the CLI).
+//!
+//! Conventions (frames, layouts, border rules, derivatives at kinks) are in
+//! `spec/conventions.md`.
+
+pub mod error;
+pub mod profile;
+pub mod rng;
+pub mod tensor;
+pub mod gradcheck;
+
+pub mod depth_bins;
+pub mod plane_sweep;
+
+pub use error::{Error, Result};

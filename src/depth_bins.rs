@@ -131,13 +131,33 @@ mod tests {
 
     #[test]
     fn rejects_non_positive_levels() {
-        let b = DepthBins { z_min: -1.0, v_d: 0.5, count: 4, offset: 0.0 };
+        let b = DepthBins {
+            z_min: -1.0,
+            v_d: 0.5,
+            count: 4,
+            offset: 0.0,
+        };
         assert!(matches!(b.validate("depth_bins"), Err(Error::Param { .. })));
-        let b = DepthBins { z_min: 1.0, v_d: 0.0, count: 4, offset: 0.0 };
+        let b = DepthBins {
+            z_min: 1.0,
+            v_d: 0.0,
+            count: 4,
+            offset: 0.0,
+        };
         assert!(b.validate("depth_bins").is_err());
-        let b = DepthBins { z_min: 1.0, v_d: 0.5, count: 0, offset: 0.0 };
+        let b = DepthBins {
+            z_min: 1.0,
+            v_d: 0.5,
+            count: 0,
+            offset: 0.0,
+        };
         assert!(b.validate("depth_bins").is_err());
-        let b = DepthBins { z_min: f64::NAN, v_d: 0.5, count: 3, offset: 0.0 };
+        let b = DepthBins {
+            z_min: f64::NAN,
+            v_d: 0.5,
+            count: 3,
+            offset: 0.0,
+        };
         assert!(b.validate("depth_bins").is_err());
     }
 }

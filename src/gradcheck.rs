@@ -85,7 +85,8 @@ impl Blocks {
         let mut out = Blocks::default();
         for (name, shape) in blocks {
             let size: usize = shape.iter().product();
-            out.entries.push((name.to_string(), shape.to_vec(), out.len));
+            out.entries
+                .push((name.to_string(), shape.to_vec(), out.len));
             out.len += size;
         }
         out
@@ -231,7 +232,11 @@ where
         let numeric = (plus - minus) / (2.0 * fd.step);
         let abs_err = (analytic[i] - numeric).abs();
         let allowed = fd.tol.allowed(numeric);
-        let ratio = if abs_err.is_nan() { f64::INFINITY } else { abs_err / allowed };
+        let ratio = if abs_err.is_nan() {
+            f64::INFINITY
+        } else {
+            abs_err / allowed
+        };
         if worst.as_ref().is_none_or(|(r, _)| ratio > *r) {
             worst = Some((
                 ratio,
@@ -388,7 +393,15 @@ mod tests {
         let mut wrong = toy_backward(&x, &g);
         wrong[0] = f64::NAN;
         let blocks = Blocks::single("x", &[2]);
-        assert!(check_gradient("toy", |p| dot(&toy_forward(p), &g), &x, &wrong, &blocks, &FiniteDifference::default()).is_err());
+        assert!(check_gradient(
+            "toy",
+            |p| dot(&toy_forward(p), &g),
+            &x,
+            &wrong,
+            &blocks,
+            &FiniteDifference::default()
+        )
+        .is_err());
     }
 
     #[test]

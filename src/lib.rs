@@ -24,12 +24,18 @@
 //! `spec/conventions.md`.
 
 pub mod error;
+pub mod gradcheck;
 pub mod profile;
 pub mod rng;
 pub mod tensor;
-pub mod gradcheck;
 
 pub mod depth_bins;
 pub mod plane_sweep;
+
+pub mod cases;
+pub mod fixtures;
+pub mod npz;
+pub mod ops;
+pub mod verify;
 
 pub use error::{Error, Result};

@@ -1,1 +1,428 @@
-fn main() {}
+//! `liga-ref`: generate the golden fixtures, judge another implementation, run the
+//! oracle on `.npz` tensors. Exit status: 0 success, 1 a candidate failed (or the
+//! fixtures drifted), 2 bad input or usage, 3 an internal error (a bug: please report).
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand, ValueEnum};
+
+use liga_ref::gradcheck::Tolerance;
+use liga_ref::ops::{self, ExampleSize, Op, Role};
+use liga_ref::profile::Profile;
+use liga_ref::verify::{compare_tensor, render_reports, verify, VerifyOptions};
+use liga_ref::{cases, fixtures, npz, Error};
+
+#[derive(Parser)]
+#[command(
+    name = "liga-ref",
+    version,
+    about = "Reference implementation (oracle) of the LIGA-Stereo equations"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum ProfileArg {
+    Paper,
+    Upstream,
+}
+
+impl From<ProfileArg> for Profile {
+    fn from(p: ProfileArg) -> Self {
+        match p {
+            ProfileArg::Paper => Profile::Paper,
+            ProfileArg::Upstream => Profile::Upstream,
+        }
+    }
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum SizeArg {
+    Toy,
+    Paper,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Write the golden fixture suite (or, with --check, compare it byte for byte).
+    Generate {
+        /// The fixture directory.
+        #[arg(long, default_value = "fixtures")]
+        out: PathBuf,
+        /// Do not write: fail if any file in --out differs from what would be written.
+        #[arg(long)]
+        check: bool,
+    },
+    /// Judge a candidate directory against the golden fixtures.
+    Verify {
+        /// Directory with one `<op>.json` candidate file per fixture file.
+        #[arg(long)]
+        candidate: PathBuf,
+        /// The fixture directory (with MANIFEST.json).
+        #[arg(long, default_value = "fixtures")]
+        fixtures: PathBuf,
+        /// Only this op (repeatable); all ops if absent.
+        #[arg(long = "op")]
+        ops: Vec<String>,
+        /// Compare outputs only.
+        #[arg(long)]
+        forward_only: bool,
+        /// Multiply every tolerance by this factor (e.g. 1e4 for a float32 candidate).
+        #[arg(long, default_value_t = 1.0)]
+        tolerance_scale: f64,
+    },
+    /// Run an op on the tensors of an .npz file and write its outputs (and gradients,
+    /// when the inputs carry the cotangents) to another .npz file.
+    Run {
+        /// The op (see `liga-ref list`).
+        op: String,
+        /// Input tensors, named as `liga-ref list` shows.
+        #[arg(long)]
+        inputs: PathBuf,
+        /// A JSON file with the op's full parameters (see `liga-ref params`).
+        #[arg(long, conflicts_with = "profile")]
+        params: Option<PathBuf>,
+        /// Use a profile's default parameters instead of --params.
+        #[arg(long, value_enum)]
+        profile: Option<ProfileArg>,
+        /// Where to write the results.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Run an op and compare a candidate's .npz results with the oracle's.
+    Compare {
+        /// The op (see `liga-ref list`).
+        op: String,
+        /// Input tensors.
+        #[arg(long)]
+        inputs: PathBuf,
+        /// A JSON file with the op's full parameters.
+        #[arg(long, conflicts_with = "profile")]
+        params: Option<PathBuf>,
+        /// Use a profile's default parameters instead of --params.
+        #[arg(long, value_enum)]
+        profile: Option<ProfileArg>,
+        /// The candidate's results, named like the oracle's outputs and gradients.
+        #[arg(long)]
+        candidate: PathBuf,
+        /// Absolute tolerance (default: the op's f64 tolerance).
+        #[arg(long)]
+        atol: Option<f64>,
+        /// Relative tolerance (default: the op's f64 tolerance).
+        #[arg(long)]
+        rtol: Option<f64>,
+        /// Compare outputs only.
+        #[arg(long)]
+        forward_only: bool,
+    },
+    /// List the ops with their equations, spec pages, tensors and parameters.
+    List,
+    /// Print an op's full default parameters for a profile, as JSON.
+    Params {
+        /// The op.
+        op: String,
+        /// Which profile's defaults.
+        #[arg(long, value_enum, default_value = "paper")]
+        profile: ProfileArg,
+    },
+    /// Write seeded random inputs for an op (toy or paper size) to an .npz file.
+    Inputs {
+        /// The op.
+        op: String,
+        /// A JSON file with the op's full parameters.
+        #[arg(long, conflicts_with = "profile")]
+        params: Option<PathBuf>,
+        /// Use a profile's default parameters instead of --params.
+        #[arg(long, value_enum)]
+        profile: Option<ProfileArg>,
+        /// Toy or paper size.
+        #[arg(long, value_enum, default_value = "toy")]
+        size: SizeArg,
+        /// The seed.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Leave out the cotangents (forward only).
+        #[arg(long)]
+        no_cotangents: bool,
+        /// Where to write them.
+        #[arg(long)]
+        out: PathBuf,
+    },
+}
+
+/// What a command concluded, when it did not fail with an error.
+enum Verdict {
+    Ok,
+    Failed,
+}
+
+fn load_params(
+    op: &dyn Op,
+    params: &Option<PathBuf>,
+    profile: Option<ProfileArg>,
+) -> liga_ref::Result<(serde_json::Value, String)> {
+    match (params, profile) {
+        (Some(path), _) => {
+            let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+            let value =
+                serde_json::from_str(&text).map_err(|e| Error::format(path, e.to_string()))?;
+            Ok((value, path.display().to_string()))
+        }
+        (None, Some(p)) => Ok((
+            op.default_params(p.into()),
+            format!("{} defaults", Profile::from(p)),
+        )),
+        (None, None) => Err(Error::param(
+            "params",
+            "give --params FILE or --profile paper|upstream",
+        )),
+    }
+}
+
+fn run_command(cli: Cli) -> liga_ref::Result<Verdict> {
+    match cli.command {
+        Command::Generate { out, check } => {
+            let suite = cases::suite()?;
+            let rendered = fixtures::render_suite(&suite);
+            if check {
+                fixtures::check_suite(&out, &rendered)?;
+                println!(
+                    "{}: {} files match the generator byte for byte",
+                    out.display(),
+                    rendered.len()
+                );
+            } else {
+                fixtures::write_suite(&out, &rendered)?;
+                let cases: usize = suite.iter().map(|f| f.number_of_cases).sum();
+                println!(
+                    "wrote {} files ({} cases) to {}",
+                    rendered.len(),
+                    cases,
+                    out.display()
+                );
+            }
+            Ok(Verdict::Ok)
+        }
+        Command::Verify {
+            candidate,
+            fixtures,
+            ops,
+            forward_only,
+            tolerance_scale,
+        } => {
+            let options = VerifyOptions {
+                ops,
+                forward_only,
+                tolerance_scale,
+            };
+            let reports = verify(&fixtures, &candidate, &options)?;
+            print!("{}", render_reports(&reports));
+            Ok(if reports.iter().all(|r| r.all_passed()) {
+                Verdict::Ok
+            } else {
+                Verdict::Failed
+            })
+        }
+        Command::Run {
+            op,
+            inputs,
+            params,
+            profile,
+            out,
+        } => {
+            let op = ops::by_name(&op)?;
+            let (params, _) = load_params(op, &params, profile)?;
+            let tensors = npz::read_npz(&inputs)?;
+            let results = op.run(&params, &tensors, &inputs.display().to_string())?;
+            npz::write_npz(&out, &results)?;
+            let names: Vec<&str> = results.keys().map(|k| k.as_str()).collect();
+            println!("wrote {} ({})", out.display(), names.join(", "));
+            Ok(Verdict::Ok)
+        }
+        Command::Compare {
+            op,
+            inputs,
+            params,
+            profile,
+            candidate,
+            atol,
+            rtol,
+            forward_only,
+        } => {
+            let op = ops::by_name(&op)?;
+            let (params, _) = load_params(op, &params, profile)?;
+            let tensors = npz::read_npz(&inputs)?;
+            let expected = op.run(&params, &tensors, &inputs.display().to_string())?;
+            let got = npz::read_npz(&candidate)?;
+            compare_results(op, &expected, &got, &candidate, atol, rtol, forward_only)
+        }
+        Command::List => {
+            print_list();
+            Ok(Verdict::Ok)
+        }
+        Command::Params { op, profile } => {
+            let op = ops::by_name(&op)?;
+            print!(
+                "{}",
+                fixtures::json::render(&op.default_params(profile.into()))
+            );
+            Ok(Verdict::Ok)
+        }
+        Command::Inputs {
+            op,
+            params,
+            profile,
+            size,
+            seed,
+            no_cotangents,
+            out,
+        } => {
+            let op = ops::by_name(&op)?;
+            let (params, _) = load_params(op, &params, profile)?;
+            let size = match size {
+                SizeArg::Toy => ExampleSize::Toy,
+                SizeArg::Paper => ExampleSize::Paper,
+            };
+            let tensors = op.example_inputs(&params, size, seed, !no_cotangents)?;
+            npz::write_npz(&out, &tensors)?;
+            let names: Vec<String> = tensors
+                .iter()
+                .map(|(k, v)| format!("{k} {:?}", v.shape()))
+                .collect();
+            println!("wrote {} ({})", out.display(), names.join(", "));
+            Ok(Verdict::Ok)
+        }
+    }
+}
+
+fn compare_results(
+    op: &dyn Op,
+    expected: &liga_ref::tensor::TensorMap,
+    got: &liga_ref::tensor::TensorMap,
+    candidate: &Path,
+    atol: Option<f64>,
+    rtol: Option<f64>,
+    forward_only: bool,
+) -> liga_ref::Result<Verdict> {
+    let (out_tol, grad_tol) = op.default_tolerance();
+    for (name, v) in [("atol", atol), ("rtol", rtol)] {
+        if let Some(v) = v {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(Error::param(
+                    name,
+                    format!("must be finite and >= 0, got {v}"),
+                ));
+            }
+        }
+    }
+    let pick = |t: Tolerance| Tolerance::new(atol.unwrap_or(t.atol), rtol.unwrap_or(t.rtol));
+    let docs = op.tensors();
+    println!(
+        "{:<18} {:<24} {:>12} {:>12} {:>6}  worst element",
+        "tensor", "shape", "max |err|", "max rel err", "pass"
+    );
+    let mut all = true;
+    for (name, e) in expected {
+        let is_gradient = docs
+            .iter()
+            .any(|d| d.name == name && d.role == Role::Gradient);
+        if is_gradient && forward_only {
+            continue;
+        }
+        let tol = pick(if is_gradient { grad_tol } else { out_tol });
+        let cmp = match got.get(name) {
+            Some(g) => compare_tensor(name, e, g, tol),
+            None => {
+                all = false;
+                println!("{name:<18} missing from {}", candidate.display());
+                continue;
+            }
+        };
+        all &= cmp.passed;
+        let worst = match (&cmp.problem, &cmp.worst) {
+            (Some(p), _) => p.clone(),
+            (None, Some(w)) => format!("{:?}: expected {:e}, got {:e}", w.index, w.expected, w.got),
+            (None, None) => "-".into(),
+        };
+        println!(
+            "{:<18} {:<24} {:>12.3e} {:>12.3e} {:>6}  {}",
+            name,
+            format!("{:?}", e.shape()),
+            cmp.max_abs,
+            cmp.max_rel,
+            if cmp.passed { "yes" } else { "NO" },
+            worst
+        );
+    }
+    println!(
+        "tolerance: outputs atol {:e} rtol {:e}; gradients atol {:e} rtol {:e}",
+        pick(out_tol).atol,
+        pick(out_tol).rtol,
+        pick(grad_tol).atol,
+        pick(grad_tol).rtol
+    );
+    Ok(if all { Verdict::Ok } else { Verdict::Failed })
+}
+
+fn print_list() {
+    for op in ops::all() {
+        println!("{} — {} ({})", op.name(), op.title(), op.equation());
+        println!(
+            "  module: {}   spec: {}   fixtures: fixtures/{}.json",
+            op.module(),
+            op.spec_page(),
+            op.id()
+        );
+        println!("  tensors:");
+        for t in op.tensors() {
+            println!(
+                "    {:<16} {:<22} {:<22} {}",
+                t.name,
+                t.layout,
+                t.role.label(),
+                t.meaning
+            );
+        }
+        println!(
+            "  parameters (paper profile; `liga-ref params {} --profile upstream` for the other):",
+            op.name()
+        );
+        for line in fixtures::json::render(&op.default_params(Profile::Paper)).lines() {
+            println!("    {line}");
+        }
+        println!();
+    }
+}
+
+fn main() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) => {
+            let _ = e.print();
+            return if e.use_stderr() {
+                ExitCode::from(2)
+            } else {
+                ExitCode::SUCCESS
+            };
+        }
+    };
+    match std::panic::catch_unwind(move || run_command(cli)) {
+        Ok(Ok(Verdict::Ok)) => ExitCode::SUCCESS,
+        Ok(Ok(Verdict::Failed)) => ExitCode::from(1),
+        Ok(Err(Error::Drift(msg))) => {
+            eprintln!("liga-ref: fixture drift: {msg}");
+            ExitCode::from(1)
+        }
+        Ok(Err(e)) => {
+            eprintln!("liga-ref: error: {e}");
+            ExitCode::from(2)
+        }
+        Err(_) => {
+            eprintln!("liga-ref: internal error (a bug in liga-ref; the message above says where)");
+            ExitCode::from(3)
+        }
+    }
+}

@@ -142,7 +142,10 @@ pub struct Taps {
 }
 
 impl Taps {
-    const NONE: Taps = Taps { first: None, second: None };
+    const NONE: Taps = Taps {
+        first: None,
+        second: None,
+    };
 
     /// The interpolated value of `row` (one feature row of width `W`).
     pub fn read(&self, row: &[f64]) -> f64 {
@@ -223,7 +226,12 @@ fn check_inputs(
             feat_left.shape(),
         ));
     }
-    ensure_shape("feat_right", feat_right, &[n, c, h, w], "(N, C, H, W) of feat_left")?;
+    ensure_shape(
+        "feat_right",
+        feat_right,
+        &[n, c, h, w],
+        "(N, C, H, W) of feat_left",
+    )?;
     ensure_shape("focal_baseline", focal_baseline, &[n], "(N)")?;
     ensure_finite("feat_left", feat_left)?;
     ensure_finite("feat_right", feat_right)?;
@@ -287,7 +295,8 @@ pub fn forward(
     focal_baseline: ArrayView1<f64>,
     params: &PlaneSweepParams,
 ) -> Result<Array5<f64>> {
-    let (n_batch, channels, height, width) = check_inputs(&feat_left, &feat_right, &focal_baseline, params)?;
+    let (n_batch, channels, height, width) =
+        check_inputs(&feat_left, &feat_right, &focal_baseline, params)?;
     let k = params.subsample;
     let (h_out, w_out, levels) = (height / k, width / k, params.depth_bins.count);
     let left = feat_left.as_standard_layout();
@@ -322,7 +331,10 @@ pub fn forward(
             }
         }
     }
-    Ok(Array5::from_shape_vec((n_batch, 2 * channels, levels, h_out, w_out), volume).expect("shape matches length"))
+    Ok(
+        Array5::from_shape_vec((n_batch, 2 * channels, levels, h_out, w_out), volume)
+            .expect("shape matches length"),
+    )
 }
 
 /// Gradients of Eq. 1 with respect to both feature maps.
@@ -353,7 +365,8 @@ pub fn backward(
     params: &PlaneSweepParams,
     d_volume: ArrayView5<f64>,
 ) -> Result<PlaneSweepGrads> {
-    let (n_batch, channels, height, width) = check_inputs(&feat_left, &feat_right, &focal_baseline, params)?;
+    let (n_batch, channels, height, width) =
+        check_inputs(&feat_left, &feat_right, &focal_baseline, params)?;
     let k = params.subsample;
     let (h_out, w_out, levels) = (height / k, width / k, params.depth_bins.count);
     ensure_shape(
@@ -412,15 +425,24 @@ mod tests {
         assert_eq!(taps(4.0 + 1e-12, w, BorderRule::UpstreamCuda), Taps::NONE);
         assert_eq!(
             taps(0.0, w, BorderRule::UpstreamCuda),
-            Taps { first: Some((0, 1.0)), second: Some((1, 0.0)) }
+            Taps {
+                first: Some((0, 1.0)),
+                second: Some((1, 0.0))
+            }
         );
         assert_eq!(
             taps(4.0, w, BorderRule::UpstreamCuda),
-            Taps { first: Some((4, 1.0)), second: None }
+            Taps {
+                first: Some((4, 1.0)),
+                second: None
+            }
         );
         assert_eq!(
             taps(2.25, w, BorderRule::UpstreamCuda),
-            Taps { first: Some((2, 0.75)), second: Some((3, 0.25)) }
+            Taps {
+                first: Some((2, 0.75)),
+                second: Some((3, 0.25))
+            }
         );
     }
 
@@ -429,11 +451,17 @@ mod tests {
         let w = 5;
         assert_eq!(
             taps(-0.25, w, BorderRule::ZerosPadding),
-            Taps { first: None, second: Some((0, 0.75)) }
+            Taps {
+                first: None,
+                second: Some((0, 0.75))
+            }
         );
         assert_eq!(
             taps(4.5, w, BorderRule::ZerosPadding),
-            Taps { first: Some((4, 0.5)), second: None }
+            Taps {
+                first: Some((4, 0.5)),
+                second: None
+            }
         );
         assert_eq!(taps(-1.0, w, BorderRule::ZerosPadding), Taps::NONE);
         assert_eq!(taps(5.0, w, BorderRule::ZerosPadding), Taps::NONE);
@@ -442,9 +470,27 @@ mod tests {
 
     #[test]
     fn single_column_rows_work_under_both_rules() {
-        assert_eq!(taps(0.0, 1, BorderRule::UpstreamCuda), Taps { first: Some((0, 1.0)), second: None });
-        assert_eq!(taps(0.0, 1, BorderRule::ZerosPadding), Taps { first: Some((0, 1.0)), second: None });
-        assert_eq!(taps(-0.5, 1, BorderRule::ZerosPadding), Taps { first: None, second: Some((0, 0.5)) });
+        assert_eq!(
+            taps(0.0, 1, BorderRule::UpstreamCuda),
+            Taps {
+                first: Some((0, 1.0)),
+                second: None
+            }
+        );
+        assert_eq!(
+            taps(0.0, 1, BorderRule::ZerosPadding),
+            Taps {
+                first: Some((0, 1.0)),
+                second: None
+            }
+        );
+        assert_eq!(
+            taps(-0.5, 1, BorderRule::ZerosPadding),
+            Taps {
+                first: None,
+                second: Some((0, 0.5))
+            }
+        );
     }
 
     #[test]

@@ -106,6 +106,9 @@ mod tests {
     #[test]
     fn first_word_of_seed_zero_is_the_chacha20_zero_key_keystream() {
         let mut r = SeededRng::new(0);
-        assert_eq!(r.next_u64(), u64::from_le_bytes([0x76, 0xb8, 0xe0, 0xad, 0xa0, 0xf1, 0x3d, 0x90]));
+        assert_eq!(
+            r.next_u64(),
+            u64::from_le_bytes([0x76, 0xb8, 0xe0, 0xad, 0xa0, 0xf1, 0x3d, 0x90])
+        );
     }
 }

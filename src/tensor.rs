@@ -34,27 +34,45 @@ where
 }
 
 /// Errors with [`Error::Shape`] unless `t` has exactly `expected` as its shape.
-pub fn ensure_shape<S, D>(name: &str, t: &ArrayBase<S, D>, expected: &[usize], layout: &str) -> Result<()>
+pub fn ensure_shape<S, D>(
+    name: &str,
+    t: &ArrayBase<S, D>,
+    expected: &[usize],
+    layout: &str,
+) -> Result<()>
 where
     S: Data<Elem = f64>,
     D: Dimension,
 {
     if t.shape() != expected {
-        return Err(Error::shape(name, format!("{layout} = {expected:?}"), t.shape()));
+        return Err(Error::shape(
+            name,
+            format!("{layout} = {expected:?}"),
+            t.shape(),
+        ));
     }
     Ok(())
 }
 
 /// Takes the tensor called `name` out of `map` and checks its rank, converting it to
 /// the static dimension `D` (e.g. `Ix4` for `(N, C, H, W)`).
-pub fn take<D: Dimension>(map: &TensorMap, name: &str, layout: &str, file: &str) -> Result<ndarray::Array<f64, D>> {
+pub fn take<D: Dimension>(
+    map: &TensorMap,
+    name: &str,
+    layout: &str,
+    file: &str,
+) -> Result<ndarray::Array<f64, D>> {
     let t = map.get(name).ok_or_else(|| Error::MissingTensor {
         name: name.to_string(),
         file: file.to_string(),
     })?;
     let rank = D::NDIM.unwrap_or(t.ndim());
     if t.ndim() != rank {
-        return Err(Error::shape(name, format!("rank {rank}: {layout}"), t.shape()));
+        return Err(Error::shape(
+            name,
+            format!("rank {rank}: {layout}"),
+            t.shape(),
+        ));
     }
     t.clone()
         .into_dimensionality::<D>()
@@ -76,7 +94,8 @@ pub fn from_flat(shape: &[usize], data: Vec<f64>) -> Result<ArrayD<f64>> {
             &[data.len()],
         ));
     }
-    ArrayD::from_shape_vec(IxDyn(shape), data).map_err(|e| Error::shape("data", e.to_string(), shape))
+    ArrayD::from_shape_vec(IxDyn(shape), data)
+        .map_err(|e| Error::shape("data", e.to_string(), shape))
 }
 
 /// The row-major flat data of a tensor (copied if it is not in standard layout).

@@ -1,0 +1,162 @@
+//! The op registry behind the command line and the fixture generator.
+//!
+//! Each op of the paper has, besides its math module (e.g. [`crate::plane_sweep`]), an
+//! adapter here that names its tensors, parses its parameters from JSON, runs forward
+//! (and backward when a cotangent is given) on a [`TensorMap`], and makes example inputs.
+//! `liga-ref run`/`compare`/`list`/`params`/`inputs` and the case generator in
+//! [`crate::cases`] all go through [`Op::run`], so the golden fixtures are produced by
+//! the very code path a user runs.
+//!
+//! Naming rule: a cotangent for output `y` is called `d_y`; the gradient for input `x`
+//! is called `d_x`. `run` returns the outputs, plus the gradients of every
+//! differentiable input when every cotangent is given.
+
+pub mod plane_sweep;
+
+use serde::de::DeserializeOwned;
+
+use crate::fixtures::FixtureFile;
+use crate::gradcheck::Tolerance;
+use crate::profile::Profile;
+use crate::tensor::TensorMap;
+use crate::{Error, Result};
+
+/// What a tensor is to an op.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Role {
+    /// Always required.
+    Input,
+    /// An input that no gradient is returned for (e.g. calibration).
+    NonDifferentiableInput,
+    /// The seed gradient of an output; optional, and when given `run` also returns the
+    /// gradients.
+    Cotangent,
+    /// Returned by `run`.
+    Output,
+    /// Returned by `run` when the cotangents are given.
+    Gradient,
+}
+
+impl Role {
+    /// A word for tables.
+    pub fn label(self) -> &'static str {
+        match self {
+            Role::Input => "input",
+            Role::NonDifferentiableInput => "input (no gradient)",
+            Role::Cotangent => "cotangent (optional)",
+            Role::Output => "output",
+            Role::Gradient => "gradient",
+        }
+    }
+}
+
+/// One tensor of an op's interface.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct TensorDoc {
+    /// The name in `.npz` files and fixtures.
+    pub name: &'static str,
+    /// Its layout, e.g. `(N, C, H, W)`.
+    pub layout: &'static str,
+    /// Its role.
+    pub role: Role,
+    /// One line on its meaning.
+    pub meaning: &'static str,
+}
+
+/// Sizes for generated example inputs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ExampleSize {
+    /// A few elements per axis: quick to run and read.
+    Toy,
+    /// The sizes the paper trains with (KITTI, 320 × 1248 input).
+    Paper,
+}
+
+/// An op of the paper, as the command line and the generator see it.
+pub trait Op: Sync {
+    /// The command-line name, kebab-case (e.g. `plane-sweep`).
+    fn name(&self) -> &'static str;
+    /// The fixture identifier and file stem, snake_case (e.g. `plane_sweep`).
+    fn id(&self) -> &'static str;
+    /// The paper reference (e.g. `Eq. 1`).
+    fn equation(&self) -> &'static str;
+    /// What it computes, in a few words.
+    fn title(&self) -> &'static str;
+    /// The spec page, relative to the repository root.
+    fn spec_page(&self) -> &'static str;
+    /// The math module, e.g. `liga_ref::plane_sweep`.
+    fn module(&self) -> &'static str;
+    /// The tensors it reads and writes.
+    fn tensors(&self) -> Vec<TensorDoc>;
+    /// Its full parameter struct for `profile`, as JSON.
+    fn default_params(&self, profile: Profile) -> serde_json::Value;
+    /// The default tolerance `compare` applies to outputs and to gradients, for an f64
+    /// candidate.
+    fn default_tolerance(&self) -> (Tolerance, Tolerance);
+    /// Runs forward, and backward if the cotangents are present. `source` names where
+    /// the inputs came from, for error messages.
+    fn run(
+        &self,
+        params: &serde_json::Value,
+        inputs: &TensorMap,
+        source: &str,
+    ) -> Result<TensorMap>;
+    /// Seeded random inputs of the given size (with cotangents if asked).
+    fn example_inputs(
+        &self,
+        params: &serde_json::Value,
+        size: ExampleSize,
+        seed: u64,
+        with_cotangents: bool,
+    ) -> Result<TensorMap>;
+    /// The op's golden fixture file, built by its named case functions.
+    fn fixture(&self) -> Result<FixtureFile>;
+}
+
+/// Every op, in paper order.
+pub fn all() -> Vec<&'static dyn Op> {
+    vec![&plane_sweep::PlaneSweepOp]
+}
+
+/// The op called `name` (kebab-case or snake_case).
+pub fn by_name(name: &str) -> Result<&'static dyn Op> {
+    all()
+        .into_iter()
+        .find(|op| op.name() == name || op.id() == name)
+        .ok_or_else(|| Error::UnknownOp(name.to_string()))
+}
+
+/// Parses an op's parameter struct from JSON; `source` names the file in errors.
+pub fn parse_params<T: DeserializeOwned>(params: &serde_json::Value, source: &str) -> Result<T> {
+    serde_json::from_value(params.clone())
+        .map_err(|e| Error::format(source, format!("parameters: {e}")))
+}
+
+/// Errors if `inputs` holds a tensor the op does not read (a typo guard).
+pub fn reject_unknown_inputs(op: &dyn Op, inputs: &TensorMap, source: &str) -> Result<()> {
+    let known: Vec<&str> = op
+        .tensors()
+        .iter()
+        .filter(|t| {
+            matches!(
+                t.role,
+                Role::Input | Role::NonDifferentiableInput | Role::Cotangent
+            )
+        })
+        .map(|t| t.name)
+        .collect();
+    for name in inputs.keys() {
+        if !known.contains(&name.as_str()) {
+            return Err(Error::format(
+                source,
+                format!(
+                    "unexpected tensor `{name}` for op `{}` (it reads: {})",
+                    op.name(),
+                    known.join(", ")
+                ),
+            ));
+        }
+    }
+    Ok(())
+}

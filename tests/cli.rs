@@ -1,0 +1,355 @@
+//! The command line: exit codes, error messages that name what and where, never a
+//! panic, and `inputs` → `run` → `compare` end to end.
+
+use std::fs;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use liga_ref::npz::{read_npz, write_npz};
+
+fn bin() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_liga-ref"));
+    c.current_dir(env!("CARGO_MANIFEST_DIR"));
+    c
+}
+
+fn run(args: &[&str]) -> Output {
+    bin().args(args).output().expect("the binary runs")
+}
+
+fn text(o: &Output) -> String {
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("liga-ref-cli-{}-{name}", std::process::id()));
+    let _ = fs::remove_dir_all(&dir);
+    fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+fn assert_no_panic(o: &Output) {
+    let t = text(o);
+    assert!(!t.contains("panicked"), "{t}");
+    assert_ne!(o.status.code(), Some(101), "{t}");
+}
+
+#[test]
+fn list_names_every_op_with_its_equation_and_spec_page() {
+    let o = run(&["list"]);
+    assert!(o.status.success(), "{}", text(&o));
+    let t = text(&o);
+    for op in liga_ref::ops::all() {
+        assert!(
+            t.contains(op.name()) && t.contains(op.equation()) && t.contains(op.spec_page()),
+            "{t}"
+        );
+    }
+}
+
+#[test]
+fn generate_check_passes_on_the_committed_fixtures() {
+    let o = run(&["generate", "--check"]);
+    assert!(o.status.success(), "{}", text(&o));
+}
+
+#[test]
+fn generate_writes_the_same_bytes_as_committed_and_check_catches_an_edit() {
+    let dir = scratch("gen");
+    let o = run(&["generate", "--out", s(&dir)]);
+    assert!(o.status.success(), "{}", text(&o));
+    let committed = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures");
+    for entry in fs::read_dir(&committed).unwrap() {
+        let entry = entry.unwrap();
+        let name = entry.file_name();
+        assert_eq!(
+            fs::read(entry.path()).unwrap(),
+            fs::read(dir.join(&name)).unwrap(),
+            "{name:?}"
+        );
+    }
+    fs::write(dir.join("MANIFEST.json"), "{}").unwrap();
+    let o = run(&["generate", "--check", "--out", s(&dir)]);
+    assert_eq!(o.status.code(), Some(1), "{}", text(&o));
+    assert!(text(&o).contains("MANIFEST.json"), "{}", text(&o));
+    let _ = fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn inputs_run_compare_round_trip_and_a_perturbation_fails() {
+    let dir = scratch("run");
+    let (inp, out, bad) = (dir.join("in.npz"), dir.join("out.npz"), dir.join("bad.npz"));
+    for profile in ["paper", "upstream"] {
+        let o = run(&[
+            "inputs",
+            "plane-sweep",
+            "--profile",
+            profile,
+            "--seed",
+            "5",
+            "--out",
+            s(&inp),
+        ]);
+        assert!(o.status.success(), "{}", text(&o));
+        let o = run(&[
+            "run",
+            "plane-sweep",
+            "--profile",
+            profile,
+            "--inputs",
+            s(&inp),
+            "--out",
+            s(&out),
+        ]);
+        assert!(o.status.success(), "{}", text(&o));
+        let results = read_npz(&out).unwrap();
+        let names: Vec<&str> = results.keys().map(|k| k.as_str()).collect();
+        assert_eq!(names, vec!["d_feat_left", "d_feat_right", "volume"]);
+        let o = run(&[
+            "compare",
+            "plane-sweep",
+            "--profile",
+            profile,
+            "--inputs",
+            s(&inp),
+            "--candidate",
+            s(&out),
+        ]);
+        assert!(o.status.success(), "{}", text(&o));
+
+        let mut perturbed = results.clone();
+        perturbed
+            .get_mut("d_feat_right")
+            .unwrap()
+            .iter_mut()
+            .for_each(|v| *v *= 1.0 + 1e-9);
+        write_npz(&bad, &perturbed).unwrap();
+        let o = run(&[
+            "compare",
+            "plane-sweep",
+            "--profile",
+            profile,
+            "--inputs",
+            s(&inp),
+            "--candidate",
+            s(&bad),
+        ]);
+        assert_eq!(o.status.code(), Some(1), "{}", text(&o));
+        assert!(text(&o).contains("d_feat_right"), "{}", text(&o));
+        // Forward-only comparison ignores the gradients.
+        let o = run(&[
+            "compare",
+            "plane-sweep",
+            "--profile",
+            profile,
+            "--inputs",
+            s(&inp),
+            "--candidate",
+            s(&bad),
+            "--forward-only",
+        ]);
+        assert!(o.status.success(), "{}", text(&o));
+    }
+    let _ = fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn params_file_round_trips_through_run() {
+    let dir = scratch("params");
+    let o = run(&["params", "plane-sweep", "--profile", "upstream"]);
+    assert!(o.status.success());
+    let params = dir.join("p.json");
+    fs::write(&params, &o.stdout).unwrap();
+    let inp = dir.join("in.npz");
+    assert!(run(&[
+        "inputs",
+        "plane-sweep",
+        "--params",
+        s(&params),
+        "--out",
+        s(&inp),
+        "--no-cotangents"
+    ])
+    .status
+    .success());
+    let out = dir.join("out.npz");
+    let o = run(&[
+        "run",
+        "plane-sweep",
+        "--params",
+        s(&params),
+        "--inputs",
+        s(&inp),
+        "--out",
+        s(&out),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert_eq!(
+        read_npz(&out).unwrap().keys().collect::<Vec<_>>(),
+        vec!["volume"]
+    );
+    let _ = fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn bad_input_exits_2_with_a_message_naming_what_and_where() {
+    let dir = scratch("bad");
+    let missing = dir.join("nope.npz");
+    let corrupt = dir.join("corrupt.npz");
+    fs::write(&corrupt, b"not a zip").unwrap();
+    let bad_params = dir.join("bad.json");
+    fs::write(&bad_params, r#"{"profile": "paper", "typo": 1}"#).unwrap();
+    let inp = dir.join("in.npz");
+    assert!(run(&[
+        "inputs",
+        "plane-sweep",
+        "--profile",
+        "paper",
+        "--out",
+        s(&inp)
+    ])
+    .status
+    .success());
+    let mut with_extra = read_npz(&inp).unwrap();
+    with_extra.insert("d_vol".into(), ndarray::ArrayD::zeros(ndarray::IxDyn(&[1])));
+    let extra = dir.join("extra.npz");
+    write_npz(&extra, &with_extra).unwrap();
+    let mut with_nan = read_npz(&inp).unwrap();
+    with_nan.get_mut("feat_right").unwrap()[[0, 1, 0, 3]] = f64::NAN;
+    let nan = dir.join("nan.npz");
+    write_npz(&nan, &with_nan).unwrap();
+    let out = dir.join("out.npz");
+
+    let cases: Vec<(Vec<&str>, &str)> = vec![
+        (
+            vec![
+                "run",
+                "plane-sweep",
+                "--profile",
+                "paper",
+                "--inputs",
+                s(&missing),
+                "--out",
+                s(&out),
+            ],
+            "nope.npz",
+        ),
+        (
+            vec![
+                "run",
+                "plane-sweep",
+                "--profile",
+                "paper",
+                "--inputs",
+                s(&corrupt),
+                "--out",
+                s(&out),
+            ],
+            "corrupt.npz",
+        ),
+        (
+            vec![
+                "run",
+                "plane-sweep",
+                "--params",
+                s(&bad_params),
+                "--inputs",
+                s(&inp),
+                "--out",
+                s(&out),
+            ],
+            "typo",
+        ),
+        (
+            vec![
+                "run",
+                "plane-sweep",
+                "--profile",
+                "paper",
+                "--inputs",
+                s(&extra),
+                "--out",
+                s(&out),
+            ],
+            "d_vol",
+        ),
+        (
+            vec![
+                "run",
+                "plane-sweep",
+                "--profile",
+                "paper",
+                "--inputs",
+                s(&nan),
+                "--out",
+                s(&out),
+            ],
+            "feat_right",
+        ),
+        (
+            vec![
+                "run",
+                "no-such-op",
+                "--profile",
+                "paper",
+                "--inputs",
+                s(&inp),
+                "--out",
+                s(&out),
+            ],
+            "no-such-op",
+        ),
+        (
+            vec!["run", "plane-sweep", "--inputs", s(&inp), "--out", s(&out)],
+            "--params",
+        ),
+        (vec!["verify", "--candidate", s(&missing)], "nope.npz"),
+        (
+            vec![
+                "compare",
+                "plane-sweep",
+                "--profile",
+                "paper",
+                "--inputs",
+                s(&inp),
+                "--candidate",
+                s(&corrupt),
+            ],
+            "corrupt.npz",
+        ),
+    ];
+    for (args, needle) in cases {
+        let o = run(&args);
+        assert_no_panic(&o);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {}", text(&o));
+        assert!(
+            text(&o).contains(needle),
+            "{args:?} should mention {needle}: {}",
+            text(&o)
+        );
+    }
+    // Nothing was written by the failed runs.
+    assert!(!out.exists());
+    // Usage errors too exit 2 without a panic.
+    let o = run(&["run"]);
+    assert_no_panic(&o);
+    assert_eq!(o.status.code(), Some(2));
+    let _ = fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn verify_of_a_directory_without_candidates_fails_with_exit_1() {
+    let dir = scratch("empty-candidate");
+    let o = run(&["verify", "--candidate", s(&dir)]);
+    assert_eq!(o.status.code(), Some(1), "{}", text(&o));
+    assert!(text(&o).contains("missing"), "{}", text(&o));
+    let _ = fs::remove_dir_all(&dir);
+}

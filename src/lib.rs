@@ -13,6 +13,11 @@
 //! |---|---|---|
 //! | [`depth_bins`] | `d(w)`, Sec. 3.1 | `spec/notation.md` |
 //! | [`plane_sweep`] | Eq. 1, plane-sweep volume | `spec/plane_sweep.md` |
+//! | [`prob_volume`] | P_st: trilinear upsampling + softmax over depth | `spec/voxel_resample.md` |
+//! | [`voxel_grid`] | Eq. 2: voxel centres, frames, projection | `spec/voxel_resample.md` |
+//! | [`sampling`] | Eq. 2: zero-padded linear sampling (`grid_sample`) | `spec/voxel_resample.md` |
+//! | [`voxel_resample`] | Eq. 2, stereo space → 3D volume | `spec/voxel_resample.md` |
+//! | [`bev`] | 3D volume → BEV (height pooling + merge) | `spec/voxel_resample.md` |
 //!
 //! Infrastructure: [`profile`] (the `paper` and `upstream` readings), [`gradcheck`]
 //! (finite differences and adjoint tests), [`rng`] (the seeded portable generator),
@@ -29,8 +34,13 @@ pub mod profile;
 pub mod rng;
 pub mod tensor;
 
+pub mod bev;
 pub mod depth_bins;
 pub mod plane_sweep;
+pub mod prob_volume;
+pub mod sampling;
+pub mod voxel_grid;
+pub mod voxel_resample;
 
 pub mod cases;
 pub mod fixtures;

@@ -9,7 +9,10 @@
 //! Seeds: every case draws its random inputs from [`SeededRng`] seeded with
 //! [`case_seed`]`(name)`, so adding or reordering cases never changes another case.
 
+pub mod bev;
 pub mod plane_sweep;
+pub mod prob_volume;
+pub mod voxel_resample;
 
 use std::collections::BTreeMap;
 

@@ -11,7 +11,10 @@
 //! is called `d_x`. `run` returns the outputs, plus the gradients of every
 //! differentiable input when every cotangent is given.
 
+pub mod bev;
 pub mod plane_sweep;
+pub mod prob_volume;
+pub mod voxel_resample;
 
 use serde::de::DeserializeOwned;
 
@@ -116,7 +119,12 @@ pub trait Op: Sync {
 
 /// Every op, in paper order.
 pub fn all() -> Vec<&'static dyn Op> {
-    vec![&plane_sweep::PlaneSweepOp]
+    vec![
+        &plane_sweep::PlaneSweepOp,
+        &prob_volume::ProbVolumeOp,
+        &voxel_resample::VoxelResampleOp,
+        &bev::BevOp,
+    ]
 }
 
 /// The op called `name` (kebab-case or snake_case).

@@ -95,7 +95,7 @@ fn vertical_first<'a>(v: &ArrayView5<'a, f64>, axis: usize) -> ArrayView5<'a, f6
         3 => [0, 1, 3, 2, 4],
         _ => [0, 1, 4, 2, 3],
     };
-    v.clone().permuted_axes(order)
+    (*v).permuted_axes(order)
 }
 
 /// BEV, forward.

@@ -17,9 +17,10 @@
 //! `out = 1`), source index `x = scale · o`, `i₀ = min(floor(x), in − 1)`,
 //! `i₁ = min(i₀ + 1, in − 1)`, `λ = x − i₀` clamped to [0, 1], weights `1 − λ` and `λ`.
 //! The three axes nest with depth outermost and width innermost:
-//! `c̃ = Σ_a w_a (Σ_b w_b (Σ_c w_c cost[a, b, c]))`, each sum `t₀·w₀ + t₁·w₁`.
-//! This module evaluates the nest stage by stage (width, then height, then depth),
-//! which gives the same bits.
+//! `c̃ = Σ_a w_a (Σ_b w_b (Σ_c w_c cost[a, b, c]))`, each sum `t₀·w₀ + t₁·w₁` (this
+//! oracle's association; another nesting differs in the last bits, within the
+//! tolerance). This module evaluates the nest stage by stage (width, then height, then
+//! depth), which gives the same bits as the nest.
 //!
 //! Layouts: `cost` `(N, D, H, W)`; `upsampled_cost`, `depth_probability`
 //! `(N, s_d·D, s_h·H, s_w·W)`.

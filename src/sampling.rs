@@ -59,6 +59,14 @@ impl<const K: usize> Stencil<K> {
         }
         acc
     }
+
+    /// The transpose of [`Stencil::read`]: `data[offset] += weight · g` for each tap,
+    /// in tap order.
+    pub fn scatter(&self, data: &mut [f64], g: f64) {
+        for (o, w) in self.taps() {
+            data[o] += g * w;
+        }
+    }
 }
 
 /// The (at most two) nodes of a sample at index `x` on an axis of `size` nodes:

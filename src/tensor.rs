@@ -21,6 +21,12 @@ where
     S: Data<Elem = f64>,
     D: Dimension,
 {
+    // Fast path: one pass over contiguous memory; locate only when something is wrong.
+    if let Some(slice) = t.as_slice_memory_order() {
+        if slice.iter().all(|v| v.is_finite()) {
+            return Ok(());
+        }
+    }
     for (flat, &value) in t.iter().enumerate() {
         if !value.is_finite() {
             return Err(Error::NonFinite {

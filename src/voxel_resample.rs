@@ -503,24 +503,21 @@ pub struct VoxelResampleOutput {
     pub valid: Array4<f64>,
 }
 
-/// `src` `(C, L)` row-major → `(L, C)`: channel-last, so one tap reads `C` contiguous
-/// values.
-fn channel_last(src: &[f64], channels: usize, len: usize) -> Vec<f64> {
-    let mut out = vec![0.0; src.len()];
-    for c in 0..channels {
-        let plane = &src[c * len..(c + 1) * len];
-        for (l, &x) in plane.iter().enumerate() {
-            out[l * channels + c] = x;
-        }
-    }
-    out
-}
-
-/// `acc[c] += w · src[c]` for every channel.
-fn add_scaled(acc: &mut [f64], src: &[f64], w: f64) {
-    for (a, &s) in acc.iter_mut().zip(src) {
-        *a += s * w;
-    }
+/// The stencils of one grid row (fixed `k`, `j`) of sample `n`: `None` for voxels the
+/// validity rule rejects. Computed once per row and reused for every channel.
+fn row_stencils(
+    params: &VoxelResampleParams,
+    points: &[Projected],
+    dims: &Dims,
+    out: &mut Vec<Option<VoxelStencils>>,
+) {
+    out.clear();
+    out.extend(points.iter().map(|q| {
+        params
+            .validity
+            .accepts(q)
+            .then(|| voxel_stencils(params, q, dims))
+    }));
 }
 
 /// Eq. 2, forward.
@@ -542,12 +539,12 @@ fn add_scaled(acc: &mut [f64], src: &[f64], w: f64) {
 /// use liga_ref::profile::Profile;
 /// use ndarray::{Array3, Array4, Array5};
 ///
-/// // One voxel at camera (0.5, 0, 2.5); identity-like K_F: u = x/z, v = y/z.
+/// // One voxel at camera (0.625, 0, 2.5); identity-like K_F: u = x/z, v = y/z.
 /// let unit = AxisRule::Affine { origin: 0.0, step: 1.0 };
 /// let depth = DepthRule::Bins { bins: DepthBins { z_min: 2.0, v_d: 1.0, count: 2, offset: 0.0 } };
 /// let params = VoxelResampleParams {
 ///     profile: Profile::Paper,
-///     grid: VoxelGrid { frame: Frame::Camera, origin: [0.0, -0.5, 2.0], voxel_size: [1.0, 1.0, 1.0], shape: [1, 1, 1] },
+///     grid: VoxelGrid { frame: Frame::Camera, origin: [0.125, -0.5, 2.0], voxel_size: [1.0, 1.0, 1.0], shape: [1, 1, 1] },
 ///     stereo: VolumeIndex { u: unit, v: unit, depth },
 ///     semantic: PixelIndex { u: unit, v: unit },
 ///     probability: VolumeIndex { u: unit, v: unit, depth },
@@ -559,7 +556,7 @@ fn add_scaled(acc: &mut [f64], src: &[f64], w: f64) {
 /// let f_sem = Array4::from_elem((1, 1, 1, 2), 3.0);
 /// let p_st = Array4::from_elem((1, 2, 1, 2), 0.5);
 /// let out = forward(v_st.view(), f_sem.view(), p_st.view(), k.view(), &params).unwrap();
-/// // u = 0.2, v = 0, d⁻¹(2.5) = 0.5.
+/// // u = 0.25, v = 0, d⁻¹(2.5) = 0.5.
 /// assert_eq!(out.volume_3d[[0, 0, 0, 0, 0]], 0.5);
 /// assert_eq!(out.volume_3d[[0, 1, 0, 0, 0]], 1.5);
 /// ```
@@ -594,55 +591,47 @@ pub fn forward(
     let mut volume = vec![0.0; dims.batch * c_out * cells];
     let mut projected = Vec::with_capacity(dims.batch * cells * 3);
     let mut valid = Vec::with_capacity(dims.batch * cells);
-    // One grid row (fixed k, j) of outputs, channel-last: row[i · C_out + c].
-    let mut row = vec![0.0; n_x * c_out];
-    let mut f_s = vec![0.0; c_sem];
+    let mut stencils = Vec::with_capacity(n_x);
+    let mut p_s = vec![0.0; n_x];
     for n in 0..dims.batch {
         let points = project_grid(
             &params.grid,
             &projection_matrix(&projection, n),
             &format!("projection[{n}]"),
         )?;
-        let st = channel_last(
-            &stereo[n * c_st * len_st..(n + 1) * c_st * len_st],
-            c_st,
-            len_st,
-        );
-        let sem = channel_last(
-            &semantic[n * c_sem * len_sem..(n + 1) * c_sem * len_sem],
-            c_sem,
-            len_sem,
-        );
+        for q in &points {
+            projected.extend_from_slice(&[q.u, q.v, q.depth]);
+            valid.push(if params.validity.accepts(q) { 1.0 } else { 0.0 });
+        }
         let p = &probability[n * len_p..(n + 1) * len_p];
+        // One grid row (fixed k, j) at a time; within it, channel by channel, so that
+        // every output row is written contiguously. Rejected voxels stay +0.
         for kj in 0..n_z * n_y {
-            row.fill(0.0);
-            for i in 0..n_x {
-                let q = &points[kj * n_x + i];
-                projected.extend_from_slice(&[q.u, q.v, q.depth]);
-                let accepted = params.validity.accepts(q);
-                valid.push(if accepted { 1.0 } else { 0.0 });
-                if !accepted {
-                    continue;
-                }
-                let s = voxel_stencils(params, q, &dims);
-                let out = &mut row[i * c_out..(i + 1) * c_out];
-                let (out_st, out_sem) = out.split_at_mut(c_st);
-                for (o, w) in s.stereo.taps() {
-                    add_scaled(out_st, &st[o * c_st..(o + 1) * c_st], w);
-                }
-                f_s.fill(0.0);
-                for (o, w) in s.semantic.taps() {
-                    add_scaled(&mut f_s, &sem[o * c_sem..(o + 1) * c_sem], w);
-                }
-                let p_s = s.probability.read(p);
-                for (dst, &f) in out_sem.iter_mut().zip(&f_s) {
-                    *dst = f * p_s;
+            row_stencils(
+                params,
+                &points[kj * n_x..(kj + 1) * n_x],
+                &dims,
+                &mut stencils,
+            );
+            for (ps, s) in p_s.iter_mut().zip(&stencils) {
+                *ps = s.as_ref().map_or(0.0, |s| s.probability.read(p));
+            }
+            for c in 0..c_st {
+                let src = &stereo[(n * c_st + c) * len_st..][..len_st];
+                let dst = &mut volume[(n * c_out + c) * cells + kj * n_x..][..n_x];
+                for (d, s) in dst.iter_mut().zip(&stencils) {
+                    if let Some(s) = s {
+                        *d = s.stereo.read(src);
+                    }
                 }
             }
-            for c in 0..c_out {
-                let dst = &mut volume[(n * c_out + c) * cells + kj * n_x..][..n_x];
-                for (i, d) in dst.iter_mut().enumerate() {
-                    *d = row[i * c_out + c];
+            for c in 0..c_sem {
+                let src = &semantic[(n * c_sem + c) * len_sem..][..len_sem];
+                let dst = &mut volume[(n * c_out + c_st + c) * cells + kj * n_x..][..n_x];
+                for ((d, s), &ps) in dst.iter_mut().zip(&stencils).zip(&p_s) {
+                    if let Some(s) = s {
+                        *d = s.semantic.read(src) * ps;
+                    }
                 }
             }
         }
@@ -719,70 +708,56 @@ pub fn backward(
     let mut d_stereo = vec![0.0; dims.batch * c_st * len_st];
     let mut d_semantic = vec![0.0; dims.batch * c_sem * len_sem];
     let mut d_probability = vec![0.0; dims.batch * len_p];
-    let mut row = vec![0.0; n_x * c_out];
-    let mut f_s = vec![0.0; c_sem];
-    let mut d_f_s = vec![0.0; c_sem];
+    let mut stencils = Vec::with_capacity(n_x);
+    let mut p_s = vec![0.0; n_x];
+    let mut d_p_s = vec![0.0; n_x];
     for n in 0..dims.batch {
         let points = project_grid(
             &params.grid,
             &projection_matrix(&projection, n),
             &format!("projection[{n}]"),
         )?;
-        let sem = channel_last(
-            &semantic[n * c_sem * len_sem..(n + 1) * c_sem * len_sem],
-            c_sem,
-            len_sem,
-        );
         let p = &probability[n * len_p..(n + 1) * len_p];
-        let mut d_st = vec![0.0; len_st * c_st];
-        let mut d_sem = vec![0.0; len_sem * c_sem];
-        let d_p = &mut d_probability[n * len_p..(n + 1) * len_p];
         for kj in 0..n_z * n_y {
-            // Gather this grid row of the cotangent, channel-last.
-            for c in 0..c_out {
-                let src = &g_all[(n * c_out + c) * cells + kj * n_x..][..n_x];
-                for (i, &g) in src.iter().enumerate() {
-                    row[i * c_out + c] = g;
+            row_stencils(
+                params,
+                &points[kj * n_x..(kj + 1) * n_x],
+                &dims,
+                &mut stencils,
+            );
+            for (ps, s) in p_s.iter_mut().zip(&stencils) {
+                *ps = s.as_ref().map_or(0.0, |s| s.probability.read(p));
+            }
+            // d_V_st[c, tap] += w · g_st[c].
+            for c in 0..c_st {
+                let g = &g_all[(n * c_out + c) * cells + kj * n_x..][..n_x];
+                let dst = &mut d_stereo[(n * c_st + c) * len_st..][..len_st];
+                for (s, &gi) in stencils.iter().zip(g) {
+                    if let Some(s) = s {
+                        s.stereo.scatter(dst, gi);
+                    }
                 }
             }
-            for i in 0..n_x {
-                let q = &points[kj * n_x + i];
-                if !params.validity.accepts(q) {
-                    continue;
-                }
-                let s = voxel_stencils(params, q, &dims);
-                let (g_st, g_sem) = row[i * c_out..(i + 1) * c_out].split_at(c_st);
-                for (o, w) in s.stereo.taps() {
-                    add_scaled(&mut d_st[o * c_st..(o + 1) * c_st], g_st, w);
-                }
-                // Recompute the forward's f_s and p_s.
-                f_s.fill(0.0);
-                for (o, w) in s.semantic.taps() {
-                    add_scaled(&mut f_s, &sem[o * c_sem..(o + 1) * c_sem], w);
-                }
-                let p_s = s.probability.read(p);
-                let mut d_p_s = 0.0;
-                for c in 0..c_sem {
-                    d_f_s[c] = g_sem[c] * p_s;
-                    d_p_s += g_sem[c] * f_s[c];
-                }
-                for (o, w) in s.semantic.taps() {
-                    add_scaled(&mut d_sem[o * c_sem..(o + 1) * c_sem], &d_f_s, w);
-                }
-                for (o, w) in s.probability.taps() {
-                    d_p[o] += d_p_s * w;
+            // d_F_sem[c, tap] += w · (g_sem[c] · p_s); d_p_s = Σ_c g_sem[c] · f_s[c].
+            d_p_s.fill(0.0);
+            for c in 0..c_sem {
+                let g = &g_all[(n * c_out + c_st + c) * cells + kj * n_x..][..n_x];
+                let f = &semantic[(n * c_sem + c) * len_sem..][..len_sem];
+                let dst = &mut d_semantic[(n * c_sem + c) * len_sem..][..len_sem];
+                for (((s, &gi), &ps), dps) in stencils.iter().zip(g).zip(&p_s).zip(d_p_s.iter_mut())
+                {
+                    if let Some(s) = s {
+                        s.semantic.scatter(dst, gi * ps);
+                        *dps += gi * s.semantic.read(f);
+                    }
                 }
             }
-        }
-        // Channel-last → (C, L).
-        for (l, chunk) in d_st.chunks_exact(c_st).enumerate() {
-            for (c, &x) in chunk.iter().enumerate() {
-                d_stereo[(n * c_st + c) * len_st + l] = x;
-            }
-        }
-        for (l, chunk) in d_sem.chunks_exact(c_sem).enumerate() {
-            for (c, &x) in chunk.iter().enumerate() {
-                d_semantic[(n * c_sem + c) * len_sem + l] = x;
+            // d_P_st[tap] += w · d_p_s.
+            let dst = &mut d_probability[n * len_p..(n + 1) * len_p];
+            for (s, &dps) in stencils.iter().zip(&d_p_s) {
+                if let Some(s) = s {
+                    s.probability.scatter(dst, dps);
+                }
             }
         }
     }

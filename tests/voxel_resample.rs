@@ -8,7 +8,10 @@
 use liga_ref::bev::{self, BevParams};
 use liga_ref::cases::voxel_resample as vr_cases;
 use liga_ref::depth_bins::DepthBins;
-use liga_ref::gradcheck::{check_adjoint, check_gradient, dot, jvp_by_central_difference, Blocks, FiniteDifference, Tolerance};
+use liga_ref::gradcheck::{
+    check_adjoint, check_gradient, dot, jvp_by_central_difference, Blocks, FiniteDifference,
+    Tolerance,
+};
 use liga_ref::ops::{self, voxel_resample::cropped_p2};
 use liga_ref::prob_volume::{self, ProbVolumeParams};
 use liga_ref::profile::Profile;
@@ -17,8 +20,8 @@ use liga_ref::sampling::{bilinear_stencil, trilinear_stencil};
 use liga_ref::tensor::TensorMap;
 use liga_ref::voxel_grid::{project_grid, Frame, VoxelGrid};
 use liga_ref::voxel_resample::{
-    backward, forward, pixel_indices, projection_matrix, volume_indices, AxisRule, DepthRule, PixelIndex, Validity,
-    VolumeIndex, VoxelResampleParams,
+    backward, forward, pixel_indices, projection_matrix, volume_indices, AxisRule, DepthRule,
+    PixelIndex, Validity, VolumeIndex, VoxelResampleParams,
 };
 use liga_ref::Error;
 use ndarray::{Array3, Array4, Array5, ArrayD, Ix4, Ix5};
@@ -41,27 +44,69 @@ struct Setup {
 }
 
 fn paper_setup(seed: u64) -> Setup {
-    let unit = AxisRule::Affine { origin: 0.0, step: 1.0 };
+    let unit = AxisRule::Affine {
+        origin: 0.0,
+        step: 1.0,
+    };
     let params = VoxelResampleParams {
         profile: Profile::Paper,
         // Origin jittered so that no sample index is an integer.
-        grid: VoxelGrid { frame: Frame::Camera, origin: [-1.513, -0.4871, 1.3037], voxel_size: [0.5, 0.5, 0.75], shape: [5, 2, 5] },
-        stereo: VolumeIndex { u: unit, v: unit, depth: DepthRule::Bins { bins: DepthBins { z_min: 2.0, v_d: 1.0, count: 3, offset: 0.0 } } },
+        grid: VoxelGrid {
+            frame: Frame::Camera,
+            origin: [-1.513, -0.4871, 1.3037],
+            voxel_size: [0.5, 0.5, 0.75],
+            shape: [5, 2, 5],
+        },
+        stereo: VolumeIndex {
+            u: unit,
+            v: unit,
+            depth: DepthRule::Bins {
+                bins: DepthBins {
+                    z_min: 2.0,
+                    v_d: 1.0,
+                    count: 3,
+                    offset: 0.0,
+                },
+            },
+        },
         semantic: PixelIndex { u: unit, v: unit },
         probability: VolumeIndex {
-            u: AxisRule::Affine { origin: 0.0, step: 0.5 },
-            v: AxisRule::Affine { origin: 0.0, step: 0.5 },
-            depth: DepthRule::Bins { bins: DepthBins { z_min: 2.0, v_d: 0.5, count: 6, offset: 0.5 } },
+            u: AxisRule::Affine {
+                origin: 0.0,
+                step: 0.5,
+            },
+            v: AxisRule::Affine {
+                origin: 0.0,
+                step: 0.5,
+            },
+            depth: DepthRule::Bins {
+                bins: DepthBins {
+                    z_min: 2.0,
+                    v_d: 0.5,
+                    count: 6,
+                    offset: 0.5,
+                },
+            },
         },
         validity: Validity::All,
     };
     let mut rng = SeededRng::new(seed);
-    let k = [[2.0, 0.0, 2.9, 0.5], [0.0, 2.0, 1.1, 0.06], [0.0, 0.0, 1.0, 0.005]];
+    let k = [
+        [2.0, 0.0, 2.9, 0.5],
+        [0.0, 2.0, 1.1, 0.06],
+        [0.0, 0.0, 1.0, 0.005],
+    ];
     Setup {
         params,
-        v_st: random(&mut rng, &[1, 2, 3, 3, 6], -1.0, 1.0).into_dimensionality().unwrap(),
-        f_sem: random(&mut rng, &[1, 3, 3, 6], -1.0, 1.0).into_dimensionality().unwrap(),
-        p_st: random(&mut rng, &[1, 6, 6, 12], 0.0, 1.0).into_dimensionality().unwrap(),
+        v_st: random(&mut rng, &[1, 2, 3, 3, 6], -1.0, 1.0)
+            .into_dimensionality()
+            .unwrap(),
+        f_sem: random(&mut rng, &[1, 3, 3, 6], -1.0, 1.0)
+            .into_dimensionality()
+            .unwrap(),
+        p_st: random(&mut rng, &[1, 6, 6, 12], 0.0, 1.0)
+            .into_dimensionality()
+            .unwrap(),
         proj: Array3::from_shape_fn((1, 3, 4), |(_, r, c)| k[r][c]),
     }
 }
@@ -72,21 +117,48 @@ fn upstream_setup(seed: u64) -> Setup {
     let depth = DepthRule::AlignCorners { lo: 2.0, hi: 6.0 };
     let params = VoxelResampleParams {
         profile: Profile::Upstream,
-        grid: VoxelGrid { frame: Frame::Lidar, origin: [1.9013, -2.0117, -0.9031], voxel_size: [0.9, 0.8, 0.9], shape: [6, 5, 2] },
+        grid: VoxelGrid {
+            frame: Frame::Lidar,
+            origin: [1.9013, -2.0117, -0.9031],
+            voxel_size: [0.9, 0.8, 0.9],
+            shape: [6, 5, 2],
+        },
         stereo: VolumeIndex { u, v, depth },
         semantic: PixelIndex { u, v },
         probability: VolumeIndex { u, v, depth },
-        validity: Validity::Upstream { width: 22.0, height: 8.0, z_lo: 2.0, z_hi: 6.0 },
+        validity: Validity::Upstream {
+            width: 22.0,
+            height: 8.0,
+            z_lo: 2.0,
+            z_hi: 6.0,
+        },
     };
     let mut rng = SeededRng::new(seed);
-    let p = [[6.0, 0.0, 11.7, 0.3], [0.0, 6.0, 3.9, 0.01], [0.0, 0.0, 1.0, 0.002]];
-    let q = [[5.0, 0.0, 12.3, -0.2], [0.0, 5.5, 3.3, 0.0], [0.0, 0.0, 1.0, 0.0]];
+    let p = [
+        [6.0, 0.0, 11.7, 0.3],
+        [0.0, 6.0, 3.9, 0.01],
+        [0.0, 0.0, 1.0, 0.002],
+    ];
+    let q = [
+        [5.0, 0.0, 12.3, -0.2],
+        [0.0, 5.5, 3.3, 0.0],
+        [0.0, 0.0, 1.0, 0.0],
+    ];
     Setup {
         params,
-        v_st: random(&mut rng, &[2, 2, 4, 2, 6], -1.0, 1.0).into_dimensionality().unwrap(),
-        f_sem: random(&mut rng, &[2, 2, 2, 6], -1.0, 1.0).into_dimensionality().unwrap(),
-        p_st: random(&mut rng, &[2, 5, 8, 24], 0.0, 1.0).into_dimensionality().unwrap(),
-        proj: Array3::from_shape_fn((2, 3, 4), |(n, r, c)| if n == 0 { p[r][c] } else { q[r][c] }),
+        v_st: random(&mut rng, &[2, 2, 4, 2, 6], -1.0, 1.0)
+            .into_dimensionality()
+            .unwrap(),
+        f_sem: random(&mut rng, &[2, 2, 2, 6], -1.0, 1.0)
+            .into_dimensionality()
+            .unwrap(),
+        p_st: random(&mut rng, &[2, 5, 8, 24], 0.0, 1.0)
+            .into_dimensionality()
+            .unwrap(),
+        proj: Array3::from_shape_fn(
+            (2, 3, 4),
+            |(n, r, c)| if n == 0 { p[r][c] } else { q[r][c] },
+        ),
     }
 }
 
@@ -98,7 +170,13 @@ fn all_indices(s: &Setup) -> Vec<f64> {
     let (_, d_p, h_p, w_p) = s.p_st.dim();
     let mut out = Vec::new();
     for n in 0..s.proj.dim().0 {
-        for q in project_grid(&s.params.grid, &projection_matrix(&s.proj.view(), n), "projection").unwrap() {
+        for q in project_grid(
+            &s.params.grid,
+            &projection_matrix(&s.proj.view(), n),
+            "projection",
+        )
+        .unwrap()
+        {
             out.extend(volume_indices(&s.params.stereo, &q, (d_st, h_st, w_st)));
             out.extend(pixel_indices(&s.params.semantic, &q, (h_sem, w_sem)));
             out.extend(volume_indices(&s.params.probability, &q, (d_p, h_p, w_p)));
@@ -108,7 +186,12 @@ fn all_indices(s: &Setup) -> Vec<f64> {
 }
 
 fn pack(s: &Setup) -> Vec<f64> {
-    s.v_st.iter().chain(s.f_sem.iter()).chain(s.p_st.iter()).copied().collect()
+    s.v_st
+        .iter()
+        .chain(s.f_sem.iter())
+        .chain(s.p_st.iter())
+        .copied()
+        .collect()
 }
 
 fn unpack(s: &Setup, x: &[f64]) -> (Array5<f64>, Array4<f64>, Array4<f64>) {
@@ -122,35 +205,80 @@ fn unpack(s: &Setup, x: &[f64]) -> (Array5<f64>, Array4<f64>, Array4<f64>) {
 
 fn run_forward(s: &Setup, x: &[f64]) -> Vec<f64> {
     let (v, f, p) = unpack(s, x);
-    forward(v.view(), f.view(), p.view(), s.proj.view(), &s.params).unwrap().volume_3d.iter().copied().collect()
+    forward(v.view(), f.view(), p.view(), s.proj.view(), &s.params)
+        .unwrap()
+        .volume_3d
+        .iter()
+        .copied()
+        .collect()
 }
 
 fn grads_flat(s: &Setup, g: &Array5<f64>) -> Vec<f64> {
-    let d = backward(s.v_st.view(), s.f_sem.view(), s.p_st.view(), s.proj.view(), &s.params, g.view()).unwrap();
-    d.d_stereo_volume.iter().chain(d.d_semantic_feature.iter()).chain(d.d_depth_probability.iter()).copied().collect()
+    let d = backward(
+        s.v_st.view(),
+        s.f_sem.view(),
+        s.p_st.view(),
+        s.proj.view(),
+        &s.params,
+        g.view(),
+    )
+    .unwrap();
+    d.d_stereo_volume
+        .iter()
+        .chain(d.d_semantic_feature.iter())
+        .chain(d.d_depth_probability.iter())
+        .copied()
+        .collect()
 }
 
 fn blocks(s: &Setup) -> Blocks {
-    Blocks::new(&[("stereo_volume", s.v_st.shape()), ("semantic_feature", s.f_sem.shape()), ("depth_probability", s.p_st.shape())])
+    Blocks::new(&[
+        ("stereo_volume", s.v_st.shape()),
+        ("semantic_feature", s.f_sem.shape()),
+        ("depth_probability", s.p_st.shape()),
+    ])
 }
 
 #[test]
 fn backward_matches_central_differences() {
     for (label, s) in [("paper", paper_setup(1)), ("upstream", upstream_setup(2))] {
-        let worst = all_indices(&s).iter().map(|x| (x - x.round()).abs()).fold(f64::INFINITY, f64::min);
-        assert!(worst >= AWAY_FROM_INTEGERS, "{label}: a sample index is {worst:e} from an integer");
-        let out = forward(s.v_st.view(), s.f_sem.view(), s.p_st.view(), s.proj.view(), &s.params).unwrap();
+        let worst = all_indices(&s)
+            .iter()
+            .map(|x| (x - x.round()).abs())
+            .fold(f64::INFINITY, f64::min);
+        assert!(
+            worst >= AWAY_FROM_INTEGERS,
+            "{label}: a sample index is {worst:e} from an integer"
+        );
+        let out = forward(
+            s.v_st.view(),
+            s.f_sem.view(),
+            s.p_st.view(),
+            s.proj.view(),
+            &s.params,
+        )
+        .unwrap();
         // Both halves must be exercised (non-zero somewhere), and some voxels invalid upstream.
         assert!(out.volume_3d.iter().any(|&v| v != 0.0));
         if label == "upstream" {
             assert!(out.valid.iter().any(|&v| v == 0.0) && out.valid.iter().any(|&v| v == 1.0));
         }
         let mut rng = SeededRng::new(3);
-        let g = random(&mut rng, out.volume_3d.shape(), -1.0, 1.0).into_dimensionality::<Ix5>().unwrap();
+        let g = random(&mut rng, out.volume_3d.shape(), -1.0, 1.0)
+            .into_dimensionality::<Ix5>()
+            .unwrap();
         let gf: Vec<f64> = g.iter().copied().collect();
         let x = pack(&s);
         let analytic = grads_flat(&s, &g);
-        check_gradient(label, |p| dot(&run_forward(&s, p), &gf), &x, &analytic, &blocks(&s), &FiniteDifference::default()).unwrap();
+        check_gradient(
+            label,
+            |p| dot(&run_forward(&s, p), &gf),
+            &x,
+            &analytic,
+            &blocks(&s),
+            &FiniteDifference::default(),
+        )
+        .unwrap();
     }
 }
 
@@ -161,7 +289,16 @@ fn backward_is_the_adjoint_of_forward() {
         let mut rng = SeededRng::new(6);
         let u = rng.uniform_vec(x.len(), -1.0, 1.0);
         let j_u = jvp_by_central_difference(|p| run_forward(&s, p), &x, &u, 1e-6);
-        let out_shape = forward(s.v_st.view(), s.f_sem.view(), s.p_st.view(), s.proj.view(), &s.params).unwrap().volume_3d.raw_dim();
+        let out_shape = forward(
+            s.v_st.view(),
+            s.f_sem.view(),
+            s.p_st.view(),
+            s.proj.view(),
+            &s.params,
+        )
+        .unwrap()
+        .volume_3d
+        .raw_dim();
         let v = Array5::from_shape_vec(out_shape, rng.uniform_vec(j_u.len(), -1.0, 1.0)).unwrap();
         let jt_v = grads_flat(&s, &v);
         let vf: Vec<f64> = v.iter().copied().collect();
@@ -173,24 +310,69 @@ fn backward_is_the_adjoint_of_forward() {
 fn stereo_half_is_linear_so_its_adjoint_is_exact_to_rounding() {
     let s = upstream_setup(7);
     let mut rng = SeededRng::new(8);
-    let u: Array5<f64> = random(&mut rng, s.v_st.shape(), -1.0, 1.0).into_dimensionality().unwrap();
-    let out = forward(u.view(), s.f_sem.view(), s.p_st.view(), s.proj.view(), &s.params).unwrap().volume_3d;
+    let u: Array5<f64> = random(&mut rng, s.v_st.shape(), -1.0, 1.0)
+        .into_dimensionality()
+        .unwrap();
+    let out = forward(
+        u.view(),
+        s.f_sem.view(),
+        s.p_st.view(),
+        s.proj.view(),
+        &s.params,
+    )
+    .unwrap()
+    .volume_3d;
     let c_st = s.v_st.dim().1;
-    let v: Array5<f64> = random(&mut rng, out.shape(), -1.0, 1.0).into_dimensionality().unwrap();
+    let v: Array5<f64> = random(&mut rng, out.shape(), -1.0, 1.0)
+        .into_dimensionality()
+        .unwrap();
     let mut v_st_only = v.clone();
-    v_st_only.slice_mut(ndarray::s![.., c_st.., .., .., ..]).fill(0.0);
-    let d = backward(u.view(), s.f_sem.view(), s.p_st.view(), s.proj.view(), &s.params, v_st_only.view()).unwrap();
-    let j_u: Vec<f64> = out.slice(ndarray::s![.., ..c_st, .., .., ..]).iter().copied().collect();
-    let vs: Vec<f64> = v.slice(ndarray::s![.., ..c_st, .., .., ..]).iter().copied().collect();
+    v_st_only
+        .slice_mut(ndarray::s![.., c_st.., .., .., ..])
+        .fill(0.0);
+    let d = backward(
+        u.view(),
+        s.f_sem.view(),
+        s.p_st.view(),
+        s.proj.view(),
+        &s.params,
+        v_st_only.view(),
+    )
+    .unwrap();
+    let j_u: Vec<f64> = out
+        .slice(ndarray::s![.., ..c_st, .., .., ..])
+        .iter()
+        .copied()
+        .collect();
+    let vs: Vec<f64> = v
+        .slice(ndarray::s![.., ..c_st, .., .., ..])
+        .iter()
+        .copied()
+        .collect();
     let uf: Vec<f64> = u.iter().copied().collect();
     let jt: Vec<f64> = d.d_stereo_volume.iter().copied().collect();
-    check_adjoint("stereo half", &j_u, &vs, &uf, &jt, Tolerance::new(1e-13, 1e-13)).unwrap();
+    check_adjoint(
+        "stereo half",
+        &j_u,
+        &vs,
+        &uf,
+        &jt,
+        Tolerance::new(1e-13, 1e-13),
+    )
+    .unwrap();
 }
 
 #[test]
 fn invalid_voxels_are_zero_and_get_no_gradient() {
     let s = upstream_setup(9);
-    let out = forward(s.v_st.view(), s.f_sem.view(), s.p_st.view(), s.proj.view(), &s.params).unwrap();
+    let out = forward(
+        s.v_st.view(),
+        s.f_sem.view(),
+        s.p_st.view(),
+        s.proj.view(),
+        &s.params,
+    )
+    .unwrap();
     let (n, c, n_z, n_y, n_x) = out.volume_3d.dim();
     // A cotangent that is non-zero only on invalid voxels gives zero gradients.
     let mut g = Array5::zeros((n, c, n_z, n_y, n_x));
@@ -200,13 +382,29 @@ fn invalid_voxels_are_zero_and_get_no_gradient() {
             g[[b, ch, k, j, i]] = 1.0;
         }
     }
-    let d = backward(s.v_st.view(), s.f_sem.view(), s.p_st.view(), s.proj.view(), &s.params, g.view()).unwrap();
-    assert!(d.d_stereo_volume.iter().chain(d.d_semantic_feature.iter()).chain(d.d_depth_probability.iter()).all(|&x| x == 0.0));
+    let d = backward(
+        s.v_st.view(),
+        s.f_sem.view(),
+        s.p_st.view(),
+        s.proj.view(),
+        &s.params,
+        g.view(),
+    )
+    .unwrap();
+    assert!(d
+        .d_stereo_volume
+        .iter()
+        .chain(d.d_semantic_feature.iter())
+        .chain(d.d_depth_probability.iter())
+        .all(|&x| x == 0.0));
 }
 
 /// Runs one golden case through the registry.
 fn run_case(case: liga_ref::cases::CaseSpec) -> TensorMap {
-    ops::by_name("voxel-resample").unwrap().run(&case.params, &case.inputs, case.name).unwrap()
+    ops::by_name("voxel-resample")
+        .unwrap()
+        .run(&case.params, &case.inputs, case.name)
+        .unwrap()
 }
 
 #[test]
@@ -219,10 +417,19 @@ fn upstream_limits_case_is_valid_exactly_on_the_closed_ends() {
     for k in 0..2 {
         for j in 0..11 {
             for i in 0..4 {
-                let (u, v, z) = (projected[[0, k, j, i, 0]], projected[[0, k, j, i, 1]], projected[[0, k, j, i, 2]]);
+                let (u, v, z) = (
+                    projected[[0, k, j, i, 0]],
+                    projected[[0, k, j, i, 1]],
+                    projected[[0, k, j, i, 2]],
+                );
                 let ok = valid[[0, k, j, i]] == 1.0;
-                let inside = (0.0..=16.0).contains(&u) && (0.0..=8.0).contains(&v) && (2.0..=4.0).contains(&z);
-                assert_eq!(ok, inside, "voxel ({i}, {j}, {k}) at (u, v, z) = ({u}, {v}, {z})");
+                let inside = (0.0..=16.0).contains(&u)
+                    && (0.0..=8.0).contains(&v)
+                    && (2.0..=4.0).contains(&z);
+                assert_eq!(
+                    ok, inside,
+                    "voxel ({i}, {j}, {k}) at (u, v, z) = ({u}, {v}, {z})"
+                );
                 on_u += (ok && (u == 16.0 || u == 0.0)) as usize;
                 on_v += (ok && v == 8.0) as usize;
                 on_z_lo += (ok && z == 2.0) as usize;
@@ -231,7 +438,10 @@ fn upstream_limits_case_is_valid_exactly_on_the_closed_ends() {
             }
         }
     }
-    assert!(on_u > 0 && on_v > 0 && on_z_lo > 0 && on_z_hi > 0 && beyond_z > 0, "{on_u} {on_v} {on_z_lo} {on_z_hi} {beyond_z}");
+    assert!(
+        on_u > 0 && on_v > 0 && on_z_lo > 0 && on_z_hi > 0 && beyond_z > 0,
+        "{on_u} {on_v} {on_z_lo} {on_z_hi} {beyond_z}"
+    );
 }
 
 #[test]
@@ -249,7 +459,10 @@ fn nodes_case_returns_stored_values_at_depth_two() {
             for c in 0..2 {
                 assert_eq!(vol[[0, c, 0, j, i]], v_st[[0, c, 0, v, u]]);
             }
-            assert_eq!(vol[[0, 2, 0, j, i]], f_sem[[0, 0, v, u]] * p_st[[0, 0, 2 * v, 2 * u]]);
+            assert_eq!(
+                vol[[0, 2, 0, j, i]],
+                f_sem[[0, 0, v, u]] * p_st[[0, 0, 2 * v, 2 * u]]
+            );
         }
     }
 }
@@ -264,13 +477,30 @@ fn upstream_half_bin_offset_worked_example() {
         let i = rule.index(z, 72);
         (i + centres.offset) * centres.v_d + centres.z_min
     };
-    assert!((read(2.1) - 2.1 - 0.398_611).abs() < 1e-6, "{}", read(2.1) - 2.1);
+    assert!(
+        (read(2.1) - 2.1 - 0.398_611).abs() < 1e-6,
+        "{}",
+        read(2.1) - 2.1
+    );
     assert!((read(30.8) - 30.8).abs() < 1e-12);
-    assert!((read(59.5) - 59.5 + 0.398_611).abs() < 1e-6, "{}", read(59.5) - 59.5);
+    assert!(
+        (read(59.5) - 59.5 + 0.398_611).abs() < 1e-6,
+        "{}",
+        read(59.5) - 59.5
+    );
     // The same rule on the 288-level P_st: about half of a 0.2 m bin.
-    let fine = DepthBins { z_min: 2.0, v_d: 0.2, count: 288, offset: 0.5 };
+    let fine = DepthBins {
+        z_min: 2.0,
+        v_d: 0.2,
+        count: 288,
+        offset: 0.5,
+    };
     let read_fine = |z: f64| (rule.index(z, 288) + fine.offset) * fine.v_d + fine.z_min;
-    assert!((read_fine(2.1) - 2.1 - 0.099_653).abs() < 1e-6, "{}", read_fine(2.1) - 2.1);
+    assert!(
+        (read_fine(2.1) - 2.1 - 0.099_653).abs() < 1e-6,
+        "{}",
+        read_fine(2.1) - 2.1
+    );
 }
 
 #[test]
@@ -281,12 +511,23 @@ fn default_profiles_see_the_same_point_at_the_same_place() {
     let pa = VoxelResampleParams::for_profile(Profile::Paper);
     let p2 = cropped_p2(55.0);
     let k_f = liga_ref::ops::voxel_resample::feature_projection(55.0, 4.0);
-    let lidar = VoxelGrid { shape: [1, 1, 1], origin: [20.0, -1.3, -0.4], ..up.grid };
-    let camera = VoxelGrid { frame: Frame::Camera, shape: [1, 1, 1], origin: [1.1, 0.2, 20.0], ..pa.grid };
+    let lidar = VoxelGrid {
+        shape: [1, 1, 1],
+        origin: [20.0, -1.3, -0.4],
+        ..up.grid
+    };
+    let camera = VoxelGrid {
+        frame: Frame::Camera,
+        shape: [1, 1, 1],
+        origin: [1.1, 0.2, 20.0],
+        ..pa.grid
+    };
     let m = |p: [[f64; 4]; 3]| nalgebra::Matrix3x4::from_fn(|r, c| p[r][c]);
     let a = project_grid(&lidar, &m(p2), "p2").unwrap()[0];
     let b = project_grid(&camera, &m(k_f), "k_f").unwrap()[0];
-    assert!((a.u / 4.0 - b.u).abs() < 1e-12 && (a.v / 4.0 - b.v).abs() < 1e-12 && a.depth == b.depth);
+    assert!(
+        (a.u / 4.0 - b.u).abs() < 1e-12 && (a.v / 4.0 - b.v).abs() < 1e-12 && a.depth == b.depth
+    );
 }
 
 fn linear_volume(shape: (usize, usize, usize), coef: [f64; 4]) -> Vec<f64> {
@@ -373,62 +614,111 @@ proptest! {
 #[test]
 fn bad_inputs_get_named_errors() {
     let s = paper_setup(11);
-    let call = |v: &Array5<f64>, f: &Array4<f64>, p: &Array4<f64>, q: &Array3<f64>, params: &VoxelResampleParams| {
+    let call = |v: &Array5<f64>,
+                f: &Array4<f64>,
+                p: &Array4<f64>,
+                q: &Array3<f64>,
+                params: &VoxelResampleParams| {
         forward(v.view(), f.view(), p.view(), q.view(), params)
     };
     let named = |r: Result<_, Error>, what: &str| {
-        let e = r.err().expect("must fail");
+        let e = r.expect_err("must fail");
         assert!(e.to_string().contains(what), "{e} should name {what}");
     };
     // Depth-bin count disagreeing with the tensor.
     let p_short = s.p_st.slice(ndarray::s![.., ..5, .., ..]).to_owned();
-    named(call(&s.v_st, &s.f_sem, &p_short, &s.proj, &s.params), "probability.depth.bins.count");
+    named(
+        call(&s.v_st, &s.f_sem, &p_short, &s.proj, &s.params),
+        "probability.depth.bins.count",
+    );
     // Batch mismatch.
     let f2 = ndarray::concatenate(ndarray::Axis(0), &[s.f_sem.view(), s.f_sem.view()]).unwrap();
-    named(call(&s.v_st, &f2, &s.p_st, &s.proj, &s.params), "semantic_feature");
+    named(
+        call(&s.v_st, &f2, &s.p_st, &s.proj, &s.params),
+        "semantic_feature",
+    );
     // NaN located.
     let mut v_nan = s.v_st.clone();
     v_nan[[0, 1, 2, 0, 3]] = f64::NAN;
-    named(call(&v_nan, &s.f_sem, &s.p_st, &s.proj, &s.params), "stereo_volume");
+    named(
+        call(&v_nan, &s.f_sem, &s.p_st, &s.proj, &s.params),
+        "stereo_volume",
+    );
     // Projection shape and values.
     let q_bad = Array3::zeros((1, 3, 3));
-    named(call(&s.v_st, &s.f_sem, &s.p_st, &q_bad, &s.params), "projection");
+    named(
+        call(&s.v_st, &s.f_sem, &s.p_st, &q_bad, &s.params),
+        "projection",
+    );
     let mut q_behind = s.proj.clone();
     q_behind[[0, 2, 2]] = -1.0;
-    named(call(&s.v_st, &s.f_sem, &s.p_st, &q_behind, &s.params), "projection[0]");
+    named(
+        call(&s.v_st, &s.f_sem, &s.p_st, &q_behind, &s.params),
+        "projection[0]",
+    );
     // Parameters.
     let mut p = s.params;
-    p.semantic.u = AxisRule::Affine { origin: 0.0, step: 0.0 };
-    named(call(&s.v_st, &s.f_sem, &s.p_st, &s.proj, &p), "semantic.u.step");
+    p.semantic.u = AxisRule::Affine {
+        origin: 0.0,
+        step: 0.0,
+    };
+    named(
+        call(&s.v_st, &s.f_sem, &s.p_st, &s.proj, &p),
+        "semantic.u.step",
+    );
     let mut p = s.params;
     p.stereo.v = AxisRule::AlignCorners { lo: 3.0, hi: 3.0 };
     named(call(&s.v_st, &s.f_sem, &s.p_st, &s.proj, &p), "stereo.v");
     let mut p = s.params;
     p.grid.shape[1] = 0;
-    named(call(&s.v_st, &s.f_sem, &s.p_st, &s.proj, &p), "grid.shape[1]");
+    named(
+        call(&s.v_st, &s.f_sem, &s.p_st, &s.proj, &p),
+        "grid.shape[1]",
+    );
     // Cotangent shape.
     let g = Array5::zeros((1, 5, 1, 1, 1));
-    let e = backward(s.v_st.view(), s.f_sem.view(), s.p_st.view(), s.proj.view(), &s.params, g.view()).unwrap_err();
+    let e = backward(
+        s.v_st.view(),
+        s.f_sem.view(),
+        s.p_st.view(),
+        s.proj.view(),
+        &s.params,
+        g.view(),
+    )
+    .unwrap_err();
     assert!(e.to_string().contains("d_volume_3d"), "{e}");
     // Unknown JSON fields are rejected by the registry.
     let op = ops::by_name("voxel-resample").unwrap();
     let mut params = op.default_params(Profile::Paper);
     params["validity"] = serde_json::json!("everything");
     let case = vr_cases::paper_samples_on_nodes_first_and_last_level();
-    assert!(matches!(op.run(&params, &case.inputs, "test"), Err(Error::Format { .. })));
+    assert!(matches!(
+        op.run(&params, &case.inputs, "test"),
+        Err(Error::Format { .. })
+    ));
 }
 
 // ---- Probability volume ----------------------------------------------------------
 
-fn prob_loss(cost: &[f64], shape: (usize, usize, usize, usize), p: &ProbVolumeParams, g_up: &[f64], g_p: &[f64]) -> f64 {
+fn prob_loss(
+    cost: &[f64],
+    shape: (usize, usize, usize, usize),
+    p: &ProbVolumeParams,
+    g_up: &[f64],
+    g_p: &[f64],
+) -> f64 {
     let c = Array4::from_shape_vec(shape, cost.to_vec()).unwrap();
     let out = prob_volume::forward(c.view(), p).unwrap();
-    dot(out.upsampled_cost.as_slice().unwrap(), g_up) + dot(out.depth_probability.as_slice().unwrap(), g_p)
+    dot(out.upsampled_cost.as_slice().unwrap(), g_up)
+        + dot(out.depth_probability.as_slice().unwrap(), g_p)
 }
 
 #[test]
 fn prob_volume_backward_matches_central_differences_and_adjoint() {
-    let p = ProbVolumeParams { profile: Profile::Upstream, scale: [3, 2, 4] };
+    let p = ProbVolumeParams {
+        profile: Profile::Upstream,
+        scale: [3, 2, 4],
+    };
     let shape = (2, 3, 2, 3);
     let mut rng = SeededRng::new(21);
     let cost = rng.uniform_vec(2 * 3 * 2 * 3, -2.0, 2.0);
@@ -440,13 +730,31 @@ fn prob_volume_backward_matches_central_differences_and_adjoint() {
     let gp = Array4::from_shape_vec((2, 9, 4, 12), g_p.clone()).unwrap();
     let d = prob_volume::backward(c.view(), &p, gu.view(), gp.view()).unwrap();
     let blocks = Blocks::single("cost", &[2, 3, 2, 3]);
-    check_gradient("prob_volume", |x| prob_loss(x, shape, &p, &g_up, &g_p), &cost, d.as_slice().unwrap(), &blocks, &FiniteDifference::default()).unwrap();
+    check_gradient(
+        "prob_volume",
+        |x| prob_loss(x, shape, &p, &g_up, &g_p),
+        &cost,
+        d.as_slice().unwrap(),
+        &blocks,
+        &FiniteDifference::default(),
+    )
+    .unwrap();
     // Adjoint of the upsampling alone (linear): J u = upsample(u) exactly.
     let u = rng.uniform_vec(cost.len(), -1.0, 1.0);
-    let up = prob_volume::forward(Array4::from_shape_vec(shape, u.clone()).unwrap().view(), &p).unwrap().upsampled_cost;
+    let up = prob_volume::forward(Array4::from_shape_vec(shape, u.clone()).unwrap().view(), &p)
+        .unwrap()
+        .upsampled_cost;
     let zero = Array4::zeros((2, 9, 4, 12));
     let jt = prob_volume::backward(c.view(), &p, gu.view(), zero.view()).unwrap();
-    check_adjoint("upsampling", up.as_slice().unwrap(), &g_up, &u, jt.as_slice().unwrap(), Tolerance::new(1e-13, 1e-13)).unwrap();
+    check_adjoint(
+        "upsampling",
+        up.as_slice().unwrap(),
+        &g_up,
+        &u,
+        jt.as_slice().unwrap(),
+        Tolerance::new(1e-13, 1e-13),
+    )
+    .unwrap();
 }
 
 #[test]
@@ -458,7 +766,11 @@ fn prob_volume_keeps_the_input_at_aligned_corners_and_sums_to_one() {
     // 3 → 12 levels: output 0, 11/2 (not integer) ... only the corners are exact nodes.
     for (a, b, c) in [(0, 0, 0), (2, 1, 3), (0, 1, 0), (2, 0, 3)] {
         let o = (a * 11 / 2, b * 7, c * 15 / 3);
-        assert_eq!(out.upsampled_cost[[0, o.0, o.1, o.2]], cost[[0, a, b, c]], "{a} {b} {c}");
+        assert_eq!(
+            out.upsampled_cost[[0, o.0, o.1, o.2]],
+            cost[[0, a, b, c]],
+            "{a} {b} {c}"
+        );
     }
     for y in 0..8 {
         for x in 0..16 {
@@ -467,39 +779,92 @@ fn prob_volume_keeps_the_input_at_aligned_corners_and_sums_to_one() {
         }
     }
     let bad = Array4::<f64>::zeros((1, 0, 2, 2));
-    assert!(matches!(prob_volume::forward(bad.view(), &p), Err(Error::Shape { .. })));
-    let zero_scale = ProbVolumeParams { profile: Profile::Paper, scale: [4, 0, 4] };
-    assert!(prob_volume::forward(cost.view(), &zero_scale).unwrap_err().to_string().contains("scale[1]"));
+    assert!(matches!(
+        prob_volume::forward(bad.view(), &p),
+        Err(Error::Shape { .. })
+    ));
+    let zero_scale = ProbVolumeParams {
+        profile: Profile::Paper,
+        scale: [4, 0, 4],
+    };
+    assert!(prob_volume::forward(cost.view(), &zero_scale)
+        .unwrap_err()
+        .to_string()
+        .contains("scale[1]"));
 }
 
 // ---- BEV -------------------------------------------------------------------------
 
 #[test]
 fn bev_backward_matches_central_differences_and_is_the_adjoint() {
-    for params in [BevParams::for_profile(Profile::Upstream), BevParams::for_profile(Profile::Paper), BevParams { profile: Profile::Paper, vertical_axis: 4, factor: 3 }] {
+    for params in [
+        BevParams::for_profile(Profile::Upstream),
+        BevParams::for_profile(Profile::Paper),
+        BevParams {
+            profile: Profile::Paper,
+            vertical_axis: 4,
+            factor: 3,
+        },
+    ] {
         let mut shape = [1, 2, 3, 3, 4];
         shape[params.vertical_axis] = 9;
         let mut rng = SeededRng::new(31);
-        let v = random(&mut rng, &shape, -1.0, 1.0).into_dimensionality::<Ix5>().unwrap();
+        let v = random(&mut rng, &shape, -1.0, 1.0)
+            .into_dimensionality::<Ix5>()
+            .unwrap();
         let out_shape = params.output_shape(&shape).unwrap();
-        let g = random(&mut rng, &out_shape, -1.0, 1.0).into_dimensionality::<Ix4>().unwrap();
+        let g = random(&mut rng, &out_shape, -1.0, 1.0)
+            .into_dimensionality::<Ix4>()
+            .unwrap();
         let gf: Vec<f64> = g.iter().copied().collect();
         let x: Vec<f64> = v.iter().copied().collect();
         let analytic = bev::backward(v.view(), &params, g.view()).unwrap();
         let loss = |p: &[f64]| {
             let vv = Array5::from_shape_vec(v.raw_dim(), p.to_vec()).unwrap();
-            dot(bev::forward(vv.view(), &params).unwrap().as_slice().unwrap(), &gf)
+            dot(
+                bev::forward(vv.view(), &params)
+                    .unwrap()
+                    .as_slice()
+                    .unwrap(),
+                &gf,
+            )
         };
-        check_gradient("bev", loss, &x, &analytic.iter().copied().collect::<Vec<_>>(), &Blocks::single("volume", &shape), &FiniteDifference::default()).unwrap();
-        let j_u: Vec<f64> = bev::forward(v.view(), &params).unwrap().iter().copied().collect();
-        check_adjoint("bev", &j_u, &gf, &x, &analytic.iter().copied().collect::<Vec<_>>(), Tolerance::new(1e-14, 1e-14)).unwrap();
+        check_gradient(
+            "bev",
+            loss,
+            &x,
+            &analytic.iter().copied().collect::<Vec<_>>(),
+            &Blocks::single("volume", &shape),
+            &FiniteDifference::default(),
+        )
+        .unwrap();
+        let j_u: Vec<f64> = bev::forward(v.view(), &params)
+            .unwrap()
+            .iter()
+            .copied()
+            .collect();
+        check_adjoint(
+            "bev",
+            &j_u,
+            &gf,
+            &x,
+            &analytic.iter().copied().collect::<Vec<_>>(),
+            Tolerance::new(1e-14, 1e-14),
+        )
+        .unwrap();
     }
 }
 
 #[test]
 fn bev_merges_channel_major_height_minor() {
-    let params = BevParams { profile: Profile::Upstream, vertical_axis: 2, factor: 1 };
-    let v = Array5::from_shape_fn((1, 3, 4, 2, 2), |(_, c, h, y, x)| (1000 * c + 100 * h + 10 * y + x) as f64);
+    let params = BevParams {
+        profile: Profile::Upstream,
+        vertical_axis: 2,
+        factor: 1,
+    };
+    let v = Array5::from_shape_fn((1, 3, 4, 2, 2), |(_, c, h, y, x)| {
+        (1000 * c + 100 * h + 10 * y + x) as f64
+    });
     let out = bev::forward(v.view(), &params).unwrap();
     for c in 0..3 {
         for h in 0..4 {

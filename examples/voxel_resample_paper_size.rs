@@ -1,0 +1,70 @@
+//! One forward and one backward of Eq. 2 at the paper's size, timed, for peak-memory
+//! measurements: `/usr/bin/time -v target/release/examples/voxel_resample_paper_size [paper|upstream]`.
+
+use liga_ref::ops::{voxel_resample::VoxelResampleOp, ExampleSize, Op};
+use liga_ref::profile::Profile;
+use liga_ref::voxel_resample::{backward, forward, VoxelResampleParams};
+use ndarray::{Ix3, Ix4, Ix5};
+use std::time::Instant;
+
+/// Nanoseconds this thread has run on a CPU (Linux `/proc/thread-self/schedstat`;
+/// 0 elsewhere): on a shared machine, CPU time is the honest single-thread figure.
+fn cpu_ns() -> u64 {
+    std::fs::read_to_string("/proc/thread-self/schedstat")
+        .ok()
+        .and_then(|s| s.split_whitespace().next().and_then(|t| t.parse().ok()))
+        .unwrap_or(0)
+}
+
+fn main() -> liga_ref::Result<()> {
+    let profile =
+        Profile::from_name(&std::env::args().nth(1).unwrap_or_else(|| "upstream".into()))?;
+    let params = VoxelResampleParams::for_profile(profile);
+    let json = serde_json::to_value(params).expect("params serialize");
+    let inputs = VoxelResampleOp.example_inputs(&json, ExampleSize::Paper, 1, true)?;
+    let get5 = |k: &str| {
+        inputs[k]
+            .clone()
+            .into_dimensionality::<Ix5>()
+            .expect("rank 5")
+    };
+    let get4 = |k: &str| {
+        inputs[k]
+            .clone()
+            .into_dimensionality::<Ix4>()
+            .expect("rank 4")
+    };
+    let (v_st, g) = (get5("stereo_volume"), get5("d_volume_3d"));
+    let (f_sem, p_st) = (get4("semantic_feature"), get4("depth_probability"));
+    let proj = inputs["projection"]
+        .clone()
+        .into_dimensionality::<Ix3>()
+        .expect("rank 3");
+    drop(inputs);
+    let (t, c) = (Instant::now(), cpu_ns());
+    let out = forward(v_st.view(), f_sem.view(), p_st.view(), proj.view(), &params)?;
+    let (t_fwd, c_fwd) = (t.elapsed(), cpu_ns() - c);
+    let valid: f64 = out.valid.iter().sum();
+    drop(out);
+    let (t, c) = (Instant::now(), cpu_ns());
+    let grads = backward(
+        v_st.view(),
+        f_sem.view(),
+        p_st.view(),
+        proj.view(),
+        &params,
+        g.view(),
+    )?;
+    let (t_bwd, c_bwd) = (t.elapsed(), cpu_ns() - c);
+    let checksum: f64 = grads.d_semantic_feature.iter().sum();
+    println!(
+        "{profile}: forward {:.3} s wall / {:.3} s CPU, backward {:.3} s wall / {:.3} s CPU; {} of {} voxels valid; checksum {checksum:e}",
+        t_fwd.as_secs_f64(),
+        c_fwd as f64 * 1e-9,
+        t_bwd.as_secs_f64(),
+        c_bwd as f64 * 1e-9,
+        valid,
+        params.grid.len()
+    );
+    Ok(())
+}

@@ -13,6 +13,9 @@
 //! |---|---|---|
 //! | [`depth_bins`] | `d(w)`, Sec. 3.1 | `spec/notation.md` |
 //! | [`plane_sweep`] | Eq. 1, plane-sweep volume | `spec/plane_sweep.md` |
+//! | [`depth_loss`] | Eq. 6 and supp. Eq. S3, uni-modal depth loss and its variants | `spec/depth_loss.md` |
+//! | [`depth_estimate`] | supp. Eq. S4, global and local soft-argmin | `spec/depth_loss.md` |
+//! | [`depth_metrics`] | supp. Table 4, depth-error metrics | `spec/depth_loss.md` |
 //!
 //! Infrastructure: [`profile`] (the `paper` and `upstream` readings), [`gradcheck`]
 //! (finite differences and adjoint tests), [`rng`] (the seeded portable generator),
@@ -31,6 +34,10 @@ pub mod tensor;
 
 pub mod depth_bins;
 pub mod plane_sweep;
+
+pub mod depth_estimate;
+pub mod depth_loss;
+pub mod depth_metrics;
 
 pub mod cases;
 pub mod fixtures;

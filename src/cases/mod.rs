@@ -9,6 +9,9 @@
 //! Seeds: every case draws its random inputs from [`SeededRng`] seeded with
 //! [`case_seed`]`(name)`, so adding or reordering cases never changes another case.
 
+pub mod depth_estimate;
+pub mod depth_loss;
+pub mod depth_metrics;
 pub mod plane_sweep;
 
 use std::collections::BTreeMap;

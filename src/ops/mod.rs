@@ -11,6 +11,9 @@
 //! is called `d_x`. `run` returns the outputs, plus the gradients of every
 //! differentiable input when every cotangent is given.
 
+pub mod depth_estimate;
+pub mod depth_loss;
+pub mod depth_metrics;
 pub mod plane_sweep;
 
 use serde::de::DeserializeOwned;
@@ -116,7 +119,12 @@ pub trait Op: Sync {
 
 /// Every op, in paper order.
 pub fn all() -> Vec<&'static dyn Op> {
-    vec![&plane_sweep::PlaneSweepOp]
+    vec![
+        &plane_sweep::PlaneSweepOp,
+        &depth_loss::DepthLossOp,
+        &depth_estimate::DepthEstimateOp,
+        &depth_metrics::DepthMetricsOp,
+    ]
 }
 
 /// The op called `name` (kebab-case or snake_case).

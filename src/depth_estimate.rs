@@ -88,7 +88,10 @@ impl DepthEstimateParams {
         match self.window_rule {
             WindowRule::CentredOnArgmax if self.window % 2 == 0 => Err(Error::param(
                 "window",
-                format!("a window centred on the argmax must be odd, got {}", self.window),
+                format!(
+                    "a window centred on the argmax must be odd, got {}",
+                    self.window
+                ),
             )),
             WindowRule::BestSum if self.window > self.depth_bins.count => Err(Error::param(
                 "window",

@@ -273,7 +273,11 @@ pub fn target_distribution(target: &Target, bins: &DepthBins, d_star: f64, p_sta
             rule: HardRule::Threshold,
         } => {
             for (w, p) in p_star.iter_mut().enumerate() {
-                *p = if bilinear(w) >= HARD_THRESHOLD { 1.0 } else { 0.0 };
+                *p = if bilinear(w) >= HARD_THRESHOLD {
+                    1.0
+                } else {
+                    0.0
+                };
             }
         }
         Target::HardAssigned {
@@ -549,8 +553,10 @@ pub fn backward(
     let mut d_cost = vec![0.0; n_batch * levels * plane];
     let num_valid = depth_gt.iter().filter(|&&d| params.is_valid(d)).count();
     if num_valid == 0 {
-        return Ok(Array4::from_shape_vec((n_batch, levels, height, width), d_cost)
-            .expect("shape matches length"));
+        return Ok(
+            Array4::from_shape_vec((n_batch, levels, height, width), d_cost)
+                .expect("shape matches length"),
+        );
     }
     let c = d_loss / num_valid as f64;
     let mut x = vec![0.0; levels];
@@ -602,7 +608,12 @@ mod tests {
     fn upstream_hard_target_doubles_at_exactly_halfway() {
         let bins = dyadic_bins(); // centres 2.25, 2.75, ...
         let mut p = vec![0.0; 6];
-        target_distribution(&Target::hard_assigned(Profile::Upstream), &bins, 2.5, &mut p);
+        target_distribution(
+            &Target::hard_assigned(Profile::Upstream),
+            &bins,
+            2.5,
+            &mut p,
+        );
         assert_eq!(p, vec![1.0, 1.0, 0.0, 0.0, 0.0, 0.0]);
         target_distribution(&Target::hard_assigned(Profile::Paper), &bins, 2.5, &mut p);
         assert_eq!(p, vec![1.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
@@ -620,9 +631,16 @@ mod tests {
     fn clamped_sum_leaves_narrow_targets_unnormalised() {
         let bins = dyadic_bins();
         let mut p = vec![0.0; 6];
-        target_distribution(&Target::gaussian(Profile::Upstream, 0.05), &bins, 2.5, &mut p);
-        let s: f64 = p.iter().sum();
-        assert!(s < 1e-10, "{s}");
+        target_distribution(
+            &Target::gaussian(Profile::Upstream, 0.05),
+            &bins,
+            2.5,
+            &mut p,
+        );
+        // exp(−0.5 · 0.25² / 0.05²) = exp(−12.5) on each neighbour: sum 7.5e-6, kept.
+        for w in [0, 1] {
+            approx::assert_relative_eq!(p[w], libm::exp(-12.5), max_relative = 1e-14);
+        }
         target_distribution(&Target::gaussian(Profile::Paper, 0.05), &bins, 2.5, &mut p);
         assert_eq!(p[0], 0.5);
         assert_eq!(p[1], 0.5);

@@ -207,7 +207,12 @@ pub fn forward(
             depth_pred.shape(),
         ));
     }
-    ensure_shape("depth_gt", &depth_gt, &[n_batch, height, width], "(N, H, W)")?;
+    ensure_shape(
+        "depth_gt",
+        &depth_gt,
+        &[n_batch, height, width],
+        "(N, H, W)",
+    )?;
     ensure_shape("box_id", &box_id, &[n_batch, height, width], "(N, H, W)")?;
     ensure_finite("depth_pred", &depth_pred)?;
     ensure_finite("depth_gt", &depth_gt)?;

@@ -55,7 +55,8 @@ fn variants(profile: Profile) -> Vec<Target> {
 /// from nothing in particular (the loss is smooth in the cost everywhere).
 fn random_inputs(seed: u64, n: usize, d: usize, h: usize, w: usize) -> (Array4<f64>, Array3<f64>) {
     let mut rng = SeededRng::new(seed);
-    let cost = Array4::from_shape_vec((n, d, h, w), rng.uniform_vec(n * d * h * w, -3.0, 3.0)).unwrap();
+    let cost =
+        Array4::from_shape_vec((n, d, h, w), rng.uniform_vec(n * d * h * w, -3.0, 3.0)).unwrap();
     let gt = Array3::from_shape_fn((n, h, w), |(_, v, u)| {
         let z = rng.uniform(1.5, 6.5);
         if (v + u) % 4 == 3 {
@@ -78,7 +79,10 @@ fn loss_gradient_matches_central_differences_for_every_variant_and_profile() {
             let shape = cost.shape().to_vec();
             let loss = |x: &[f64]| {
                 let c = Array4::from_shape_vec(cost.dim(), x.to_vec()).unwrap();
-                d_loss * depth_loss::forward(c.view(), gt.view(), &params).unwrap().loss
+                d_loss
+                    * depth_loss::forward(c.view(), gt.view(), &params)
+                        .unwrap()
+                        .loss
             };
             check_gradient(
                 &format!("depth_loss {profile} {target:?}"),
@@ -105,7 +109,11 @@ fn loss_backward_passes_the_adjoint_test() {
             let j_u = jvp_by_central_difference(
                 |x| {
                     let c = Array4::from_shape_vec(cost.dim(), x.to_vec()).unwrap();
-                    vec![depth_loss::forward(c.view(), gt.view(), &params).unwrap().loss]
+                    vec![
+                        depth_loss::forward(c.view(), gt.view(), &params)
+                            .unwrap()
+                            .loss,
+                    ]
                 },
                 cost.as_slice().unwrap(),
                 &u,
@@ -211,7 +219,10 @@ fn extreme_logits_keep_finite_log_probabilities() {
     cost[[0, 5, 0, 0]] = -1.7e308;
     let gt = Array3::from_elem((1, 1, 1), 3.0);
     let err = depth_loss::forward(cost.view(), gt.view(), &params).unwrap_err();
-    assert!(matches!(err, Error::NonFinite { ref index, .. } if index == &vec![0, 5, 0, 0]), "{err}");
+    assert!(
+        matches!(err, Error::NonFinite { ref index, .. } if index == &vec![0, 5, 0, 0]),
+        "{err}"
+    );
 }
 
 #[test]
@@ -219,13 +230,34 @@ fn hard_targets_at_the_edges() {
     let up = small_bins(Profile::Upstream); // centres 2.25 … 5.75
     let mut p = vec![0.0; 8];
     // Exactly halfway: the upstream threshold rule sets both neighbours.
-    target_distribution(&Target::HardAssigned { rule: HardRule::Threshold }, &up, 4.5, &mut p);
+    target_distribution(
+        &Target::HardAssigned {
+            rule: HardRule::Threshold,
+        },
+        &up,
+        4.5,
+        &mut p,
+    );
     assert_eq!(p, vec![0.0, 0.0, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0]);
     // More than half an interval outside the levels: no bin at all.
-    target_distribution(&Target::HardAssigned { rule: HardRule::Threshold }, &up, 1.9, &mut p);
+    target_distribution(
+        &Target::HardAssigned {
+            rule: HardRule::Threshold,
+        },
+        &up,
+        1.9,
+        &mut p,
+    );
     assert!(p.iter().all(|&x| x == 0.0));
     // The paper's nearest rule at a tie takes the lower level.
-    target_distribution(&Target::HardAssigned { rule: HardRule::Nearest }, &up, 4.5, &mut p);
+    target_distribution(
+        &Target::HardAssigned {
+            rule: HardRule::Nearest,
+        },
+        &up,
+        4.5,
+        &mut p,
+    );
     assert_eq!(p, vec![0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]);
 }
 
@@ -260,7 +292,10 @@ fn invalid_inputs_are_errors_naming_the_tensor() {
     bad.valid_max = bad.valid_min;
     assert!(matches!(bad.validate(), Err(Error::Param { .. })));
     let mut bad = params;
-    bad.target = Target::Laplacian { lambda: -1.0, normalisation: Normalisation::Sum };
+    bad.target = Target::Laplacian {
+        lambda: -1.0,
+        normalisation: Normalisation::Sum,
+    };
     assert!(matches!(
         depth_loss::forward(cost.view(), gt.view(), &bad),
         Err(Error::Param { ref name, .. }) if name == "target.lambda"
@@ -279,7 +314,9 @@ fn params_reject_unknown_fields_and_round_trip() {
         extra["target"]["sgima"] = serde_json::json!(1.0);
         assert!(serde_json::from_value::<DepthLossParams>(extra).is_err());
         p.validate().unwrap();
-        DepthEstimateParams::for_profile(profile).validate().unwrap();
+        DepthEstimateParams::for_profile(profile)
+            .validate()
+            .unwrap();
         DepthMetricsParams::for_profile(profile).validate().unwrap();
     }
     assert_eq!(full_resolution_bins(Profile::Upstream).depth(0), 2.1);
@@ -292,8 +329,14 @@ fn local_soft_argmin_window_rules() {
     let logits = [0.0, 3.0, 0.0, 0.0, 2.5, 2.5, 2.5, 2.5];
     let mut p = [0.0; 8];
     depth_estimate::softmax(&logits, &mut p);
-    assert_eq!(depth_estimate::local_window(&p, 5, WindowRule::CentredOnArgmax), (0, 3));
-    assert_eq!(depth_estimate::local_window(&p, 5, WindowRule::BestSum), (3, 7));
+    assert_eq!(
+        depth_estimate::local_window(&p, 5, WindowRule::CentredOnArgmax),
+        (0, 3)
+    );
+    assert_eq!(
+        depth_estimate::local_window(&p, 5, WindowRule::BestSum),
+        (3, 7)
+    );
     // A single level of mass: both give that level's depth.
     let mut params = DepthEstimateParams {
         profile: Profile::Upstream,
@@ -317,17 +360,41 @@ fn metrics_box_boundary_and_median_rules() {
     let gt = Array3::from_shape_vec((1, 1, 6), vec![10.0, 11.0, 12.0, 13.0, 14.0, 0.0]).unwrap();
     let pred = Array3::from_shape_vec((1, 1, 6), vec![10.0, 11.5, 12.0, 14.0, 14.25, 3.0]).unwrap();
     let ids = Array3::from_elem((1, 1, 6), 1.0);
-    let paper = depth_metrics::forward(pred.view(), gt.view(), ids.view(), &DepthMetricsParams::for_profile(Profile::Paper)).unwrap();
-    let up = depth_metrics::forward(pred.view(), gt.view(), ids.view(), &DepthMetricsParams::for_profile(Profile::Upstream)).unwrap();
+    let paper = depth_metrics::forward(
+        pred.view(),
+        gt.view(),
+        ids.view(),
+        &DepthMetricsParams::for_profile(Profile::Paper),
+    )
+    .unwrap();
+    let up = depth_metrics::forward(
+        pred.view(),
+        gt.view(),
+        ids.view(),
+        &DepthMetricsParams::for_profile(Profile::Upstream),
+    )
+    .unwrap();
     assert_eq!(paper.box_stats[[0, 0, 1]], 1.0);
     assert_eq!(up.box_stats[[0, 0, 1]], 0.0);
     assert_eq!(paper.box_mean[0], 1.0);
     assert_eq!(up.box_mean.to_vec(), vec![0.0; 6]);
     // Errors 0, 0.5, 0, 1, 0.25: median 0.25 (odd count, both rules).
-    assert_eq!(paper.all_stats.row(0).to_vec(), vec![5.0, 0.25, 0.6, 0.4, 0.2, 0.0]);
-    assert_eq!(up.all_stats.row(0).to_vec(), vec![5.0, 0.25, 0.6, 0.4, 0.2, 0.0]);
-    assert_eq!(depth_metrics::median(&mut [4.0, 1.0], MedianRule::Mean), 2.5);
-    assert_eq!(depth_metrics::median(&mut [4.0, 1.0], MedianRule::Lower), 1.0);
+    assert_eq!(
+        paper.all_stats.row(0).to_vec(),
+        vec![5.0, 0.25, 0.6, 0.4, 0.2, 0.0]
+    );
+    assert_eq!(
+        up.all_stats.row(0).to_vec(),
+        vec![5.0, 0.25, 0.6, 0.4, 0.2, 0.0]
+    );
+    assert_eq!(
+        depth_metrics::median(&mut [4.0, 1.0], MedianRule::Mean),
+        2.5
+    );
+    assert_eq!(
+        depth_metrics::median(&mut [4.0, 1.0], MedianRule::Lower),
+        1.0
+    );
 }
 
 #[test]
@@ -337,7 +404,10 @@ fn committed_fixtures_match_the_generator() {
         let text = op.fixture().unwrap().render();
         let path = format!("{}/fixtures/{name}.json", env!("CARGO_MANIFEST_DIR"));
         let committed = std::fs::read_to_string(&path).unwrap();
-        assert!(text == committed, "{path} drifted: run `cargo run -- generate`");
+        assert!(
+            text == committed,
+            "{path} drifted: run `cargo run -- generate`"
+        );
     }
 }
 

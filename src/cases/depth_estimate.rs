@@ -19,15 +19,39 @@ use crate::Result;
 
 /// Every flag used in `depth_estimate.json`, defined once.
 pub const NOTES: &[(&str, &str)] = &[
-    ("paper_profile", "Window centred on the argmax, truncated at the first and last levels; offset 0."),
-    ("upstream_profile", "Window of 5 with the largest probability sum, always inside; offset 0.5."),
-    ("default_params", "The profile's full default parameters (288 levels over [2, 59.6] m)."),
+    (
+        "paper_profile",
+        "Window centred on the argmax, truncated at the first and last levels; offset 0.",
+    ),
+    (
+        "upstream_profile",
+        "Window of 5 with the largest probability sum, always inside; offset 0.5.",
+    ),
+    (
+        "default_params",
+        "The profile's full default parameters (288 levels over [2, 59.6] m).",
+    ),
     ("generic_logits", "A pixel with logits uniform in [-3, 3)."),
-    ("peak_first", "A pixel peaked at level 0: the centred window is truncated to [0, 2]."),
-    ("peak_last", "A pixel peaked at level D - 1: the centred window is truncated to [D - 3, D - 1]."),
-    ("flat_logits", "A pixel with constant logits: every window ties; the lowest start wins."),
-    ("argmax_tie", "A pixel with two equal maxima: the lower level is the argmax."),
-    ("window_differs", "A pixel whose best 5-sum window is not centred on its argmax."),
+    (
+        "peak_first",
+        "A pixel peaked at level 0: the centred window is truncated to [0, 2].",
+    ),
+    (
+        "peak_last",
+        "A pixel peaked at level D - 1: the centred window is truncated to [D - 3, D - 1].",
+    ),
+    (
+        "flat_logits",
+        "A pixel with constant logits: every window ties; the lowest start wins.",
+    ),
+    (
+        "argmax_tie",
+        "A pixel with two equal maxima: the lower level is the argmax.",
+    ),
+    (
+        "window_differs",
+        "A pixel whose best 5-sum window is not centred on its argmax.",
+    ),
     ("batch", "N = 2."),
 ];
 
@@ -100,7 +124,11 @@ fn probes(name: &'static str, group: &'static str, profile: Profile, n: usize) -
     let cost = probe_logits(&mut rng, n);
     let g = Array3::from_shape_vec((n, 1, 6), rng.uniform_vec(n * 6, -1.0, 1.0)).expect("shape");
     let mut flags = vec![
-        if profile == Profile::Paper { "paper_profile" } else { "upstream_profile" },
+        if profile == Profile::Paper {
+            "paper_profile"
+        } else {
+            "upstream_profile"
+        },
         "generic_logits",
         "peak_first",
         "peak_last",
@@ -124,24 +152,30 @@ fn probes(name: &'static str, group: &'static str, profile: Profile, n: usize) -
 
 /// Probe pixels, paper rule.
 pub fn probes_paper() -> CaseSpec {
-    probes("probes_paper", "paper_dyadic", Profile::Paper, 1)
+    probes("probes_paper", "paper-dyadic", Profile::Paper, 1)
 }
 
 /// Probe pixels, upstream rule.
 pub fn probes_upstream() -> CaseSpec {
-    probes("probes_upstream", "upstream_dyadic", Profile::Upstream, 1)
+    probes("probes_upstream", "upstream-dyadic", Profile::Upstream, 1)
 }
 
 /// Probe pixels twice (N = 2, generic pixel differs), upstream rule.
 pub fn probes_batch_upstream() -> CaseSpec {
-    probes("probes_batch_upstream", "upstream_dyadic", Profile::Upstream, 2)
+    probes(
+        "probes_batch_upstream",
+        "upstream-dyadic",
+        Profile::Upstream,
+        2,
+    )
 }
 
 fn defaults(name: &'static str, group: &'static str, profile: Profile) -> CaseSpec {
     let params = DepthEstimateParams::for_profile(profile);
     let d = params.depth_bins.count;
     let mut rng = case_rng(name);
-    let mut cost = Array4::from_shape_vec((1, d, 1, 2), rng.uniform_vec(d * 2, -3.0, 3.0)).expect("shape");
+    let mut cost =
+        Array4::from_shape_vec((1, d, 1, 2), rng.uniform_vec(d * 2, -3.0, 3.0)).expect("shape");
     // Pixel 1: a sharp peak at level 1 (second level) over generic logits.
     cost[[0, 1, 0, 1]] = 12.0;
     let g = Array3::from_shape_vec((1, 1, 2), rng.uniform_vec(2, -1.0, 1.0)).expect("shape");
@@ -149,7 +183,11 @@ fn defaults(name: &'static str, group: &'static str, profile: Profile) -> CaseSp
         name,
         "default parameters: a generic pixel and one peaked at level 1",
         &[
-            if profile == Profile::Paper { "paper_profile" } else { "upstream_profile" },
+            if profile == Profile::Paper {
+                "paper_profile"
+            } else {
+                "upstream_profile"
+            },
             "default_params",
             "generic_logits",
             "peak_first",
@@ -163,12 +201,12 @@ fn defaults(name: &'static str, group: &'static str, profile: Profile) -> CaseSp
 
 /// Paper defaults.
 pub fn defaults_paper() -> CaseSpec {
-    defaults("defaults_paper", "defaults_paper", Profile::Paper)
+    defaults("defaults_paper", "defaults-paper", Profile::Paper)
 }
 
 /// Upstream defaults.
 pub fn defaults_upstream() -> CaseSpec {
-    defaults("defaults_upstream", "defaults_upstream", Profile::Upstream)
+    defaults("defaults_upstream", "defaults-upstream", Profile::Upstream)
 }
 
 /// Every case, in file order.

@@ -186,52 +186,112 @@ fn profile_flag(profile: Profile) -> &'static str {
 
 /// Bilinear (Eq. 6), paper levels.
 pub fn bilinear_edge_cases_paper() -> CaseSpec {
-    edge_case("bilinear_edge_cases_paper", "bilinear_paper_dyadic", "bilinear", Profile::Paper, Target::Bilinear)
+    edge_case(
+        "bilinear_edge_cases_paper",
+        "bilinear-paper-dyadic",
+        "bilinear",
+        Profile::Paper,
+        Target::Bilinear,
+    )
 }
 
 /// Bilinear (Eq. 6), upstream levels.
 pub fn bilinear_edge_cases_upstream() -> CaseSpec {
-    edge_case("bilinear_edge_cases_upstream", "bilinear_upstream_dyadic", "bilinear", Profile::Upstream, Target::Bilinear)
+    edge_case(
+        "bilinear_edge_cases_upstream",
+        "bilinear-upstream-dyadic",
+        "bilinear",
+        Profile::Upstream,
+        Target::Bilinear,
+    )
 }
 
 /// Hard-assigned, paper rule (nearest level).
 pub fn hard_assigned_edge_cases_paper() -> CaseSpec {
-    edge_case("hard_assigned_edge_cases_paper", "hard_paper_dyadic", "hard_assigned", Profile::Paper, Target::hard_assigned(Profile::Paper))
+    edge_case(
+        "hard_assigned_edge_cases_paper",
+        "hard-paper-dyadic",
+        "hard_assigned",
+        Profile::Paper,
+        Target::hard_assigned(Profile::Paper),
+    )
 }
 
 /// Hard-assigned, upstream rule (threshold at 0.5).
 pub fn hard_assigned_edge_cases_upstream() -> CaseSpec {
-    edge_case("hard_assigned_edge_cases_upstream", "hard_upstream_dyadic", "hard_assigned", Profile::Upstream, Target::hard_assigned(Profile::Upstream))
+    edge_case(
+        "hard_assigned_edge_cases_upstream",
+        "hard-upstream-dyadic",
+        "hard_assigned",
+        Profile::Upstream,
+        Target::hard_assigned(Profile::Upstream),
+    )
 }
 
 /// Gaussian σ = 0.2, divided by the sum.
 pub fn gaussian_edge_cases_paper() -> CaseSpec {
-    edge_case("gaussian_edge_cases_paper", "gaussian_0.2_paper_dyadic", "gaussian", Profile::Paper, Target::gaussian(Profile::Paper, 0.2))
+    edge_case(
+        "gaussian_edge_cases_paper",
+        "gaussian-0.2-paper-dyadic",
+        "gaussian",
+        Profile::Paper,
+        Target::gaussian(Profile::Paper, 0.2),
+    )
 }
 
 /// Gaussian σ = 0.2, divided by max(sum, 1).
 pub fn gaussian_edge_cases_upstream() -> CaseSpec {
-    edge_case("gaussian_edge_cases_upstream", "gaussian_0.2_upstream_dyadic", "gaussian", Profile::Upstream, Target::gaussian(Profile::Upstream, 0.2))
+    edge_case(
+        "gaussian_edge_cases_upstream",
+        "gaussian-0.2-upstream-dyadic",
+        "gaussian",
+        Profile::Upstream,
+        Target::gaussian(Profile::Upstream, 0.2),
+    )
 }
 
 /// Laplacian λ = 0.2, divided by the sum.
 pub fn laplacian_edge_cases_paper() -> CaseSpec {
-    edge_case("laplacian_edge_cases_paper", "laplacian_0.2_paper_dyadic", "laplacian", Profile::Paper, Target::laplacian(Profile::Paper, 0.2))
+    edge_case(
+        "laplacian_edge_cases_paper",
+        "laplacian-0.2-paper-dyadic",
+        "laplacian",
+        Profile::Paper,
+        Target::laplacian(Profile::Paper, 0.2),
+    )
 }
 
 /// Laplacian λ = 0.2, divided by max(sum, 1).
 pub fn laplacian_edge_cases_upstream() -> CaseSpec {
-    edge_case("laplacian_edge_cases_upstream", "laplacian_0.2_upstream_dyadic", "laplacian", Profile::Upstream, Target::laplacian(Profile::Upstream, 0.2))
+    edge_case(
+        "laplacian_edge_cases_upstream",
+        "laplacian-0.2-upstream-dyadic",
+        "laplacian",
+        Profile::Upstream,
+        Target::laplacian(Profile::Upstream, 0.2),
+    )
 }
 
 /// Gaussian σ = 0.8 (Table 4's widest), upstream clamp.
 pub fn gaussian_wide_edge_cases_upstream() -> CaseSpec {
-    edge_case("gaussian_wide_edge_cases_upstream", "gaussian_0.8_upstream_dyadic", "gaussian", Profile::Upstream, Target::gaussian(Profile::Upstream, 0.8))
+    edge_case(
+        "gaussian_wide_edge_cases_upstream",
+        "gaussian-0.8-upstream-dyadic",
+        "gaussian",
+        Profile::Upstream,
+        Target::gaussian(Profile::Upstream, 0.8),
+    )
 }
 
 /// Laplacian λ = 0.8, paper normalisation.
 pub fn laplacian_wide_edge_cases_paper() -> CaseSpec {
-    edge_case("laplacian_wide_edge_cases_paper", "laplacian_0.8_paper_dyadic", "laplacian", Profile::Paper, Target::laplacian(Profile::Paper, 0.8))
+    edge_case(
+        "laplacian_wide_edge_cases_paper",
+        "laplacian-0.8-paper-dyadic",
+        "laplacian",
+        Profile::Paper,
+        Target::laplacian(Profile::Paper, 0.8),
+    )
 }
 
 /// A narrow Gaussian (σ = 0.05 = v_d / 10) halfway between levels: upstream's weights
@@ -240,14 +300,25 @@ fn narrow_gaussian(name: &'static str, group: &'static str, profile: Profile) ->
     let params = dyadic_params(profile, Target::gaussian(profile, 0.05));
     let mut rng = case_rng(name);
     let b = params.depth_bins;
-    let depths = [(b.depth(1) + b.depth(2)) / 2.0, b.depth(3), b.depth(5) + 0.1];
+    let depths = [
+        (b.depth(1) + b.depth(2)) / 2.0,
+        b.depth(3),
+        b.depth(5) + 0.1,
+    ];
     let cost = Array4::from_shape_vec((1, b.count, 1, 3), rng.uniform_vec(b.count * 3, -3.0, 3.0))
         .expect("shape");
     let gt = Array3::from_shape_vec((1, 1, 3), depths.to_vec()).expect("shape");
     spec(
         name,
         "Gaussian sigma = 0.05: halfway, on a centre, and 0.1 m off a centre",
-        &[profile_flag(profile), "gaussian", "clamp_active", "halfway", "on_centre", "generic_logits"],
+        &[
+            profile_flag(profile),
+            "gaussian",
+            "clamp_active",
+            "halfway",
+            "on_centre",
+            "generic_logits",
+        ],
         group,
         params,
         inputs(cost, gt, 1.0),
@@ -256,12 +327,20 @@ fn narrow_gaussian(name: &'static str, group: &'static str, profile: Profile) ->
 
 /// Narrow Gaussian, paper normalisation.
 pub fn narrow_gaussian_paper() -> CaseSpec {
-    narrow_gaussian("narrow_gaussian_paper", "gaussian_0.05_paper_dyadic", Profile::Paper)
+    narrow_gaussian(
+        "narrow_gaussian_paper",
+        "gaussian-0.05-paper-dyadic",
+        Profile::Paper,
+    )
 }
 
 /// Narrow Gaussian, upstream clamp.
 pub fn narrow_gaussian_upstream() -> CaseSpec {
-    narrow_gaussian("narrow_gaussian_upstream", "gaussian_0.05_upstream_dyadic", Profile::Upstream)
+    narrow_gaussian(
+        "narrow_gaussian_upstream",
+        "gaussian-0.05-upstream-dyadic",
+        Profile::Upstream,
+    )
 }
 
 /// The profile's full defaults (288 levels) on two pixels: just above `z_min` and just
@@ -270,12 +349,20 @@ fn defaults(name: &'static str, group: &'static str, profile: Profile) -> CaseSp
     let params = DepthLossParams::for_profile(profile);
     let d = params.depth_bins.count;
     let mut rng = case_rng(name);
-    let cost = Array4::from_shape_vec((1, d, 1, 2), rng.uniform_vec(d * 2, -3.0, 3.0)).expect("shape");
+    let cost =
+        Array4::from_shape_vec((1, d, 1, 2), rng.uniform_vec(d * 2, -3.0, 3.0)).expect("shape");
     let gt = Array3::from_shape_vec((1, 1, 2), vec![2.05, 59.55]).expect("shape");
     spec(
         name,
         "default parameters, d* = 2.05 and 59.55 m",
-        &[profile_flag(profile), "default_params", "bilinear", "below_first", "above_last", "generic_logits"],
+        &[
+            profile_flag(profile),
+            "default_params",
+            "bilinear",
+            "below_first",
+            "above_last",
+            "generic_logits",
+        ],
         group,
         params,
         inputs(cost, gt, 1.0),
@@ -284,24 +371,31 @@ fn defaults(name: &'static str, group: &'static str, profile: Profile) -> CaseSp
 
 /// Paper defaults.
 pub fn defaults_paper() -> CaseSpec {
-    defaults("defaults_paper", "defaults_paper", Profile::Paper)
+    defaults("defaults_paper", "defaults-paper", Profile::Paper)
 }
 
 /// Upstream defaults.
 pub fn defaults_upstream() -> CaseSpec {
-    defaults("defaults_upstream", "defaults_upstream", Profile::Upstream)
+    defaults("defaults_upstream", "defaults-upstream", Profile::Upstream)
 }
 
 fn no_valid(name: &'static str, group: &'static str, profile: Profile, target: Target) -> CaseSpec {
     let params = dyadic_params(profile, target);
     let mut rng = case_rng(name);
     let d = params.depth_bins.count;
-    let cost = Array4::from_shape_vec((1, d, 1, 4), rng.uniform_vec(d * 4, -3.0, 3.0)).expect("shape");
+    let cost =
+        Array4::from_shape_vec((1, d, 1, 4), rng.uniform_vec(d * 4, -3.0, 3.0)).expect("shape");
     let gt = Array3::from_shape_vec((1, 1, 4), vec![0.0, 2.0, 6.0, 7.5]).expect("shape");
     spec(
         name,
         "every d* is 0, valid_min, valid_max or beyond: no valid pixel",
-        &[profile_flag(profile), "no_valid_pixel", "at_range_ends", "no_point", "generic_logits"],
+        &[
+            profile_flag(profile),
+            "no_valid_pixel",
+            "at_range_ends",
+            "no_point",
+            "generic_logits",
+        ],
         group,
         params,
         inputs(cost, gt, 1.0),
@@ -310,12 +404,22 @@ fn no_valid(name: &'static str, group: &'static str, profile: Profile, target: T
 
 /// No valid pixel, paper bilinear.
 pub fn no_valid_pixel_paper() -> CaseSpec {
-    no_valid("no_valid_pixel_paper", "bilinear_paper_dyadic", Profile::Paper, Target::Bilinear)
+    no_valid(
+        "no_valid_pixel_paper",
+        "bilinear-paper-dyadic",
+        Profile::Paper,
+        Target::Bilinear,
+    )
 }
 
 /// No valid pixel, upstream Laplacian.
 pub fn no_valid_pixel_upstream() -> CaseSpec {
-    no_valid("no_valid_pixel_upstream", "laplacian_0.2_upstream_dyadic", Profile::Upstream, Target::laplacian(Profile::Upstream, 0.2))
+    no_valid(
+        "no_valid_pixel_upstream",
+        "laplacian-0.2-upstream-dyadic",
+        Profile::Upstream,
+        Target::laplacian(Profile::Upstream, 0.2),
+    )
 }
 
 /// The cost is `log p*` where `p* > 0` and −50 elsewhere, for a target summing to 1
@@ -338,8 +442,13 @@ pub fn cost_is_log_target_paper() -> CaseSpec {
     spec(
         "cost_is_log_target_paper",
         "cost = log p* (Gaussian sigma = 0.2, paper): gradient ~ 0",
-        &["paper_profile", "gaussian", "cost_is_log_target", "generic_depth"],
-        "gaussian_0.2_paper_dyadic",
+        &[
+            "paper_profile",
+            "gaussian",
+            "cost_is_log_target",
+            "generic_depth",
+        ],
+        "gaussian-0.2-paper-dyadic",
         params,
         inputs(cost, gt, 1.0),
     )
@@ -350,13 +459,22 @@ pub fn batch_of_two_upstream() -> CaseSpec {
     let params = dyadic_params(Profile::Upstream, Target::hard_assigned(Profile::Upstream));
     let mut rng = case_rng("batch_of_two_upstream");
     let d = params.depth_bins.count;
-    let cost = Array4::from_shape_vec((2, d, 1, 3), rng.uniform_vec(2 * d * 3, -3.0, 3.0)).expect("shape");
+    let cost =
+        Array4::from_shape_vec((2, d, 1, 3), rng.uniform_vec(2 * d * 3, -3.0, 3.0)).expect("shape");
     let gt = Array3::from_shape_vec((2, 1, 3), vec![2.3, 4.0, 5.1, 0.0, 3.5, 0.0]).expect("shape");
     spec(
         "batch_of_two_upstream",
         "two samples with 3 and 1 valid pixels: one mean over all 4",
-        &["upstream_profile", "hard_assigned", "batch", "negative_cotangent", "halfway", "no_point", "generic_logits"],
-        "hard_upstream_dyadic",
+        &[
+            "upstream_profile",
+            "hard_assigned",
+            "batch",
+            "negative_cotangent",
+            "halfway",
+            "no_point",
+            "generic_logits",
+        ],
+        "hard-upstream-dyadic",
         params,
         inputs(cost, gt, -2.5),
     )

@@ -106,7 +106,13 @@ pub fn three_boxes_paper() -> CaseSpec {
     spec(
         "three_boxes_paper",
         "boxes with 6, 5 and 4 valid pixels; exact 0.8 / 1.6 m errors",
-        &["paper_profile", "box_count_boundary", "even_count", "threshold_exact", "invalid_pixels"],
+        &[
+            "paper_profile",
+            "box_count_boundary",
+            "even_count",
+            "threshold_exact",
+            "invalid_pixels",
+        ],
         "paper",
         DepthMetricsParams::for_profile(Profile::Paper),
         1,
@@ -118,7 +124,13 @@ pub fn three_boxes_upstream() -> CaseSpec {
     spec(
         "three_boxes_upstream",
         "boxes with 6, 5 and 4 valid pixels; exact 0.8 / 1.6 m errors",
-        &["upstream_profile", "box_count_boundary", "even_count", "threshold_exact", "invalid_pixels"],
+        &[
+            "upstream_profile",
+            "box_count_boundary",
+            "even_count",
+            "threshold_exact",
+            "invalid_pixels",
+        ],
         "upstream",
         DepthMetricsParams::for_profile(Profile::Upstream),
         1,
@@ -130,7 +142,15 @@ pub fn with_empty_sample_upstream() -> CaseSpec {
     spec(
         "with_empty_sample_upstream",
         "N = 2; sample 1 has no valid pixel",
-        &["upstream_profile", "box_count_boundary", "even_count", "threshold_exact", "invalid_pixels", "empty_sample", "batch"],
+        &[
+            "upstream_profile",
+            "box_count_boundary",
+            "even_count",
+            "threshold_exact",
+            "invalid_pixels",
+            "empty_sample",
+            "batch",
+        ],
         "upstream",
         DepthMetricsParams::for_profile(Profile::Upstream),
         2,
@@ -139,7 +159,11 @@ pub fn with_empty_sample_upstream() -> CaseSpec {
 
 /// Every case, in file order.
 pub fn all_cases() -> Vec<CaseSpec> {
-    vec![three_boxes_paper(), three_boxes_upstream(), with_empty_sample_upstream()]
+    vec![
+        three_boxes_paper(),
+        three_boxes_upstream(),
+        with_empty_sample_upstream(),
+    ]
 }
 
 /// `fixtures/depth_metrics.json`.

@@ -99,7 +99,10 @@ impl Op for DepthEstimateOp {
         let mut map = TensorMap::new();
         if inputs.contains_key("d_depth_global") {
             let g = take::<Ix3>(inputs, "d_depth_global", "(N, H, W)", source)?;
-            map.insert("d_cost".into(), to_dyn(backward(cost.view(), &p, g.view())?));
+            map.insert(
+                "d_cost".into(),
+                to_dyn(backward(cost.view(), &p, g.view())?),
+            );
         }
         map.insert("depth_global".into(), to_dyn(e.depth_global));
         map.insert("depth_local".into(), to_dyn(e.depth_local));

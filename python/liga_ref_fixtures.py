@@ -73,7 +73,9 @@ def tensor_from_json(obj: Dict[str, Any], where: str) -> np.ndarray:
 
 def tensor_to_json(a: np.ndarray) -> Dict[str, Any]:
     """float64 array -> {"shape": [...], "data": [...]} with tagged non-finite values."""
-    a = np.ascontiguousarray(np.asarray(a, dtype=np.float64))
+    a = np.asarray(a, dtype=np.float64)
+    # np.ascontiguousarray turns a 0-d array into shape (1,); keep the true shape.
+    a = np.ascontiguousarray(a).reshape(a.shape)
     data: List[Any] = []
     for v in a.reshape(-1).tolist():
         if math.isnan(v):

@@ -419,13 +419,18 @@ fn check_inputs(
     Ok((n, d, h, w))
 }
 
-/// Everything the forward computes, for the registry and for tests.
-#[derive(Clone, Debug, PartialEq)]
-pub struct DepthLossOutput {
+/// The loss and its normaliser.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DepthLoss {
     /// `L_depth`, a scalar.
     pub loss: f64,
     /// `N_gt`, the number of valid pixels.
     pub num_valid: usize,
+}
+
+/// The per-element intermediates of the forward, for fixtures and debugging.
+#[derive(Clone, Debug, PartialEq)]
+pub struct DepthLossIntermediates {
     /// `p*`, `(N, D, H, W)`; exactly 0 at invalid pixels.
     pub target: Array4<f64>,
     /// `log P_st`, `(N, D, H, W)`, at every pixel (valid or not).
@@ -453,6 +458,9 @@ fn log_softmax_pixel(x: &[f64], log_p: &mut [f64], at: [usize; 3]) -> Result<()>
 /// * `depth_gt` — `d*` in metres, `(N, H, W)`, finite; 0 (or anything outside
 ///   `(valid_min, valid_max)`) marks a pixel without supervision.
 ///
+/// Only valid pixels are evaluated (and checked for logits too far apart);
+/// [`forward_with_intermediates`] also returns `p*` and `log P_st` everywhere.
+///
 /// ```
 /// use liga_ref::depth_bins::DepthBins;
 /// use liga_ref::depth_loss::{forward, DepthLossParams, Target};
@@ -477,13 +485,34 @@ pub fn forward(
     cost: ArrayView4<f64>,
     depth_gt: ArrayView3<f64>,
     params: &DepthLossParams,
-) -> Result<DepthLossOutput> {
+) -> Result<DepthLoss> {
+    forward_impl(cost, depth_gt, params, None)
+}
+
+/// [`forward`], plus `p*` and `log P_st` at every pixel (the latter checked at every
+/// pixel too).
+pub fn forward_with_intermediates(
+    cost: ArrayView4<f64>,
+    depth_gt: ArrayView3<f64>,
+    params: &DepthLossParams,
+) -> Result<(DepthLoss, DepthLossIntermediates)> {
+    let (n, d, h, w) = cost.dim();
+    let mut target = Array4::zeros((n, d, h, w));
+    let mut log_prob = Array4::zeros((n, d, h, w));
+    let loss = forward_impl(cost, depth_gt, params, Some((&mut target, &mut log_prob)))?;
+    Ok((loss, DepthLossIntermediates { target, log_prob }))
+}
+
+fn forward_impl(
+    cost: ArrayView4<f64>,
+    depth_gt: ArrayView3<f64>,
+    params: &DepthLossParams,
+    mut record: Option<(&mut Array4<f64>, &mut Array4<f64>)>,
+) -> Result<DepthLoss> {
     let (n_batch, levels, height, width) = check_inputs(&cost, &depth_gt, params)?;
     let cost_std = cost.as_standard_layout();
     let x_all = cost_std.as_slice().expect("standard layout");
     let plane = height * width;
-    let mut target = vec![0.0; n_batch * levels * plane];
-    let mut log_prob = vec![0.0; n_batch * levels * plane];
     let mut x = vec![0.0; levels];
     let mut lp = vec![0.0; levels];
     let mut p = vec![0.0; levels];
@@ -492,21 +521,31 @@ pub fn forward(
     for n in 0..n_batch {
         for v in 0..height {
             for u in 0..width {
+                let d_star = depth_gt[[n, v, u]];
+                let valid = params.is_valid(d_star);
+                if !valid && record.is_none() {
+                    continue;
+                }
                 let base = n * levels * plane + v * width + u;
                 gather(x_all, base, plane, &mut x);
                 log_softmax_pixel(&x, &mut lp, [n, v, u])?;
-                for (w, &l) in lp.iter().enumerate() {
-                    log_prob[base + w * plane] = l;
+                if let Some((_, log_prob)) = record.as_mut() {
+                    for (w, &l) in lp.iter().enumerate() {
+                        log_prob[[n, w, v, u]] = l;
+                    }
                 }
-                let d_star = depth_gt[[n, v, u]];
-                if !params.is_valid(d_star) {
+                if !valid {
                     continue;
                 }
                 target_distribution(&params.target, &params.depth_bins, d_star, &mut p);
                 let mut s = 0.0;
-                for (w, (&pw, &l)) in p.iter().zip(&lp).enumerate() {
-                    target[base + w * plane] = pw;
+                for (&pw, &l) in p.iter().zip(&lp) {
                     s += pw * l;
+                }
+                if let Some((target, _)) = record.as_mut() {
+                    for (w, &pw) in p.iter().enumerate() {
+                        target[[n, w, v, u]] = pw;
+                    }
                 }
                 total += -s;
                 num_valid += 1;
@@ -518,13 +557,7 @@ pub fn forward(
     } else {
         total / num_valid as f64
     };
-    let shape = (n_batch, levels, height, width);
-    Ok(DepthLossOutput {
-        loss,
-        num_valid,
-        target: Array4::from_shape_vec(shape, target).expect("shape matches length"),
-        log_prob: Array4::from_shape_vec(shape, log_prob).expect("shape matches length"),
-    })
+    Ok(DepthLoss { loss, num_valid })
 }
 
 /// Eq. 6 / S3, backward: `d_cost = ∂L/∂cost · d_loss`, `(N, D, H, W)`, fresh.

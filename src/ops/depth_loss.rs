@@ -3,7 +3,7 @@
 use ndarray::{Array0, Array3, Array4, Ix0, Ix3, Ix4};
 
 use super::{parse_params, reject_unknown_inputs, ExampleSize, Op, Role, TensorDoc};
-use crate::depth_loss::{backward, forward, DepthLossParams};
+use crate::depth_loss::{backward, forward_with_intermediates, DepthLossParams};
 use crate::fixtures::FixtureFile;
 use crate::gradcheck::Tolerance;
 use crate::profile::Profile;
@@ -129,7 +129,7 @@ impl Op for DepthLossOp {
         reject_unknown_inputs(self, inputs, source)?;
         let cost = take::<Ix4>(inputs, "cost", "(N, D, H, W)", source)?;
         let gt = take::<Ix3>(inputs, "depth_gt", "(N, H, W)", source)?;
-        let out = forward(cost.view(), gt.view(), &p)?;
+        let (out, mid) = forward_with_intermediates(cost.view(), gt.view(), &p)?;
         let mut map = TensorMap::new();
         if inputs.contains_key("d_loss") {
             let d_loss = take::<Ix0>(inputs, "d_loss", "()", source)?;
@@ -141,8 +141,8 @@ impl Op for DepthLossOp {
             "num_valid".into(),
             to_dyn(Array0::from_elem((), out.num_valid as f64)),
         );
-        map.insert("target".into(), to_dyn(out.target));
-        map.insert("log_prob".into(), to_dyn(out.log_prob));
+        map.insert("target".into(), to_dyn(mid.target));
+        map.insert("log_prob".into(), to_dyn(mid.log_prob));
         Ok(map)
     }
     fn example_inputs(

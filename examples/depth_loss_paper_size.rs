@@ -19,8 +19,14 @@ fn main() -> liga_ref::Result<()> {
     let params = DepthLossParams::for_profile(profile);
     let json = serde_json::to_value(params).expect("params serialize");
     let inputs = DepthLossOp.example_inputs(&json, ExampleSize::Paper, 1, false)?;
-    let cost = inputs["cost"].clone().into_dimensionality::<Ix4>().expect("rank 4");
-    let mut gt = inputs["depth_gt"].clone().into_dimensionality::<Ix3>().expect("rank 3");
+    let cost = inputs["cost"]
+        .clone()
+        .into_dimensionality::<Ix4>()
+        .expect("rank 4");
+    let mut gt = inputs["depth_gt"]
+        .clone()
+        .into_dimensionality::<Ix3>()
+        .expect("rank 3");
     if dense {
         let (_, h, w) = gt.dim();
         let mut rng = SeededRng::new(2);

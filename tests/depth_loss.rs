@@ -188,11 +188,15 @@ fn no_valid_pixel_gives_positive_zero_and_zero_gradient() {
     let params = small_params(Profile::Upstream, Target::Bilinear);
     let (cost, _) = random_inputs(7, 1, 8, 1, 4);
     let gt = Array3::from_shape_vec((1, 1, 4), vec![0.0, 2.0, 6.0, -3.0]).unwrap();
-    let (out, mid) = depth_loss::forward_with_intermediates(cost.view(), gt.view(), &params).unwrap();
+    let (out, mid) =
+        depth_loss::forward_with_intermediates(cost.view(), gt.view(), &params).unwrap();
     assert_eq!(out.num_valid, 0);
     assert_eq!(out.loss.to_bits(), 0.0f64.to_bits());
     assert!(mid.target.iter().all(|&p| p == 0.0));
-    assert_eq!(out, depth_loss::forward(cost.view(), gt.view(), &params).unwrap());
+    assert_eq!(
+        out,
+        depth_loss::forward(cost.view(), gt.view(), &params).unwrap()
+    );
     let d = depth_loss::backward(cost.view(), gt.view(), &params, 1.0).unwrap();
     assert!(d.iter().all(|&g| g.to_bits() == 0.0f64.to_bits()));
 }

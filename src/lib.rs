@@ -18,6 +18,9 @@
 //! | [`sampling`] | Eq. 2: zero-padded linear sampling (`grid_sample`) | `spec/voxel_resample.md` |
 //! | [`voxel_resample`] | Eq. 2, stereo space → 3D volume | `spec/voxel_resample.md` |
 //! | [`bev`] | 3D volume → BEV (height pooling + merge) | `spec/voxel_resample.md` |
+//! | [`depth_loss`] | Eq. 6 and supp. Eq. S3, uni-modal depth loss and its variants | `spec/depth_loss.md` |
+//! | [`depth_estimate`] | supp. Eq. S4, global and local soft-argmin | `spec/depth_loss.md` |
+//! | [`depth_metrics`] | supp. Table 4, depth-error metrics | `spec/depth_loss.md` |
 //!
 //! Infrastructure: [`profile`] (the `paper` and `upstream` readings), [`gradcheck`]
 //! (finite differences and adjoint tests), [`rng`] (the seeded portable generator),
@@ -41,6 +44,10 @@ pub mod prob_volume;
 pub mod sampling;
 pub mod voxel_grid;
 pub mod voxel_resample;
+
+pub mod depth_estimate;
+pub mod depth_loss;
+pub mod depth_metrics;
 
 pub mod cases;
 pub mod fixtures;

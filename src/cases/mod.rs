@@ -10,6 +10,9 @@
 //! [`case_seed`]`(name)`, so adding or reordering cases never changes another case.
 
 pub mod bev;
+pub mod depth_estimate;
+pub mod depth_loss;
+pub mod depth_metrics;
 pub mod plane_sweep;
 pub mod prob_volume;
 pub mod voxel_resample;

@@ -12,6 +12,9 @@
 //! differentiable input when every cotangent is given.
 
 pub mod bev;
+pub mod depth_estimate;
+pub mod depth_loss;
+pub mod depth_metrics;
 pub mod plane_sweep;
 pub mod prob_volume;
 pub mod voxel_resample;
@@ -124,6 +127,9 @@ pub fn all() -> Vec<&'static dyn Op> {
         &prob_volume::ProbVolumeOp,
         &voxel_resample::VoxelResampleOp,
         &bev::BevOp,
+        &depth_loss::DepthLossOp,
+        &depth_estimate::DepthEstimateOp,
+        &depth_metrics::DepthMetricsOp,
     ]
 }
 

@@ -126,10 +126,10 @@ impl AxisRule {
 #[serde(rename_all = "snake_case", deny_unknown_fields)]
 pub enum DepthRule {
     /// `i = d⁻¹(z) = (z − z_min)/v_d − offset` ([`DepthBins::index_of_depth`]); the
-    /// paper has offset 0. `count` must equal the tensor's depth extent.
+    /// paper has offset 0. `levels.count` must equal the tensor's depth extent.
     Bins {
         /// The tensor's depth levels.
-        bins: DepthBins,
+        levels: DepthBins,
     },
     /// Upstream: `n = ((z − lo)/(hi − lo))·2 − 1`, `i = ((n + 1)/2)·(D − 1)`.
     AlignCorners {
@@ -144,7 +144,7 @@ impl DepthRule {
     /// The continuous depth index of `z` in a tensor of `depth` levels.
     pub fn index(&self, z: f64, depth: usize) -> f64 {
         match *self {
-            DepthRule::Bins { bins } => bins.index_of_depth(z),
+            DepthRule::Bins { levels: bins } => bins.index_of_depth(z),
             DepthRule::AlignCorners { lo, hi } => {
                 unnormalise_align_corners(normalise(z, lo, hi), depth)
             }
@@ -153,16 +153,16 @@ impl DepthRule {
 
     fn validate(&self, field: &str) -> Result<()> {
         match *self {
-            DepthRule::Bins { bins } => bins.validate(&format!("{field}.bins")),
+            DepthRule::Bins { levels: bins } => bins.validate(&format!("{field}.levels")),
             DepthRule::AlignCorners { lo, hi } => AxisRule::AlignCorners { lo, hi }.validate(field),
         }
     }
 
     fn check_levels(&self, field: &str, tensor: &str, depth: usize) -> Result<()> {
-        if let DepthRule::Bins { bins } = self {
+        if let DepthRule::Bins { levels: bins } = self {
             if bins.count != depth {
                 return Err(Error::param(
-                    format!("{field}.bins.count"),
+                    format!("{field}.levels.count"),
                     format!(
                         "must equal the depth extent of `{tensor}`, {depth}; got {}",
                         bins.count
@@ -308,7 +308,7 @@ impl VoxelResampleParams {
                         u: unit,
                         v: unit,
                         depth: DepthRule::Bins {
-                            bins: DepthBins::cost_volume_default(profile),
+                            levels: DepthBins::cost_volume_default(profile),
                         },
                     },
                     semantic: PixelIndex { u: unit, v: unit },
@@ -316,7 +316,7 @@ impl VoxelResampleParams {
                         u: full,
                         v: full,
                         depth: DepthRule::Bins {
-                            bins: DepthBins {
+                            levels: DepthBins {
                                 z_min: 2.0,
                                 v_d: 0.2,
                                 count: 288,
@@ -541,7 +541,7 @@ fn row_stencils(
 ///
 /// // One voxel at camera (0.625, 0, 2.5); identity-like K_F: u = x/z, v = y/z.
 /// let unit = AxisRule::Affine { origin: 0.0, step: 1.0 };
-/// let depth = DepthRule::Bins { bins: DepthBins { z_min: 2.0, v_d: 1.0, count: 2, offset: 0.0 } };
+/// let depth = DepthRule::Bins { levels: DepthBins { z_min: 2.0, v_d: 1.0, count: 2, offset: 0.0 } };
 /// let params = VoxelResampleParams {
 ///     profile: Profile::Paper,
 ///     grid: VoxelGrid { frame: Frame::Camera, origin: [0.125, -0.5, 2.0], voxel_size: [1.0, 1.0, 1.0], shape: [1, 1, 1] },

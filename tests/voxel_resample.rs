@@ -61,7 +61,7 @@ fn paper_setup(seed: u64) -> Setup {
             u: unit,
             v: unit,
             depth: DepthRule::Bins {
-                bins: DepthBins {
+                levels: DepthBins {
                     z_min: 2.0,
                     v_d: 1.0,
                     count: 3,
@@ -80,7 +80,7 @@ fn paper_setup(seed: u64) -> Setup {
                 step: 0.5,
             },
             depth: DepthRule::Bins {
-                bins: DepthBins {
+                levels: DepthBins {
                     z_min: 2.0,
                     v_d: 0.5,
                     count: 6,
@@ -629,7 +629,7 @@ fn bad_inputs_get_named_errors() {
     let p_short = s.p_st.slice(ndarray::s![.., ..5, .., ..]).to_owned();
     named(
         call(&s.v_st, &s.f_sem, &p_short, &s.proj, &s.params),
-        "probability.depth.bins.count",
+        "probability.depth.levels.count",
     );
     // Batch mismatch.
     let f2 = ndarray::concatenate(ndarray::Axis(0), &[s.f_sem.view(), s.f_sem.view()]).unwrap();

@@ -53,7 +53,7 @@ def axis_index(rule, c, size):
 
 def depth_index(rule, z, size):
     if "bins" in rule:
-        b = rule["bins"]["bins"] if "bins" in rule["bins"] else rule["bins"]
+        b = rule["bins"]["levels"]
         return (z - b["z_min"]) / b["v_d"] - b["offset"]
     return axis_index(rule, z, size)
 

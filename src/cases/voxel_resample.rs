@@ -132,7 +132,7 @@ fn affine(origin: f64, step: f64) -> AxisRule {
 
 fn bins(z_min: f64, v_d: f64, count: usize) -> DepthRule {
     DepthRule::Bins {
-        bins: DepthBins {
+        levels: DepthBins {
             z_min,
             v_d,
             count,

@@ -225,7 +225,7 @@ impl Op for VoxelResampleOp {
         let p: VoxelResampleParams = parse_params(params, "params")?;
         p.validate()?;
         let levels = |rule: &DepthRule, default: usize| match rule {
-            DepthRule::Bins { bins } => bins.count,
+            DepthRule::Bins { levels: bins } => bins.count,
             DepthRule::AlignCorners { .. } => default,
         };
         // (C_st, D_st, H_st, W_st), (C_sem, H_sem, W_sem), (D_p, H_p, W_p).

@@ -16,6 +16,25 @@ fn cpu_ns() -> u64 {
         .unwrap_or(0)
 }
 
+/// Peak resident memory so far, MB (Linux `VmHWM`; 0 elsewhere).
+fn peak_mb() -> f64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines().find(|l| l.starts_with("VmHWM:")).and_then(|l| {
+                l.split_whitespace()
+                    .nth(1)
+                    .and_then(|kb| kb.parse::<f64>().ok())
+            })
+        })
+        .map_or(0.0, |kb| kb / 1024.0)
+}
+
+/// Resets the peak-memory mark to the current resident size (Linux `clear_refs` 5).
+fn reset_peak() {
+    let _ = std::fs::write("/proc/self/clear_refs", "5");
+}
+
 fn main() -> liga_ref::Result<()> {
     let profile =
         Profile::from_name(&std::env::args().nth(1).unwrap_or_else(|| "upstream".into()))?;
@@ -41,11 +60,15 @@ fn main() -> liga_ref::Result<()> {
         .into_dimensionality::<Ix3>()
         .expect("rank 3");
     drop(inputs);
+    let peak_inputs = peak_mb();
+    reset_peak();
     let (t, c) = (Instant::now(), cpu_ns());
     let out = forward(v_st.view(), f_sem.view(), p_st.view(), proj.view(), &params)?;
     let (t_fwd, c_fwd) = (t.elapsed(), cpu_ns() - c);
     let valid: f64 = out.valid.iter().sum();
+    let peak_forward = peak_mb();
     drop(out);
+    reset_peak();
     let (t, c) = (Instant::now(), cpu_ns());
     let grads = backward(
         v_st.view(),
@@ -57,6 +80,7 @@ fn main() -> liga_ref::Result<()> {
     )?;
     let (t_bwd, c_bwd) = (t.elapsed(), cpu_ns() - c);
     let checksum: f64 = grads.d_semantic_feature.iter().sum();
+    println!("peak resident memory: {peak_inputs:.0} MB while making the inputs; {peak_forward:.0} MB during forward; {:.0} MB during backward (inputs included)", peak_mb());
     println!(
         "{profile}: forward {:.3} s wall / {:.3} s CPU, backward {:.3} s wall / {:.3} s CPU; {} of {} voxels valid; checksum {checksum:e}",
         t_fwd.as_secs_f64(),

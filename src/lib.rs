@@ -15,6 +15,7 @@
 //! | [`plane_sweep`] | Eq. 1, plane-sweep volume | `spec/plane_sweep.md` |
 //! | [`prob_volume`] | P_st: trilinear upsampling + softmax over depth | `spec/voxel_resample.md` |
 //! | [`voxel_grid`] | Eq. 2: voxel centres, frames, projection | `spec/voxel_resample.md` |
+//! | [`sample_index`] | Eq. 2: index rules (`d⁻¹(z)`, align_corners normalisation), validity | `spec/voxel_resample.md` |
 //! | [`sampling`] | Eq. 2: zero-padded linear sampling (`grid_sample`) | `spec/voxel_resample.md` |
 //! | [`voxel_resample`] | Eq. 2, stereo space → 3D volume | `spec/voxel_resample.md` |
 //! | [`bev`] | 3D volume → BEV (height pooling + merge) | `spec/voxel_resample.md` |
@@ -41,6 +42,7 @@ pub mod bev;
 pub mod depth_bins;
 pub mod plane_sweep;
 pub mod prob_volume;
+pub mod sample_index;
 pub mod sampling;
 pub mod voxel_grid;
 pub mod voxel_resample;

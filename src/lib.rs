@@ -13,6 +13,7 @@
 //! |---|---|---|
 //! | [`depth_bins`] | `d(w)`, Sec. 3.1 | `spec/notation.md` |
 //! | [`plane_sweep`] | Eq. 1, plane-sweep volume | `spec/plane_sweep.md` |
+//! | [`boxes`] | box forms and frames (supp. Sec. 1) | `spec/conventions.md` (Boxes) |
 //!
 //! Infrastructure: [`profile`] (the `paper` and `upstream` readings), [`gradcheck`]
 //! (finite differences and adjoint tests), [`rng`] (the seeded portable generator),
@@ -29,6 +30,7 @@ pub mod profile;
 pub mod rng;
 pub mod tensor;
 
+pub mod boxes;
 pub mod depth_bins;
 pub mod plane_sweep;
 

@@ -32,6 +32,7 @@ pub mod tensor;
 
 pub mod boxes;
 pub mod depth_bins;
+pub mod iou3d;
 pub mod plane_sweep;
 
 pub mod cases;

@@ -30,6 +30,7 @@ pub mod profile;
 pub mod rng;
 pub mod tensor;
 
+pub mod box_coder;
 pub mod boxes;
 pub mod depth_bins;
 pub mod iou3d;

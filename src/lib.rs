@@ -34,6 +34,7 @@ pub mod box_coder;
 pub mod boxes;
 pub mod depth_bins;
 pub mod iou3d;
+pub mod iou_loss;
 pub mod plane_sweep;
 
 pub mod cases;

@@ -42,6 +42,11 @@ pub const UPSTREAM_UNION_FLOOR: f64 = 1e-6;
 /// [`upstream_margin_affects`] to flag cases where a faithful port would disagree.
 pub const UPSTREAM_CORNER_MARGIN: f64 = 1e-2;
 
+/// How far outside a box a corner must be for [`upstream_margin_affects`] to count it:
+/// 1e-6 m, about one float32 ulp of a coordinate of 10 m (upstream's kernel cannot
+/// resolve less), far above f64 rounding of the corners and far below the margin.
+pub const MARGIN_FLAG_SLACK: f64 = 1e-6;
+
 /// Parameters of the IoU.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -720,16 +725,17 @@ fn check_same_len(a: &[Box3d], b: &[Box3d]) -> Result<()> {
 /// the other's closed rectangle but strictly within `UPSTREAM_CORNER_MARGIN` of it in
 /// that box's local coordinates (`|u| < dx/2 + m` and `|v| < dy/2 + m`). Such a corner
 /// is added to the upstream polygon although it is not a vertex of the intersection.
-/// Evaluated in f64 (upstream runs in float32, so cases within float32 rounding of the
-/// band's edge may go either way).
+/// Corners outside by at most [`MARGIN_FLAG_SLACK`] do not count: there the margin's
+/// extra point coincides with a true vertex to within float32 resolution. Evaluated in f64 (upstream runs in float32, so cases within float32 rounding
+/// of the band's edges may go either way).
 pub fn upstream_margin_affects(a: &Box3d, b: &Box3d) -> bool {
     let m = UPSTREAM_CORNER_MARGIN;
     let in_band = |outer: &Box3d, inner: &Box3d| {
         inner.bev_corners().iter().any(|p| {
             let (u, v) = outer.bev_local(p[0], p[1]);
-            let inside = u.abs() <= outer.dx / 2.0 && v.abs() <= outer.dy / 2.0;
+            let outside_by = (u.abs() - outer.dx / 2.0).max(v.abs() - outer.dy / 2.0);
             let in_margin = u.abs() < outer.dx / 2.0 + m && v.abs() < outer.dy / 2.0 + m;
-            in_margin && !inside
+            in_margin && outside_by > MARGIN_FLAG_SLACK
         })
     };
     in_band(a, b) || in_band(b, a)

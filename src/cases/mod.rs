@@ -9,6 +9,9 @@
 //! Seeds: every case draws its random inputs from [`SeededRng`] seeded with
 //! [`case_seed`]`(name)`, so adding or reordering cases never changes another case.
 
+pub mod box_coder;
+pub mod iou3d;
+pub mod iou_loss;
 pub mod plane_sweep;
 
 use std::collections::BTreeMap;

@@ -11,6 +11,9 @@
 //! is called `d_x`. `run` returns the outputs, plus the gradients of every
 //! differentiable input when every cotangent is given.
 
+pub mod box_coder;
+pub mod iou3d;
+pub mod iou_loss;
 pub mod plane_sweep;
 
 use serde::de::DeserializeOwned;
@@ -116,7 +119,14 @@ pub trait Op: Sync {
 
 /// Every op, in paper order.
 pub fn all() -> Vec<&'static dyn Op> {
-    vec![&plane_sweep::PlaneSweepOp]
+    vec![
+        &plane_sweep::PlaneSweepOp,
+        &box_coder::BoxEncodeOp,
+        &box_coder::BoxDecodeOp,
+        &iou3d::Iou3dPairwiseOp,
+        &iou3d::Iou3dElementwiseOp,
+        &iou_loss::IouLossOp,
+    ]
 }
 
 /// The op called `name` (kebab-case or snake_case).

@@ -1,0 +1,353 @@
+//! Registry adapters for the rotated 3D IoU ([`crate::iou3d`]): `iou3d-pairwise` and
+//! `iou3d-elementwise`.
+
+use ndarray::{Array1, Ix1, Ix2};
+
+use super::{parse_params, reject_unknown_inputs, ExampleSize, Op, Role, TensorDoc};
+use crate::boxes::{boxes_from_rows, boxes_to_rows, Box3d};
+use crate::fixtures::FixtureFile;
+use crate::gradcheck::Tolerance;
+use crate::iou3d::{
+    iou_elementwise, iou_elementwise_backward, iou_pair, iou_pairwise, iou_pairwise_backward,
+    Iou3dParams,
+};
+use crate::profile::Profile;
+use crate::rng::SeededRng;
+use crate::tensor::{take, to_dyn, TensorMap};
+use crate::Result;
+
+/// Tolerance for f64 candidates. The overlap of a careful f64 clipper agrees with this
+/// one to ~1e-14 relative (parry agrees to 1e-12, tested); gradients at flagged
+/// non-differentiable cases are a convention and may differ (filter them by flag).
+pub const TOLERANCE: Tolerance = Tolerance::new(1e-12, 1e-10);
+
+/// Gradient tolerance: sums of a few dozen products through the clipped polygon.
+pub const GRADIENT_TOLERANCE: Tolerance = Tolerance::new(1e-11, 1e-9);
+
+/// The pairwise IoU matrix in the registry.
+pub struct Iou3dPairwiseOp;
+
+/// The elementwise IoU in the registry.
+pub struct Iou3dElementwiseOp;
+
+const BOX_LAYOUT_N: &str = "(N, 7) [x, y, z, dx, dy, dz, heading], LiDAR frame, centred";
+const BOX_LAYOUT_M: &str = "(M, 7) [x, y, z, dx, dy, dz, heading], LiDAR frame, centred";
+
+/// A car-sized box in the detection range and another overlapping it in general.
+pub fn random_overlapping_pair(rng: &mut SeededRng) -> (Box3d, Box3d) {
+    let a = Box3d::from_array([
+        rng.uniform(2.0, 59.6),
+        rng.uniform(-30.4, 30.4),
+        rng.uniform(-1.5, -0.5),
+        rng.uniform(3.2, 4.7),
+        rng.uniform(1.4, 1.9),
+        rng.uniform(1.3, 1.8),
+        rng.uniform(-3.14, 3.14),
+    ]);
+    let b = Box3d::from_array([
+        a.x + rng.uniform(-1.5, 1.5),
+        a.y + rng.uniform(-1.0, 1.0),
+        a.z + rng.uniform(-0.5, 0.5),
+        a.dx * rng.uniform(0.8, 1.2),
+        a.dy * rng.uniform(0.8, 1.2),
+        a.dz * rng.uniform(0.8, 1.2),
+        a.heading + rng.uniform(-0.6, 0.6),
+    ]);
+    (a, b)
+}
+
+fn params_of(params: &serde_json::Value, source: &str) -> Result<Iou3dParams> {
+    let p: Iou3dParams = parse_params(params, source)?;
+    p.validate()?;
+    Ok(p)
+}
+
+fn box_docs(m: &'static str) -> [TensorDoc; 2] {
+    [
+        TensorDoc {
+            name: "boxes_a",
+            layout: BOX_LAYOUT_N,
+            role: Role::Input,
+            meaning: "first boxes (canonical form)",
+        },
+        TensorDoc {
+            name: "boxes_b",
+            layout: m,
+            role: Role::Input,
+            meaning: "second boxes (canonical form)",
+        },
+    ]
+}
+
+impl Op for Iou3dPairwiseOp {
+    fn name(&self) -> &'static str {
+        "iou3d-pairwise"
+    }
+    fn id(&self) -> &'static str {
+        "iou3d_pairwise"
+    }
+    fn equation(&self) -> &'static str {
+        "supp. Eq. S2 (IoU_3d)"
+    }
+    fn title(&self) -> &'static str {
+        "rotated 3D IoU, all pairs"
+    }
+    fn spec_page(&self) -> &'static str {
+        "spec/iou3d.md"
+    }
+    fn module(&self) -> &'static str {
+        "liga_ref::iou3d"
+    }
+    fn tensors(&self) -> Vec<TensorDoc> {
+        let mut v = box_docs(BOX_LAYOUT_M).to_vec();
+        v.extend([
+            TensorDoc {
+                name: "d_iou",
+                layout: "(N, M)",
+                role: Role::Cotangent,
+                meaning: "seed gradient of iou",
+            },
+            TensorDoc {
+                name: "iou",
+                layout: "(N, M)",
+                role: Role::Output,
+                meaning: "IoU_3d(boxes_a[i], boxes_b[j]), rows over a",
+            },
+            TensorDoc {
+                name: "d_boxes_a",
+                layout: "(N, 7)",
+                role: Role::Gradient,
+                meaning: "dL/dboxes_a (sum over j)",
+            },
+            TensorDoc {
+                name: "d_boxes_b",
+                layout: "(M, 7)",
+                role: Role::Gradient,
+                meaning: "dL/dboxes_b (sum over i)",
+            },
+        ]);
+        v
+    }
+    fn default_params(&self, profile: Profile) -> serde_json::Value {
+        serde_json::to_value(Iou3dParams::for_profile(profile)).expect("params serialize")
+    }
+    fn default_tolerance(&self) -> (Tolerance, Tolerance) {
+        (TOLERANCE, GRADIENT_TOLERANCE)
+    }
+    fn run(
+        &self,
+        params: &serde_json::Value,
+        inputs: &TensorMap,
+        source: &str,
+    ) -> Result<TensorMap> {
+        let p = params_of(params, source)?;
+        reject_unknown_inputs(self, inputs, source)?;
+        let a = boxes_from_rows(
+            "boxes_a",
+            take::<Ix2>(inputs, "boxes_a", BOX_LAYOUT_N, source)?.view(),
+        )?;
+        let b = boxes_from_rows(
+            "boxes_b",
+            take::<Ix2>(inputs, "boxes_b", BOX_LAYOUT_M, source)?.view(),
+        )?;
+        let mut out = TensorMap::new();
+        out.insert("iou".into(), to_dyn(iou_pairwise(&p, &a, &b)?));
+        if inputs.contains_key("d_iou") {
+            let d = take::<Ix2>(inputs, "d_iou", "(N, M)", source)?;
+            let (da, db) = iou_pairwise_backward(&p, &a, &b, d.view())?;
+            out.insert("d_boxes_a".into(), to_dyn(da));
+            out.insert("d_boxes_b".into(), to_dyn(db));
+        }
+        Ok(out)
+    }
+    fn example_inputs(
+        &self,
+        params: &serde_json::Value,
+        size: ExampleSize,
+        seed: u64,
+        with_cotangents: bool,
+    ) -> Result<TensorMap> {
+        params_of(params, "params")?;
+        // The benchmark size: a 1000 x 1000 matrix.
+        let n = match size {
+            ExampleSize::Toy => 3,
+            ExampleSize::Paper => 1000,
+        };
+        let mut rng = SeededRng::new(seed);
+        let (a, b): (Vec<Box3d>, Vec<Box3d>) =
+            (0..n).map(|_| random_overlapping_pair(&mut rng)).unzip();
+        let mut map = TensorMap::new();
+        map.insert("boxes_a".into(), to_dyn(boxes_to_rows(&a)));
+        map.insert("boxes_b".into(), to_dyn(boxes_to_rows(&b)));
+        if with_cotangents {
+            map.insert(
+                "d_iou".into(),
+                crate::tensor::from_flat(&[n, n], rng.uniform_vec(n * n, -1.0, 1.0))?,
+            );
+        }
+        Ok(map)
+    }
+    fn fixture(&self) -> Result<FixtureFile> {
+        crate::cases::iou3d::pairwise_fixture()
+    }
+}
+
+impl Op for Iou3dElementwiseOp {
+    fn name(&self) -> &'static str {
+        "iou3d-elementwise"
+    }
+    fn id(&self) -> &'static str {
+        "iou3d_elementwise"
+    }
+    fn equation(&self) -> &'static str {
+        "supp. Eq. S2 (IoU_3d)"
+    }
+    fn title(&self) -> &'static str {
+        "rotated 3D IoU, pair by pair"
+    }
+    fn spec_page(&self) -> &'static str {
+        "spec/iou3d.md"
+    }
+    fn module(&self) -> &'static str {
+        "liga_ref::iou3d"
+    }
+    fn tensors(&self) -> Vec<TensorDoc> {
+        let mut v = box_docs(BOX_LAYOUT_N).to_vec();
+        v.extend([
+            TensorDoc {
+                name: "d_iou",
+                layout: "(N)",
+                role: Role::Cotangent,
+                meaning: "seed gradient of iou",
+            },
+            TensorDoc {
+                name: "iou",
+                layout: "(N)",
+                role: Role::Output,
+                meaning: "IoU_3d(boxes_a[i], boxes_b[i])",
+            },
+            TensorDoc {
+                name: "bev_overlap",
+                layout: "(N)",
+                role: Role::Output,
+                meaning: "BEV intersection area, m^2",
+            },
+            TensorDoc {
+                name: "height_overlap",
+                layout: "(N)",
+                role: Role::Output,
+                meaning: "vertical overlap, m",
+            },
+            TensorDoc {
+                name: "nondifferentiable",
+                layout: "(N)",
+                role: Role::Output,
+                meaning: "1 where the IoU is not differentiable (spec/iou3d.md), else 0",
+            },
+            TensorDoc {
+                name: "d_boxes_a",
+                layout: "(N, 7)",
+                role: Role::Gradient,
+                meaning: "dL/dboxes_a",
+            },
+            TensorDoc {
+                name: "d_boxes_b",
+                layout: "(N, 7)",
+                role: Role::Gradient,
+                meaning: "dL/dboxes_b",
+            },
+        ]);
+        v
+    }
+    fn default_params(&self, profile: Profile) -> serde_json::Value {
+        serde_json::to_value(Iou3dParams::for_profile(profile)).expect("params serialize")
+    }
+    fn default_tolerance(&self) -> (Tolerance, Tolerance) {
+        (TOLERANCE, GRADIENT_TOLERANCE)
+    }
+    fn run(
+        &self,
+        params: &serde_json::Value,
+        inputs: &TensorMap,
+        source: &str,
+    ) -> Result<TensorMap> {
+        let p = params_of(params, source)?;
+        reject_unknown_inputs(self, inputs, source)?;
+        let a = boxes_from_rows(
+            "boxes_a",
+            take::<Ix2>(inputs, "boxes_a", BOX_LAYOUT_N, source)?.view(),
+        )?;
+        let b = boxes_from_rows(
+            "boxes_b",
+            take::<Ix2>(inputs, "boxes_b", BOX_LAYOUT_N, source)?.view(),
+        )?;
+        let iou = iou_elementwise(&p, &a, &b)?;
+        let details: Vec<_> = a.iter().zip(&b).map(|(x, y)| iou_pair(&p, x, y)).collect();
+        let mut out = TensorMap::new();
+        out.insert("iou".into(), to_dyn(Array1::from_vec(iou)));
+        out.insert(
+            "bev_overlap".into(),
+            to_dyn(
+                details
+                    .iter()
+                    .map(|d| d.bev_overlap)
+                    .collect::<Array1<f64>>(),
+            ),
+        );
+        out.insert(
+            "height_overlap".into(),
+            to_dyn(
+                details
+                    .iter()
+                    .map(|d| d.height_overlap)
+                    .collect::<Array1<f64>>(),
+            ),
+        );
+        out.insert(
+            "nondifferentiable".into(),
+            to_dyn(
+                details
+                    .iter()
+                    .map(|d| if d.nondifferentiable { 1.0 } else { 0.0 })
+                    .collect::<Array1<f64>>(),
+            ),
+        );
+        if inputs.contains_key("d_iou") {
+            let d = take::<Ix1>(inputs, "d_iou", "(N)", source)?;
+            let (da, db) =
+                iou_elementwise_backward(&p, &a, &b, d.as_slice().expect("standard layout"))?;
+            out.insert("d_boxes_a".into(), to_dyn(da));
+            out.insert("d_boxes_b".into(), to_dyn(db));
+        }
+        Ok(out)
+    }
+    fn example_inputs(
+        &self,
+        params: &serde_json::Value,
+        size: ExampleSize,
+        seed: u64,
+        with_cotangents: bool,
+    ) -> Result<TensorMap> {
+        params_of(params, "params")?;
+        let n = match size {
+            ExampleSize::Toy => 4,
+            ExampleSize::Paper => 10_000,
+        };
+        let mut rng = SeededRng::new(seed);
+        let (a, b): (Vec<Box3d>, Vec<Box3d>) =
+            (0..n).map(|_| random_overlapping_pair(&mut rng)).unzip();
+        let mut map = TensorMap::new();
+        map.insert("boxes_a".into(), to_dyn(boxes_to_rows(&a)));
+        map.insert("boxes_b".into(), to_dyn(boxes_to_rows(&b)));
+        if with_cotangents {
+            map.insert(
+                "d_iou".into(),
+                to_dyn(Array1::from_vec(rng.uniform_vec(n, -1.0, 1.0))),
+            );
+        }
+        Ok(map)
+    }
+    fn fixture(&self) -> Result<FixtureFile> {
+        crate::cases::iou3d::elementwise_fixture()
+    }
+}

@@ -1,0 +1,73 @@
+//! The issue's sizes: a 1000 x 1000 pairwise rotated-IoU matrix (upstream profile), and
+//! the IoU loss (Eq. S2) forward + backward for 10 000 positive pairs, with and without
+//! the upstream-style finite-difference output (which costs 14 extra IoUs per pair).
+//! Inputs are the registry's paper-sized examples (`liga-ref inputs ... --size paper`).
+//! Run with `cargo bench --bench iou3d -- --sample-size 10`.
+
+use criterion::{criterion_group, criterion_main, Criterion};
+use liga_ref::boxes::{boxes_from_rows, Box3d};
+use liga_ref::iou3d::{iou_pair, iou_pair_backward, iou_pairwise, Iou3dParams};
+use liga_ref::iou_loss::{backward, forward, IouLossParams};
+use liga_ref::ops::{iou3d::Iou3dPairwiseOp, iou_loss::IouLossOp, ExampleSize, Op};
+use liga_ref::profile::Profile;
+use ndarray::{Ix1, Ix2};
+use std::hint::black_box;
+use std::time::Duration;
+
+fn rows(inputs: &liga_ref::tensor::TensorMap, name: &str) -> Vec<Box3d> {
+    let t = inputs[name].clone().into_dimensionality::<Ix2>().unwrap();
+    boxes_from_rows(name, t.view()).unwrap()
+}
+
+fn bench(c: &mut Criterion) {
+    let mut group = c.benchmark_group("iou3d_issue_sizes");
+    group
+        .sample_size(10)
+        .measurement_time(Duration::from_secs(10))
+        .warm_up_time(Duration::from_secs(1));
+
+    let profile = Profile::Upstream;
+    let p = Iou3dParams::for_profile(profile);
+    let json = serde_json::to_value(p).unwrap();
+    let inputs = Iou3dPairwiseOp
+        .example_inputs(&json, ExampleSize::Paper, 1, false)
+        .unwrap();
+    let (a, b) = (rows(&inputs, "boxes_a"), rows(&inputs, "boxes_b"));
+    group.bench_function("pairwise_1000x1000_forward", |bch| {
+        bch.iter(|| black_box(iou_pairwise(&p, &a, &b).unwrap()))
+    });
+    group.bench_function("elementwise_10000_forward_backward", |bch| {
+        bch.iter(|| {
+            let mut s = 0.0;
+            for i in 0..10_000 {
+                let (x, y) = (&a[i % 1000], &b[(i * 7) % 1000]);
+                s += iou_pair(&p, x, y).iou;
+                s += iou_pair_backward(&p, x, y, 1.0).0[0];
+            }
+            black_box(s)
+        })
+    });
+
+    let lp = IouLossParams::for_profile(profile);
+    let json = serde_json::to_value(lp).unwrap();
+    let inputs = IouLossOp
+        .example_inputs(&json, ExampleSize::Paper, 1, true)
+        .unwrap();
+    let deltas = inputs["deltas"].clone().into_dimensionality::<Ix2>().unwrap();
+    let anchors = rows(&inputs, "anchors");
+    let gts = rows(&inputs, "gt_boxes");
+    let w = inputs["weights"].clone().into_dimensionality::<Ix1>().unwrap();
+    let d = inputs["d_loss"].clone().into_dimensionality::<Ix1>().unwrap();
+    let (w, d) = (w.to_vec(), d.to_vec());
+    group.bench_function("iou_loss_10000_forward_backward_with_fd", |bch| {
+        bch.iter(|| {
+            let f = forward(&lp, deltas.view(), &anchors, &gts, &w).unwrap();
+            let g = backward(&lp, deltas.view(), &anchors, &gts, &w, &d).unwrap();
+            black_box((f, g))
+        })
+    });
+    group.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);

@@ -53,11 +53,20 @@ fn bench(c: &mut Criterion) {
     let inputs = IouLossOp
         .example_inputs(&json, ExampleSize::Paper, 1, true)
         .unwrap();
-    let deltas = inputs["deltas"].clone().into_dimensionality::<Ix2>().unwrap();
+    let deltas = inputs["deltas"]
+        .clone()
+        .into_dimensionality::<Ix2>()
+        .unwrap();
     let anchors = rows(&inputs, "anchors");
     let gts = rows(&inputs, "gt_boxes");
-    let w = inputs["weights"].clone().into_dimensionality::<Ix1>().unwrap();
-    let d = inputs["d_loss"].clone().into_dimensionality::<Ix1>().unwrap();
+    let w = inputs["weights"]
+        .clone()
+        .into_dimensionality::<Ix1>()
+        .unwrap();
+    let d = inputs["d_loss"]
+        .clone()
+        .into_dimensionality::<Ix1>()
+        .unwrap();
     let (w, d) = (w.to_vec(), d.to_vec());
     group.bench_function("iou_loss_10000_forward_backward_with_fd", |bch| {
         bch.iter(|| {

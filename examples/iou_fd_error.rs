@@ -32,7 +32,7 @@ fn main() {
             rng.uniform(3.2, 4.7),
             rng.uniform(1.4, 1.9),
             rng.uniform(1.3, 1.8),
-            rng.uniform(-3.14, 3.14),
+            rng.uniform(-core::f64::consts::PI, core::f64::consts::PI),
         ]);
         let p = Box3d::from_array([
             g.x + rng.uniform(-1.0, 1.0),

@@ -327,12 +327,15 @@ fn height_overlap(a: &Box3d, b: &Box3d) -> (f64, HeightPiece, bool) {
     if ba >= bb && ta <= tb {
         return (a.dz, HeightPiece::InsideB, tie);
     }
-    if bb >= ba && tb <= ta {
+    // Strict: at a tie the face of a bounds the overlap (the convention of the spec).
+    if bb > ba && tb < ta {
         return (b.dz, HeightPiece::ContainsB, tie);
     }
     let top_a = ta <= tb;
     let bottom_a = ba >= bb;
     let h = (if top_a { ta } else { tb }) - (if bottom_a { ba } else { bb });
+    // Rounding of the difference can never lift the overlap above either height.
+    let h = h.min(a.dz).min(b.dz);
     if h <= 0.0 {
         (0.0, HeightPiece::Empty, tie)
     } else {
@@ -752,7 +755,7 @@ mod tests {
     #[test]
     fn identical_is_exactly_one() {
         let p = Iou3dParams::for_profile(Profile::Paper);
-        for h in [0.0, 0.3, 1.0, -2.9, 3.14159, 100.0] {
+        for h in [0.0, 0.3, 1.0, -2.9, 3.1, 100.0] {
             let b = bx([12.3, -4.5, -0.7, 3.9, 1.6, 1.56, h]);
             let d = iou_pair(&p, &b, &b);
             assert_eq!(d.iou, 1.0, "heading {h}");

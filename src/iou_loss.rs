@@ -274,7 +274,7 @@ pub fn upstream_fd_jacobian(
         let mut minus = x;
         plus[k] = x[k] + h;
         minus[k] = x[k] - h;
-        if (3..6).contains(&k) && !(minus[k] > 0.0) {
+        if (3..6).contains(&k) && minus[k] <= 0.0 {
             return Err(Error::param(
                 "fd_step",
                 format!(

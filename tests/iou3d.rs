@@ -368,3 +368,46 @@ proptest! {
         prop_assert_eq!(prev, 0.0);
     }
 }
+
+/// The convention of spec/iou3d.md at non-differentiable configurations: the returned
+/// derivative is the one-sided derivative for moving box a's boundary inward. Checked
+/// against one-sided differences `(f(x) − f(x − h e_k)) / h` for the sizes of a (which
+/// shrink a) at identical boxes, at coincident long edges, and at tied top faces.
+#[test]
+fn kink_gradient_is_the_one_sided_derivative_for_shrinking_a() {
+    let params = Iou3dParams::for_profile(Profile::Paper);
+    let cases = [
+        // identical boxes
+        (
+            Box3d::from_array([1.0, 2.0, 0.0, 3.9, 1.6, 1.56, 0.4]),
+            Box3d::from_array([1.0, 2.0, 0.0, 3.9, 1.6, 1.56, 0.4]),
+        ),
+        // 2 m cubes shifted by 5 mm: the y-edges coincide
+        (
+            Box3d::from_array([0.005, 0.0, 0.0, 2.0, 2.0, 2.0, 0.0]),
+            Box3d::from_array([0.0, 0.0, 0.0, 2.0, 2.0, 2.0, 0.0]),
+        ),
+        // tied top faces (z + dz/2 = 1 for both), partial BEV overlap
+        (
+            Box3d::from_array([0.0, 0.0, 0.0, 2.0, 1.0, 2.0, 0.4]),
+            Box3d::from_array([0.3, 0.1, 0.5, 2.0, 1.0, 1.0, 0.5]),
+        ),
+    ];
+    let h = 1e-7;
+    for (n, (a, b)) in cases.iter().enumerate() {
+        assert!(iou_pair(&params, a, b).nondifferentiable, "case {n}");
+        let (ga, _) = iou_pair_backward(&params, a, b, 1.0);
+        let f0 = iou_pair(&params, a, b).iou;
+        for k in 3..6 {
+            let mut x = a.to_array();
+            x[k] -= h;
+            let left = (f0 - iou_pair(&params, &Box3d::from_array(x), b).iou) / h;
+            assert!(
+                (ga[k] - left).abs() <= 1e-5 * left.abs().max(1.0),
+                "case {n} field {k}: returned {} vs one-sided {}",
+                ga[k],
+                left
+            );
+        }
+    }
+}

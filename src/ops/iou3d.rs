@@ -42,7 +42,7 @@ pub fn random_overlapping_pair(rng: &mut SeededRng) -> (Box3d, Box3d) {
         rng.uniform(3.2, 4.7),
         rng.uniform(1.4, 1.9),
         rng.uniform(1.3, 1.8),
-        rng.uniform(-3.14, 3.14),
+        rng.uniform(-core::f64::consts::PI, core::f64::consts::PI),
     ]);
     let b = Box3d::from_array([
         a.x + rng.uniform(-1.5, 1.5),

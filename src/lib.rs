@@ -13,6 +13,9 @@
 //! |---|---|---|
 //! | [`depth_bins`] | `d(w)`, Sec. 3.1 | `spec/notation.md` |
 //! | [`plane_sweep`] | Eq. 1, plane-sweep volume | `spec/plane_sweep.md` |
+//! | [`depth_loss`] | Eq. 6 and supp. Eq. S3, uni-modal depth loss and its variants | `spec/depth_loss.md` |
+//! | [`depth_estimate`] | supp. Eq. S4, global and local soft-argmin | `spec/depth_loss.md` |
+//! | [`depth_metrics`] | supp. Table 4, depth-error metrics | `spec/depth_loss.md` |
 //! | [`boxes`] | box forms and frames (supp. Sec. 1) | `spec/conventions.md` (Boxes) |
 //! | [`box_coder`] | supp. Eq. S1, box encoding against anchors | `spec/box_coder.md` |
 //! | [`iou3d`] | supp. Eq. S2, rotated 3D IoU with exact gradient | `spec/iou3d.md` |
@@ -39,6 +42,10 @@ pub mod depth_bins;
 pub mod iou3d;
 pub mod iou_loss;
 pub mod plane_sweep;
+
+pub mod depth_estimate;
+pub mod depth_loss;
+pub mod depth_metrics;
 
 pub mod cases;
 pub mod fixtures;

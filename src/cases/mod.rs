@@ -10,6 +10,9 @@
 //! [`case_seed`]`(name)`, so adding or reordering cases never changes another case.
 
 pub mod box_coder;
+pub mod depth_estimate;
+pub mod depth_loss;
+pub mod depth_metrics;
 pub mod iou3d;
 pub mod iou_loss;
 pub mod plane_sweep;

@@ -12,6 +12,9 @@
 //! differentiable input when every cotangent is given.
 
 pub mod box_coder;
+pub mod depth_estimate;
+pub mod depth_loss;
+pub mod depth_metrics;
 pub mod iou3d;
 pub mod iou_loss;
 pub mod plane_sweep;
@@ -121,6 +124,9 @@ pub trait Op: Sync {
 pub fn all() -> Vec<&'static dyn Op> {
     vec![
         &plane_sweep::PlaneSweepOp,
+        &depth_loss::DepthLossOp,
+        &depth_estimate::DepthEstimateOp,
+        &depth_metrics::DepthMetricsOp,
         &box_coder::BoxEncodeOp,
         &box_coder::BoxDecodeOp,
         &iou3d::Iou3dPairwiseOp,

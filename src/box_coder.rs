@@ -342,6 +342,16 @@ pub fn encode(params: &BoxCoderParams, boxes: &[Box3d], anchors: &[Box3d]) -> Re
 }
 
 /// Backward of [`encode`]: `d_codes` `(N, 7)` gives `d_boxes` `(N, 7)`.
+///
+/// ```
+/// use liga_ref::boxes::Box3d;
+/// use liga_ref::box_coder::{encode_backward, BoxCoderParams};
+/// use liga_ref::profile::Profile;
+/// let a = Box3d::from_array([10.0, 2.0, -1.0, 3.0, 4.0, 1.5, 0.0]);
+/// let d = ndarray::Array2::from_shape_vec((1, 7), vec![1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]).unwrap();
+/// let g = encode_backward(&BoxCoderParams::for_profile(Profile::Upstream), &[a], &[a], d.view()).unwrap();
+/// assert_eq!(g[[0, 0]], 1.0 / 5.0); // x_t = (x_g − x_a) / d_a, d_a = 5
+/// ```
 pub fn encode_backward(
     params: &BoxCoderParams,
     boxes: &[Box3d],
@@ -405,6 +415,18 @@ pub fn decode(
 }
 
 /// Backward of [`decode`]: `d_boxes` `(N, 7)` gives `d_codes` `(N, 7)`.
+///
+/// ```
+/// use liga_ref::boxes::Box3d;
+/// use liga_ref::box_coder::{decode_backward, BoxCoderParams};
+/// use liga_ref::profile::Profile;
+/// let a = Box3d::from_array([10.0, 2.0, -1.0, 3.0, 4.0, 1.5, 0.0]);
+/// let codes = ndarray::Array2::zeros((1, 7));
+/// let mut d = ndarray::Array2::zeros((1, 7));
+/// d[[0, 3]] = 1.0;
+/// let g = decode_backward(&BoxCoderParams::for_profile(Profile::Upstream), codes.view(), &[a], d.view()).unwrap();
+/// assert_eq!(g[[0, 3]], 3.0); // dx_g = exp(dx_t) · dx_a
+/// ```
 pub fn decode_backward(
     params: &BoxCoderParams,
     codes: ArrayView2<f64>,

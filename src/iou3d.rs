@@ -387,6 +387,18 @@ pub fn iou_pair(params: &Iou3dParams, a: &Box3d, b: &Box3d) -> IouDetail {
 /// Backward of [`iou_pair`]: `d_iou · ∂IoU/∂a` and `d_iou · ∂IoU/∂b`, each in the order
 /// `[x, y, z, dx, dy, dz, heading]`. At non-differentiable configurations this is the
 /// gradient of the smooth piece selected by the forward pass (see `spec/iou3d.md`).
+///
+/// ```
+/// use liga_ref::boxes::Box3d;
+/// use liga_ref::iou3d::{iou_pair_backward, Iou3dParams};
+/// use liga_ref::profile::Profile;
+/// // Two 2 m cubes, b shifted by 1 m along x: IoU = 4/12; moving a towards b helps.
+/// let a = Box3d::from_array([0.0, 0.0, 0.0, 2.0, 2.0, 2.0, 0.0]);
+/// let b = Box3d::from_array([1.0, 0.0, 0.0, 2.0, 2.0, 2.0, 0.0]);
+/// let (ga, gb) = iou_pair_backward(&Iou3dParams::for_profile(Profile::Paper), &a, &b, 1.0);
+/// assert!(ga[0] > 0.0 && gb[0] < 0.0);
+/// assert!((ga[0] + gb[0]).abs() < 1e-15); // translation invariance
+/// ```
 pub fn iou_pair_backward(
     params: &Iou3dParams,
     a: &Box3d,
@@ -607,6 +619,17 @@ pub fn iou_pairwise(
 
 /// Backward of [`iou_pairwise`]: `d_iou` `(N, M)` gives `d_boxes_a` `(N, 7)` and
 /// `d_boxes_b` `(M, 7)`, accumulated in the order `i` outer, `j` inner.
+///
+/// ```
+/// use liga_ref::boxes::Box3d;
+/// use liga_ref::iou3d::{iou_pairwise_backward, Iou3dParams};
+/// use liga_ref::profile::Profile;
+/// let a = Box3d::from_array([0.0, 0.0, 0.0, 2.0, 2.0, 2.0, 0.0]);
+/// let far = Box3d::from_array([9.0, 0.0, 0.0, 2.0, 2.0, 2.0, 0.0]);
+/// let d = ndarray::Array2::ones((1, 1));
+/// let (da, db) = iou_pairwise_backward(&Iou3dParams::for_profile(Profile::Paper), &[a], &[far], d.view()).unwrap();
+/// assert!(da.iter().chain(db.iter()).all(|&g| g == 0.0)); // disjoint: exactly 0
+/// ```
 pub fn iou_pairwise_backward(
     params: &Iou3dParams,
     boxes_a: &[Box3d],
@@ -666,6 +689,16 @@ pub fn iou_elementwise(
 }
 
 /// Backward of [`iou_elementwise`]: `d_iou` `(N)` gives `d_boxes_a`, `d_boxes_b` `(N, 7)`.
+///
+/// ```
+/// use liga_ref::boxes::Box3d;
+/// use liga_ref::iou3d::{iou_elementwise_backward, Iou3dParams};
+/// use liga_ref::profile::Profile;
+/// let a = Box3d::from_array([0.0, 0.0, 0.0, 2.0, 2.0, 2.0, 0.3]);
+/// let b = Box3d::from_array([0.5, 0.2, 0.4, 2.0, 1.5, 2.0, 0.9]);
+/// let (da, _) = iou_elementwise_backward(&Iou3dParams::for_profile(Profile::Upstream), &[a], &[b], &[1.0]).unwrap();
+/// assert_eq!(da.shape(), &[1, 7]);
+/// ```
 pub fn iou_elementwise_backward(
     params: &Iou3dParams,
     boxes_a: &[Box3d],

@@ -209,6 +209,20 @@ pub fn forward(
 
 /// Backward of [`forward`] given `d_loss` `(N)`: the exact gradient and upstream's
 /// finite-difference gradient with respect to `deltas`.
+///
+/// ```
+/// use liga_ref::boxes::Box3d;
+/// use liga_ref::iou_loss::{backward, IouLossParams};
+/// use liga_ref::profile::Profile;
+/// let a = Box3d::from_array([10.0, 2.0, -1.0, 3.9, 1.6, 1.56, 0.0]);
+/// let g = Box3d::from_array([10.4, 2.2, -0.9, 4.0, 1.7, 1.5, 0.2]);
+/// let p = IouLossParams::for_profile(Profile::Upstream);
+/// let grads = backward(&p, ndarray::Array2::zeros((1, 7)).view(), &[a], &[g], &[1.0], &[1.0]).unwrap();
+/// // The upstream-style difference is close to the exact gradient away from kinks.
+/// for (e, f) in grads.d_deltas.iter().zip(grads.d_deltas_upstream_fd.iter()) {
+///     assert!((e - f).abs() < 1e-4);
+/// }
+/// ```
 pub fn backward(
     params: &IouLossParams,
     deltas: ArrayView2<f64>,

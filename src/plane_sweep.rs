@@ -30,7 +30,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::depth_bins::DepthBins;
 use crate::profile::Profile;
-use crate::tensor::{ensure_finite, ensure_shape};
+use crate::tensor::{ensure_finite, ensure_shape, output_buffer};
 use crate::{Error, Result};
 
 /// How the right feature is read at a column `x` that may fall outside `[0, W − 1]`.
@@ -304,29 +304,31 @@ pub fn forward(
     let left = left.as_slice().expect("standard layout");
     let right = right.as_slice().expect("standard layout");
 
-    let mut volume = vec![0.0; n_batch * 2 * channels * levels * h_out * w_out];
-    let plane = h_out * w_out;
+    // The volume is written in memory order: for each sample, channels [0, C) (left),
+    // then [C, 2C) (right); within a channel, level, row, column.
+    let mut volume = output_buffer(n_batch * 2 * channels * levels * h_out * w_out);
     for n in 0..n_batch {
         let table = taps_table(focal_baseline[n], params, width);
+        // Channels [0, C): F_L at (k·v, k·u), the same at every level w.
         for c in 0..channels {
             let feature = (n * channels + c) * height * width;
-            let out_left = ((n * 2 * channels + c) * levels) * plane;
-            let out_right = ((n * 2 * channels + channels + c) * levels) * plane;
+            for _level in 0..levels {
+                for v in 0..h_out {
+                    let row = feature + k * v * width;
+                    let left_row = &left[row..row + width];
+                    volume.extend((0..w_out).map(|u| left_row[k * u]));
+                }
+            }
+        }
+        // Channels [C, 2C): F_R sampled at column x(n, w, u), row k·v.
+        for c in 0..channels {
+            let feature = (n * channels + c) * height * width;
             for level in 0..levels {
                 let level_taps = &table[level * w_out..(level + 1) * w_out];
                 for v in 0..h_out {
                     let row = feature + k * v * width;
-                    let left_row = &left[row..row + width];
                     let right_row = &right[row..row + width];
-                    let at = level * plane + v * w_out;
-                    let dst_left = &mut volume[out_left + at..out_left + at + w_out];
-                    for (u, dst) in dst_left.iter_mut().enumerate() {
-                        *dst = left_row[k * u];
-                    }
-                    let dst_right = &mut volume[out_right + at..out_right + at + w_out];
-                    for (dst, t) in dst_right.iter_mut().zip(level_taps) {
-                        *dst = t.read(right_row);
-                    }
+                    volume.extend(level_taps.iter().map(|t| t.read(right_row)));
                 }
             }
         }

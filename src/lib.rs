@@ -22,6 +22,10 @@
 //! | [`depth_loss`] | Eq. 6 and supp. Eq. S3, uni-modal depth loss and its variants | `spec/depth_loss.md` |
 //! | [`depth_estimate`] | supp. Eq. S4, global and local soft-argmin | `spec/depth_loss.md` |
 //! | [`depth_metrics`] | supp. Table 4, depth-error metrics | `spec/depth_loss.md` |
+//! | [`boxes`] | box forms and frames (supp. Sec. 1) | `spec/conventions.md` (Boxes) |
+//! | [`box_coder`] | supp. Eq. S1, box encoding against anchors | `spec/box_coder.md` |
+//! | [`iou3d`] | supp. Eq. S2, rotated 3D IoU with exact gradient | `spec/iou3d.md` |
+//! | [`iou_loss`] | supp. Eq. S2, the IoU loss | `spec/iou3d.md` |
 //!
 //! Infrastructure: [`profile`] (the `paper` and `upstream` readings), [`gradcheck`]
 //! (finite differences and adjoint tests), [`rng`] (the seeded portable generator),
@@ -39,7 +43,11 @@ pub mod rng;
 pub mod tensor;
 
 pub mod bev;
+pub mod box_coder;
+pub mod boxes;
 pub mod depth_bins;
+pub mod iou3d;
+pub mod iou_loss;
 pub mod plane_sweep;
 pub mod prob_volume;
 pub mod sample_index;

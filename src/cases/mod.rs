@@ -10,9 +10,12 @@
 //! [`case_seed`]`(name)`, so adding or reordering cases never changes another case.
 
 pub mod bev;
+pub mod box_coder;
 pub mod depth_estimate;
 pub mod depth_loss;
 pub mod depth_metrics;
+pub mod iou3d;
+pub mod iou_loss;
 pub mod plane_sweep;
 pub mod prob_volume;
 pub mod voxel_resample;

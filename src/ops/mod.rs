@@ -12,9 +12,12 @@
 //! differentiable input when every cotangent is given.
 
 pub mod bev;
+pub mod box_coder;
 pub mod depth_estimate;
 pub mod depth_loss;
 pub mod depth_metrics;
+pub mod iou3d;
+pub mod iou_loss;
 pub mod plane_sweep;
 pub mod prob_volume;
 pub mod voxel_resample;
@@ -130,6 +133,11 @@ pub fn all() -> Vec<&'static dyn Op> {
         &depth_loss::DepthLossOp,
         &depth_estimate::DepthEstimateOp,
         &depth_metrics::DepthMetricsOp,
+        &box_coder::BoxEncodeOp,
+        &box_coder::BoxDecodeOp,
+        &iou3d::Iou3dPairwiseOp,
+        &iou3d::Iou3dElementwiseOp,
+        &iou_loss::IouLossOp,
     ]
 }
 

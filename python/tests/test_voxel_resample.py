@@ -159,3 +159,44 @@ def test_numpy_reshape_reproduces_the_bev(fixtures_dir):
         d = np.zeros_like(v)
         d[:, :, : hp * f] = np.repeat(g, f, axis=2)
         np.testing.assert_allclose(np.moveaxis(d, 2, axis), case.gradients["d_volume"], rtol=1e-15, atol=1e-15, err_msg=case.name)
+
+
+def sample_indices(params, inputs, b):
+    """Per sampled tensor: (indices (axes, n_z, n_y, n_x), extents) of sample b, valid voxels only."""
+    v_st, f_sem, p_st = inputs["stereo_volume"], inputs["semantic_feature"], inputs["depth_probability"]
+    u, v, z = project(inputs["projection"][b], centres_camera(params["grid"]))
+    ok = validity(params["validity"], u, v, z)
+    st, sem, pr = params["stereo"], params["semantic"], params["probability"]
+    d_st, h_st, w_st = v_st.shape[2:]
+    h_sem, w_sem = f_sem.shape[2:]
+    d_p, h_p, w_p = p_st.shape[1:]
+    return [
+        (np.stack([depth_index(st["depth"], z, d_st), axis_index(st["v"], v, h_st), axis_index(st["u"], u, w_st)])[:, ok], (d_st, h_st, w_st)),
+        (np.stack([axis_index(sem["v"], v, h_sem), axis_index(sem["u"], u, w_sem)])[:, ok], (h_sem, w_sem)),
+        (np.stack([depth_index(pr["depth"], z, d_p), axis_index(pr["v"], v, h_p), axis_index(pr["u"], u, w_p)])[:, ok], (d_p, h_p, w_p)),
+    ]
+
+
+def test_voxel_case_flags_hold(fixtures_dir):
+    """Each geometric flag a case carries is true of its sample positions."""
+    for group, case in voxel_cases(fixtures_dir):
+        found = set()
+        for b in range(case.inputs["projection"].shape[0]):
+            for idx, extents in sample_indices(group.params, case.inputs, b):
+                for axis, size in enumerate(extents):
+                    x = idx[axis]
+                    if np.any(((x > -1) & (x < 0)) | ((x > size - 1) & (x < size))):
+                        found.add("border_partial")
+                    if np.any((x <= -1) | (x >= size)):
+                        found.add("outside")
+                    if np.any(x == np.round(x)):
+                        found.add("integer_position")
+                inside = np.all([(idx[a] >= 0) & (idx[a] <= s - 1) for a, s in enumerate(extents)], axis=0)
+                if np.any(np.all(idx == np.round(idx), axis=0) & inside):
+                    found.add("node_exact")
+                if len(extents) == 3:
+                    found.update({"first_depth_bin"} if np.any(idx[0] == 0) else set())
+                    found.update({"last_depth_bin"} if np.any(idx[0] == extents[0] - 1) else set())
+        for flag in ("border_partial", "outside", "integer_position", "node_exact", "first_depth_bin", "last_depth_bin"):
+            if flag in case.flags:
+                assert flag in found, (case.name, flag)

@@ -252,7 +252,7 @@ pub fn paper_samples_on_nodes_first_and_last_level() -> CaseSpec {
     case(
         "paper_samples_on_nodes_first_and_last_level",
         "K = [[4,0,4,0],[0,4,2,0],[0,0,1,0]], z in {2, 4}: at z = 2, u in {1,3,5,7}, v in {1,3} (last column and row), depth index 0; at z = 4 the last level, half-integer u, v",
-        &["paper_profile", "node_exact", "integer_position", "first_depth_bin", "last_depth_bin",  "dyadic_values"],
+        &["paper_profile", "node_exact", "integer_position", "first_depth_bin", "last_depth_bin", "dyadic_values"],
         "paper-nodes",
         p,
         Shapes { stereo: [2, 2, 4, 8], semantic: [1, 4, 8], probability: [3, 8, 16] },

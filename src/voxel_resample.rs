@@ -285,7 +285,12 @@ pub struct VoxelResampleOutput {
     pub valid: Array4<f64>,
 }
 
-/// The stencils of one grid row (fixed `k`, `j`) of sample `n`: `None` for voxels the
+/// Grid rows (fixed `k`, `j`) processed together: their stencils are computed once and
+/// reused for every channel, so each channel's slab is visited once per block (a speed
+/// choice that keeps the touched pages few; it changes no value and no summation order).
+const ROWS_PER_BLOCK: usize = 16;
+
+/// The stencils of a run of consecutive voxels of sample `n`: `None` for voxels the
 /// validity rule rejects. Computed once per row and reused for every channel.
 fn row_stencils(
     params: &VoxelResampleParams,
@@ -373,8 +378,8 @@ pub fn forward(
     let mut volume = vec![0.0; dims.batch * c_out * cells];
     let mut projected = Vec::with_capacity(dims.batch * cells * 3);
     let mut valid = Vec::with_capacity(dims.batch * cells);
-    let mut stencils = Vec::with_capacity(n_x);
-    let mut p_s = vec![0.0; n_x];
+    let mut stencils = Vec::with_capacity(ROWS_PER_BLOCK * n_x);
+    let mut p_s = vec![0.0; ROWS_PER_BLOCK * n_x];
     for n in 0..dims.batch {
         let points = project_grid(
             &params.grid,
@@ -386,21 +391,17 @@ pub fn forward(
             valid.push(if params.validity.accepts(q) { 1.0 } else { 0.0 });
         }
         let p = &probability[n * len_p..(n + 1) * len_p];
-        // One grid row (fixed k, j) at a time; within it, channel by channel, so that
-        // every output row is written contiguously. Rejected voxels stay +0.
-        for kj in 0..n_z * n_y {
-            row_stencils(
-                params,
-                &points[kj * n_x..(kj + 1) * n_x],
-                &dims,
-                &mut stencils,
-            );
+        // A block of grid rows at a time; within it, channel by channel, so that
+        // every output block is written contiguously. Rejected voxels stay +0.
+        for block in (0..cells).step_by(ROWS_PER_BLOCK * n_x) {
+            let len = (cells - block).min(ROWS_PER_BLOCK * n_x);
+            row_stencils(params, &points[block..block + len], &dims, &mut stencils);
             for (ps, s) in p_s.iter_mut().zip(&stencils) {
                 *ps = s.as_ref().map_or(0.0, |s| s.probability.read(p));
             }
             for c in 0..c_st {
                 let src = &stereo[(n * c_st + c) * len_st..][..len_st];
-                let dst = &mut volume[(n * c_out + c) * cells + kj * n_x..][..n_x];
+                let dst = &mut volume[(n * c_out + c) * cells + block..][..len];
                 for (d, s) in dst.iter_mut().zip(&stencils) {
                     if let Some(s) = s {
                         *d = s.stereo.read(src);
@@ -409,7 +410,7 @@ pub fn forward(
             }
             for c in 0..c_sem {
                 let src = &semantic[(n * c_sem + c) * len_sem..][..len_sem];
-                let dst = &mut volume[(n * c_out + c_st + c) * cells + kj * n_x..][..n_x];
+                let dst = &mut volume[(n * c_out + c_st + c) * cells + block..][..len];
                 for ((d, s), &ps) in dst.iter_mut().zip(&stencils).zip(&p_s) {
                     if let Some(s) = s {
                         *d = s.semantic.read(src) * ps;
@@ -490,9 +491,9 @@ pub fn backward(
     let mut d_stereo = vec![0.0; dims.batch * c_st * len_st];
     let mut d_semantic = vec![0.0; dims.batch * c_sem * len_sem];
     let mut d_probability = vec![0.0; dims.batch * len_p];
-    let mut stencils = Vec::with_capacity(n_x);
-    let mut p_s = vec![0.0; n_x];
-    let mut d_p_s = vec![0.0; n_x];
+    let mut stencils = Vec::with_capacity(ROWS_PER_BLOCK * n_x);
+    let mut p_s = vec![0.0; ROWS_PER_BLOCK * n_x];
+    let mut d_p_s = vec![0.0; ROWS_PER_BLOCK * n_x];
     for n in 0..dims.batch {
         let points = project_grid(
             &params.grid,
@@ -500,19 +501,15 @@ pub fn backward(
             &format!("projection[{n}]"),
         )?;
         let p = &probability[n * len_p..(n + 1) * len_p];
-        for kj in 0..n_z * n_y {
-            row_stencils(
-                params,
-                &points[kj * n_x..(kj + 1) * n_x],
-                &dims,
-                &mut stencils,
-            );
+        for block in (0..cells).step_by(ROWS_PER_BLOCK * n_x) {
+            let len = (cells - block).min(ROWS_PER_BLOCK * n_x);
+            row_stencils(params, &points[block..block + len], &dims, &mut stencils);
             for (ps, s) in p_s.iter_mut().zip(&stencils) {
                 *ps = s.as_ref().map_or(0.0, |s| s.probability.read(p));
             }
             // d_V_st[c, tap] += w · g_st[c].
             for c in 0..c_st {
-                let g = &g_all[(n * c_out + c) * cells + kj * n_x..][..n_x];
+                let g = &g_all[(n * c_out + c) * cells + block..][..len];
                 let dst = &mut d_stereo[(n * c_st + c) * len_st..][..len_st];
                 for (s, &gi) in stencils.iter().zip(g) {
                     if let Some(s) = s {
@@ -523,7 +520,7 @@ pub fn backward(
             // d_F_sem[c, tap] += w · (g_sem[c] · p_s); d_p_s = Σ_c g_sem[c] · f_s[c].
             d_p_s.fill(0.0);
             for c in 0..c_sem {
-                let g = &g_all[(n * c_out + c_st + c) * cells + kj * n_x..][..n_x];
+                let g = &g_all[(n * c_out + c_st + c) * cells + block..][..len];
                 let f = &semantic[(n * c_sem + c) * len_sem..][..len_sem];
                 let dst = &mut d_semantic[(n * c_sem + c) * len_sem..][..len_sem];
                 for (((s, &gi), &ps), dps) in stencils.iter().zip(g).zip(&p_s).zip(d_p_s.iter_mut())

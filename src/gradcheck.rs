@@ -252,7 +252,8 @@ where
         }
     }
     if let Some((ratio, w)) = &worst {
-        if !(*ratio <= 1.0) {
+        // NaN compares false both ways, so test it explicitly: a NaN never passes.
+        if ratio.is_nan() || *ratio > 1.0 {
             return Err(fail(format!(
                 "gradient mismatch at {}: analytic {:e}, central difference {:e} (h = {:e}), \
                  |diff| {:e} > allowed {:e} (atol {:e} + rtol {:e} · |numeric|); {} elements checked",
@@ -312,7 +313,8 @@ pub fn check_adjoint(
     let rhs = dot(u, jt_v);
     let scale = lhs.abs().max(rhs.abs());
     let allowed = tol.atol + tol.rtol * scale;
-    if !((lhs - rhs).abs() <= allowed) {
+    let diff = (lhs - rhs).abs();
+    if diff.is_nan() || diff > allowed {
         return Err(fail(format!(
             "adjoint mismatch: <J u, v> = {lhs:e}, <u, Jᵀ v> = {rhs:e}, |diff| {:e} > allowed {allowed:e}",
             (lhs - rhs).abs()

@@ -202,8 +202,8 @@ pub fn taps(x: f64, width: usize, border: BorderRule) -> Taps {
             }
             let x0 = x.floor();
             let lambda = x - x0;
-            let first = (x0 >= 0.0).then(|| (x0 as usize, 1.0 - lambda));
-            let second = (x0 + 1.0 <= last).then(|| ((x0 + 1.0) as usize, lambda));
+            let first = (x0 >= 0.0).then_some((x0 as usize, 1.0 - lambda));
+            let second = (x0 + 1.0 <= last).then_some(((x0 + 1.0) as usize, lambda));
             Taps { first, second }
         }
     }

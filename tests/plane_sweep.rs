@@ -56,7 +56,10 @@ fn out_shape(
 }
 
 /// A setup with fractional disparities that reach both borders' neighbourhoods.
-fn setups() -> Vec<(PlaneSweepParams, (usize, usize, usize, usize), Vec<f64>)> {
+/// Parameters, input shape `(N, C, H, W)`, and `f·L` per sample.
+type Setup = (PlaneSweepParams, (usize, usize, usize, usize), Vec<f64>);
+
+fn setups() -> Vec<Setup> {
     let bins = DepthBins {
         z_min: 2.0,
         v_d: 0.7,

@@ -1,0 +1,183 @@
+//! Every registered op, fed broken versions of its own example inputs, returns an
+//! error — never a panic, never a silent result. This is the library side of "the CLI
+//! exits non-zero and never panics"; `tests/cli.rs` checks the process side.
+
+use std::panic::{catch_unwind, AssertUnwindSafe};
+
+use liga_ref::ops::{self, ExampleSize, Op, Role};
+use liga_ref::profile::Profile;
+use liga_ref::tensor::TensorMap;
+use ndarray::{ArrayD, IxDyn};
+
+fn run_guarded(
+    op: &dyn Op,
+    params: &serde_json::Value,
+    inputs: &TensorMap,
+    what: &str,
+) -> Option<liga_ref::Result<TensorMap>> {
+    match catch_unwind(AssertUnwindSafe(|| op.run(params, inputs, what))) {
+        Ok(r) => Some(r),
+        Err(_) => None,
+    }
+}
+
+fn inputs_for(op: &dyn Op, profile: Profile) -> (serde_json::Value, TensorMap) {
+    let params = op.default_params(profile);
+    let inputs = op
+        .example_inputs(&params, ExampleSize::Toy, 7, true)
+        .unwrap_or_else(|e| panic!("{}: example inputs for {profile}: {e}", op.name()));
+    (params, inputs)
+}
+
+#[test]
+fn example_inputs_run_cleanly_in_both_profiles() {
+    for op in ops::all() {
+        for profile in Profile::ALL {
+            let (params, inputs) = inputs_for(op, profile);
+            let out = run_guarded(op, &params, &inputs, "example")
+                .unwrap_or_else(|| panic!("{} panicked", op.name()));
+            let out = out.unwrap_or_else(|e| panic!("{} ({profile}): {e}", op.name()));
+            for (name, t) in &out {
+                assert!(
+                    t.iter().all(|v| v.is_finite()),
+                    "{} ({profile}): non-finite value in {name}",
+                    op.name()
+                );
+            }
+        }
+    }
+}
+
+/// Breaks one input tensor at a time and expects an `Err`.
+#[test]
+fn broken_inputs_are_errors_not_panics() {
+    let mut checked = 0;
+    for op in ops::all() {
+        let docs = op.tensors();
+        for profile in Profile::ALL {
+            let (params, inputs) = inputs_for(op, profile);
+            for (name, tensor) in &inputs {
+                let role = docs.iter().find(|d| d.name == name).map(|d| d.role);
+                let mut variants: Vec<(String, TensorMap)> = Vec::new();
+                // A required input removed (cotangents are optional: removing one is legal).
+                if role != Some(Role::Cotangent) {
+                    let mut m = inputs.clone();
+                    m.remove(name);
+                    variants.push((format!("without {name}"), m));
+                }
+                // One more axis.
+                let mut shape = tensor.shape().to_vec();
+                shape.insert(0, 1);
+                let mut m = inputs.clone();
+                m.insert(
+                    name.clone(),
+                    tensor.clone().into_shape_clone(IxDyn(&shape)).unwrap(),
+                );
+                variants.push((format!("{name} with an extra axis"), m));
+                // A wrong extent on the last axis (when there is one).
+                if !tensor.shape().is_empty() {
+                    let mut shape = tensor.shape().to_vec();
+                    *shape.last_mut().unwrap() += 3;
+                    let mut m = inputs.clone();
+                    m.insert(name.clone(), ArrayD::from_elem(IxDyn(&shape), 0.5));
+                    variants.push((format!("{name} with a wrong last extent"), m));
+                }
+                // NaN and infinity in the first element.
+                for bad in [f64::NAN, f64::INFINITY] {
+                    if tensor.len() > 0 {
+                        let mut t = tensor.clone();
+                        *t.iter_mut().next().unwrap() = bad;
+                        let mut m = inputs.clone();
+                        m.insert(name.clone(), t);
+                        variants.push((format!("{name} with {bad} at index 0"), m));
+                    }
+                }
+                for (what, m) in variants {
+                    let r = run_guarded(op, &params, &m, &what)
+                        .unwrap_or_else(|| panic!("{} ({profile}) panicked on {what}", op.name()));
+                    assert!(r.is_err(), "{} ({profile}) accepted {what}", op.name());
+                    checked += 1;
+                }
+            }
+            // An unknown tensor name is rejected as a typo.
+            let mut m = inputs.clone();
+            m.insert("no_such_tensor".into(), ArrayD::zeros(IxDyn(&[1])));
+            let r = run_guarded(op, &params, &m, "typo")
+                .unwrap_or_else(|| panic!("{} panicked on a typo", op.name()));
+            assert!(r.is_err(), "{} accepted an unknown tensor", op.name());
+        }
+    }
+    assert!(checked > 20, "only {checked} variants checked");
+}
+
+/// Zero extents and garbage parameters: an error or a clean result, never a panic.
+#[test]
+fn zero_extents_and_bad_parameters_never_panic() {
+    for op in ops::all() {
+        let (params, inputs) = inputs_for(op, Profile::Upstream);
+        for (name, tensor) in &inputs {
+            for axis in 0..tensor.ndim() {
+                let mut shape = tensor.shape().to_vec();
+                shape[axis] = 0;
+                let mut m = inputs.clone();
+                m.insert(name.clone(), ArrayD::zeros(IxDyn(&shape)));
+                let what = format!("{name} with extent 0 on axis {axis}");
+                let _ = run_guarded(op, &params, &m, &what)
+                    .unwrap_or_else(|| panic!("{} panicked on {what}", op.name()));
+            }
+        }
+        let garbage = [
+            serde_json::json!({}),
+            serde_json::json!(null),
+            serde_json::json!([1, 2, 3]),
+            serde_json::json!({"profile": "paper", "unexpected": true}),
+        ];
+        for g in garbage {
+            let r = run_guarded(op, &g, &inputs, "garbage params")
+                .unwrap_or_else(|| panic!("{} panicked on params {g}", op.name()));
+            assert!(r.is_err(), "{} accepted params {g}", op.name());
+        }
+        // Every numeric field of the parameters set to NaN, 0, -1 and 1e308 in turn.
+        let mut paths = Vec::new();
+        collect_numeric_paths(&params, &mut Vec::new(), &mut paths);
+        for path in paths {
+            for v in [f64::NAN, 0.0, -1.0, 1e308] {
+                let mut p = params.clone();
+                set_path(&mut p, &path, v);
+                let what = format!("param {} = {v}", path.join("."));
+                let _ = run_guarded(op, &p, &inputs, &what)
+                    .unwrap_or_else(|| panic!("{} panicked on {what}", op.name()));
+            }
+        }
+    }
+}
+
+fn collect_numeric_paths(
+    v: &serde_json::Value,
+    prefix: &mut Vec<String>,
+    out: &mut Vec<Vec<String>>,
+) {
+    match v {
+        serde_json::Value::Number(_) => out.push(prefix.clone()),
+        serde_json::Value::Object(map) => {
+            for (k, child) in map {
+                prefix.push(k.clone());
+                collect_numeric_paths(child, prefix, out);
+                prefix.pop();
+            }
+        }
+        _ => {}
+    }
+}
+
+fn set_path(v: &mut serde_json::Value, path: &[String], x: f64) {
+    let mut cur = v;
+    for k in path {
+        cur = cur.get_mut(k).expect("path exists");
+    }
+    // serde_json cannot hold NaN; a NaN parameter reaches an op as the string "NaN",
+    // which must be a parse error, not a panic.
+    *cur = serde_json::Number::from_f64(x)
+        .map(serde_json::Value::Number)
+        .unwrap_or_else(|| "NaN".into());
+}

@@ -13,6 +13,7 @@
 //! |---|---|---|
 //! | [`depth_bins`] | `d(w)`, Sec. 3.1 | `spec/notation.md` |
 //! | [`plane_sweep`] | Eq. 1, plane-sweep volume | `spec/plane_sweep.md` |
+//! | [`adapter`], [`imitation_mask`], [`imitation`] | Eq. 4, LiDAR feature imitation | `spec/imitation.md` |
 //! | [`boxes`] | box forms and frames (supp. Sec. 1) | `spec/conventions.md` (Boxes) |
 //!
 //! Infrastructure: [`profile`] (the `paper` and `upstream` readings), [`gradcheck`]
@@ -33,6 +34,10 @@ pub mod tensor;
 pub mod boxes;
 pub mod depth_bins;
 pub mod plane_sweep;
+
+pub mod adapter;
+pub mod imitation;
+pub mod imitation_mask;
 
 pub mod cases;
 pub mod fixtures;

@@ -9,6 +9,7 @@
 //! Seeds: every case draws its random inputs from [`SeededRng`] seeded with
 //! [`case_seed`]`(name)`, so adding or reordering cases never changes another case.
 
+pub mod imitation;
 pub mod plane_sweep;
 
 use std::collections::BTreeMap;

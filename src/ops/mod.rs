@@ -11,6 +11,7 @@
 //! is called `d_x`. `run` returns the outputs, plus the gradients of every
 //! differentiable input when every cotangent is given.
 
+pub mod imitation;
 pub mod plane_sweep;
 
 use serde::de::DeserializeOwned;
@@ -116,7 +117,13 @@ pub trait Op: Sync {
 
 /// Every op, in paper order.
 pub fn all() -> Vec<&'static dyn Op> {
-    vec![&plane_sweep::PlaneSweepOp]
+    vec![
+        &plane_sweep::PlaneSweepOp,
+        &imitation::ImitationAdapterOp,
+        &imitation::ImitationMaskOp,
+        &imitation::ImitationLossOp,
+        &imitation::ImitationScaleUpdateOp,
+    ]
 }
 
 /// The op called `name` (kebab-case or snake_case).

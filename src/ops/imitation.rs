@@ -1,0 +1,578 @@
+//! Registry adapters for Eq. 4, LiDAR feature imitation: the adapter `g`
+//! ([`crate::adapter`]), the foreground mask ([`crate::imitation_mask`]), the loss over
+//! the final config's pair set and the running-scale step ([`crate::imitation`]).
+//!
+//! The loss op imitates up to two pairs, named after the final upstream config: `bev`
+//! (the BEV feature after the BEV hourglass, `(N, C, Y, X)`) and `volume` (the 3D volume,
+//! `(N, C, Z, Y, X)`). A pair takes part when its `stereo_<pair>` tensor is given.
+
+use std::f64::consts::PI;
+
+use ndarray::{Array1, Array2, Array3, ArrayD, Ix1, Ix2, Ix3, IxDyn};
+use serde::{Deserialize, Serialize};
+
+use super::{parse_params, reject_unknown_inputs, ExampleSize, Op, Role, TensorDoc};
+use crate::fixtures::FixtureFile;
+use crate::gradcheck::Tolerance;
+use crate::imitation::{
+    self, ImitationParams, PairInputs, ScaleRule, ScaleUpdateParams,
+};
+use crate::imitation_mask::{foreground_mask, ForegroundMaskParams, UPSTREAM_RANGE};
+use crate::profile::Profile;
+use crate::rng::SeededRng;
+use crate::tensor::{from_flat, take, TensorMap};
+use crate::{adapter, Error, Result};
+
+/// Tolerance for f64 candidates of the adapter and the loss: sums of `C_in` products per
+/// element and sums over all positive cells; another summation order moves the result by
+/// a few ulp per term.
+pub const TOLERANCE: Tolerance = Tolerance::new(1e-12, 1e-10);
+
+/// Masks are 0/1: compared exactly.
+pub const MASK_TOLERANCE: Tolerance = Tolerance::new(0.0, 0.0);
+
+/// The pair names of the loss op, in the order their losses are summed.
+pub const PAIRS: [&str; 2] = ["bev", "volume"];
+
+/// Parameters of the loss op: one [`ImitationParams`] per pair.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ImitationSetParams {
+    /// The `bev` pair (upstream `spatial_features_2d`, 64 channels, `conv2d` adapter).
+    pub bev: ImitationParams,
+    /// The `volume` pair (upstream `volume_features`, 32 channels, `conv3d` adapter).
+    pub volume: ImitationParams,
+}
+
+impl ImitationSetParams {
+    /// Both pairs with the profile's parameters (the final config treats them alike).
+    pub fn for_profile(profile: Profile) -> Self {
+        ImitationSetParams {
+            bev: ImitationParams::for_profile(profile),
+            volume: ImitationParams::for_profile(profile),
+        }
+    }
+
+    fn of(&self, pair: &str) -> &ImitationParams {
+        if pair == "bev" {
+            &self.bev
+        } else {
+            &self.volume
+        }
+    }
+}
+
+/// Parameters of the adapter op.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AdapterParams {
+    /// The profile these values were taken from (provenance only).
+    pub profile: Profile,
+    /// Whether a ReLU follows the convolution.
+    pub relu: bool,
+}
+
+fn doc(name: &'static str, layout: &'static str, role: Role, meaning: &'static str) -> TensorDoc {
+    TensorDoc {
+        name,
+        layout,
+        role,
+        meaning,
+    }
+}
+
+fn scalar(v: f64) -> ArrayD<f64> {
+    ArrayD::from_elem(IxDyn(&[]), v)
+}
+
+fn take_dyn(inputs: &TensorMap, name: &str, layout: &str, source: &str) -> Result<ArrayD<f64>> {
+    take::<IxDyn>(inputs, name, layout, source)
+}
+
+fn take_scalar(inputs: &TensorMap, name: &str, source: &str) -> Result<f64> {
+    let t = take_dyn(inputs, name, "() scalar", source)?;
+    if t.len() != 1 || t.ndim() > 1 {
+        return Err(Error::shape(name, "() a scalar (or (1))", t.shape()));
+    }
+    Ok(t.iter().copied().next().expect("one element"))
+}
+
+// ---------------------------------------------------------------------------------------
+// The adapter g.
+
+/// The adapter `g` in the registry.
+pub struct ImitationAdapterOp;
+
+impl Op for ImitationAdapterOp {
+    fn name(&self) -> &'static str {
+        "imitation-adapter"
+    }
+    fn id(&self) -> &'static str {
+        "imitation_adapter"
+    }
+    fn equation(&self) -> &'static str {
+        "Eq. 4 (g)"
+    }
+    fn title(&self) -> &'static str {
+        "imitation adapter: 1x1 convolution with optional ReLU"
+    }
+    fn spec_page(&self) -> &'static str {
+        "spec/imitation.md"
+    }
+    fn module(&self) -> &'static str {
+        "liga_ref::adapter"
+    }
+    fn tensors(&self) -> Vec<TensorDoc> {
+        vec![
+            doc("feature", "(N, C_in, Y, X) or (N, C_in, Z, Y, X)", Role::Input, "stereo feature F"),
+            doc("weight", "(C_out, C_in)", Role::Input, "1x1 convolution weight W"),
+            doc("bias", "(C_out)", Role::Input, "bias b"),
+            doc("d_adapted", "(N, C_out, ...)", Role::Cotangent, "seed gradient of adapted"),
+            doc("adapted", "(N, C_out, ...)", Role::Output, "g(F)"),
+            doc("d_feature", "layout of feature", Role::Gradient, "dL/dF"),
+            doc("d_weight", "(C_out, C_in)", Role::Gradient, "dL/dW"),
+            doc("d_bias", "(C_out)", Role::Gradient, "dL/db"),
+        ]
+    }
+    fn default_params(&self, profile: Profile) -> serde_json::Value {
+        serde_json::to_value(AdapterParams {
+            profile,
+            relu: false,
+        })
+        .expect("params serialize")
+    }
+    fn default_tolerance(&self) -> (Tolerance, Tolerance) {
+        (TOLERANCE, TOLERANCE)
+    }
+    fn run(&self, params: &serde_json::Value, inputs: &TensorMap, source: &str) -> Result<TensorMap> {
+        let p: AdapterParams = parse_params(params, source)?;
+        reject_unknown_inputs(self, inputs, source)?;
+        let f = take_dyn(inputs, "feature", "(N, C_in, Y, X) or (N, C_in, Z, Y, X)", source)?;
+        let w = take::<Ix2>(inputs, "weight", "(C_out, C_in)", source)?;
+        let b = take::<Ix1>(inputs, "bias", "(C_out)", source)?;
+        let mut out = TensorMap::new();
+        out.insert(
+            "adapted".into(),
+            adapter::forward(f.view(), w.view(), b.view(), p.relu)?,
+        );
+        if inputs.contains_key("d_adapted") {
+            let d = take_dyn(inputs, "d_adapted", "(N, C_out, ...)", source)?;
+            let g = adapter::backward(f.view(), w.view(), b.view(), p.relu, d.view())?;
+            out.insert("d_feature".into(), g.d_feature);
+            out.insert("d_weight".into(), g.d_weight.into_dyn());
+            out.insert("d_bias".into(), g.d_bias.into_dyn());
+        }
+        Ok(out)
+    }
+    fn example_inputs(
+        &self,
+        params: &serde_json::Value,
+        size: ExampleSize,
+        seed: u64,
+        with_cotangents: bool,
+    ) -> Result<TensorMap> {
+        let _: AdapterParams = parse_params(params, "params")?;
+        let shape: Vec<usize> = match size {
+            ExampleSize::Toy => vec![1, 3, 2, 3, 4],
+            ExampleSize::Paper => vec![1, 32, 5, 304, 288],
+        };
+        let mut rng = SeededRng::new(seed);
+        let c = shape[1];
+        let len: usize = shape.iter().product();
+        let mut map = TensorMap::new();
+        map.insert("feature".into(), from_flat(&shape, rng.uniform_vec(len, -1.0, 1.0))?);
+        map.insert("weight".into(), from_flat(&[c, c], rng.uniform_vec(c * c, -0.3, 0.3))?);
+        map.insert("bias".into(), from_flat(&[c], rng.uniform_vec(c, -0.1, 0.1))?);
+        if with_cotangents {
+            map.insert("d_adapted".into(), from_flat(&shape, rng.uniform_vec(len, -1.0, 1.0))?);
+        }
+        Ok(map)
+    }
+    fn fixture(&self) -> Result<FixtureFile> {
+        crate::cases::imitation::adapter_fixture()
+    }
+}
+
+// ---------------------------------------------------------------------------------------
+// The foreground mask.
+
+/// `M_fg` in the registry.
+pub struct ImitationMaskOp;
+
+impl Op for ImitationMaskOp {
+    fn name(&self) -> &'static str {
+        "imitation-mask"
+    }
+    fn id(&self) -> &'static str {
+        "imitation_mask"
+    }
+    fn equation(&self) -> &'static str {
+        "Eq. 4 (M_fg)"
+    }
+    fn title(&self) -> &'static str {
+        "foreground mask of the imitation loss from ground-truth boxes"
+    }
+    fn spec_page(&self) -> &'static str {
+        "spec/imitation.md"
+    }
+    fn module(&self) -> &'static str {
+        "liga_ref::imitation_mask"
+    }
+    fn tensors(&self) -> Vec<TensorDoc> {
+        vec![
+            doc(
+                "boxes",
+                "(N, M, 7)",
+                Role::NonDifferentiableInput,
+                "LiDAR-frame [x, y, z, dx, dy, dz, heading] per sample; all-zero rows are padding",
+            ),
+            doc("fg_mask", "(N, Y, X) or (N, Z, Y, X)", Role::Output, "M_fg, 0 or 1"),
+        ]
+    }
+    fn default_params(&self, profile: Profile) -> serde_json::Value {
+        serde_json::to_value(ForegroundMaskParams::for_profile(profile)).expect("params serialize")
+    }
+    fn default_tolerance(&self) -> (Tolerance, Tolerance) {
+        (MASK_TOLERANCE, MASK_TOLERANCE)
+    }
+    fn run(&self, params: &serde_json::Value, inputs: &TensorMap, source: &str) -> Result<TensorMap> {
+        let p: ForegroundMaskParams = parse_params(params, source)?;
+        reject_unknown_inputs(self, inputs, source)?;
+        let boxes = take::<Ix3>(inputs, "boxes", "(N, M, 7)", source)?;
+        let mut out = TensorMap::new();
+        out.insert("fg_mask".into(), foreground_mask(boxes.view(), &p)?);
+        Ok(out)
+    }
+    fn example_inputs(
+        &self,
+        params: &serde_json::Value,
+        size: ExampleSize,
+        seed: u64,
+        _with_cotangents: bool,
+    ) -> Result<TensorMap> {
+        let p: ForegroundMaskParams = parse_params(params, "params")?;
+        p.validate()?;
+        let count = match size {
+            ExampleSize::Toy => 3,
+            ExampleSize::Paper => 40,
+        };
+        let mut map = TensorMap::new();
+        map.insert(
+            "boxes".into(),
+            random_cars(&mut SeededRng::new(seed), 1, count, &p.range).into_dyn(),
+        );
+        Ok(map)
+    }
+    fn fixture(&self) -> Result<FixtureFile> {
+        crate::cases::imitation::mask_fixture()
+    }
+}
+
+/// `count` car-sized boxes per sample with centres inside `range` (LiDAR frame) and
+/// headings in `[−π, π)`: `(n, count, 7)`.
+pub fn random_cars(rng: &mut SeededRng, n: usize, count: usize, range: &[f64; 6]) -> Array3<f64> {
+    let mut boxes = Array3::zeros((n, count, 7));
+    for i in 0..n {
+        for m in 0..count {
+            let row = [
+                rng.uniform(range[0] + 2.0, range[3] - 2.0),
+                rng.uniform(range[1] + 2.0, range[4] - 2.0),
+                rng.uniform(range[2] + 1.0, range[5] - 1.0),
+                rng.uniform(3.2, 4.6),
+                rng.uniform(1.4, 1.9),
+                rng.uniform(1.3, 1.8),
+                rng.uniform(-PI, PI),
+            ];
+            for (j, v) in row.into_iter().enumerate() {
+                boxes[[i, m, j]] = v;
+            }
+        }
+    }
+    boxes
+}
+
+// ---------------------------------------------------------------------------------------
+// The loss over the pair set.
+
+/// Eq. 4 over the pair set in the registry.
+pub struct ImitationLossOp;
+
+fn pair_name(pair: &str, what: &str) -> String {
+    format!("{what}_{pair}")
+}
+
+impl Op for ImitationLossOp {
+    fn name(&self) -> &'static str {
+        "imitation"
+    }
+    fn id(&self) -> &'static str {
+        "imitation"
+    }
+    fn equation(&self) -> &'static str {
+        "Eq. 4"
+    }
+    fn title(&self) -> &'static str {
+        "LiDAR feature imitation loss over the imitated pairs (bev, volume)"
+    }
+    fn spec_page(&self) -> &'static str {
+        "spec/imitation.md"
+    }
+    fn module(&self) -> &'static str {
+        "liga_ref::imitation"
+    }
+    fn tensors(&self) -> Vec<TensorDoc> {
+        let mut v = Vec::new();
+        for pair in PAIRS {
+            let bev = pair == "bev";
+            let (feat, mask) = if bev {
+                ("(N, C_in, Y, X)", "(N, Y, X)")
+            } else {
+                ("(N, C_in, Z, Y, X)", "(N, Z, Y, X)")
+            };
+            let (lidar, out_feat) = if bev {
+                ("(N, C_out, Y, X)", "(N, C_in, Y, X)")
+            } else {
+                ("(N, C_out, Z, Y, X)", "(N, C_in, Z, Y, X)")
+            };
+            let names: [&'static str; 13] = if bev {
+                [
+                    "stereo_bev", "weight_bev", "bias_bev", "lidar_bev", "fg_mask_bev", "scale_bev",
+                    "loss_bev", "n_pos_bev", "positive_mask_bev", "scale_used_bev", "d_stereo_bev",
+                    "d_weight_bev", "d_bias_bev",
+                ]
+            } else {
+                [
+                    "stereo_volume", "weight_volume", "bias_volume", "lidar_volume", "fg_mask_volume",
+                    "scale_volume", "loss_volume", "n_pos_volume", "positive_mask_volume",
+                    "scale_used_volume", "d_stereo_volume", "d_weight_volume", "d_bias_volume",
+                ]
+            };
+            v.push(doc(names[0], feat, Role::Input, "stereo feature F (the pair takes part iff given)"));
+            v.push(doc(names[1], "(C_out, C_in)", Role::Input, "adapter weight W"));
+            v.push(doc(names[2], "(C_out)", Role::Input, "adapter bias b"));
+            v.push(doc(names[3], lidar, Role::NonDifferentiableInput, "LiDAR feature F^lidar (teacher)"));
+            v.push(doc(names[4], mask, Role::NonDifferentiableInput, "M_fg, 0 or 1 (see imitation-mask)"));
+            v.push(doc(names[5], "(C_out)", Role::NonDifferentiableInput, "running scale (scale rule `given` only)"));
+            v.push(doc(names[6], "()", Role::Output, "the pair's loss term"));
+            v.push(doc(names[7], "()", Role::Output, "N_pos = sum of positive_mask"));
+            v.push(doc(names[8], mask, Role::Output, "M_fg * M_sp"));
+            v.push(doc(names[9], "(C_out)", Role::Output, "the scale sigma used"));
+            v.push(doc(names[10], out_feat, Role::Gradient, "dL/dF"));
+            v.push(doc(names[11], "(C_out, C_in)", Role::Gradient, "dL/dW"));
+            v.push(doc(names[12], "(C_out)", Role::Gradient, "dL/db"));
+        }
+        v.push(doc("d_loss", "()", Role::Cotangent, "seed gradient of loss"));
+        v.push(doc("loss", "()", Role::Output, "L_im, the sum of the pairs' terms (bev first)"));
+        v
+    }
+    fn default_params(&self, profile: Profile) -> serde_json::Value {
+        serde_json::to_value(ImitationSetParams::for_profile(profile)).expect("params serialize")
+    }
+    fn default_tolerance(&self) -> (Tolerance, Tolerance) {
+        (TOLERANCE, TOLERANCE)
+    }
+    fn run(&self, params: &serde_json::Value, inputs: &TensorMap, source: &str) -> Result<TensorMap> {
+        let p: ImitationSetParams = parse_params(params, source)?;
+        reject_unknown_inputs(self, inputs, source)?;
+        let d_loss = if inputs.contains_key("d_loss") {
+            Some(take_scalar(inputs, "d_loss", source)?)
+        } else {
+            None
+        };
+        let mut out = TensorMap::new();
+        let mut total = 0.0;
+        let mut any = false;
+        for pair in PAIRS {
+            let n = |what: &str| pair_name(pair, what);
+            if !inputs.contains_key(&n("stereo")) {
+                for what in ["weight", "bias", "lidar", "fg_mask", "scale"] {
+                    if inputs.contains_key(&n(what)) {
+                        return Err(Error::format(
+                            source,
+                            format!("`{}` given without `{}`", n(what), n("stereo")),
+                        ));
+                    }
+                }
+                continue;
+            }
+            any = true;
+            let stereo = take_dyn(inputs, &n("stereo"), "(N, C_in, ...)", source)?;
+            let weight = take::<Ix2>(inputs, &n("weight"), "(C_out, C_in)", source)?;
+            let bias = take::<Ix1>(inputs, &n("bias"), "(C_out)", source)?;
+            let lidar = take_dyn(inputs, &n("lidar"), "(N, C_out, ...)", source)?;
+            let fg = take_dyn(inputs, &n("fg_mask"), "(N, ...)", source)?;
+            let scale = if inputs.contains_key(&n("scale")) {
+                Some(take::<Ix1>(inputs, &n("scale"), "(C_out)", source)?)
+            } else {
+                None
+            };
+            let x = PairInputs {
+                stereo: stereo.view(),
+                weight: weight.view(),
+                bias: bias.view(),
+                lidar: lidar.view(),
+                fg_mask: fg.view(),
+                scale: scale.as_ref().map(|s| s.view()),
+            };
+            let pp = p.of(pair);
+            let res = imitation::forward(&x, pp)?;
+            total += res.loss;
+            out.insert(n("loss"), scalar(res.loss));
+            out.insert(n("n_pos"), scalar(res.n_pos as f64));
+            out.insert(n("positive_mask"), res.positive_mask);
+            out.insert(n("scale_used"), res.scale.into_dyn());
+            if let Some(d) = d_loss {
+                let g = imitation::backward(&x, pp, d)?;
+                out.insert(n("d_stereo"), g.d_stereo);
+                out.insert(n("d_weight"), g.d_weight.into_dyn());
+                out.insert(n("d_bias"), g.d_bias.into_dyn());
+            }
+        }
+        if !any {
+            return Err(Error::format(
+                source,
+                "no imitated pair: give `stereo_bev` and/or `stereo_volume` with their tensors",
+            ));
+        }
+        out.insert("loss".into(), scalar(total));
+        Ok(out)
+    }
+    fn example_inputs(
+        &self,
+        params: &serde_json::Value,
+        size: ExampleSize,
+        seed: u64,
+        with_cotangents: bool,
+    ) -> Result<TensorMap> {
+        let p: ImitationSetParams = parse_params(params, "params")?;
+        let (c_bev, c_vol, z, y, x, boxes) = match size {
+            ExampleSize::Toy => (3, 2, 2, 6, 5, 2),
+            ExampleSize::Paper => (64, 32, 5, 304, 288, 40),
+        };
+        let mut rng = SeededRng::new(seed);
+        let mut map = TensorMap::new();
+        let cars = random_cars(&mut rng, 1, boxes, &UPSTREAM_RANGE);
+        for pair in PAIRS {
+            let (c, spatial) = if pair == "bev" {
+                (c_bev, vec![y, x])
+            } else {
+                (c_vol, vec![z, y, x])
+            };
+            let pp = p.of(pair);
+            let mut mask_params = ForegroundMaskParams::for_profile(pp.profile);
+            mask_params.range = UPSTREAM_RANGE;
+            mask_params.grid = spatial.clone();
+            let fg = foreground_mask(cars.view(), &mask_params)?;
+            let n = |what: &str| pair_name(pair, what);
+            let mut shape = vec![1, c];
+            shape.extend_from_slice(&spatial);
+            let len: usize = shape.iter().product();
+            map.insert(n("stereo"), from_flat(&shape, rng.uniform_vec(len, -1.0, 1.0))?);
+            let w: Array2<f64> =
+                Array2::from_shape_vec((c, c), rng.uniform_vec(c * c, -0.3, 0.3)).expect("shape");
+            map.insert(n("weight"), w.into_dyn());
+            map.insert(n("bias"), from_flat(&[c], rng.uniform_vec(c, -0.1, 0.1))?);
+            // LiDAR features: about half of the cells empty (all channels 0).
+            let mut lidar = rng.uniform_vec(len, -1.0, 2.0);
+            let cells = len / c;
+            for s in 0..cells {
+                if rng.below(2) == 0 {
+                    for ch in 0..c {
+                        lidar[ch * cells + s] = 0.0;
+                    }
+                }
+            }
+            map.insert(n("lidar"), from_flat(&shape, lidar)?);
+            map.insert(n("fg_mask"), fg);
+            if pp.scale == ScaleRule::Given {
+                map.insert(n("scale"), Array1::from_vec(rng.uniform_vec(c, 0.5, 2.0)).into_dyn());
+            }
+        }
+        if with_cotangents {
+            map.insert("d_loss".into(), scalar(1.0));
+        }
+        Ok(map)
+    }
+    fn fixture(&self) -> Result<FixtureFile> {
+        crate::cases::imitation::loss_fixture()
+    }
+}
+
+// ---------------------------------------------------------------------------------------
+// The running-scale step.
+
+/// The upstream running-scale update in the registry.
+pub struct ImitationScaleUpdateOp;
+
+impl Op for ImitationScaleUpdateOp {
+    fn name(&self) -> &'static str {
+        "imitation-scale-update"
+    }
+    fn id(&self) -> &'static str {
+        "imitation_scale_update"
+    }
+    fn equation(&self) -> &'static str {
+        "Eq. 4 (upstream running scale)"
+    }
+    fn title(&self) -> &'static str {
+        "upstream running-scale step of the imitation target (momentum 0.99, > 10 cells)"
+    }
+    fn spec_page(&self) -> &'static str {
+        "spec/imitation.md"
+    }
+    fn module(&self) -> &'static str {
+        "liga_ref::imitation::update_running_scale"
+    }
+    fn tensors(&self) -> Vec<TensorDoc> {
+        vec![
+            doc("scale", "(C)", Role::NonDifferentiableInput, "running scale before the step"),
+            doc("lidar", "(N, C, Y, X) or (N, C, Z, Y, X)", Role::NonDifferentiableInput, "LiDAR feature"),
+            doc("fg_mask", "(N, Y, X) or (N, Z, Y, X)", Role::NonDifferentiableInput, "M_fg, 0 or 1"),
+            doc("new_scale", "(C)", Role::Output, "running scale after the step"),
+            doc("batch_scale", "(C)", Role::Output, "mean |F^lidar| over the positive cells (0 if no update)"),
+            doc("positive_cells", "()", Role::Output, "number of positive cells"),
+            doc("updated", "()", Role::Output, "1 if positive_cells > min_cells, else 0"),
+        ]
+    }
+    fn default_params(&self, _profile: Profile) -> serde_json::Value {
+        serde_json::to_value(ScaleUpdateParams::default()).expect("params serialize")
+    }
+    fn default_tolerance(&self) -> (Tolerance, Tolerance) {
+        (TOLERANCE, TOLERANCE)
+    }
+    fn run(&self, params: &serde_json::Value, inputs: &TensorMap, source: &str) -> Result<TensorMap> {
+        let p: ScaleUpdateParams = parse_params(params, source)?;
+        reject_unknown_inputs(self, inputs, source)?;
+        let scale = take::<Ix1>(inputs, "scale", "(C)", source)?;
+        let lidar = take_dyn(inputs, "lidar", "(N, C, ...)", source)?;
+        let fg = take_dyn(inputs, "fg_mask", "(N, ...)", source)?;
+        let u = imitation::update_running_scale(scale.view(), lidar.view(), fg.view(), &p)?;
+        let mut out = TensorMap::new();
+        out.insert("new_scale".into(), u.scale.into_dyn());
+        out.insert("batch_scale".into(), u.batch_scale.into_dyn());
+        out.insert("positive_cells".into(), scalar(u.positive_cells as f64));
+        out.insert("updated".into(), scalar(if u.updated { 1.0 } else { 0.0 }));
+        Ok(out)
+    }
+    fn example_inputs(
+        &self,
+        params: &serde_json::Value,
+        size: ExampleSize,
+        seed: u64,
+        _with_cotangents: bool,
+    ) -> Result<TensorMap> {
+        let _: ScaleUpdateParams = parse_params(params, "params")?;
+        let loss = ImitationLossOp;
+        let set = serde_json::to_value(ImitationSetParams::for_profile(Profile::Upstream))
+            .expect("params serialize");
+        let ex = loss.example_inputs(&set, size, seed, false)?;
+        let mut map = TensorMap::new();
+        for (from, to) in [("scale_volume", "scale"), ("lidar_volume", "lidar"), ("fg_mask_volume", "fg_mask")] {
+            map.insert(to.into(), ex[from].clone());
+        }
+        Ok(map)
+    }
+    fn fixture(&self) -> Result<FixtureFile> {
+        crate::cases::imitation::scale_update_fixture()
+    }
+}

@@ -27,7 +27,8 @@ def adapter_backward(relu: bool, feature, weight, bias, d_out):
     _, z = adapter_forward(relu, feature, weight, bias)
     dz = np.where(z > 0, d_out, 0.0) if relu else d_out
     d_feature = np.einsum("oi,no...->ni...", weight, dz)
-    d_weight = np.einsum("no...,ni...->oi", dz, feature)
+    n, o, i = dz.shape[0], dz.shape[1], feature.shape[1]
+    d_weight = np.einsum("nos,nis->oi", dz.reshape(n, o, -1), feature.reshape(n, i, -1))
     axes = (0,) + tuple(range(2, dz.ndim))
     d_bias = dz.sum(axis=axes)
     return d_feature, d_weight, d_bias

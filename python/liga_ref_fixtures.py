@@ -73,7 +73,8 @@ def tensor_from_json(obj: Dict[str, Any], where: str) -> np.ndarray:
 
 def tensor_to_json(a: np.ndarray) -> Dict[str, Any]:
     """float64 array -> {"shape": [...], "data": [...]} with tagged non-finite values."""
-    a = np.ascontiguousarray(np.asarray(a, dtype=np.float64))
+    # np.asarray(order="C"), not np.ascontiguousarray, which turns a 0-d scalar into shape (1,).
+    a = np.asarray(a, dtype=np.float64, order="C")
     data: List[Any] = []
     for v in a.reshape(-1).tolist():
         if math.isnan(v):

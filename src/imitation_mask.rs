@@ -65,6 +65,7 @@ pub enum HeightRule {
     /// A 3D grid's cell at height `z_k` (voxel centre) is inside only if also
     /// `|z_k − z| <= dz/2` (paper: "inside any ground-truth object box"). On a 2D grid
     /// heights are ignored.
+    #[serde(rename = "inside_3d")]
     Inside3d,
 }
 

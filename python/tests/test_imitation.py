@@ -84,8 +84,12 @@ def test_masks_agree_with_shapely(fixtures_dir):
         expected = case.outputs["fg_mask"]
         decided = ~np.isnan(got)
         np.testing.assert_array_equal(got[decided], expected[decided], err_msg=case.name)
+        # Cell points on an edge are ambiguous for Shapely only without a margin (the
+        # upstream margin moves the decision 1e-5 m away from them).
+        boundary = group.params["boundary"]
+        no_margin = boundary == "closed" or boundary["strict_with_margin"]["margin"] == 0.0
         edge_case = any(flag in case.flags for flag in ("edge_exact", "rotated_45"))
-        assert (ambiguous > 0) == edge_case, (case.name, ambiguous)
+        assert (ambiguous > 0) == (edge_case and no_margin), (case.name, ambiguous)
         total_ambiguous += ambiguous
     assert total_ambiguous > 0
 
@@ -157,9 +161,8 @@ def test_verify_accepts_the_numpy_candidates(fixtures_dir, tmp_path, run_liga_re
         args += ["--op", op]
     done = run_liga_ref(*args)
     assert done.returncode == 0, done.stdout + done.stderr
-    for op in OPS:
-        n = sum(1 for _ in fixture(fixtures_dir, op).cases())
-        assert f"{n} of {n} cases passed" in done.stdout, (op, done.stdout)
+    n = sum(sum(1 for _ in fixture(fixtures_dir, op).cases()) for op in OPS)
+    assert f"{n} of {n} cases passed" in done.stdout, done.stdout
 
 
 def test_verify_rejects_a_perturbed_loss_gradient(fixtures_dir, tmp_path, run_liga_ref):

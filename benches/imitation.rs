@@ -26,14 +26,20 @@ fn bench(c: &mut Criterion) {
             let mut p = ForegroundMaskParams::for_profile(profile);
             p.range = UPSTREAM_RANGE;
             p.grid = grid.clone();
-            let name = format!("mask_{}_{}", if grid.len() == 2 { "bev" } else { "volume" }, profile);
+            let name = format!(
+                "mask_{}_{}",
+                if grid.len() == 2 { "bev" } else { "volume" },
+                profile
+            );
             group.bench_function(name, |b| {
                 b.iter(|| black_box(foreground_mask(boxes.view(), &p).unwrap()))
             });
         }
         let op = ImitationLossOp;
         let params = serde_json::to_value(ImitationSetParams::for_profile(profile)).unwrap();
-        let inputs = op.example_inputs(&params, ExampleSize::Paper, 1, true).unwrap();
+        let inputs = op
+            .example_inputs(&params, ExampleSize::Paper, 1, true)
+            .unwrap();
         group.bench_function(format!("loss_and_gradients_{profile}"), |b| {
             b.iter(|| black_box(op.run(&params, &inputs, "bench").unwrap()))
         });

@@ -106,7 +106,7 @@ pub(crate) fn pre_activation(
 /// The activation.
 #[inline]
 pub(crate) fn activate(z: f64, relu: bool) -> f64 {
-    if relu && !(z > 0.0) {
+    if relu && z <= 0.0 {
         0.0
     } else {
         z
@@ -223,7 +223,12 @@ pub fn backward(
     d_out: ArrayViewD<f64>,
 ) -> Result<AdapterGrads> {
     let lay = check("feature", &feature, &weight, &bias)?;
-    ensure_shape("d_out", &d_out, &lay.output_shape(), "(N, C_out, …) of g(F)")?;
+    ensure_shape(
+        "d_out",
+        &d_out,
+        &lay.output_shape(),
+        "(N, C_out, …) of g(F)",
+    )?;
     ensure_finite("d_out", &d_out)?;
     let f = feature.as_standard_layout();
     let f = f.as_slice().expect("standard layout");

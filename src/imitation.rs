@@ -219,7 +219,10 @@ pub fn sparse_mask(lidar: ArrayViewD<f64>) -> ArrayD<f64> {
 }
 
 /// `P = M_fg · M_sp` and `N_pos`. `fg_mask` `(N, …)` must hold only 0 and 1.
-pub fn positive_mask(lidar: ArrayViewD<f64>, fg_mask: ArrayViewD<f64>) -> Result<(ArrayD<f64>, usize)> {
+pub fn positive_mask(
+    lidar: ArrayViewD<f64>,
+    fg_mask: ArrayViewD<f64>,
+) -> Result<(ArrayD<f64>, usize)> {
     check_fg_mask(&lidar, &fg_mask)?;
     let mut p = sparse_mask(lidar);
     let mut n_pos = 0;
@@ -235,7 +238,12 @@ pub fn positive_mask(lidar: ArrayViewD<f64>, fg_mask: ArrayViewD<f64>) -> Result
 fn check_fg_mask(lidar: &ArrayViewD<f64>, fg_mask: &ArrayViewD<f64>) -> Result<()> {
     let mut expected = vec![lidar.shape()[0]];
     expected.extend_from_slice(&lidar.shape()[2..]);
-    ensure_shape("fg_mask", fg_mask, &expected, "(N, …) spatial extents of the feature")?;
+    ensure_shape(
+        "fg_mask",
+        fg_mask,
+        &expected,
+        "(N, …) spatial extents of the feature",
+    )?;
     for (flat, &v) in fg_mask.iter().enumerate() {
         if !(v == 0.0 || v == 1.0) {
             return Err(Error::param(
@@ -301,16 +309,19 @@ struct Prepared {
 fn prepare(x: &PairInputs, params: &ImitationParams) -> Result<Prepared> {
     params.validate()?;
     let lay = adapter::check("stereo", &x.stereo, &x.weight, &x.bias)?;
-    ensure_shape("lidar", &x.lidar, &lay.output_shape(), "(N, C_out, …) of stereo")?;
+    ensure_shape(
+        "lidar",
+        &x.lidar,
+        &lay.output_shape(),
+        "(N, C_out, …) of stereo",
+    )?;
     ensure_finite("lidar", &x.lidar)?;
     let scale = match (params.scale, x.scale) {
         (ScaleRule::NonZeroMeanAbs, None) => paper_scale(x.lidar.view())?,
-        (ScaleRule::NonZeroMeanAbs, Some(_)) => {
-            return Err(Error::param(
-                "scale",
-                "the scale rule `non_zero_mean_abs` computes σ from the LiDAR feature; do not pass one",
-            ))
-        }
+        (ScaleRule::NonZeroMeanAbs, Some(_)) => return Err(Error::param(
+            "scale",
+            "the scale rule `non_zero_mean_abs` computes σ from the LiDAR feature; do not pass one",
+        )),
         (ScaleRule::Given, None) => {
             return Err(Error::param(
                 "scale",

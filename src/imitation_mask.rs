@@ -137,11 +137,14 @@ impl ForegroundMaskParams {
     pub fn validate(&self) -> Result<()> {
         for (i, v) in self.range.iter().enumerate() {
             if !v.is_finite() {
-                return Err(Error::param(format!("range[{i}]"), format!("must be finite, got {v}")));
+                return Err(Error::param(
+                    format!("range[{i}]"),
+                    format!("must be finite, got {v}"),
+                ));
             }
         }
         for axis in 0..3 {
-            if !(self.range[axis] < self.range[axis + 3]) {
+            if self.range[axis] >= self.range[axis + 3] {
                 return Err(Error::param(
                     format!("range[{axis}]"),
                     format!(
@@ -155,7 +158,10 @@ impl ForegroundMaskParams {
         if !(self.grid.len() == 2 || self.grid.len() == 3) || self.grid.contains(&0) {
             return Err(Error::param(
                 "grid",
-                format!("must be [Y, X] or [Z, Y, X] with extents >= 1, got {:?}", self.grid),
+                format!(
+                    "must be [Y, X] or [Z, Y, X] with extents >= 1, got {:?}",
+                    self.grid
+                ),
             ));
         }
         if let BoundaryRule::StrictWithMargin { margin } = self.boundary {
@@ -193,7 +199,7 @@ impl ForegroundMaskParams {
 /// `rule`.
 pub fn point_in_box(b: &Box3d, px: f64, py: f64, pz: Option<f64>, rule: BoundaryRule) -> bool {
     if let Some(pz) = pz {
-        if !((pz - b.z).abs() <= b.dz / 2.0) {
+        if (pz - b.z).abs() > b.dz / 2.0 {
             return false;
         }
     }
@@ -255,7 +261,10 @@ pub fn boxes_per_sample(boxes: ArrayView3<f64>) -> Result<Vec<Vec<Box3d>>> {
 /// // Closed rule: centres x ∈ {0.5, 1.5, 2.5}, y ∈ {-0.5, 0.5, 1.5}, 9 cells.
 /// assert_eq!(m.sum(), 9.0);
 /// ```
-pub fn foreground_mask(boxes: ArrayView3<f64>, params: &ForegroundMaskParams) -> Result<ArrayD<f64>> {
+pub fn foreground_mask(
+    boxes: ArrayView3<f64>,
+    params: &ForegroundMaskParams,
+) -> Result<ArrayD<f64>> {
     params.validate()?;
     let per_sample = boxes_per_sample(boxes)?;
     let (z_count, y_count, x_count) = match params.grid.as_slice() {
@@ -288,7 +297,10 @@ pub fn foreground_mask(boxes: ArrayView3<f64>, params: &ForegroundMaskParams) ->
             }
             for (j, &py) in ys.iter().enumerate() {
                 for (i, &px) in xs.iter().enumerate() {
-                    if list.iter().any(|b| point_in_box(b, px, py, pz, params.boundary)) {
+                    if list
+                        .iter()
+                        .any(|b| point_in_box(b, px, py, pz, params.boundary))
+                    {
                         mask[(n * layers + k) * plane + j * x_count + i] = 1.0;
                     }
                 }

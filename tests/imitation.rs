@@ -66,8 +66,14 @@ impl Pair {
         let mut p = self.clone();
         let (a, b) = (p.stereo.len(), p.weight.len());
         p.stereo.iter_mut().zip(&x[..a]).for_each(|(d, s)| *d = *s);
-        p.weight.iter_mut().zip(&x[a..a + b]).for_each(|(d, s)| *d = *s);
-        p.bias.iter_mut().zip(&x[a + b..]).for_each(|(d, s)| *d = *s);
+        p.weight
+            .iter_mut()
+            .zip(&x[a..a + b])
+            .for_each(|(d, s)| *d = *s);
+        p.bias
+            .iter_mut()
+            .zip(&x[a + b..])
+            .for_each(|(d, s)| *d = *s);
         p
     }
 }
@@ -92,8 +98,13 @@ fn random_pair(
     shape_out.extend_from_slice(spatial);
     let mut shape_mask = vec![n];
     shape_mask.extend_from_slice(spatial);
-    let stereo = ArrayD::from_shape_vec(IxDyn(&shape_in), rng.uniform_vec(n * c_in * cells, -1.0, 1.0)).unwrap();
-    let weight = Array2::from_shape_vec((c_out, c_in), rng.uniform_vec(c_out * c_in, -0.1, 0.1)).unwrap();
+    let stereo = ArrayD::from_shape_vec(
+        IxDyn(&shape_in),
+        rng.uniform_vec(n * c_in * cells, -1.0, 1.0),
+    )
+    .unwrap();
+    let weight =
+        Array2::from_shape_vec((c_out, c_in), rng.uniform_vec(c_out * c_in, -0.1, 0.1)).unwrap();
     let bias = Array1::from_iter((0..c_out).map(|_| {
         let m = rng.uniform(0.3 + 0.1 * c_in as f64, 0.5 + 0.1 * c_in as f64);
         if rng.below(2) == 0 {
@@ -102,7 +113,11 @@ fn random_pair(
             -m
         }
     }));
-    let mut lidar = ArrayD::from_shape_vec(IxDyn(&shape_out), rng.uniform_vec(n * c_out * cells, -2.0, 3.0)).unwrap();
+    let mut lidar = ArrayD::from_shape_vec(
+        IxDyn(&shape_out),
+        rng.uniform_vec(n * c_out * cells, -2.0, 3.0),
+    )
+    .unwrap();
     for nn in 0..n {
         for s in 0..cells {
             let empty = rng.below(4) == 0;
@@ -147,7 +162,15 @@ fn check_loss_gradients(label: &str, pair: &Pair, p: &ImitationParams, d_loss: f
     analytic.extend(g.d_bias.iter());
     let x = pair.flat();
     let loss = |x: &[f64]| forward(&pair.with_flat(x).inputs(), p).unwrap().loss * d_loss;
-    let report = check_gradient(label, loss, &x, &analytic, &pair.blocks(), &FiniteDifference::default()).unwrap();
+    let report = check_gradient(
+        label,
+        loss,
+        &x,
+        &analytic,
+        &pair.blocks(),
+        &FiniteDifference::default(),
+    )
+    .unwrap();
     assert_eq!(report.checked, x.len());
 
     // Adjoint: <J u, v> = <u, Jᵀ v> for a random direction u and the scalar v = d_loss.
@@ -159,7 +182,15 @@ fn check_loss_gradients(label: &str, pair: &Pair, p: &ImitationParams, d_loss: f
         &u,
         1e-6,
     );
-    check_adjoint(label, &j_u, &[d_loss], &u, &analytic, Tolerance::new(1e-9, 1e-7)).unwrap();
+    check_adjoint(
+        label,
+        &j_u,
+        &[d_loss],
+        &u,
+        &analytic,
+        Tolerance::new(1e-9, 1e-7),
+    )
+    .unwrap();
 }
 
 #[test]
@@ -171,19 +202,34 @@ fn loss_gradients_paper_bev() {
 #[test]
 fn loss_gradients_paper_volume_relu() {
     let pair = random_pair(2, 1, 3, 3, &[2, 3, 3], Profile::Paper);
-    check_loss_gradients("paper volume relu", &pair, &params(Profile::Paper, true), -0.7);
+    check_loss_gradients(
+        "paper volume relu",
+        &pair,
+        &params(Profile::Paper, true),
+        -0.7,
+    );
 }
 
 #[test]
 fn loss_gradients_upstream_bev_relu() {
     let pair = random_pair(3, 2, 2, 3, &[4, 3], Profile::Upstream);
-    check_loss_gradients("upstream bev relu", &pair, &params(Profile::Upstream, true), 0.9);
+    check_loss_gradients(
+        "upstream bev relu",
+        &pair,
+        &params(Profile::Upstream, true),
+        0.9,
+    );
 }
 
 #[test]
 fn loss_gradients_upstream_volume() {
     let pair = random_pair(4, 2, 3, 2, &[2, 2, 3], Profile::Upstream);
-    check_loss_gradients("upstream volume", &pair, &params(Profile::Upstream, false), 1.0);
+    check_loss_gradients(
+        "upstream volume",
+        &pair,
+        &params(Profile::Upstream, false),
+        1.0,
+    );
 }
 
 #[test]
@@ -206,16 +252,33 @@ fn loss_gradients_mixed_readings() {
 
 #[test]
 fn adapter_gradients_and_adjoint() {
-    for (seed, spatial, relu) in [(11, vec![3, 4], false), (12, vec![2, 2, 3], true), (13, vec![1, 5], true)] {
+    for (seed, spatial, relu) in [
+        (11, vec![3, 4], false),
+        (12, vec![2, 2, 3], true),
+        (13, vec![1, 5], true),
+    ] {
         let pair = random_pair(seed, 2, 3, 2, &spatial, Profile::Paper);
-        let out_shape = adapter::forward(pair.stereo.view(), pair.weight.view(), pair.bias.view(), relu)
-            .unwrap()
-            .shape()
-            .to_vec();
+        let out_shape = adapter::forward(
+            pair.stereo.view(),
+            pair.weight.view(),
+            pair.bias.view(),
+            relu,
+        )
+        .unwrap()
+        .shape()
+        .to_vec();
         let mut rng = SeededRng::new(seed + 100);
         let len: usize = out_shape.iter().product();
-        let d_out = ArrayD::from_shape_vec(IxDyn(&out_shape), rng.uniform_vec(len, -1.0, 1.0)).unwrap();
-        let g = adapter::backward(pair.stereo.view(), pair.weight.view(), pair.bias.view(), relu, d_out.view()).unwrap();
+        let d_out =
+            ArrayD::from_shape_vec(IxDyn(&out_shape), rng.uniform_vec(len, -1.0, 1.0)).unwrap();
+        let g = adapter::backward(
+            pair.stereo.view(),
+            pair.weight.view(),
+            pair.bias.view(),
+            relu,
+            d_out.view(),
+        )
+        .unwrap();
         let mut analytic: Vec<f64> = g.d_feature.iter().copied().collect();
         analytic.extend(g.d_weight.iter());
         analytic.extend(g.d_bias.iter());
@@ -226,10 +289,26 @@ fn adapter_gradients_and_adjoint() {
         let x = pair.flat();
         let dv: Vec<f64> = d_out.iter().copied().collect();
         let loss = |x: &[f64]| run(x).iter().zip(&dv).map(|(a, b)| a * b).sum::<f64>();
-        check_gradient("adapter", loss, &x, &analytic, &pair.blocks(), &FiniteDifference::default()).unwrap();
+        check_gradient(
+            "adapter",
+            loss,
+            &x,
+            &analytic,
+            &pair.blocks(),
+            &FiniteDifference::default(),
+        )
+        .unwrap();
         let u = rng.uniform_vec(x.len(), -1.0, 1.0);
         let j_u = jvp_by_central_difference(|x| run(x).iter().copied().collect(), &x, &u, 1e-6);
-        check_adjoint("adapter", &j_u, &dv, &u, &analytic, Tolerance::new(1e-9, 1e-7)).unwrap();
+        check_adjoint(
+            "adapter",
+            &j_u,
+            &dv,
+            &u,
+            &analytic,
+            Tolerance::new(1e-9, 1e-7),
+        )
+        .unwrap();
     }
 }
 
@@ -243,7 +322,12 @@ fn empty_mask_gives_zero_loss_and_zero_gradients_in_both_profiles() {
         assert_eq!(out.n_pos, 0);
         assert_eq!(out.loss, 0.0);
         let g = backward(&pair.inputs(), &p, 1.0).unwrap();
-        assert!(g.d_stereo.iter().chain(g.d_weight.iter()).chain(g.d_bias.iter()).all(|&v| v == 0.0));
+        assert!(g
+            .d_stereo
+            .iter()
+            .chain(g.d_weight.iter())
+            .chain(g.d_bias.iter())
+            .all(|&v| v == 0.0));
     }
 }
 
@@ -253,7 +337,11 @@ fn upstream_normaliser_is_clamped_at_ten_and_divided_by_the_batch() {
     let stereo = ArrayD::from_shape_vec(IxDyn(&[2, 1, 1, 2]), vec![3.0, 0.0, 0.0, 0.0]).unwrap();
     let lidar = ArrayD::from_shape_vec(IxDyn(&[2, 1, 1, 2]), vec![2.0, 0.0, 0.0, 0.0]).unwrap();
     let fg = ArrayD::from_elem(IxDyn(&[2, 1, 2]), 1.0);
-    let (w, b, s) = (Array2::from_elem((1, 1), 1.0), Array1::from_elem(1, 0.0), Array1::from_elem(1, 4.0));
+    let (w, b, s) = (
+        Array2::from_elem((1, 1), 1.0),
+        Array1::from_elem(1, 0.0),
+        Array1::from_elem(1, 4.0),
+    );
     let x = PairInputs {
         stereo: stereo.view(),
         weight: w.view(),
@@ -271,18 +359,34 @@ fn upstream_normaliser_is_clamped_at_ten_and_divided_by_the_batch() {
 #[test]
 fn scale_rules_refuse_the_wrong_input() {
     let pair = random_pair(22, 1, 2, 2, &[2, 2], Profile::Upstream);
-    let err = forward(&pair.inputs(), &ImitationParams::for_profile(Profile::Paper)).unwrap_err();
+    let err = forward(
+        &pair.inputs(),
+        &ImitationParams::for_profile(Profile::Paper),
+    )
+    .unwrap_err();
     assert!(err.to_string().contains("scale"), "{err}");
     let mut pair = pair;
     pair.scale = None;
-    assert!(forward(&pair.inputs(), &ImitationParams::for_profile(Profile::Upstream)).is_err());
+    assert!(forward(
+        &pair.inputs(),
+        &ImitationParams::for_profile(Profile::Upstream)
+    )
+    .is_err());
     let mut pair = random_pair(22, 1, 2, 2, &[2, 2], Profile::Upstream);
     pair.scale.as_mut().unwrap()[1] = 0.0;
-    let err = forward(&pair.inputs(), &ImitationParams::for_profile(Profile::Upstream)).unwrap_err();
+    let err = forward(
+        &pair.inputs(),
+        &ImitationParams::for_profile(Profile::Upstream),
+    )
+    .unwrap_err();
     assert!(err.to_string().contains("scale[1]"), "{err}");
     let mut pair = random_pair(22, 1, 2, 2, &[2, 2], Profile::Upstream);
     pair.fg[[0, 1, 0]] = 0.5;
-    let err = forward(&pair.inputs(), &ImitationParams::for_profile(Profile::Upstream)).unwrap_err();
+    let err = forward(
+        &pair.inputs(),
+        &ImitationParams::for_profile(Profile::Upstream),
+    )
+    .unwrap_err();
     assert!(err.to_string().contains("fg_mask[0, 1, 0]"), "{err}");
 }
 
@@ -304,7 +408,13 @@ fn running_scale_updates_only_with_more_than_ten_cells() {
     let u = update_running_scale(scale.view(), lidar.view(), fg.view(), &p).unwrap();
     assert!(u.updated);
     assert_eq!(u.positive_cells, 11);
-    assert_eq!(u.scale.to_vec(), vec![1.0 * 0.99 + 3.0 * (1.0 - 0.99), 2.0 * 0.99 + 3.0 * (1.0 - 0.99)]);
+    assert_eq!(
+        u.scale.to_vec(),
+        vec![
+            1.0 * 0.99 + 3.0 * (1.0 - 0.99),
+            2.0 * 0.99 + 3.0 * (1.0 - 0.99)
+        ]
+    );
     fg[[0, 0, 3]] = 0.0;
     let u = update_running_scale(scale.view(), lidar.view(), fg.view(), &p).unwrap();
     assert!(!u.updated);
@@ -318,7 +428,13 @@ fn running_scale_counts_zero_channels_of_positive_cells() {
     lidar.slice_mut(ndarray::s![0, 1, 0, ..]).fill(4.0);
     lidar.slice_mut(ndarray::s![0, 1, 1, ..]).fill(0.0);
     let fg = ArrayD::from_elem(IxDyn(&[1, 2, 6]), 1.0);
-    let u = update_running_scale(Array1::from_elem(2, 1.0).view(), lidar.view(), fg.view(), &ScaleUpdateParams::default()).unwrap();
+    let u = update_running_scale(
+        Array1::from_elem(2, 1.0).view(),
+        lidar.view(),
+        fg.view(),
+        &ScaleUpdateParams::default(),
+    )
+    .unwrap();
     assert_eq!(u.batch_scale.to_vec(), vec![1.0, 2.0]);
 }
 
@@ -350,7 +466,11 @@ fn least_squares_adapter_makes_the_oracle_gradient_vanish() {
             .flat_map(|n| (0..cells).map(move |s| (n, s)))
             .filter(|&(n, s)| positive[n * cells + s] == 1.0)
             .collect();
-        assert!(rows.len() > 10, "need an over-determined system, got {} rows", rows.len());
+        assert!(
+            rows.len() > 10,
+            "need an over-determined system, got {} rows",
+            rows.len()
+        );
         let (c_in, c_out) = (4, 3);
         let f = pair.stereo.as_slice().unwrap().to_vec();
         let t = pair.lidar.as_slice().unwrap().to_vec();
@@ -374,8 +494,15 @@ fn least_squares_adapter_makes_the_oracle_gradient_vanish() {
             pair.bias[o] = sol[(c_in, o)];
         }
         let g = backward(&pair.inputs(), &p, 1.0).unwrap();
-        let worst = g.d_weight.iter().chain(g.d_bias.iter()).fold(0.0f64, |m, v| m.max(v.abs()));
-        assert!(worst <= 1e-10, "adapter gradient at the least-squares solution: {worst:e}");
+        let worst = g
+            .d_weight
+            .iter()
+            .chain(g.d_bias.iter())
+            .fold(0.0f64, |m, v| m.max(v.abs()));
+        assert!(
+            worst <= 1e-10,
+            "adapter gradient at the least-squares solution: {worst:e}"
+        );
         // And the solution is a minimum: moving away increases the loss.
         let base = forward(&pair.inputs(), &p).unwrap().loss;
         let mut moved = pair.clone();
@@ -415,8 +542,17 @@ fn point_in_box_agrees_with_parry() {
             }
             let theirs = shape.contains_point(&pose, Vector::new(px, py));
             let closed = point_in_box(&b, px, py, None, BoundaryRule::Closed);
-            let strict = point_in_box(&b, px, py, None, BoundaryRule::StrictWithMargin { margin: 0.0 });
-            assert_eq!(closed, theirs, "box {b:?} point ({px}, {py}) local ({u}, {v})");
+            let strict = point_in_box(
+                &b,
+                px,
+                py,
+                None,
+                BoundaryRule::StrictWithMargin { margin: 0.0 },
+            );
+            assert_eq!(
+                closed, theirs,
+                "box {b:?} point ({px}, {py}) local ({u}, {v})"
+            );
             assert_eq!(strict, theirs);
             if theirs {
                 inside += 1;
@@ -425,7 +561,10 @@ fn point_in_box_agrees_with_parry() {
             }
         }
     }
-    assert!(inside > 3000 && outside > 10000, "inside {inside}, outside {outside}");
+    assert!(
+        inside > 3000 && outside > 10000,
+        "inside {inside}, outside {outside}"
+    );
     assert!(skipped < 10, "skipped {skipped}");
 }
 
@@ -447,7 +586,9 @@ fn cells_exactly_on_an_axis_aligned_edge() {
     assert_eq!(closed.sum(), 9.0);
     p.boundary = BoundaryRule::StrictWithMargin { margin: 0.0 };
     assert_eq!(foreground_mask(boxes.view(), &p).unwrap().sum(), 1.0);
-    p.boundary = BoundaryRule::StrictWithMargin { margin: UPSTREAM_MARGIN };
+    p.boundary = BoundaryRule::StrictWithMargin {
+        margin: UPSTREAM_MARGIN,
+    };
     assert_eq!(foreground_mask(boxes.view(), &p).unwrap(), closed);
 }
 
@@ -470,9 +611,15 @@ fn upstream_cells_sit_on_the_anchor_grid() {
 fn height_rule_bev_repeats_and_inside_3d_tests_the_voxel_centre() {
     // Z = 4 layers of 1 m over [-2, 2]: centres -1.5, -0.5, 0.5, 1.5; the box spans z ∈ [-1, 1].
     let boxes = Array3::from_shape_vec((1, 1, 7), vec![1.0, 1.0, 0.0, 1.0, 1.0, 2.0, 0.0]).unwrap();
-    let mut p = grid_params(Profile::Paper, [0.0, 0.0, -2.0, 2.0, 2.0, 2.0], vec![4, 2, 2]);
+    let mut p = grid_params(
+        Profile::Paper,
+        [0.0, 0.0, -2.0, 2.0, 2.0, 2.0],
+        vec![4, 2, 2],
+    );
     let m = foreground_mask(boxes.view(), &p).unwrap();
-    let per_layer: Vec<f64> = (0..4).map(|k| m.slice(ndarray::s![0, k, .., ..]).sum()).collect();
+    let per_layer: Vec<f64> = (0..4)
+        .map(|k| m.slice(ndarray::s![0, k, .., ..]).sum())
+        .collect();
     // The box covers x, y ∈ [0.5, 1.5]: the centres 0.5 and 1.5 on its edges, 4 cells.
     assert_eq!(per_layer, vec![0.0, 4.0, 4.0, 0.0]);
     p.height = HeightRule::BevOnly;
@@ -483,7 +630,11 @@ fn height_rule_bev_repeats_and_inside_3d_tests_the_voxel_centre() {
 #[test]
 fn padding_rows_are_skipped_and_bad_boxes_named() {
     let mut boxes = Array3::<f64>::zeros((2, 2, 7));
-    let p = grid_params(Profile::Upstream, [-1.0, -1.0, -1.0, 1.0, 1.0, 1.0], vec![3, 3]);
+    let p = grid_params(
+        Profile::Upstream,
+        [-1.0, -1.0, -1.0, 1.0, 1.0, 1.0],
+        vec![3, 3],
+    );
     // Anchor grid {-1, 0, 1}²: the origin is a cell; a zero-size box there would count
     // under the margin rule, but all-zero rows are padding.
     assert_eq!(foreground_mask(boxes.view(), &p).unwrap().sum(), 0.0);

@@ -108,8 +108,17 @@ fn adapter_case(
     out_shape[1] = c_out;
     let out_len: usize = out_shape.iter().product();
     let mut inputs = TensorMap::new();
-    inputs.insert("feature".into(), tensor(shape, draw(&mut rng, len, -1.0, 1.0, values)));
-    inputs.insert("weight".into(), tensor(&[c_out, c_in], draw(&mut rng, c_out * c_in, -0.1, 0.1, values)));
+    inputs.insert(
+        "feature".into(),
+        tensor(shape, draw(&mut rng, len, -1.0, 1.0, values)),
+    );
+    inputs.insert(
+        "weight".into(),
+        tensor(
+            &[c_out, c_in],
+            draw(&mut rng, c_out * c_in, -0.1, 0.1, values),
+        ),
+    );
     // |b| in [0.3 + 0.1 C_in, ...) keeps |z| >= 0.3 (|W F| <= 0.1 C_in), with random signs.
     let bias: Vec<f64> = (0..c_out)
         .map(|_| {
@@ -122,14 +131,25 @@ fn adapter_case(
         })
         .collect();
     inputs.insert("bias".into(), tensor(&[c_out], bias));
-    inputs.insert("d_adapted".into(), tensor(&out_shape, draw(&mut rng, out_len, -1.0, 1.0, values)));
+    inputs.insert(
+        "d_adapted".into(),
+        tensor(&out_shape, draw(&mut rng, out_len, -1.0, 1.0, values)),
+    );
     let group = if relu { "relu" } else { "linear" };
     let params = serde_json::to_value(AdapterParams {
         profile: Profile::Upstream,
         relu,
     })
     .expect("params serialize");
-    spec(name, comment, flags, group, Profile::Upstream, params, inputs)
+    spec(
+        name,
+        comment,
+        flags,
+        group,
+        Profile::Upstream,
+        params,
+        inputs,
+    )
 }
 
 /// 2D, no ReLU.
@@ -176,10 +196,16 @@ pub fn adapter_relu_exact_zero() -> CaseSpec {
     let name = "adapter_relu_exact_zero";
     let mut inputs = TensorMap::new();
     // z = W F + b over 4 cells: channel 0 has z = (0.5, 0, 0.25, 0), channel 1 = (0, 1, 0, -1).
-    inputs.insert("feature".into(), tensor(&[1, 2, 1, 4], vec![1.0, 0.0, 0.5, 0.0, 0.0, 1.0, 0.0, -1.0]));
+    inputs.insert(
+        "feature".into(),
+        tensor(&[1, 2, 1, 4], vec![1.0, 0.0, 0.5, 0.0, 0.0, 1.0, 0.0, -1.0]),
+    );
     inputs.insert("weight".into(), tensor(&[2, 2], vec![0.5, 0.0, 0.0, 1.0]));
     inputs.insert("bias".into(), tensor(&[2], vec![0.0, 0.0]));
-    inputs.insert("d_adapted".into(), tensor(&[1, 2, 1, 4], vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0]));
+    inputs.insert(
+        "d_adapted".into(),
+        tensor(&[1, 2, 1, 4], vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0]),
+    );
     let _ = case_rng(name);
     let params = serde_json::to_value(AdapterParams {
         profile: Profile::Upstream,
@@ -209,17 +235,19 @@ pub fn adapter_cases() -> Vec<CaseSpec> {
 
 /// `fixtures/imitation_adapter.json`.
 pub fn adapter_fixture() -> Result<FixtureFile> {
-    build_fixture(&ImitationAdapterOp, NOTES, TOLERANCE, TOLERANCE, adapter_cases())
+    build_fixture(
+        &ImitationAdapterOp,
+        NOTES,
+        TOLERANCE,
+        TOLERANCE,
+        adapter_cases(),
+    )
 }
 
 // ---------------------------------------------------------------------------------------
 // Foreground mask.
 
-fn mask_params(
-    profile: Profile,
-    range: [f64; 6],
-    grid: &[usize],
-) -> ForegroundMaskParams {
+fn mask_params(profile: Profile, range: [f64; 6], grid: &[usize]) -> ForegroundMaskParams {
     ForegroundMaskParams {
         range,
         grid: grid.to_vec(),
@@ -238,7 +266,15 @@ fn mask_case(
     let mut inputs = TensorMap::new();
     inputs.insert("boxes".into(), boxes.into_dyn());
     let profile = p.profile;
-    spec(name, comment, flags, group, profile, serde_json::to_value(p).expect("params serialize"), inputs)
+    spec(
+        name,
+        comment,
+        flags,
+        group,
+        profile,
+        serde_json::to_value(p).expect("params serialize"),
+        inputs,
+    )
 }
 
 fn boxes(rows: &[Vec<[f64; 7]>]) -> Array3<f64> {
@@ -355,11 +391,20 @@ pub fn mask_batch_with_padding() -> CaseSpec {
     mask_case(
         "mask_batch_with_padding",
         "N = 2: sample 0 has two boxes, sample 1 one box and an all-zero padding row",
-        &["upstream_profile", "bev", "batch", "padding_rows", "anchor_grid"],
+        &[
+            "upstream_profile",
+            "bev",
+            "batch",
+            "padding_rows",
+            "anchor_grid",
+        ],
         "upstream-unit-bev",
         mask_params(Profile::Upstream, UNIT_RANGE, &[5, 5]),
         boxes(&[
-            vec![[1.0, 1.0, 0.0, 1.5, 0.8, 1.0, 0.2], [3.0, 3.0, 0.0, 1.0, 1.0, 1.0, -1.0]],
+            vec![
+                [1.0, 1.0, 0.0, 1.5, 0.8, 1.0, 0.2],
+                [3.0, 3.0, 0.0, 1.0, 1.0, 1.0, -1.0],
+            ],
             vec![[2.5, 1.0, 0.0, 3.0, 1.2, 1.0, 2.0], [0.0; 7]],
         ]),
     )
@@ -385,7 +430,15 @@ pub fn mask_covers_everything() -> CaseSpec {
         &["paper_profile", "bev", "covers_everything"],
         "paper-unit-bev",
         mask_params(Profile::Paper, UNIT_RANGE, &[4, 4]),
-        boxes(&[vec![[2.0, 2.0, 0.0, 100.0, 100.0, 10.0, 0.5235987755982988]]]),
+        boxes(&[vec![[
+            2.0,
+            2.0,
+            0.0,
+            100.0,
+            100.0,
+            10.0,
+            0.5235987755982988,
+        ]]]),
     )
 }
 
@@ -439,7 +492,13 @@ pub fn mask_cases() -> Vec<CaseSpec> {
 
 /// `fixtures/imitation_mask.json`.
 pub fn mask_fixture() -> Result<FixtureFile> {
-    build_fixture(&ImitationMaskOp, NOTES, MASK_TOLERANCE, MASK_TOLERANCE, mask_cases())
+    build_fixture(
+        &ImitationMaskOp,
+        NOTES,
+        MASK_TOLERANCE,
+        MASK_TOLERANCE,
+        mask_cases(),
+    )
 }
 
 // ---------------------------------------------------------------------------------------
@@ -484,8 +543,14 @@ fn pair_inputs(
     };
     let mut mshape = vec![n];
     mshape.extend_from_slice(spatial);
-    inputs.insert(format!("stereo_{pair}"), tensor(&shape(c_in), draw(rng, n * c_in * cells, -1.0, 1.0, values)));
-    inputs.insert(format!("weight_{pair}"), tensor(&[c_out, c_in], draw(rng, c_out * c_in, -0.1, 0.1, values)));
+    inputs.insert(
+        format!("stereo_{pair}"),
+        tensor(&shape(c_in), draw(rng, n * c_in * cells, -1.0, 1.0, values)),
+    );
+    inputs.insert(
+        format!("weight_{pair}"),
+        tensor(&[c_out, c_in], draw(rng, c_out * c_in, -0.1, 0.1, values)),
+    );
     let bias: Vec<f64> = (0..c_out)
         .map(|_| {
             let m = 0.25 + 0.1 * c_in as f64 + draw(rng, 1, 0.0, 0.25, values)[0];
@@ -514,11 +579,20 @@ fn pair_inputs(
     }
     inputs.insert(format!("lidar_{pair}"), tensor(&shape(c_out), lidar));
     let fg: Vec<f64> = (0..n * cells)
-        .map(|_| if rng.below(4) < fill.fg_quarters { 1.0 } else { 0.0 })
+        .map(|_| {
+            if rng.below(4) < fill.fg_quarters {
+                1.0
+            } else {
+                0.0
+            }
+        })
         .collect();
     inputs.insert(format!("fg_mask_{pair}"), tensor(&mshape, fg));
     if given_scale {
-        inputs.insert(format!("scale_{pair}"), tensor(&[c_out], draw(rng, c_out, 0.5, 2.0, values)));
+        inputs.insert(
+            format!("scale_{pair}"),
+            tensor(&[c_out], draw(rng, c_out, 0.5, 2.0, values)),
+        );
     }
 }
 
@@ -541,10 +615,29 @@ fn loss_case(
     set.volume = ImitationParams { relu, ..set.volume };
     let mut inputs = TensorMap::new();
     for &(pair, c_in, c_out, spatial) in pairs {
-        pair_inputs(&mut rng, &mut inputs, pair, n, c_in, c_out, spatial, profile == Profile::Upstream, fill, values);
+        pair_inputs(
+            &mut rng,
+            &mut inputs,
+            pair,
+            n,
+            c_in,
+            c_out,
+            spatial,
+            profile == Profile::Upstream,
+            fill,
+            values,
+        );
     }
     inputs.insert("d_loss".into(), ArrayD::from_elem(IxDyn(&[]), 1.0));
-    spec(name, comment, flags, group, profile, serde_json::to_value(set).expect("params serialize"), inputs)
+    spec(
+        name,
+        comment,
+        flags,
+        group,
+        profile,
+        serde_json::to_value(set).expect("params serialize"),
+        inputs,
+    )
 }
 
 const BEV: (&str, usize, usize, &[usize]) = ("bev", 3, 3, &[4, 5]);
@@ -625,7 +718,14 @@ pub fn loss_full_mask_paper() -> CaseSpec {
     loss_case(
         "loss_full_mask_paper",
         "Every cell foreground and non-empty: N_pos = all cells (24 volume + 20 bev)",
-        &["paper_profile", "pair_set", "bev", "volume", "full_mask", "generic_values"],
+        &[
+            "paper_profile",
+            "pair_set",
+            "bev",
+            "volume",
+            "full_mask",
+            "generic_values",
+        ],
         "paper",
         Profile::Paper,
         false,
@@ -645,7 +745,15 @@ pub fn loss_full_mask_upstream() -> CaseSpec {
     loss_case(
         "loss_full_mask_upstream",
         "As loss_full_mask_paper under upstream (N_pos > 10)",
-        &["upstream_profile", "pair_set", "bev", "volume", "full_mask", "clamp_inactive", "generic_values"],
+        &[
+            "upstream_profile",
+            "pair_set",
+            "bev",
+            "volume",
+            "full_mask",
+            "clamp_inactive",
+            "generic_values",
+        ],
         "upstream",
         Profile::Upstream,
         false,
@@ -684,7 +792,14 @@ pub fn loss_relu_paper() -> CaseSpec {
     loss_case(
         "loss_relu_paper",
         "Adapters with ReLU; every pre-activation at least 0.3 from 0 (some channels cut)",
-        &["paper_profile", "pair_set", "bev", "volume", "relu", "generic_values"],
+        &[
+            "paper_profile",
+            "pair_set",
+            "bev",
+            "volume",
+            "relu",
+            "generic_values",
+        ],
         "paper-relu",
         Profile::Paper,
         true,
@@ -700,7 +815,15 @@ pub fn loss_relu_upstream() -> CaseSpec {
     loss_case(
         "loss_relu_upstream",
         "As loss_relu_paper under upstream (bev N_pos = 4: clamped to 10)",
-        &["upstream_profile", "pair_set", "bev", "volume", "relu", "clamp_active", "generic_values"],
+        &[
+            "upstream_profile",
+            "pair_set",
+            "bev",
+            "volume",
+            "relu",
+            "clamp_active",
+            "generic_values",
+        ],
         "upstream-relu",
         Profile::Upstream,
         true,
@@ -735,7 +858,13 @@ pub fn loss_batch_paper() -> CaseSpec {
     loss_case(
         "loss_batch_paper",
         "N = 2: N_pos and the paper scale over the whole batch, no division by N",
-        &["paper_profile", "volume", "batch", "empty_cells", "generic_values"],
+        &[
+            "paper_profile",
+            "volume",
+            "batch",
+            "empty_cells",
+            "generic_values",
+        ],
         "paper",
         Profile::Paper,
         false,
@@ -797,13 +926,26 @@ fn scale_case(
             }
         }
     }
-    let fg: Vec<f64> = (0..cells).map(|s| if s < fg_cells { 1.0 } else { 0.0 }).collect();
+    let fg: Vec<f64> = (0..cells)
+        .map(|s| if s < fg_cells { 1.0 } else { 0.0 })
+        .collect();
     let mut inputs = TensorMap::new();
-    inputs.insert("scale".into(), Array1::from_vec(rng.dyadic_vec(c, 0.5, 2.0, 6)).into_dyn());
+    inputs.insert(
+        "scale".into(),
+        Array1::from_vec(rng.dyadic_vec(c, 0.5, 2.0, 6)).into_dyn(),
+    );
     inputs.insert("lidar".into(), tensor(&shape, lidar));
     inputs.insert("fg_mask".into(), tensor(&mshape, fg));
     let params = serde_json::to_value(ScaleUpdateParams::default()).expect("params serialize");
-    spec(name, comment, flags, "upstream", Profile::Upstream, params, inputs)
+    spec(
+        name,
+        comment,
+        flags,
+        "upstream",
+        Profile::Upstream,
+        params,
+        inputs,
+    )
 }
 
 /// 11 positive cells.
@@ -844,10 +986,20 @@ pub fn scale_update_volume() -> CaseSpec {
 
 /// Every scale-update case.
 pub fn scale_update_cases() -> Vec<CaseSpec> {
-    vec![scale_update_eleven_cells(), scale_update_ten_cells(), scale_update_volume()]
+    vec![
+        scale_update_eleven_cells(),
+        scale_update_ten_cells(),
+        scale_update_volume(),
+    ]
 }
 
 /// `fixtures/imitation_scale_update.json`.
 pub fn scale_update_fixture() -> Result<FixtureFile> {
-    build_fixture(&ImitationScaleUpdateOp, NOTES, TOLERANCE, TOLERANCE, scale_update_cases())
+    build_fixture(
+        &ImitationScaleUpdateOp,
+        NOTES,
+        TOLERANCE,
+        TOLERANCE,
+        scale_update_cases(),
+    )
 }

@@ -14,9 +14,7 @@ use serde::{Deserialize, Serialize};
 use super::{parse_params, reject_unknown_inputs, ExampleSize, Op, Role, TensorDoc};
 use crate::fixtures::FixtureFile;
 use crate::gradcheck::Tolerance;
-use crate::imitation::{
-    self, ImitationParams, PairInputs, ScaleRule, ScaleUpdateParams,
-};
+use crate::imitation::{self, ImitationParams, PairInputs, ScaleRule, ScaleUpdateParams};
 use crate::imitation_mask::{foreground_mask, ForegroundMaskParams, UPSTREAM_RANGE};
 use crate::profile::Profile;
 use crate::rng::SeededRng;
@@ -124,10 +122,25 @@ impl Op for ImitationAdapterOp {
     }
     fn tensors(&self) -> Vec<TensorDoc> {
         vec![
-            doc("feature", "(N, C_in, Y, X) or (N, C_in, Z, Y, X)", Role::Input, "stereo feature F"),
-            doc("weight", "(C_out, C_in)", Role::Input, "1x1 convolution weight W"),
+            doc(
+                "feature",
+                "(N, C_in, Y, X) or (N, C_in, Z, Y, X)",
+                Role::Input,
+                "stereo feature F",
+            ),
+            doc(
+                "weight",
+                "(C_out, C_in)",
+                Role::Input,
+                "1x1 convolution weight W",
+            ),
             doc("bias", "(C_out)", Role::Input, "bias b"),
-            doc("d_adapted", "(N, C_out, ...)", Role::Cotangent, "seed gradient of adapted"),
+            doc(
+                "d_adapted",
+                "(N, C_out, ...)",
+                Role::Cotangent,
+                "seed gradient of adapted",
+            ),
             doc("adapted", "(N, C_out, ...)", Role::Output, "g(F)"),
             doc("d_feature", "layout of feature", Role::Gradient, "dL/dF"),
             doc("d_weight", "(C_out, C_in)", Role::Gradient, "dL/dW"),
@@ -144,10 +157,20 @@ impl Op for ImitationAdapterOp {
     fn default_tolerance(&self) -> (Tolerance, Tolerance) {
         (TOLERANCE, TOLERANCE)
     }
-    fn run(&self, params: &serde_json::Value, inputs: &TensorMap, source: &str) -> Result<TensorMap> {
+    fn run(
+        &self,
+        params: &serde_json::Value,
+        inputs: &TensorMap,
+        source: &str,
+    ) -> Result<TensorMap> {
         let p: AdapterParams = parse_params(params, source)?;
         reject_unknown_inputs(self, inputs, source)?;
-        let f = take_dyn(inputs, "feature", "(N, C_in, Y, X) or (N, C_in, Z, Y, X)", source)?;
+        let f = take_dyn(
+            inputs,
+            "feature",
+            "(N, C_in, Y, X) or (N, C_in, Z, Y, X)",
+            source,
+        )?;
         let w = take::<Ix2>(inputs, "weight", "(C_out, C_in)", source)?;
         let b = take::<Ix1>(inputs, "bias", "(C_out)", source)?;
         let mut out = TensorMap::new();
@@ -180,11 +203,23 @@ impl Op for ImitationAdapterOp {
         let c = shape[1];
         let len: usize = shape.iter().product();
         let mut map = TensorMap::new();
-        map.insert("feature".into(), from_flat(&shape, rng.uniform_vec(len, -1.0, 1.0))?);
-        map.insert("weight".into(), from_flat(&[c, c], rng.uniform_vec(c * c, -0.3, 0.3))?);
-        map.insert("bias".into(), from_flat(&[c], rng.uniform_vec(c, -0.1, 0.1))?);
+        map.insert(
+            "feature".into(),
+            from_flat(&shape, rng.uniform_vec(len, -1.0, 1.0))?,
+        );
+        map.insert(
+            "weight".into(),
+            from_flat(&[c, c], rng.uniform_vec(c * c, -0.3, 0.3))?,
+        );
+        map.insert(
+            "bias".into(),
+            from_flat(&[c], rng.uniform_vec(c, -0.1, 0.1))?,
+        );
         if with_cotangents {
-            map.insert("d_adapted".into(), from_flat(&shape, rng.uniform_vec(len, -1.0, 1.0))?);
+            map.insert(
+                "d_adapted".into(),
+                from_flat(&shape, rng.uniform_vec(len, -1.0, 1.0))?,
+            );
         }
         Ok(map)
     }
@@ -226,7 +261,12 @@ impl Op for ImitationMaskOp {
                 Role::NonDifferentiableInput,
                 "LiDAR-frame [x, y, z, dx, dy, dz, heading] per sample; all-zero rows are padding",
             ),
-            doc("fg_mask", "(N, Y, X) or (N, Z, Y, X)", Role::Output, "M_fg, 0 or 1"),
+            doc(
+                "fg_mask",
+                "(N, Y, X) or (N, Z, Y, X)",
+                Role::Output,
+                "M_fg, 0 or 1",
+            ),
         ]
     }
     fn default_params(&self, profile: Profile) -> serde_json::Value {
@@ -235,7 +275,12 @@ impl Op for ImitationMaskOp {
     fn default_tolerance(&self) -> (Tolerance, Tolerance) {
         (MASK_TOLERANCE, MASK_TOLERANCE)
     }
-    fn run(&self, params: &serde_json::Value, inputs: &TensorMap, source: &str) -> Result<TensorMap> {
+    fn run(
+        &self,
+        params: &serde_json::Value,
+        inputs: &TensorMap,
+        source: &str,
+    ) -> Result<TensorMap> {
         let p: ForegroundMaskParams = parse_params(params, source)?;
         reject_unknown_inputs(self, inputs, source)?;
         let boxes = take::<Ix3>(inputs, "boxes", "(N, M, 7)", source)?;
@@ -336,33 +381,98 @@ impl Op for ImitationLossOp {
             };
             let names: [&'static str; 13] = if bev {
                 [
-                    "stereo_bev", "weight_bev", "bias_bev", "lidar_bev", "fg_mask_bev", "scale_bev",
-                    "loss_bev", "n_pos_bev", "positive_mask_bev", "scale_used_bev", "d_stereo_bev",
-                    "d_weight_bev", "d_bias_bev",
+                    "stereo_bev",
+                    "weight_bev",
+                    "bias_bev",
+                    "lidar_bev",
+                    "fg_mask_bev",
+                    "scale_bev",
+                    "loss_bev",
+                    "n_pos_bev",
+                    "positive_mask_bev",
+                    "scale_used_bev",
+                    "d_stereo_bev",
+                    "d_weight_bev",
+                    "d_bias_bev",
                 ]
             } else {
                 [
-                    "stereo_volume", "weight_volume", "bias_volume", "lidar_volume", "fg_mask_volume",
-                    "scale_volume", "loss_volume", "n_pos_volume", "positive_mask_volume",
-                    "scale_used_volume", "d_stereo_volume", "d_weight_volume", "d_bias_volume",
+                    "stereo_volume",
+                    "weight_volume",
+                    "bias_volume",
+                    "lidar_volume",
+                    "fg_mask_volume",
+                    "scale_volume",
+                    "loss_volume",
+                    "n_pos_volume",
+                    "positive_mask_volume",
+                    "scale_used_volume",
+                    "d_stereo_volume",
+                    "d_weight_volume",
+                    "d_bias_volume",
                 ]
             };
-            v.push(doc(names[0], feat, Role::Input, "stereo feature F (the pair takes part iff given)"));
-            v.push(doc(names[1], "(C_out, C_in)", Role::Input, "adapter weight W"));
+            v.push(doc(
+                names[0],
+                feat,
+                Role::Input,
+                "stereo feature F (the pair takes part iff given)",
+            ));
+            v.push(doc(
+                names[1],
+                "(C_out, C_in)",
+                Role::Input,
+                "adapter weight W",
+            ));
             v.push(doc(names[2], "(C_out)", Role::Input, "adapter bias b"));
-            v.push(doc(names[3], lidar, Role::NonDifferentiableInput, "LiDAR feature F^lidar (teacher)"));
-            v.push(doc(names[4], mask, Role::NonDifferentiableInput, "M_fg, 0 or 1 (see imitation-mask)"));
-            v.push(doc(names[5], "(C_out)", Role::NonDifferentiableInput, "running scale (scale rule `given` only)"));
+            v.push(doc(
+                names[3],
+                lidar,
+                Role::NonDifferentiableInput,
+                "LiDAR feature F^lidar (teacher)",
+            ));
+            v.push(doc(
+                names[4],
+                mask,
+                Role::NonDifferentiableInput,
+                "M_fg, 0 or 1 (see imitation-mask)",
+            ));
+            v.push(doc(
+                names[5],
+                "(C_out)",
+                Role::NonDifferentiableInput,
+                "running scale (scale rule `given` only)",
+            ));
             v.push(doc(names[6], "()", Role::Output, "the pair's loss term"));
-            v.push(doc(names[7], "()", Role::Output, "N_pos = sum of positive_mask"));
+            v.push(doc(
+                names[7],
+                "()",
+                Role::Output,
+                "N_pos = sum of positive_mask",
+            ));
             v.push(doc(names[8], mask, Role::Output, "M_fg * M_sp"));
-            v.push(doc(names[9], "(C_out)", Role::Output, "the scale sigma used"));
+            v.push(doc(
+                names[9],
+                "(C_out)",
+                Role::Output,
+                "the scale sigma used",
+            ));
             v.push(doc(names[10], out_feat, Role::Gradient, "dL/dF"));
             v.push(doc(names[11], "(C_out, C_in)", Role::Gradient, "dL/dW"));
             v.push(doc(names[12], "(C_out)", Role::Gradient, "dL/db"));
         }
-        v.push(doc("d_loss", "()", Role::Cotangent, "seed gradient of loss"));
-        v.push(doc("loss", "()", Role::Output, "L_im, the sum of the pairs' terms (bev first)"));
+        v.push(doc(
+            "d_loss",
+            "()",
+            Role::Cotangent,
+            "seed gradient of loss",
+        ));
+        v.push(doc(
+            "loss",
+            "()",
+            Role::Output,
+            "L_im, the sum of the pairs' terms (bev first)",
+        ));
         v
     }
     fn default_params(&self, profile: Profile) -> serde_json::Value {
@@ -371,7 +481,12 @@ impl Op for ImitationLossOp {
     fn default_tolerance(&self) -> (Tolerance, Tolerance) {
         (TOLERANCE, TOLERANCE)
     }
-    fn run(&self, params: &serde_json::Value, inputs: &TensorMap, source: &str) -> Result<TensorMap> {
+    fn run(
+        &self,
+        params: &serde_json::Value,
+        inputs: &TensorMap,
+        source: &str,
+    ) -> Result<TensorMap> {
         let p: ImitationSetParams = parse_params(params, source)?;
         reject_unknown_inputs(self, inputs, source)?;
         let d_loss = if inputs.contains_key("d_loss") {
@@ -467,7 +582,10 @@ impl Op for ImitationLossOp {
             let mut shape = vec![1, c];
             shape.extend_from_slice(&spatial);
             let len: usize = shape.iter().product();
-            map.insert(n("stereo"), from_flat(&shape, rng.uniform_vec(len, -1.0, 1.0))?);
+            map.insert(
+                n("stereo"),
+                from_flat(&shape, rng.uniform_vec(len, -1.0, 1.0))?,
+            );
             let w: Array2<f64> =
                 Array2::from_shape_vec((c, c), rng.uniform_vec(c * c, -0.3, 0.3)).expect("shape");
             map.insert(n("weight"), w.into_dyn());
@@ -485,7 +603,10 @@ impl Op for ImitationLossOp {
             map.insert(n("lidar"), from_flat(&shape, lidar)?);
             map.insert(n("fg_mask"), fg);
             if pp.scale == ScaleRule::Given {
-                map.insert(n("scale"), Array1::from_vec(rng.uniform_vec(c, 0.5, 2.0)).into_dyn());
+                map.insert(
+                    n("scale"),
+                    Array1::from_vec(rng.uniform_vec(c, 0.5, 2.0)).into_dyn(),
+                );
             }
         }
         if with_cotangents {
@@ -525,13 +646,48 @@ impl Op for ImitationScaleUpdateOp {
     }
     fn tensors(&self) -> Vec<TensorDoc> {
         vec![
-            doc("scale", "(C)", Role::NonDifferentiableInput, "running scale before the step"),
-            doc("lidar", "(N, C, Y, X) or (N, C, Z, Y, X)", Role::NonDifferentiableInput, "LiDAR feature"),
-            doc("fg_mask", "(N, Y, X) or (N, Z, Y, X)", Role::NonDifferentiableInput, "M_fg, 0 or 1"),
-            doc("new_scale", "(C)", Role::Output, "running scale after the step"),
-            doc("batch_scale", "(C)", Role::Output, "mean |F^lidar| over the positive cells (0 if no update)"),
-            doc("positive_cells", "()", Role::Output, "number of positive cells"),
-            doc("updated", "()", Role::Output, "1 if positive_cells > min_cells, else 0"),
+            doc(
+                "scale",
+                "(C)",
+                Role::NonDifferentiableInput,
+                "running scale before the step",
+            ),
+            doc(
+                "lidar",
+                "(N, C, Y, X) or (N, C, Z, Y, X)",
+                Role::NonDifferentiableInput,
+                "LiDAR feature",
+            ),
+            doc(
+                "fg_mask",
+                "(N, Y, X) or (N, Z, Y, X)",
+                Role::NonDifferentiableInput,
+                "M_fg, 0 or 1",
+            ),
+            doc(
+                "new_scale",
+                "(C)",
+                Role::Output,
+                "running scale after the step",
+            ),
+            doc(
+                "batch_scale",
+                "(C)",
+                Role::Output,
+                "mean |F^lidar| over the positive cells (0 if no update)",
+            ),
+            doc(
+                "positive_cells",
+                "()",
+                Role::Output,
+                "number of positive cells",
+            ),
+            doc(
+                "updated",
+                "()",
+                Role::Output,
+                "1 if positive_cells > min_cells, else 0",
+            ),
         ]
     }
     fn default_params(&self, _profile: Profile) -> serde_json::Value {
@@ -540,7 +696,12 @@ impl Op for ImitationScaleUpdateOp {
     fn default_tolerance(&self) -> (Tolerance, Tolerance) {
         (TOLERANCE, TOLERANCE)
     }
-    fn run(&self, params: &serde_json::Value, inputs: &TensorMap, source: &str) -> Result<TensorMap> {
+    fn run(
+        &self,
+        params: &serde_json::Value,
+        inputs: &TensorMap,
+        source: &str,
+    ) -> Result<TensorMap> {
         let p: ScaleUpdateParams = parse_params(params, source)?;
         reject_unknown_inputs(self, inputs, source)?;
         let scale = take::<Ix1>(inputs, "scale", "(C)", source)?;
@@ -567,7 +728,11 @@ impl Op for ImitationScaleUpdateOp {
             .expect("params serialize");
         let ex = loss.example_inputs(&set, size, seed, false)?;
         let mut map = TensorMap::new();
-        for (from, to) in [("scale_volume", "scale"), ("lidar_volume", "lidar"), ("fg_mask_volume", "fg_mask")] {
+        for (from, to) in [
+            ("scale_volume", "scale"),
+            ("lidar_volume", "lidar"),
+            ("fg_mask_volume", "fg_mask"),
+        ] {
             map.insert(to.into(), ex[from].clone());
         }
         Ok(map)

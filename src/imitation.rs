@@ -24,7 +24,7 @@
 //! own adapter, normaliser and scale) is the sum of the pairs' losses
 //! ([`forward_set`], [`backward_set`]).
 
-use ndarray::{Array1, Array2, ArrayD, ArrayView1, ArrayView2, ArrayViewD, IxDyn};
+use ndarray::{Array1, Array2, ArrayD, ArrayView1, ArrayView2, ArrayViewD, CowArray, IxDyn};
 use serde::{Deserialize, Serialize};
 
 use crate::adapter::{self, AdapterLayout};
@@ -226,7 +226,10 @@ pub fn positive_mask(
     check_fg_mask(&lidar, &fg_mask)?;
     let mut p = sparse_mask(lidar);
     let mut n_pos = 0;
-    for (p, &fg) in p.iter_mut().zip(fg_mask.iter()) {
+    let fg = fg_mask.as_standard_layout();
+    let fg = fg.as_slice().expect("standard layout");
+    let ps = p.as_slice_mut().expect("standard layout");
+    for (p, &fg) in ps.iter_mut().zip(fg) {
         *p *= fg;
         if *p == 1.0 {
             n_pos += 1;
@@ -244,7 +247,8 @@ fn check_fg_mask(lidar: &ArrayViewD<f64>, fg_mask: &ArrayViewD<f64>) -> Result<(
         &expected,
         "(N, …) spatial extents of the feature",
     )?;
-    for (flat, &v) in fg_mask.iter().enumerate() {
+    let fg = fg_mask.as_standard_layout();
+    for (flat, &v) in fg.as_slice().expect("standard layout").iter().enumerate() {
         if !(v == 0.0 || v == 1.0) {
             return Err(Error::param(
                 format!("fg_mask{:?}", unravel(flat, fg_mask.shape())),
@@ -295,18 +299,42 @@ pub fn paper_scale(lidar: ArrayViewD<f64>) -> Result<Array1<f64>> {
 }
 
 /// Everything forward and backward share: checked layout, flat data, scale, positives.
-struct Prepared {
+struct Prepared<'a> {
     lay: AdapterLayout,
-    f: Vec<f64>,
+    f: CowArray<'a, f64, IxDyn>,
     w: Vec<f64>,
     b: Vec<f64>,
-    t: Vec<f64>,
+    t: CowArray<'a, f64, IxDyn>,
     scale: Array1<f64>,
     positive: ArrayD<f64>,
     n_pos: usize,
 }
 
-fn prepare(x: &PairInputs, params: &ImitationParams) -> Result<Prepared> {
+impl Prepared<'_> {
+    fn f(&self) -> &[f64] {
+        self.f.as_slice().expect("standard layout")
+    }
+    fn t(&self) -> &[f64] {
+        self.t.as_slice().expect("standard layout")
+    }
+}
+
+/// A view as a row-major array, borrowed if it already is one.
+trait StandardLayout<'a> {
+    fn into_owned_or_standard(self) -> CowArray<'a, f64, IxDyn>;
+}
+
+impl<'a> StandardLayout<'a> for ArrayViewD<'a, f64> {
+    fn into_owned_or_standard(self) -> CowArray<'a, f64, IxDyn> {
+        if self.is_standard_layout() {
+            CowArray::from(self)
+        } else {
+            CowArray::from(self.as_standard_layout().into_owned())
+        }
+    }
+}
+
+fn prepare<'a>(x: &PairInputs<'a>, params: &ImitationParams) -> Result<Prepared<'a>> {
     params.validate()?;
     let lay = adapter::check("stereo", &x.stereo, &x.weight, &x.bias)?;
     ensure_shape(
@@ -342,12 +370,12 @@ fn prepare(x: &PairInputs, params: &ImitationParams) -> Result<Prepared> {
         }
     };
     let (positive, n_pos) = positive_mask(x.lidar.view(), x.fg_mask.view())?;
-    let flat = |a: &ArrayViewD<f64>| a.iter().copied().collect::<Vec<f64>>();
+    // Borrowed when already row-major (the usual case), copied otherwise.
     Ok(Prepared {
-        f: flat(&x.stereo),
+        f: x.stereo.clone().into_owned_or_standard(),
         w: x.weight.iter().copied().collect(),
         b: x.bias.to_vec(),
-        t: flat(&x.lidar),
+        t: x.lidar.clone().into_owned_or_standard(),
         lay,
         scale,
         positive,
@@ -360,8 +388,8 @@ fn prepare(x: &PairInputs, params: &ImitationParams) -> Result<Prepared> {
 fn residuals(p: &Prepared, relu: bool, n: usize, s: usize, r: &mut [f64], z: &mut [f64]) {
     let lay = &p.lay;
     for o in 0..lay.c_out {
-        z[o] = adapter::pre_activation(&p.f, &p.w, &p.b, lay, n, o, s);
-        let target = p.t[(n * lay.c_out + o) * lay.cells + s] / p.scale[o];
+        z[o] = adapter::pre_activation(p.f(), &p.w, &p.b, lay, n, o, s);
+        let target = p.t()[(n * lay.c_out + o) * lay.cells + s] / p.scale[o];
         r[o] = adapter::activate(z[o], relu) - target;
     }
 }
@@ -475,7 +503,7 @@ pub fn backward(x: &PairInputs, params: &ImitationParams, d_loss: f64) -> Result
     };
     let k = a * q;
     let factor = d_loss * k;
-    let mut d_f = vec![0.0; p.f.len()];
+    let mut d_f = vec![0.0; p.f().len()];
     let mut d_w = vec![0.0; p.w.len()];
     let mut d_b = vec![0.0; lay.c_out];
     let mut r = vec![0.0; lay.c_out];
@@ -495,7 +523,7 @@ pub fn backward(x: &PairInputs, params: &ImitationParams, d_loss: f64) -> Result
                     0.0
                 };
             }
-            adapter::backward_cell(&p.f, &p.w, lay, n, s, &dz, &mut d_f, &mut d_w, &mut d_b);
+            adapter::backward_cell(p.f(), &p.w, lay, n, s, &dz, &mut d_f, &mut d_w, &mut d_b);
         }
     }
     Ok(ImitationGrads {

@@ -733,3 +733,62 @@ fn unsupported_params_are_rejected() {
     };
     assert!(forward(&pair.inputs(), &p).is_ok());
 }
+
+mod registry {
+    use super::*;
+    use liga_ref::ops::imitation::{ImitationLossOp, ImitationSetParams};
+    use liga_ref::ops::{by_name, ExampleSize, Op};
+    use liga_ref::tensor::TensorMap;
+
+    #[test]
+    fn the_set_op_sums_the_pairs_and_returns_no_lidar_gradient() {
+        for profile in Profile::ALL {
+            let op = ImitationLossOp;
+            let params = serde_json::to_value(ImitationSetParams::for_profile(profile)).unwrap();
+            let inputs = op.example_inputs(&params, ExampleSize::Toy, 3, true).unwrap();
+            let out = op.run(&params, &inputs, "test").unwrap();
+            let total = out["loss"].iter().next().copied().unwrap();
+            let bev = out["loss_bev"].iter().next().copied().unwrap();
+            let vol = out["loss_volume"].iter().next().copied().unwrap();
+            assert_eq!(total, 0.0 + bev + vol);
+            assert!(out.keys().all(|k| !k.starts_with("d_lidar") && !k.starts_with("d_fg") && !k.starts_with("d_scale")));
+            for pair in ["bev", "volume"] {
+                assert_eq!(out[&format!("d_stereo_{pair}")].shape(), inputs[&format!("stereo_{pair}")].shape());
+            }
+            // One pair alone gives the same term.
+            let mut only_bev = TensorMap::new();
+            for (k, v) in &inputs {
+                if !k.ends_with("_volume") {
+                    only_bev.insert(k.clone(), v.clone());
+                }
+            }
+            let out_bev = op.run(&params, &only_bev, "test").unwrap();
+            assert_eq!(out_bev["loss"], out["loss_bev"]);
+            assert_eq!(out_bev["d_weight_bev"], out["d_weight_bev"]);
+        }
+    }
+
+    #[test]
+    fn a_pair_tensor_without_its_stereo_feature_is_an_error() {
+        let op = by_name("imitation").unwrap();
+        let params = op.default_params(Profile::Paper);
+        let mut inputs = op.example_inputs(&params, ExampleSize::Toy, 3, false).unwrap();
+        inputs.remove("stereo_volume");
+        let err = op.run(&params, &inputs, "x.npz").unwrap_err().to_string();
+        assert!(err.contains("stereo_volume"), "{err}");
+        let empty = TensorMap::new();
+        assert!(op.run(&params, &empty, "x.npz").is_err());
+    }
+
+    #[test]
+    fn every_imitation_op_runs_its_examples_in_both_profiles() {
+        for name in ["imitation-adapter", "imitation-mask", "imitation", "imitation-scale-update"] {
+            let op = by_name(name).unwrap();
+            for profile in Profile::ALL {
+                let params = op.default_params(profile);
+                let inputs = op.example_inputs(&params, ExampleSize::Toy, 5, true).unwrap();
+                op.run(&params, &inputs, "example").unwrap();
+            }
+        }
+    }
+}

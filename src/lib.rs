@@ -14,7 +14,13 @@
 //! | [`depth_bins`] | `d(w)`, Sec. 3.1 | `spec/notation.md` |
 //! | [`plane_sweep`] | Eq. 1, plane-sweep volume | `spec/plane_sweep.md` |
 //! | [`adapter`], [`imitation_mask`], [`imitation`] | Eq. 4, LiDAR feature imitation | `spec/imitation.md` |
+//! | [`depth_loss`] | Eq. 6 and supp. Eq. S3, uni-modal depth loss and its variants | `spec/depth_loss.md` |
+//! | [`depth_estimate`] | supp. Eq. S4, global and local soft-argmin | `spec/depth_loss.md` |
+//! | [`depth_metrics`] | supp. Table 4, depth-error metrics | `spec/depth_loss.md` |
 //! | [`boxes`] | box forms and frames (supp. Sec. 1) | `spec/conventions.md` (Boxes) |
+//! | [`box_coder`] | supp. Eq. S1, box encoding against anchors | `spec/box_coder.md` |
+//! | [`iou3d`] | supp. Eq. S2, rotated 3D IoU with exact gradient | `spec/iou3d.md` |
+//! | [`iou_loss`] | supp. Eq. S2, the IoU loss | `spec/iou3d.md` |
 //!
 //! Infrastructure: [`profile`] (the `paper` and `upstream` readings), [`gradcheck`]
 //! (finite differences and adjoint tests), [`rng`] (the seeded portable generator),
@@ -31,13 +37,19 @@ pub mod profile;
 pub mod rng;
 pub mod tensor;
 
+pub mod box_coder;
 pub mod boxes;
 pub mod depth_bins;
+pub mod iou3d;
+pub mod iou_loss;
 pub mod plane_sweep;
 
 pub mod adapter;
 pub mod imitation;
 pub mod imitation_mask;
+pub mod depth_estimate;
+pub mod depth_loss;
+pub mod depth_metrics;
 
 pub mod cases;
 pub mod fixtures;

@@ -11,7 +11,13 @@
 //! is called `d_x`. `run` returns the outputs, plus the gradients of every
 //! differentiable input when every cotangent is given.
 
+pub mod box_coder;
+pub mod depth_estimate;
+pub mod depth_loss;
+pub mod depth_metrics;
 pub mod imitation;
+pub mod iou3d;
+pub mod iou_loss;
 pub mod plane_sweep;
 
 use serde::de::DeserializeOwned;
@@ -123,6 +129,14 @@ pub fn all() -> Vec<&'static dyn Op> {
         &imitation::ImitationMaskOp,
         &imitation::ImitationLossOp,
         &imitation::ImitationScaleUpdateOp,
+        &depth_loss::DepthLossOp,
+        &depth_estimate::DepthEstimateOp,
+        &depth_metrics::DepthMetricsOp,
+        &box_coder::BoxEncodeOp,
+        &box_coder::BoxDecodeOp,
+        &iou3d::Iou3dPairwiseOp,
+        &iou3d::Iou3dElementwiseOp,
+        &iou_loss::IouLossOp,
     ]
 }
 

@@ -45,11 +45,11 @@ pub mod iou_loss;
 pub mod plane_sweep;
 
 pub mod adapter;
-pub mod imitation;
-pub mod imitation_mask;
 pub mod depth_estimate;
 pub mod depth_loss;
 pub mod depth_metrics;
+pub mod imitation;
+pub mod imitation_mask;
 
 pub mod cases;
 pub mod fixtures;

@@ -745,15 +745,22 @@ mod registry {
         for profile in Profile::ALL {
             let op = ImitationLossOp;
             let params = serde_json::to_value(ImitationSetParams::for_profile(profile)).unwrap();
-            let inputs = op.example_inputs(&params, ExampleSize::Toy, 3, true).unwrap();
+            let inputs = op
+                .example_inputs(&params, ExampleSize::Toy, 3, true)
+                .unwrap();
             let out = op.run(&params, &inputs, "test").unwrap();
             let total = out["loss"].iter().next().copied().unwrap();
             let bev = out["loss_bev"].iter().next().copied().unwrap();
             let vol = out["loss_volume"].iter().next().copied().unwrap();
             assert_eq!(total, 0.0 + bev + vol);
-            assert!(out.keys().all(|k| !k.starts_with("d_lidar") && !k.starts_with("d_fg") && !k.starts_with("d_scale")));
+            assert!(out.keys().all(|k| !k.starts_with("d_lidar")
+                && !k.starts_with("d_fg")
+                && !k.starts_with("d_scale")));
             for pair in ["bev", "volume"] {
-                assert_eq!(out[&format!("d_stereo_{pair}")].shape(), inputs[&format!("stereo_{pair}")].shape());
+                assert_eq!(
+                    out[&format!("d_stereo_{pair}")].shape(),
+                    inputs[&format!("stereo_{pair}")].shape()
+                );
             }
             // One pair alone gives the same term.
             let mut only_bev = TensorMap::new();
@@ -772,7 +779,9 @@ mod registry {
     fn a_pair_tensor_without_its_stereo_feature_is_an_error() {
         let op = by_name("imitation").unwrap();
         let params = op.default_params(Profile::Paper);
-        let mut inputs = op.example_inputs(&params, ExampleSize::Toy, 3, false).unwrap();
+        let mut inputs = op
+            .example_inputs(&params, ExampleSize::Toy, 3, false)
+            .unwrap();
         inputs.remove("stereo_volume");
         let err = op.run(&params, &inputs, "x.npz").unwrap_err().to_string();
         assert!(err.contains("stereo_volume"), "{err}");
@@ -782,11 +791,18 @@ mod registry {
 
     #[test]
     fn every_imitation_op_runs_its_examples_in_both_profiles() {
-        for name in ["imitation-adapter", "imitation-mask", "imitation", "imitation-scale-update"] {
+        for name in [
+            "imitation-adapter",
+            "imitation-mask",
+            "imitation",
+            "imitation-scale-update",
+        ] {
             let op = by_name(name).unwrap();
             for profile in Profile::ALL {
                 let params = op.default_params(profile);
-                let inputs = op.example_inputs(&params, ExampleSize::Toy, 5, true).unwrap();
+                let inputs = op
+                    .example_inputs(&params, ExampleSize::Toy, 5, true)
+                    .unwrap();
                 op.run(&params, &inputs, "example").unwrap();
             }
         }

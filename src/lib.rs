@@ -13,6 +13,7 @@
 //! |---|---|---|
 //! | [`depth_bins`] | `d(w)`, Sec. 3.1 | `spec/notation.md` |
 //! | [`plane_sweep`] | Eq. 1, plane-sweep volume | `spec/plane_sweep.md` |
+//! | [`adapter`], [`imitation_mask`], [`imitation`] | Eq. 4, LiDAR feature imitation | `spec/imitation.md` |
 //! | [`depth_loss`] | Eq. 6 and supp. Eq. S3, uni-modal depth loss and its variants | `spec/depth_loss.md` |
 //! | [`depth_estimate`] | supp. Eq. S4, global and local soft-argmin | `spec/depth_loss.md` |
 //! | [`depth_metrics`] | supp. Table 4, depth-error metrics | `spec/depth_loss.md` |
@@ -43,9 +44,12 @@ pub mod iou3d;
 pub mod iou_loss;
 pub mod plane_sweep;
 
+pub mod adapter;
 pub mod depth_estimate;
 pub mod depth_loss;
 pub mod depth_metrics;
+pub mod imitation;
+pub mod imitation_mask;
 
 pub mod cases;
 pub mod fixtures;

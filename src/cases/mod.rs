@@ -13,6 +13,7 @@ pub mod box_coder;
 pub mod depth_estimate;
 pub mod depth_loss;
 pub mod depth_metrics;
+pub mod imitation;
 pub mod iou3d;
 pub mod iou_loss;
 pub mod plane_sweep;

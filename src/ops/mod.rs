@@ -15,6 +15,7 @@ pub mod box_coder;
 pub mod depth_estimate;
 pub mod depth_loss;
 pub mod depth_metrics;
+pub mod imitation;
 pub mod iou3d;
 pub mod iou_loss;
 pub mod plane_sweep;
@@ -124,6 +125,10 @@ pub trait Op: Sync {
 pub fn all() -> Vec<&'static dyn Op> {
     vec![
         &plane_sweep::PlaneSweepOp,
+        &imitation::ImitationAdapterOp,
+        &imitation::ImitationMaskOp,
+        &imitation::ImitationLossOp,
+        &imitation::ImitationScaleUpdateOp,
         &depth_loss::DepthLossOp,
         &depth_estimate::DepthEstimateOp,
         &depth_metrics::DepthMetricsOp,

@@ -88,11 +88,8 @@ fn take_dyn(inputs: &TensorMap, name: &str, layout: &str, source: &str) -> Resul
 }
 
 fn take_scalar(inputs: &TensorMap, name: &str, source: &str) -> Result<f64> {
-    let t = take_dyn(inputs, name, "() scalar", source)?;
-    if t.len() != 1 || t.ndim() > 1 {
-        return Err(Error::shape(name, "() a scalar (or (1))", t.shape()));
-    }
-    Ok(t.iter().copied().next().expect("one element"))
+    let t = take::<ndarray::Ix0>(inputs, name, "() a scalar", source)?;
+    Ok(t[()])
 }
 
 // ---------------------------------------------------------------------------------------

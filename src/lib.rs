@@ -19,6 +19,7 @@
 //! | [`sampling`] | Eq. 2: zero-padded linear sampling (`grid_sample`) | `spec/voxel_resample.md` |
 //! | [`voxel_resample`] | Eq. 2, stereo space → 3D volume | `spec/voxel_resample.md` |
 //! | [`bev`] | 3D volume → BEV (height pooling + merge) | `spec/voxel_resample.md` |
+//! | [`adapter`], [`imitation_mask`], [`imitation`] | Eq. 4, LiDAR feature imitation | `spec/imitation.md` |
 //! | [`depth_loss`] | Eq. 6 and supp. Eq. S3, uni-modal depth loss and its variants | `spec/depth_loss.md` |
 //! | [`depth_estimate`] | supp. Eq. S4, global and local soft-argmin | `spec/depth_loss.md` |
 //! | [`depth_metrics`] | supp. Table 4, depth-error metrics | `spec/depth_loss.md` |
@@ -55,9 +56,12 @@ pub mod sampling;
 pub mod voxel_grid;
 pub mod voxel_resample;
 
+pub mod adapter;
 pub mod depth_estimate;
 pub mod depth_loss;
 pub mod depth_metrics;
+pub mod imitation;
+pub mod imitation_mask;
 
 pub mod cases;
 pub mod fixtures;

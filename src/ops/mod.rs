@@ -16,6 +16,7 @@ pub mod box_coder;
 pub mod depth_estimate;
 pub mod depth_loss;
 pub mod depth_metrics;
+pub mod imitation;
 pub mod iou3d;
 pub mod iou_loss;
 pub mod plane_sweep;
@@ -130,6 +131,10 @@ pub fn all() -> Vec<&'static dyn Op> {
         &prob_volume::ProbVolumeOp,
         &voxel_resample::VoxelResampleOp,
         &bev::BevOp,
+        &imitation::ImitationAdapterOp,
+        &imitation::ImitationMaskOp,
+        &imitation::ImitationLossOp,
+        &imitation::ImitationScaleUpdateOp,
         &depth_loss::DepthLossOp,
         &depth_estimate::DepthEstimateOp,
         &depth_metrics::DepthMetricsOp,

@@ -2,11 +2,13 @@
 //!
 //! Upstream profile: full-resolution features, k = 4 (volume (1, 64, 72, 80, 312),
 //! 0.92 GB of f64). Paper profile: stride-4 features (80 × 312), k = 1, same volume.
+//! `forward` allocates its output; `forward_into` overwrites a reused buffer, which saves
+//! the first touch of 0.92 GB of fresh memory.
 //! Run with `cargo bench --bench plane_sweep`; figures are reported in the README.
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use liga_ref::ops::{plane_sweep::PlaneSweepOp, ExampleSize, Op};
-use liga_ref::plane_sweep::{backward, forward, PlaneSweepParams};
+use liga_ref::plane_sweep::{backward, forward, forward_into, PlaneSweepParams};
 use liga_ref::profile::Profile;
 use ndarray::{Ix1, Ix4, Ix5};
 use std::hint::black_box;
@@ -43,6 +45,20 @@ fn bench(c: &mut Criterion) {
         group.bench_function(format!("forward_{profile}"), |b| {
             b.iter(|| black_box(forward(left.view(), right.view(), fl.view(), &params).unwrap()))
         });
+        let mut buffer = forward(left.view(), right.view(), fl.view(), &params).unwrap();
+        group.bench_function(format!("forward_into_reused_buffer_{profile}"), |b| {
+            b.iter(|| {
+                forward_into(
+                    left.view(),
+                    right.view(),
+                    fl.view(),
+                    &params,
+                    black_box(buffer.view_mut()),
+                )
+                .unwrap()
+            })
+        });
+        drop(buffer);
         group.bench_function(format!("backward_{profile}"), |b| {
             b.iter(|| {
                 black_box(

@@ -25,12 +25,12 @@
 //! Layouts: `feat_left`, `feat_right` `(N, C, H, W)`; `focal_baseline` `(N)`;
 //! `volume` `(N, 2C, D, H/k, W/k)`. `H` and `W` must be divisible by `k`.
 
-use ndarray::{Array4, Array5, ArrayView1, ArrayView4, ArrayView5};
+use ndarray::{Array4, Array5, ArrayView1, ArrayView4, ArrayView5, ArrayViewMut5};
 use serde::{Deserialize, Serialize};
 
 use crate::depth_bins::DepthBins;
 use crate::profile::Profile;
-use crate::tensor::{ensure_finite, ensure_shape, output_buffer};
+use crate::tensor::{ensure_finite, ensure_shape};
 use crate::{Error, Result};
 
 /// How the right feature is read at a column `x` that may fall outside `[0, W − 1]`.
@@ -295,18 +295,85 @@ pub fn forward(
     focal_baseline: ArrayView1<f64>,
     params: &PlaneSweepParams,
 ) -> Result<Array5<f64>> {
-    let (n_batch, channels, height, width) =
-        check_inputs(&feat_left, &feat_right, &focal_baseline, params)?;
+    let dims = check_inputs(&feat_left, &feat_right, &focal_baseline, params)?;
+    let mut volume = Array5::zeros(volume_shape(dims, params));
+    let out = volume
+        .as_slice_mut()
+        .expect("a fresh array is in standard layout");
+    write_volume(&feat_left, &feat_right, &focal_baseline, params, dims, out);
+    Ok(volume)
+}
+
+/// Eq. 1, forward, into a caller's buffer: the same values as [`forward`], written into
+/// `volume` `(N, 2C, D, H/k, W/k)`, which must be in standard (row-major, contiguous)
+/// layout. Every element is overwritten. Reusing one buffer across calls saves the
+/// first-touch cost of a fresh allocation (about 0.35 s for the paper's 0.92 GB volume
+/// on the benchmark machine).
+pub fn forward_into(
+    feat_left: ArrayView4<f64>,
+    feat_right: ArrayView4<f64>,
+    focal_baseline: ArrayView1<f64>,
+    params: &PlaneSweepParams,
+    mut volume: ArrayViewMut5<f64>,
+) -> Result<()> {
+    let dims = check_inputs(&feat_left, &feat_right, &focal_baseline, params)?;
+    let (n, c2, d, h, w) = volume_shape(dims, params);
+    if volume.shape() != [n, c2, d, h, w] {
+        return Err(Error::shape(
+            "volume",
+            format!("(N, 2C, D, H/k, W/k) = {:?}", [n, c2, d, h, w]),
+            volume.shape(),
+        ));
+    }
+    let shape = volume.shape().to_vec();
+    let out = volume.as_slice_mut().ok_or_else(|| {
+        Error::shape(
+            "volume",
+            "a contiguous row-major (standard layout) array",
+            &shape,
+        )
+    })?;
+    write_volume(&feat_left, &feat_right, &focal_baseline, params, dims, out);
+    Ok(())
+}
+
+/// `(N, 2C, D, H/k, W/k)` for inputs `(N, C, H, W)`.
+fn volume_shape(
+    (n_batch, channels, height, width): (usize, usize, usize, usize),
+    params: &PlaneSweepParams,
+) -> (usize, usize, usize, usize, usize) {
+    let k = params.subsample;
+    (
+        n_batch,
+        2 * channels,
+        params.depth_bins.count,
+        height / k,
+        width / k,
+    )
+}
+
+/// The body of Eq. 1 on checked inputs. `out` is the volume, row-major; it is written
+/// in memory order, one row of `W/k` values at a time: for each sample, channels
+/// `[0, C)` (left), then `[C, 2C)` (right); within a channel, level, row.
+fn write_volume(
+    feat_left: &ArrayView4<f64>,
+    feat_right: &ArrayView4<f64>,
+    focal_baseline: &ArrayView1<f64>,
+    params: &PlaneSweepParams,
+    (n_batch, channels, height, width): (usize, usize, usize, usize),
+    out: &mut [f64],
+) {
     let k = params.subsample;
     let (h_out, w_out, levels) = (height / k, width / k, params.depth_bins.count);
     let left = feat_left.as_standard_layout();
     let right = feat_right.as_standard_layout();
     let left = left.as_slice().expect("standard layout");
     let right = right.as_slice().expect("standard layout");
-
-    // The volume is written in memory order: for each sample, channels [0, C) (left),
-    // then [C, 2C) (right); within a channel, level, row, column.
-    let mut volume = output_buffer(n_batch * 2 * channels * levels * h_out * w_out);
+    let mut rows = out.chunks_exact_mut(w_out);
+    let mut next_row = || {
+        rows.next()
+            .expect("the volume has one row per (n, channel, level, v)")
+    };
     for n in 0..n_batch {
         let table = taps_table(focal_baseline[n], params, width);
         // Channels [0, C): F_L at (k·v, k·u), the same at every level w.
@@ -316,7 +383,9 @@ pub fn forward(
                 for v in 0..h_out {
                     let row = feature + k * v * width;
                     let left_row = &left[row..row + width];
-                    volume.extend((0..w_out).map(|u| left_row[k * u]));
+                    for (u, dst) in next_row().iter_mut().enumerate() {
+                        *dst = left_row[k * u];
+                    }
                 }
             }
         }
@@ -328,15 +397,13 @@ pub fn forward(
                 for v in 0..h_out {
                     let row = feature + k * v * width;
                     let right_row = &right[row..row + width];
-                    volume.extend(level_taps.iter().map(|t| t.read(right_row)));
+                    for (dst, t) in next_row().iter_mut().zip(level_taps) {
+                        *dst = t.read(right_row);
+                    }
                 }
             }
         }
     }
-    Ok(
-        Array5::from_shape_vec((n_batch, 2 * channels, levels, h_out, w_out), volume)
-            .expect("shape matches length"),
-    )
 }
 
 /// Gradients of Eq. 1 with respect to both feature maps.

@@ -12,12 +12,6 @@ use ndarray::{ArrayBase, ArrayD, Data, Dimension, IxDyn};
 use crate::gradcheck::unravel;
 use crate::{Error, Result};
 
-/// An empty buffer with room for `len` values, for an op that writes its output in
-/// memory order with `push`/`extend` (every element exactly once, no zero-fill first).
-pub fn output_buffer(len: usize) -> Vec<f64> {
-    Vec::with_capacity(len)
-}
-
 /// Named tensors, ordered by name (so iteration order is fixed).
 pub type TensorMap = BTreeMap<String, ArrayD<f64>>;
 

@@ -8,7 +8,7 @@ use liga_ref::gradcheck::{
     check_adjoint, check_gradient, dot, jvp_by_central_difference, Blocks, FiniteDifference,
     Tolerance,
 };
-use liga_ref::plane_sweep::{backward, forward, taps, BorderRule, PlaneSweepParams};
+use liga_ref::plane_sweep::{backward, forward, forward_into, taps, BorderRule, PlaneSweepParams};
 use liga_ref::profile::Profile;
 use liga_ref::rng::SeededRng;
 use liga_ref::Error;
@@ -450,6 +450,23 @@ proptest! {
     }
 }
 
+#[test]
+fn forward_into_a_reused_buffer_gives_the_same_bits() {
+    let mut rng = SeededRng::new(14);
+    for (p, shape, fl) in setups() {
+        let fl = Array1::from_vec(fl);
+        let left = random4(&mut rng, shape);
+        let right = random4(&mut rng, shape);
+        let expected = forward(left.view(), right.view(), fl.view(), &p).unwrap();
+        // A dirty buffer: every element must be overwritten.
+        let mut buffer = Array5::from_elem(out_shape(&p, shape), f64::NAN);
+        forward_into(left.view(), right.view(), fl.view(), &p, buffer.view_mut()).unwrap();
+        for (a, b) in expected.iter().zip(buffer.iter()) {
+            assert_eq!(a.to_bits(), b.to_bits());
+        }
+    }
+}
+
 mod errors {
     use super::*;
 
@@ -584,6 +601,21 @@ mod errors {
                 other => panic!("expected a parameter error for {field}, got {other:?}"),
             }
         }
+    }
+
+    #[test]
+    fn forward_into_checks_the_buffer() {
+        let (l, r, fl, p) = ok_inputs();
+        let mut wrong = Array5::zeros((1, 4, 2, 2, 4));
+        assert!(
+            matches!(forward_into(l.view(), r.view(), fl.view(), &p, wrong.view_mut()), Err(Error::Shape { tensor, .. }) if tensor == "volume")
+        );
+        // A transposed (non-contiguous) view of the right shape is refused, not misread.
+        let mut big = Array5::zeros((1, 4, 2, 3, 2));
+        let view = big.view_mut().permuted_axes([0, 1, 2, 4, 3]);
+        assert!(
+            matches!(forward_into(l.view(), r.view(), fl.view(), &p, view), Err(Error::Shape { tensor, .. }) if tensor == "volume")
+        );
     }
 
     #[test]

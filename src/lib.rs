@@ -37,6 +37,10 @@
 //! Conventions (frames, layouts, border rules, derivatives at kinks) are in
 //! `spec/conventions.md`.
 
+// Loops over explicit indices mirror the equations' indices (STYLE.md, practice 4),
+// even where an iterator would do.
+#![allow(clippy::needless_range_loop)]
+
 pub mod error;
 pub mod gradcheck;
 pub mod profile;

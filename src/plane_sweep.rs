@@ -30,6 +30,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::depth_bins::DepthBins;
 use crate::profile::Profile;
+use crate::sampling::axis_taps;
 use crate::tensor::{ensure_finite, ensure_shape};
 use crate::{Error, Result};
 
@@ -196,14 +197,14 @@ pub fn taps(x: f64, width: usize, border: BorderRule) -> Taps {
             }
         }
         BorderRule::ZerosPadding => {
-            // Beyond one pixel outside, both taps are outside (also guards the casts).
-            if !(x > -1.0 && x < width as f64) {
+            // The zero-padded linear rule of PyTorch's grid_sample along one axis: the
+            // same sampler Eq. 2 uses (its first weight `(x0 + 1) − x` equals `1 − λ`
+            // bit for bit wherever that tap is read, i.e. for x >= 0). At x <= −1 no tap
+            // is read (at x = −1 the one inside would have weight 0), so the value is +0.
+            if x.is_nan() || x <= -1.0 {
                 return Taps::NONE;
             }
-            let x0 = x.floor();
-            let lambda = x - x0;
-            let first = (x0 >= 0.0).then_some((x0 as usize, 1.0 - lambda));
-            let second = (x0 + 1.0 <= last).then_some(((x0 + 1.0) as usize, lambda));
+            let [first, second] = axis_taps(x, width);
             Taps { first, second }
         }
     }

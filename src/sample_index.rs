@@ -214,8 +214,7 @@ impl Validity {
                     && q.u <= width
                     && q.v >= 0.0
                     && q.v <= height
-                    && z_n >= -1.0
-                    && z_n <= 1.0
+                    && (-1.0..=1.0).contains(&z_n)
             }
         }
     }

@@ -75,9 +75,9 @@ impl<const K: usize> Stencil<K> {
 pub fn axis_taps(x: f64, size: usize) -> [Option<(usize, f64)>; 2] {
     let x0 = x.floor();
     let last = size as f64 - 1.0;
-    let first = (x0 >= 0.0 && x0 <= last).then(|| (x0 as usize, (x0 + 1.0) - x));
+    let first = (x0 >= 0.0 && x0 <= last).then_some((x0 as usize, (x0 + 1.0) - x));
     let x1 = x0 + 1.0;
-    let second = (x1 >= 0.0 && x1 <= last).then(|| (x1 as usize, x - x0));
+    let second = (x1 >= 0.0 && x1 <= last).then_some((x1 as usize, x - x0));
     [first, second]
 }
 

@@ -15,10 +15,7 @@ fn run_guarded(
     inputs: &TensorMap,
     what: &str,
 ) -> Option<liga_ref::Result<TensorMap>> {
-    match catch_unwind(AssertUnwindSafe(|| op.run(params, inputs, what))) {
-        Ok(r) => Some(r),
-        Err(_) => None,
-    }
+    catch_unwind(AssertUnwindSafe(|| op.run(params, inputs, what))).ok()
 }
 
 /// Inputs whose extents are free by design, so that a changed last extent is a valid
@@ -94,7 +91,7 @@ fn broken_inputs_are_errors_not_panics() {
                 }
                 // NaN and infinity in the first element.
                 for bad in [f64::NAN, f64::INFINITY] {
-                    if tensor.len() > 0 {
+                    if !tensor.is_empty() {
                         let mut t = tensor.clone();
                         *t.iter_mut().next().unwrap() = bad;
                         let mut m = inputs.clone();

@@ -2,7 +2,7 @@
 
 use ndarray::{Ix4, Ix5};
 
-use super::{parse_params, reject_unknown_inputs, ExampleSize, Op, Role, TensorDoc};
+use super::{parse_params, reject_unknown_inputs, ExampleSize, Op, OpInfo, Role, TensorDoc};
 use crate::bev::{backward, forward, BevParams};
 use crate::fixtures::FixtureFile;
 use crate::gradcheck::Tolerance;
@@ -19,23 +19,15 @@ pub struct BevOp;
 pub const TOLERANCE: Tolerance = Tolerance::new(1e-14, 1e-14);
 
 impl Op for BevOp {
-    fn name(&self) -> &'static str {
-        "bev"
-    }
-    fn id(&self) -> &'static str {
-        "bev"
-    }
-    fn equation(&self) -> &'static str {
-        "F_BEV (Sec. 3.1, Table 1)"
-    }
-    fn title(&self) -> &'static str {
-        "3D volume to BEV: height pooling + channel-major merge"
-    }
-    fn spec_page(&self) -> &'static str {
-        "spec/voxel_resample.md"
-    }
-    fn module(&self) -> &'static str {
-        "liga_ref::bev"
+    fn info(&self) -> OpInfo {
+        OpInfo {
+            name: "bev",
+            id: "bev",
+            equation: "F_BEV (Sec. 3.1, Table 1)",
+            title: "3D volume to BEV: height pooling + channel-major merge",
+            spec_page: "spec/voxel_resample.md",
+            module: "liga_ref::bev",
+        }
     }
     fn tensors(&self) -> Vec<TensorDoc> {
         let t = |name, layout, role, meaning| TensorDoc {

@@ -3,7 +3,7 @@
 
 use ndarray::{Array2, Ix2};
 
-use super::{parse_params, reject_unknown_inputs, ExampleSize, Op, Role, TensorDoc};
+use super::{parse_params, reject_unknown_inputs, ExampleSize, Op, OpInfo, Role, TensorDoc};
 use crate::box_coder::{decode, decode_backward, encode, encode_backward, BoxCoderParams};
 use crate::boxes::{boxes_from_rows, boxes_to_rows, Box3d};
 use crate::fixtures::FixtureFile;
@@ -64,23 +64,15 @@ fn rows(t: Array2<f64>) -> ndarray::ArrayD<f64> {
 const BOX_LAYOUT: &str = "(N, 7) [x, y, z, dx, dy, dz, heading], LiDAR frame, centred";
 
 impl Op for BoxEncodeOp {
-    fn name(&self) -> &'static str {
-        "box-encode"
-    }
-    fn id(&self) -> &'static str {
-        "box_encode"
-    }
-    fn equation(&self) -> &'static str {
-        "supp. Eq. S1"
-    }
-    fn title(&self) -> &'static str {
-        "box encoding against anchors"
-    }
-    fn spec_page(&self) -> &'static str {
-        "spec/box_coder.md"
-    }
-    fn module(&self) -> &'static str {
-        "liga_ref::box_coder"
+    fn info(&self) -> OpInfo {
+        OpInfo {
+            name: "box-encode",
+            id: "box_encode",
+            equation: "supp. Eq. S1",
+            title: "box encoding against anchors",
+            spec_page: "spec/box_coder.md",
+            module: "liga_ref::box_coder",
+        }
     }
     fn tensors(&self) -> Vec<TensorDoc> {
         vec![
@@ -179,23 +171,15 @@ impl Op for BoxEncodeOp {
 }
 
 impl Op for BoxDecodeOp {
-    fn name(&self) -> &'static str {
-        "box-decode"
-    }
-    fn id(&self) -> &'static str {
-        "box_decode"
-    }
-    fn equation(&self) -> &'static str {
-        "supp. Eq. S1 (inverse)"
-    }
-    fn title(&self) -> &'static str {
-        "box decoding against anchors"
-    }
-    fn spec_page(&self) -> &'static str {
-        "spec/box_coder.md"
-    }
-    fn module(&self) -> &'static str {
-        "liga_ref::box_coder"
+    fn info(&self) -> OpInfo {
+        OpInfo {
+            name: "box-decode",
+            id: "box_decode",
+            equation: "supp. Eq. S1 (inverse)",
+            title: "box decoding against anchors",
+            spec_page: "spec/box_coder.md",
+            module: "liga_ref::box_coder",
+        }
     }
     fn tensors(&self) -> Vec<TensorDoc> {
         vec![

@@ -4,7 +4,7 @@
 use ndarray::{Array3, Array4, Ix3, Ix4};
 
 use super::depth_loss::PAPER_DEPTH_SIZE;
-use super::{parse_params, reject_unknown_inputs, ExampleSize, Op, Role, TensorDoc};
+use super::{parse_params, reject_unknown_inputs, ExampleSize, Op, OpInfo, Role, TensorDoc};
 use crate::depth_estimate::{backward, forward, DepthEstimateParams};
 use crate::fixtures::FixtureFile;
 use crate::gradcheck::Tolerance;
@@ -22,23 +22,15 @@ pub struct DepthEstimateOp;
 pub const TOLERANCE: Tolerance = Tolerance::new(1e-12, 1e-12);
 
 impl Op for DepthEstimateOp {
-    fn name(&self) -> &'static str {
-        "depth-estimate"
-    }
-    fn id(&self) -> &'static str {
-        "depth_estimate"
-    }
-    fn equation(&self) -> &'static str {
-        "supp. Eq. S4"
-    }
-    fn title(&self) -> &'static str {
-        "global and local soft-argmin depth"
-    }
-    fn spec_page(&self) -> &'static str {
-        "spec/depth_loss.md"
-    }
-    fn module(&self) -> &'static str {
-        "liga_ref::depth_estimate"
+    fn info(&self) -> OpInfo {
+        OpInfo {
+            name: "depth-estimate",
+            id: "depth_estimate",
+            equation: "supp. Eq. S4",
+            title: "global and local soft-argmin depth",
+            spec_page: "spec/depth_loss.md",
+            module: "liga_ref::depth_estimate",
+        }
     }
     fn tensors(&self) -> Vec<TensorDoc> {
         vec![

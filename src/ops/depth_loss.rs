@@ -2,7 +2,7 @@
 
 use ndarray::{Array0, Array3, Array4, Ix0, Ix3, Ix4};
 
-use super::{parse_params, reject_unknown_inputs, ExampleSize, Op, Role, TensorDoc};
+use super::{parse_params, reject_unknown_inputs, ExampleSize, Op, OpInfo, Role, TensorDoc};
 use crate::depth_loss::{backward, forward_with_intermediates, DepthLossParams};
 use crate::fixtures::FixtureFile;
 use crate::gradcheck::Tolerance;
@@ -43,23 +43,15 @@ pub fn sparse_depth_gt(
 }
 
 impl Op for DepthLossOp {
-    fn name(&self) -> &'static str {
-        "depth-loss"
-    }
-    fn id(&self) -> &'static str {
-        "depth_loss"
-    }
-    fn equation(&self) -> &'static str {
-        "Eq. 6 (supp. Eq. S3)"
-    }
-    fn title(&self) -> &'static str {
-        "uni-modal depth loss (bilinear, hard, Gaussian, Laplacian targets)"
-    }
-    fn spec_page(&self) -> &'static str {
-        "spec/depth_loss.md"
-    }
-    fn module(&self) -> &'static str {
-        "liga_ref::depth_loss"
+    fn info(&self) -> OpInfo {
+        OpInfo {
+            name: "depth-loss",
+            id: "depth_loss",
+            equation: "Eq. 6 (supp. Eq. S3)",
+            title: "uni-modal depth loss (bilinear, hard, Gaussian, Laplacian targets)",
+            spec_page: "spec/depth_loss.md",
+            module: "liga_ref::depth_loss",
+        }
     }
     fn tensors(&self) -> Vec<TensorDoc> {
         vec![

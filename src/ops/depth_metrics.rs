@@ -3,7 +3,7 @@
 use ndarray::{Array3, Ix3};
 
 use super::depth_loss::{sparse_depth_gt, PAPER_DEPTH_SIZE, PAPER_VALID_PIXELS};
-use super::{parse_params, reject_unknown_inputs, ExampleSize, Op, Role, TensorDoc};
+use super::{parse_params, reject_unknown_inputs, ExampleSize, Op, OpInfo, Role, TensorDoc};
 use crate::depth_metrics::{forward, DepthMetricsParams};
 use crate::fixtures::FixtureFile;
 use crate::gradcheck::Tolerance;
@@ -20,23 +20,15 @@ pub struct DepthMetricsOp;
 pub const TOLERANCE: Tolerance = Tolerance::new(1e-14, 1e-14);
 
 impl Op for DepthMetricsOp {
-    fn name(&self) -> &'static str {
-        "depth-metrics"
-    }
-    fn id(&self) -> &'static str {
-        "depth_metrics"
-    }
-    fn equation(&self) -> &'static str {
-        "supp. Table 4"
-    }
-    fn title(&self) -> &'static str {
-        "depth-error medians and threshold fractions (all, fg, per box)"
-    }
-    fn spec_page(&self) -> &'static str {
-        "spec/depth_loss.md"
-    }
-    fn module(&self) -> &'static str {
-        "liga_ref::depth_metrics"
+    fn info(&self) -> OpInfo {
+        OpInfo {
+            name: "depth-metrics",
+            id: "depth_metrics",
+            equation: "supp. Table 4",
+            title: "depth-error medians and threshold fractions (all, fg, per box)",
+            spec_page: "spec/depth_loss.md",
+            module: "liga_ref::depth_metrics",
+        }
     }
     fn tensors(&self) -> Vec<TensorDoc> {
         vec![

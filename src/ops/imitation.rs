@@ -11,7 +11,7 @@ use std::f64::consts::PI;
 use ndarray::{Array1, Array2, Array3, ArrayD, Ix1, Ix2, Ix3, IxDyn};
 use serde::{Deserialize, Serialize};
 
-use super::{parse_params, reject_unknown_inputs, ExampleSize, Op, Role, TensorDoc};
+use super::{parse_params, reject_unknown_inputs, ExampleSize, Op, OpInfo, Role, TensorDoc};
 use crate::fixtures::FixtureFile;
 use crate::gradcheck::Tolerance;
 use crate::imitation::{self, ImitationParams, PairInputs, ScaleRule, ScaleUpdateParams};
@@ -99,23 +99,15 @@ fn take_scalar(inputs: &TensorMap, name: &str, source: &str) -> Result<f64> {
 pub struct ImitationAdapterOp;
 
 impl Op for ImitationAdapterOp {
-    fn name(&self) -> &'static str {
-        "imitation-adapter"
-    }
-    fn id(&self) -> &'static str {
-        "imitation_adapter"
-    }
-    fn equation(&self) -> &'static str {
-        "Eq. 4 (g)"
-    }
-    fn title(&self) -> &'static str {
-        "imitation adapter: 1x1 convolution with optional ReLU"
-    }
-    fn spec_page(&self) -> &'static str {
-        "spec/imitation.md"
-    }
-    fn module(&self) -> &'static str {
-        "liga_ref::adapter"
+    fn info(&self) -> OpInfo {
+        OpInfo {
+            name: "imitation-adapter",
+            id: "imitation_adapter",
+            equation: "Eq. 4 (g)",
+            title: "imitation adapter: 1x1 convolution with optional ReLU",
+            spec_page: "spec/imitation.md",
+            module: "liga_ref::adapter",
+        }
     }
     fn tensors(&self) -> Vec<TensorDoc> {
         vec![
@@ -232,23 +224,15 @@ impl Op for ImitationAdapterOp {
 pub struct ImitationMaskOp;
 
 impl Op for ImitationMaskOp {
-    fn name(&self) -> &'static str {
-        "imitation-mask"
-    }
-    fn id(&self) -> &'static str {
-        "imitation_mask"
-    }
-    fn equation(&self) -> &'static str {
-        "Eq. 4 (M_fg)"
-    }
-    fn title(&self) -> &'static str {
-        "foreground mask of the imitation loss from ground-truth boxes"
-    }
-    fn spec_page(&self) -> &'static str {
-        "spec/imitation.md"
-    }
-    fn module(&self) -> &'static str {
-        "liga_ref::imitation_mask"
+    fn info(&self) -> OpInfo {
+        OpInfo {
+            name: "imitation-mask",
+            id: "imitation_mask",
+            equation: "Eq. 4 (M_fg)",
+            title: "foreground mask of the imitation loss from ground-truth boxes",
+            spec_page: "spec/imitation.md",
+            module: "liga_ref::imitation_mask",
+        }
     }
     fn tensors(&self) -> Vec<TensorDoc> {
         vec![
@@ -344,23 +328,15 @@ fn pair_name(pair: &str, what: &str) -> String {
 }
 
 impl Op for ImitationLossOp {
-    fn name(&self) -> &'static str {
-        "imitation"
-    }
-    fn id(&self) -> &'static str {
-        "imitation"
-    }
-    fn equation(&self) -> &'static str {
-        "Eq. 4"
-    }
-    fn title(&self) -> &'static str {
-        "LiDAR feature imitation loss over the imitated pairs (bev, volume)"
-    }
-    fn spec_page(&self) -> &'static str {
-        "spec/imitation.md"
-    }
-    fn module(&self) -> &'static str {
-        "liga_ref::imitation"
+    fn info(&self) -> OpInfo {
+        OpInfo {
+            name: "imitation",
+            id: "imitation",
+            equation: "Eq. 4",
+            title: "LiDAR feature imitation loss over the imitated pairs (bev, volume)",
+            spec_page: "spec/imitation.md",
+            module: "liga_ref::imitation",
+        }
     }
     fn tensors(&self) -> Vec<TensorDoc> {
         let mut v = Vec::new();
@@ -623,23 +599,16 @@ impl Op for ImitationLossOp {
 pub struct ImitationScaleUpdateOp;
 
 impl Op for ImitationScaleUpdateOp {
-    fn name(&self) -> &'static str {
-        "imitation-scale-update"
-    }
-    fn id(&self) -> &'static str {
-        "imitation_scale_update"
-    }
-    fn equation(&self) -> &'static str {
-        "Eq. 4 (upstream running scale)"
-    }
-    fn title(&self) -> &'static str {
-        "upstream running-scale step of the imitation target (momentum 0.99, > 10 cells)"
-    }
-    fn spec_page(&self) -> &'static str {
-        "spec/imitation.md"
-    }
-    fn module(&self) -> &'static str {
-        "liga_ref::imitation::update_running_scale"
+    fn info(&self) -> OpInfo {
+        OpInfo {
+            name: "imitation-scale-update",
+            id: "imitation_scale_update",
+            equation: "Eq. 4 (upstream running scale)",
+            title:
+                "upstream running-scale step of the imitation target (momentum 0.99, > 10 cells)",
+            spec_page: "spec/imitation.md",
+            module: "liga_ref::imitation::update_running_scale",
+        }
     }
     fn tensors(&self) -> Vec<TensorDoc> {
         vec![

@@ -3,7 +3,7 @@
 
 use ndarray::{Array1, Ix1, Ix2};
 
-use super::{parse_params, reject_unknown_inputs, ExampleSize, Op, Role, TensorDoc};
+use super::{parse_params, reject_unknown_inputs, ExampleSize, Op, OpInfo, Role, TensorDoc};
 use crate::boxes::{boxes_from_rows, boxes_to_rows, Box3d};
 use crate::fixtures::FixtureFile;
 use crate::gradcheck::Tolerance;
@@ -80,23 +80,15 @@ fn box_docs(m: &'static str) -> [TensorDoc; 2] {
 }
 
 impl Op for Iou3dPairwiseOp {
-    fn name(&self) -> &'static str {
-        "iou3d-pairwise"
-    }
-    fn id(&self) -> &'static str {
-        "iou3d_pairwise"
-    }
-    fn equation(&self) -> &'static str {
-        "supp. Eq. S2 (IoU_3d)"
-    }
-    fn title(&self) -> &'static str {
-        "rotated 3D IoU, all pairs"
-    }
-    fn spec_page(&self) -> &'static str {
-        "spec/iou3d.md"
-    }
-    fn module(&self) -> &'static str {
-        "liga_ref::iou3d"
+    fn info(&self) -> OpInfo {
+        OpInfo {
+            name: "iou3d-pairwise",
+            id: "iou3d_pairwise",
+            equation: "supp. Eq. S2 (IoU_3d)",
+            title: "rotated 3D IoU, all pairs",
+            spec_page: "spec/iou3d.md",
+            module: "liga_ref::iou3d",
+        }
     }
     fn tensors(&self) -> Vec<TensorDoc> {
         let mut v = box_docs(BOX_LAYOUT_M).to_vec();
@@ -193,23 +185,15 @@ impl Op for Iou3dPairwiseOp {
 }
 
 impl Op for Iou3dElementwiseOp {
-    fn name(&self) -> &'static str {
-        "iou3d-elementwise"
-    }
-    fn id(&self) -> &'static str {
-        "iou3d_elementwise"
-    }
-    fn equation(&self) -> &'static str {
-        "supp. Eq. S2 (IoU_3d)"
-    }
-    fn title(&self) -> &'static str {
-        "rotated 3D IoU, pair by pair"
-    }
-    fn spec_page(&self) -> &'static str {
-        "spec/iou3d.md"
-    }
-    fn module(&self) -> &'static str {
-        "liga_ref::iou3d"
+    fn info(&self) -> OpInfo {
+        OpInfo {
+            name: "iou3d-elementwise",
+            id: "iou3d_elementwise",
+            equation: "supp. Eq. S2 (IoU_3d)",
+            title: "rotated 3D IoU, pair by pair",
+            spec_page: "spec/iou3d.md",
+            module: "liga_ref::iou3d",
+        }
     }
     fn tensors(&self) -> Vec<TensorDoc> {
         let mut v = box_docs(BOX_LAYOUT_N).to_vec();

@@ -2,7 +2,7 @@
 
 use ndarray::{Array1, Ix1, Ix2};
 
-use super::{parse_params, reject_unknown_inputs, ExampleSize, Op, Role, TensorDoc};
+use super::{parse_params, reject_unknown_inputs, ExampleSize, Op, OpInfo, Role, TensorDoc};
 use crate::box_coder::encode;
 use crate::boxes::{boxes_from_rows, boxes_to_rows, Box3d};
 use crate::fixtures::FixtureFile;
@@ -20,23 +20,15 @@ pub struct IouLossOp;
 const BOX_LAYOUT: &str = "(N, 7) [x, y, z, dx, dy, dz, heading], LiDAR frame, centred";
 
 impl Op for IouLossOp {
-    fn name(&self) -> &'static str {
-        "iou-loss"
-    }
-    fn id(&self) -> &'static str {
-        "iou_loss"
-    }
-    fn equation(&self) -> &'static str {
-        "supp. Eq. S2"
-    }
-    fn title(&self) -> &'static str {
-        "rotated 3D IoU loss over positive anchors"
-    }
-    fn spec_page(&self) -> &'static str {
-        "spec/iou3d.md"
-    }
-    fn module(&self) -> &'static str {
-        "liga_ref::iou_loss"
+    fn info(&self) -> OpInfo {
+        OpInfo {
+            name: "iou-loss",
+            id: "iou_loss",
+            equation: "supp. Eq. S2",
+            title: "rotated 3D IoU loss over positive anchors",
+            spec_page: "spec/iou3d.md",
+            module: "liga_ref::iou_loss",
+        }
     }
     fn tensors(&self) -> Vec<TensorDoc> {
         vec![

@@ -83,20 +83,52 @@ pub enum ExampleSize {
     Paper,
 }
 
+/// An op's descriptor: names, paper reference, spec page and module.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct OpInfo {
+    /// The command-line name, kebab-case (e.g. `plane-sweep`).
+    pub name: &'static str,
+    /// The fixture identifier and file stem, snake_case (e.g. `plane_sweep`).
+    pub id: &'static str,
+    /// The paper reference (e.g. `Eq. 1`).
+    pub equation: &'static str,
+    /// What it computes, in a few words.
+    pub title: &'static str,
+    /// The spec page, relative to the repository root.
+    pub spec_page: &'static str,
+    /// The math module, e.g. `liga_ref::plane_sweep`.
+    pub module: &'static str,
+}
+
 /// An op of the paper, as the command line and the generator see it.
 pub trait Op: Sync {
+    /// What the op is and where it is defined: its names, paper reference, spec page
+    /// and module. The six getters below read it.
+    fn info(&self) -> OpInfo;
     /// The command-line name, kebab-case (e.g. `plane-sweep`).
-    fn name(&self) -> &'static str;
+    fn name(&self) -> &'static str {
+        self.info().name
+    }
     /// The fixture identifier and file stem, snake_case (e.g. `plane_sweep`).
-    fn id(&self) -> &'static str;
+    fn id(&self) -> &'static str {
+        self.info().id
+    }
     /// The paper reference (e.g. `Eq. 1`).
-    fn equation(&self) -> &'static str;
+    fn equation(&self) -> &'static str {
+        self.info().equation
+    }
     /// What it computes, in a few words.
-    fn title(&self) -> &'static str;
+    fn title(&self) -> &'static str {
+        self.info().title
+    }
     /// The spec page, relative to the repository root.
-    fn spec_page(&self) -> &'static str;
+    fn spec_page(&self) -> &'static str {
+        self.info().spec_page
+    }
     /// The math module, e.g. `liga_ref::plane_sweep`.
-    fn module(&self) -> &'static str;
+    fn module(&self) -> &'static str {
+        self.info().module
+    }
     /// The tensors it reads and writes.
     fn tensors(&self) -> Vec<TensorDoc>;
     /// Its full parameter struct for `profile`, as JSON.

@@ -3,7 +3,7 @@
 
 use ndarray::{Array1, Array4, Ix1, Ix4, Ix5};
 
-use super::{parse_params, reject_unknown_inputs, ExampleSize, Op, Role, TensorDoc};
+use super::{parse_params, reject_unknown_inputs, ExampleSize, Op, OpInfo, Role, TensorDoc};
 use crate::fixtures::FixtureFile;
 use crate::gradcheck::Tolerance;
 use crate::plane_sweep::{backward, forward, PlaneSweepParams};
@@ -28,23 +28,15 @@ pub const PAPER_IMAGE_SIZE: (usize, usize) = (320, 1248);
 pub const TOLERANCE: Tolerance = Tolerance::new(1e-12, 1e-12);
 
 impl Op for PlaneSweepOp {
-    fn name(&self) -> &'static str {
-        "plane-sweep"
-    }
-    fn id(&self) -> &'static str {
-        "plane_sweep"
-    }
-    fn equation(&self) -> &'static str {
-        "Eq. 1"
-    }
-    fn title(&self) -> &'static str {
-        "plane-sweep volume in stereo space"
-    }
-    fn spec_page(&self) -> &'static str {
-        "spec/plane_sweep.md"
-    }
-    fn module(&self) -> &'static str {
-        "liga_ref::plane_sweep"
+    fn info(&self) -> OpInfo {
+        OpInfo {
+            name: "plane-sweep",
+            id: "plane_sweep",
+            equation: "Eq. 1",
+            title: "plane-sweep volume in stereo space",
+            spec_page: "spec/plane_sweep.md",
+            module: "liga_ref::plane_sweep",
+        }
     }
     fn tensors(&self) -> Vec<TensorDoc> {
         vec![

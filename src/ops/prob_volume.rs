@@ -2,7 +2,7 @@
 
 use ndarray::Ix4;
 
-use super::{parse_params, reject_unknown_inputs, ExampleSize, Op, Role, TensorDoc};
+use super::{parse_params, reject_unknown_inputs, ExampleSize, Op, OpInfo, Role, TensorDoc};
 use crate::fixtures::FixtureFile;
 use crate::gradcheck::Tolerance;
 use crate::prob_volume::{backward, forward, ProbVolumeParams};
@@ -19,23 +19,15 @@ pub struct ProbVolumeOp;
 pub const TOLERANCE: Tolerance = Tolerance::new(1e-13, 1e-12);
 
 impl Op for ProbVolumeOp {
-    fn name(&self) -> &'static str {
-        "prob-volume"
-    }
-    fn id(&self) -> &'static str {
-        "prob_volume"
-    }
-    fn equation(&self) -> &'static str {
-        "P_st (Sec. 3.1, Table 1)"
-    }
-    fn title(&self) -> &'static str {
-        "depth probability: trilinear upsampling + softmax over depth"
-    }
-    fn spec_page(&self) -> &'static str {
-        "spec/voxel_resample.md"
-    }
-    fn module(&self) -> &'static str {
-        "liga_ref::prob_volume"
+    fn info(&self) -> OpInfo {
+        OpInfo {
+            name: "prob-volume",
+            id: "prob_volume",
+            equation: "P_st (Sec. 3.1, Table 1)",
+            title: "depth probability: trilinear upsampling + softmax over depth",
+            spec_page: "spec/voxel_resample.md",
+            module: "liga_ref::prob_volume",
+        }
     }
     fn tensors(&self) -> Vec<TensorDoc> {
         let t = |name, layout, role, meaning| TensorDoc {

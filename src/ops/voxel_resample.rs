@@ -3,7 +3,7 @@
 
 use ndarray::{Array3, Ix3, Ix4, Ix5};
 
-use super::{parse_params, reject_unknown_inputs, ExampleSize, Op, Role, TensorDoc};
+use super::{parse_params, reject_unknown_inputs, ExampleSize, Op, OpInfo, Role, TensorDoc};
 use crate::fixtures::FixtureFile;
 use crate::gradcheck::Tolerance;
 use crate::profile::Profile;
@@ -61,23 +61,15 @@ pub fn projection_tensor(p: &[[f64; 4]; 3], n: usize) -> Array3<f64> {
 pub const TOLERANCE: Tolerance = Tolerance::new(1e-12, 1e-11);
 
 impl Op for VoxelResampleOp {
-    fn name(&self) -> &'static str {
-        "voxel-resample"
-    }
-    fn id(&self) -> &'static str {
-        "voxel_resample"
-    }
-    fn equation(&self) -> &'static str {
-        "Eq. 2"
-    }
-    fn title(&self) -> &'static str {
-        "stereo space to 3D volume"
-    }
-    fn spec_page(&self) -> &'static str {
-        "spec/voxel_resample.md"
-    }
-    fn module(&self) -> &'static str {
-        "liga_ref::voxel_resample"
+    fn info(&self) -> OpInfo {
+        OpInfo {
+            name: "voxel-resample",
+            id: "voxel_resample",
+            equation: "Eq. 2",
+            title: "stereo space to 3D volume",
+            spec_page: "spec/voxel_resample.md",
+            module: "liga_ref::voxel_resample",
+        }
     }
     fn tensors(&self) -> Vec<TensorDoc> {
         let t = |name, layout, role, meaning| TensorDoc {

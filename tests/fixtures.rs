@@ -267,3 +267,37 @@ fn suite_index_snapshot() {
     }
     insta::assert_snapshot!(index);
 }
+
+/// Every registered op has its spec page, and the index `spec/README.md` names its
+/// module and its fixture file.
+#[test]
+fn every_op_has_a_spec_page_and_an_index_row() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let index = fs::read_to_string(root.join("spec/README.md")).unwrap();
+    for op in ops::all() {
+        let page = op.spec_page().split('#').next().unwrap();
+        assert!(
+            root.join(page).is_file(),
+            "{}: spec page {page} is missing",
+            op.name()
+        );
+        // `liga_ref::imitation::update_running_scale` lives in module `imitation`.
+        let module = op
+            .module()
+            .trim_start_matches("liga_ref::")
+            .split("::")
+            .next()
+            .unwrap();
+        assert!(
+            index.contains(&format!("`{module}`")),
+            "{}: spec/README.md has no row for module `{module}`",
+            op.name()
+        );
+        assert!(
+            index.contains(&format!("fixtures/{}.json", op.id())),
+            "{}: spec/README.md does not name fixtures/{}.json",
+            op.name(),
+            op.id()
+        );
+    }
+}

@@ -8,9 +8,10 @@
 //! Run with `cargo bench --bench depth_loss -- --sample-size 10`.
 
 use criterion::{criterion_group, criterion_main, Criterion};
+use liga_ref::depth_loss::op::DepthLossOp;
 use liga_ref::depth_loss::{backward, forward, DepthLossParams};
-use liga_ref::ops::{depth_loss::DepthLossOp, ExampleSize, Op};
 use liga_ref::profile::Profile;
+use liga_ref::registry::{ExampleSize, Op};
 use liga_ref::rng::SeededRng;
 use ndarray::{Array3, Ix3, Ix4};
 use std::hint::black_box;

@@ -6,10 +6,10 @@
 //! in both profiles. Run with `cargo bench --bench imitation -- --sample-size 10`.
 
 use criterion::{criterion_group, criterion_main, Criterion};
+use liga_ref::imitation::op::{random_cars, ImitationLossOp, ImitationSetParams};
 use liga_ref::imitation_mask::{foreground_mask, ForegroundMaskParams, UPSTREAM_RANGE};
-use liga_ref::ops::imitation::{random_cars, ImitationLossOp, ImitationSetParams};
-use liga_ref::ops::{ExampleSize, Op};
 use liga_ref::profile::Profile;
+use liga_ref::registry::{ExampleSize, Op};
 use liga_ref::rng::SeededRng;
 use std::hint::black_box;
 use std::time::Duration;

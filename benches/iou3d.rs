@@ -6,10 +6,12 @@
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use liga_ref::boxes::{boxes_from_rows, Box3d};
+use liga_ref::iou3d::op::Iou3dPairwiseOp;
 use liga_ref::iou3d::{iou_pair, iou_pair_backward, iou_pairwise, Iou3dParams};
+use liga_ref::iou_loss::op::IouLossOp;
 use liga_ref::iou_loss::{backward, forward, IouLossParams};
-use liga_ref::ops::{iou3d::Iou3dPairwiseOp, iou_loss::IouLossOp, ExampleSize, Op};
 use liga_ref::profile::Profile;
+use liga_ref::registry::{ExampleSize, Op};
 use ndarray::{Ix1, Ix2};
 use std::hint::black_box;
 use std::time::Duration;

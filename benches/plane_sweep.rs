@@ -7,9 +7,10 @@
 //! Run with `cargo bench --bench plane_sweep`; figures are reported in the README.
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use liga_ref::ops::{plane_sweep::PlaneSweepOp, ExampleSize, Op};
+use liga_ref::plane_sweep::op::PlaneSweepOp;
 use liga_ref::plane_sweep::{backward, forward, forward_into, PlaneSweepParams};
 use liga_ref::profile::Profile;
+use liga_ref::registry::{ExampleSize, Op};
 use ndarray::{Ix1, Ix4, Ix5};
 use std::hint::black_box;
 use std::time::Duration;

@@ -5,8 +5,9 @@
 //! `/usr/bin/time -v target/release/examples/voxel_resample_paper_size`.
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use liga_ref::ops::{voxel_resample::VoxelResampleOp, ExampleSize, Op};
 use liga_ref::profile::Profile;
+use liga_ref::registry::{ExampleSize, Op};
+use liga_ref::voxel_resample::op::VoxelResampleOp;
 use liga_ref::voxel_resample::{backward, forward, VoxelResampleParams};
 use ndarray::{Ix3, Ix4, Ix5};
 use std::hint::black_box;

@@ -5,9 +5,10 @@
 //! cargo run --release --example depth_loss_paper_size -- [sparse|dense] [paper|upstream]
 //! ```
 
+use liga_ref::depth_loss::op::DepthLossOp;
 use liga_ref::depth_loss::{backward, forward, DepthLossParams};
-use liga_ref::ops::{depth_loss::DepthLossOp, ExampleSize, Op};
 use liga_ref::profile::Profile;
+use liga_ref::registry::{ExampleSize, Op};
 use liga_ref::rng::SeededRng;
 use ndarray::{Array3, Ix3, Ix4};
 use std::time::Instant;

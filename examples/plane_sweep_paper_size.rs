@@ -5,9 +5,10 @@
 //! cargo run --release --example plane_sweep_paper_size -- [paper|upstream] [repeats]
 //! ```
 
-use liga_ref::ops::{plane_sweep::PlaneSweepOp, ExampleSize, Op};
+use liga_ref::plane_sweep::op::PlaneSweepOp;
 use liga_ref::plane_sweep::{backward, forward, PlaneSweepParams};
 use liga_ref::profile::Profile;
+use liga_ref::registry::{ExampleSize, Op};
 use ndarray::{Ix1, Ix4, Ix5};
 use std::time::Instant;
 

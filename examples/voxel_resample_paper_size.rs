@@ -1,8 +1,9 @@
 //! One forward and one backward of Eq. 2 at the paper's size, timed, for peak-memory
 //! measurements: `/usr/bin/time -v target/release/examples/voxel_resample_paper_size [paper|upstream]`.
 
-use liga_ref::ops::{voxel_resample::VoxelResampleOp, ExampleSize, Op};
 use liga_ref::profile::Profile;
+use liga_ref::registry::{ExampleSize, Op};
+use liga_ref::voxel_resample::op::VoxelResampleOp;
 use liga_ref::voxel_resample::{backward, forward, VoxelResampleParams};
 use ndarray::{Ix3, Ix4, Ix5};
 use std::time::Instant;

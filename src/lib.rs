@@ -7,32 +7,38 @@
 //! implementations to be checked against.
 //!
 //! Start at `spec/README.md` (one row per equation), then read the modules below in
-//! paper order:
+//! paper order. The source is laid out by the paper's sections, one folder each; in a
+//! folder, each equation's math module `X.rs` sits beside its folder `X/`, which holds
+//! the op's registry adapter (`X/op.rs`) and its golden cases (`X/cases.rs`):
 //!
-//! | module | paper | spec page |
-//! |---|---|---|
-//! | [`depth_bins`] | `d(w)`, Sec. 3.1 | `spec/notation.md` |
-//! | [`plane_sweep`] | Eq. 1, plane-sweep volume | `spec/plane_sweep.md` |
-//! | [`prob_volume`] | P_st: trilinear upsampling + softmax over depth | `spec/voxel_resample.md` |
-//! | [`voxel_grid`] | Eq. 2: voxel centres, frames, projection | `spec/voxel_resample.md` |
-//! | [`sample_index`] | Eq. 2: index rules (`d⁻¹(z)`, align_corners normalisation), validity | `spec/voxel_resample.md` |
-//! | [`sampling`] | Eq. 2: zero-padded linear sampling (`grid_sample`) | `spec/voxel_resample.md` |
-//! | [`voxel_resample`] | Eq. 2, stereo space → 3D volume | `spec/voxel_resample.md` |
-//! | [`bev`] | 3D volume → BEV (height pooling + merge) | `spec/voxel_resample.md` |
-//! | [`adapter`], [`imitation_mask`], [`imitation`] | Eq. 4, LiDAR feature imitation | `spec/imitation.md` |
-//! | [`depth_loss`] | Eq. 6 and supp. Eq. S3, uni-modal depth loss and its variants | `spec/depth_loss.md` |
-//! | [`depth_estimate`] | supp. Eq. S4, global and local soft-argmin | `spec/depth_loss.md` |
-//! | [`depth_metrics`] | supp. Table 4, depth-error metrics | `spec/depth_loss.md` |
-//! | [`boxes`] | box forms and frames (supp. Sec. 1) | `spec/conventions.md` (Boxes) |
-//! | [`box_coder`] | supp. Eq. S1, box encoding against anchors | `spec/box_coder.md` |
-//! | [`iou3d`] | supp. Eq. S2, rotated 3D IoU with exact gradient | `spec/iou3d.md` |
-//! | [`iou_loss`] | supp. Eq. S2, the IoU loss | `spec/iou3d.md` |
+//! | section folder | module | paper | spec page |
+//! |---|---|---|---|
+//! | `stereo/` | [`depth_bins`] | `d(w)`, Sec. 3.1 | `spec/notation.md` |
+//! | `stereo/` | [`plane_sweep`] | Eq. 1, plane-sweep volume | `spec/plane_sweep.md` |
+//! | `stereo/` | [`prob_volume`] | P_st: trilinear upsampling + softmax over depth | `spec/voxel_resample.md` |
+//! | `volume/` | [`voxel_grid`] | Eq. 2: voxel centres, frames, projection | `spec/voxel_resample.md` |
+//! | `volume/` | [`sample_index`] | Eq. 2: index rules (`d⁻¹(z)`, align_corners normalisation), validity | `spec/voxel_resample.md` |
+//! | `volume/` | [`sampling`] | Eq. 2: zero-padded linear sampling (`grid_sample`) | `spec/voxel_resample.md` |
+//! | `volume/` | [`voxel_resample`] | Eq. 2, stereo space → 3D volume | `spec/voxel_resample.md` |
+//! | `volume/` | [`bev`] | 3D volume → BEV (height pooling + merge) | `spec/voxel_resample.md` |
+//! | `imitation/` | [`adapter`], [`imitation_mask`], [`imitation`] | Eq. 4, LiDAR feature imitation | `spec/imitation.md` |
+//! | `depth/` | [`depth_loss`] | Eq. 6 and supp. Eq. S3, uni-modal depth loss and its variants | `spec/depth_loss.md` |
+//! | `depth/` | [`depth_estimate`] | supp. Eq. S4, global and local soft-argmin | `spec/depth_loss.md` |
+//! | `depth/` | [`depth_metrics`] | supp. Table 4, depth-error metrics | `spec/depth_loss.md` |
+//! | `boxes/` | [`boxes`] (`boxes/forms.rs`) | box forms and frames (supp. Sec. 1) | `spec/conventions.md` (Boxes) |
+//! | `boxes/` | [`box_coder`] | supp. Eq. S1, box encoding against anchors | `spec/box_coder.md` |
+//! | `boxes/` | [`iou3d`] | supp. Eq. S2, rotated 3D IoU with exact gradient | `spec/iou3d.md` |
+//! | `boxes/` | [`iou_loss`] | supp. Eq. S2, the IoU loss | `spec/iou3d.md` |
 //!
-//! Infrastructure: [`profile`] (the `paper` and `upstream` readings), [`gradcheck`]
-//! (finite differences and adjoint tests), [`rng`] (the seeded portable generator),
-//! [`tensor`] (layouts and checks), [`fixtures`] (the golden-file format), [`cases`]
-//! (the named case functions that generate it), [`verify`] (judging a candidate),
-//! [`npz`] (NumPy files for `run`/`compare`), [`ops`] (the registry behind the CLI).
+//! Every module is reachable at the crate root (`liga_ref::plane_sweep::forward`, …)
+//! whatever folder it lives in.
+//!
+//! The shared core, `common/`: [`error`], [`profile`] (the `paper` and `upstream`
+//! readings), [`gradcheck`] (finite differences and adjoint tests), [`rng`] (the seeded
+//! portable generator), [`tensor`] (layouts and checks). The suite machinery, `suite/`:
+//! [`registry`] (the ops behind the CLI, each paired with its cases), [`cases`] (the
+//! generator that runs them), [`fixtures`] (the golden-file format), [`verify`] (judging
+//! a candidate), [`npz`] (NumPy files for `run`/`compare`). The CLI is `src/main.rs`.
 //!
 //! Conventions (frames, layouts, border rules, derivatives at kinks) are in
 //! `spec/conventions.md`.
@@ -41,36 +47,22 @@
 // even where an iterator would do.
 #![allow(clippy::needless_range_loop)]
 
-pub mod error;
-pub mod gradcheck;
-pub mod profile;
-pub mod rng;
-pub mod tensor;
+pub mod common;
+pub mod suite;
 
-pub mod bev;
-pub mod box_coder;
 pub mod boxes;
-pub mod depth_bins;
-pub mod iou3d;
-pub mod iou_loss;
-pub mod plane_sweep;
-pub mod prob_volume;
-pub mod sample_index;
-pub mod sampling;
-pub mod voxel_grid;
-pub mod voxel_resample;
-
-pub mod adapter;
-pub mod depth_estimate;
-pub mod depth_loss;
-pub mod depth_metrics;
+pub mod depth;
 pub mod imitation;
-pub mod imitation_mask;
+pub mod stereo;
+pub mod volume;
 
-pub mod cases;
-pub mod fixtures;
-pub mod npz;
-pub mod ops;
-pub mod verify;
+pub use common::{error, gradcheck, profile, rng, tensor};
+pub use suite::{cases, fixtures, npz, registry, verify};
+
+pub use boxes::{box_coder, iou3d, iou_loss};
+pub use depth::{depth_estimate, depth_loss, depth_metrics};
+pub use imitation::{adapter, mask as imitation_mask};
+pub use stereo::{depth_bins, plane_sweep, prob_volume};
+pub use volume::{bev, sample_index, sampling, voxel_grid, voxel_resample};
 
 pub use error::{Error, Result};

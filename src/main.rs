@@ -8,8 +8,8 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand, ValueEnum};
 
 use liga_ref::gradcheck::Tolerance;
-use liga_ref::ops::{self, ExampleSize, Op, Role};
 use liga_ref::profile::Profile;
+use liga_ref::registry::{self, ExampleSize, Op, Role};
 use liga_ref::verify::{compare_tensor, render_reports, verify, VerifyOptions};
 use liga_ref::{cases, fixtures, npz, Error};
 
@@ -233,7 +233,7 @@ fn run_command(cli: Cli) -> liga_ref::Result<Verdict> {
             profile,
             out,
         } => {
-            let op = ops::by_name(&op)?;
+            let op = registry::by_name(&op)?;
             let (params, _) = load_params(op, &params, profile)?;
             let tensors = npz::read_npz(&inputs)?;
             let results = op.run(&params, &tensors, &inputs.display().to_string())?;
@@ -252,7 +252,7 @@ fn run_command(cli: Cli) -> liga_ref::Result<Verdict> {
             rtol,
             forward_only,
         } => {
-            let op = ops::by_name(&op)?;
+            let op = registry::by_name(&op)?;
             let (params, _) = load_params(op, &params, profile)?;
             let tensors = npz::read_npz(&inputs)?;
             let expected = op.run(&params, &tensors, &inputs.display().to_string())?;
@@ -264,7 +264,7 @@ fn run_command(cli: Cli) -> liga_ref::Result<Verdict> {
             Ok(Verdict::Ok)
         }
         Command::Params { op, profile } => {
-            let op = ops::by_name(&op)?;
+            let op = registry::by_name(&op)?;
             print!(
                 "{}",
                 fixtures::json::render(&op.default_params(profile.into()))
@@ -280,7 +280,7 @@ fn run_command(cli: Cli) -> liga_ref::Result<Verdict> {
             no_cotangents,
             out,
         } => {
-            let op = ops::by_name(&op)?;
+            let op = registry::by_name(&op)?;
             let (params, _) = load_params(op, &params, profile)?;
             let size = match size {
                 SizeArg::Toy => ExampleSize::Toy,
@@ -368,7 +368,7 @@ fn compare_results(
 }
 
 fn print_list() {
-    for op in ops::all() {
+    for op in registry::all() {
         println!("{} — {} ({})", op.name(), op.title(), op.equation());
         println!(
             "  module: {}   spec: {}   fixtures: fixtures/{}.json",

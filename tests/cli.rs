@@ -47,7 +47,7 @@ fn list_names_every_op_with_its_equation_and_spec_page() {
     let o = run(&["list"]);
     assert!(o.status.success(), "{}", text(&o));
     let t = text(&o);
-    for op in liga_ref::ops::all() {
+    for op in liga_ref::registry::all() {
         assert!(
             t.contains(op.name()) && t.contains(op.equation()) && t.contains(op.spec_page()),
             "{t}"

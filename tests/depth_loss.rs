@@ -13,8 +13,8 @@ use liga_ref::gradcheck::{
     check_adjoint, check_gradient, dot, jvp_by_central_difference, Blocks, FiniteDifference,
     Tolerance,
 };
-use liga_ref::ops;
 use liga_ref::profile::Profile;
+use liga_ref::registry;
 use liga_ref::rng::SeededRng;
 use liga_ref::Error;
 use ndarray::{Array3, Array4};
@@ -405,8 +405,8 @@ fn metrics_box_boundary_and_median_rules() {
 #[test]
 fn committed_fixtures_match_the_generator() {
     for name in ["depth_loss", "depth_estimate", "depth_metrics"] {
-        let op = ops::by_name(name).unwrap();
-        let text = op.fixture().unwrap().render();
+        let op = registry::by_name(name).unwrap();
+        let text = registry::fixture_of(op).unwrap().render();
         let path = format!("{}/fixtures/{name}.json", env!("CARGO_MANIFEST_DIR"));
         let committed = std::fs::read_to_string(&path).unwrap();
         assert!(
@@ -419,11 +419,11 @@ fn committed_fixtures_match_the_generator() {
 #[test]
 fn cli_example_inputs_run_for_every_depth_op() {
     for name in ["depth-loss", "depth-estimate", "depth-metrics"] {
-        let op = ops::by_name(name).unwrap();
+        let op = registry::by_name(name).unwrap();
         for profile in Profile::ALL {
             let params = op.default_params(profile);
             let inputs = op
-                .example_inputs(&params, ops::ExampleSize::Toy, 5, true)
+                .example_inputs(&params, registry::ExampleSize::Toy, 5, true)
                 .unwrap();
             let out = op.run(&params, &inputs, "example").unwrap();
             assert!(!out.is_empty());

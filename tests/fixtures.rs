@@ -9,7 +9,7 @@ use liga_ref::fixtures::{
     read_fixture_file, render_suite, tensors_from_json, tensors_to_json, write_suite, FixtureFile,
     MANIFEST_FILE,
 };
-use liga_ref::ops;
+use liga_ref::registry;
 use liga_ref::verify::{read_suite, verify, CandidateFile, CandidateResult, VerifyOptions};
 use liga_ref::{cases, Error};
 
@@ -41,7 +41,7 @@ fn regeneration_is_deterministic() {
 #[test]
 fn every_op_has_a_fixture_file_listed_in_the_manifest() {
     let files = read_suite(&committed()).unwrap();
-    let ops: Vec<&str> = ops::all().iter().map(|o| o.id()).collect();
+    let ops: Vec<&str> = registry::all().iter().map(|o| o.id()).collect();
     let listed: Vec<&str> = files.iter().map(|f| f.op.as_str()).collect();
     assert_eq!(ops, listed);
 }
@@ -51,7 +51,7 @@ fn every_op_has_a_fixture_file_listed_in_the_manifest() {
 #[test]
 fn fixtures_round_trip_and_reproduce_exactly() {
     for file in read_suite(&committed()).unwrap() {
-        let op = ops::by_name(&file.op).unwrap();
+        let op = registry::by_name(&file.op).unwrap();
         for (group, case) in file.cases() {
             let mut inputs = tensors_from_json(&case.inputs, "inputs").unwrap();
             inputs.extend(tensors_from_json(&case.cotangents, "cotangents").unwrap());
@@ -274,7 +274,7 @@ fn suite_index_snapshot() {
 fn every_op_has_a_spec_page_and_an_index_row() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let index = fs::read_to_string(root.join("spec/README.md")).unwrap();
-    for op in ops::all() {
+    for op in registry::all() {
         let page = op.spec_page().split('#').next().unwrap();
         assert!(
             root.join(page).is_file(),

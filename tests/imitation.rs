@@ -736,8 +736,8 @@ fn unsupported_params_are_rejected() {
 
 mod registry {
     use super::*;
-    use liga_ref::ops::imitation::{ImitationLossOp, ImitationSetParams};
-    use liga_ref::ops::{by_name, ExampleSize, Op};
+    use liga_ref::imitation::op::{ImitationLossOp, ImitationSetParams};
+    use liga_ref::registry::{by_name, ExampleSize, Op};
     use liga_ref::tensor::TensorMap;
 
     #[test]

@@ -4,8 +4,8 @@
 
 use std::panic::{catch_unwind, AssertUnwindSafe};
 
-use liga_ref::ops::{self, ExampleSize, Op, Role};
 use liga_ref::profile::Profile;
+use liga_ref::registry::{self, ExampleSize, Op, Role};
 use liga_ref::tensor::TensorMap;
 use ndarray::{ArrayD, IxDyn};
 
@@ -37,7 +37,7 @@ fn inputs_for(op: &dyn Op, profile: Profile) -> (serde_json::Value, TensorMap) {
 
 #[test]
 fn example_inputs_run_cleanly_in_both_profiles() {
-    for op in ops::all() {
+    for op in registry::all() {
         for profile in Profile::ALL {
             let (params, inputs) = inputs_for(op, profile);
             let out = run_guarded(op, &params, &inputs, "example")
@@ -58,7 +58,7 @@ fn example_inputs_run_cleanly_in_both_profiles() {
 #[test]
 fn broken_inputs_are_errors_not_panics() {
     let mut checked = 0;
-    for op in ops::all() {
+    for op in registry::all() {
         let docs = op.tensors();
         for profile in Profile::ALL {
             let (params, inputs) = inputs_for(op, profile);
@@ -120,7 +120,7 @@ fn broken_inputs_are_errors_not_panics() {
 /// Zero extents and garbage parameters: an error or a clean result, never a panic.
 #[test]
 fn zero_extents_and_bad_parameters_never_panic() {
-    for op in ops::all() {
+    for op in registry::all() {
         let (params, inputs) = inputs_for(op, Profile::Upstream);
         for (name, tensor) in &inputs {
             for axis in 0..tensor.ndim() {

@@ -6,19 +6,20 @@
 //! errors bad input gets.
 
 use liga_ref::bev::{self, BevParams};
-use liga_ref::cases::voxel_resample as vr_cases;
 use liga_ref::depth_bins::DepthBins;
 use liga_ref::gradcheck::{
     check_adjoint, check_gradient, dot, jvp_by_central_difference, Blocks, FiniteDifference,
     Tolerance,
 };
-use liga_ref::ops::{self, voxel_resample::cropped_p2};
 use liga_ref::prob_volume::{self, ProbVolumeParams};
 use liga_ref::profile::Profile;
+use liga_ref::registry::{self};
 use liga_ref::rng::SeededRng;
 use liga_ref::sampling::{bilinear_stencil, trilinear_stencil};
 use liga_ref::tensor::TensorMap;
 use liga_ref::voxel_grid::{project_grid, Frame, VoxelGrid};
+use liga_ref::voxel_resample::cases as vr_cases;
+use liga_ref::voxel_resample::op::cropped_p2;
 use liga_ref::voxel_resample::{
     backward, forward, pixel_indices, projection_matrix, volume_indices, AxisRule, DepthRule,
     PixelIndex, Validity, VolumeIndex, VoxelResampleParams,
@@ -401,7 +402,7 @@ fn invalid_voxels_are_zero_and_get_no_gradient() {
 
 /// Runs one golden case through the registry.
 fn run_case(case: liga_ref::cases::CaseSpec) -> TensorMap {
-    ops::by_name("voxel-resample")
+    registry::by_name("voxel-resample")
         .unwrap()
         .run(&case.params, &case.inputs, case.name)
         .unwrap()
@@ -510,7 +511,7 @@ fn default_profiles_see_the_same_point_at_the_same_place() {
     let up = VoxelResampleParams::for_profile(Profile::Upstream);
     let pa = VoxelResampleParams::for_profile(Profile::Paper);
     let p2 = cropped_p2(55.0);
-    let k_f = liga_ref::ops::voxel_resample::feature_projection(55.0, 4.0);
+    let k_f = liga_ref::voxel_resample::op::feature_projection(55.0, 4.0);
     let lidar = VoxelGrid {
         shape: [1, 1, 1],
         origin: [20.0, -1.3, -0.4],
@@ -688,7 +689,7 @@ fn bad_inputs_get_named_errors() {
     .unwrap_err();
     assert!(e.to_string().contains("d_volume_3d"), "{e}");
     // Unknown JSON fields are rejected by the registry.
-    let op = ops::by_name("voxel-resample").unwrap();
+    let op = registry::by_name("voxel-resample").unwrap();
     let mut params = op.default_params(Profile::Paper);
     params["validity"] = serde_json::json!("everything");
     let case = vr_cases::paper_samples_on_nodes_first_and_last_level();

@@ -1,0 +1,693 @@
+//! The uni-modal depth loss — paper Sec. 3.4, Eq. 6, and its variants from supplementary
+//! Sec. 2.1, Eq. S3 and Table 4; spec page `spec/depth_loss.md`.
+//!
+//! ```text
+//! L_depth = (1 / N_gt) Σ_{(u,v) valid} Σ_w [ −p*_w · log P_st(u, v, w) ]           (S3)
+//! p*_w    = max(1 − |d* − d(w)| / v_d, 0)                        (bilinear, Eq. 6)
+//! P_st(u, v, :) = softmax over w of the cost (logits) at pixel (u, v)
+//! ```
+//!
+//! `d*` is the ground-truth depth at the pixel, `d(w)` the depth of level `w`
+//! ([`crate::depth_bins`]), and a pixel is *valid* when `valid_min < d* < valid_max`
+//! (strict; `d* = 0` means "no LiDAR point" and is never valid). `N_gt` is the number of
+//! valid pixels over the whole batch. The target `p*` is one of the [`Target`] variants.
+//!
+//! Evaluation order, per pixel, fixed (sums run over `w` ascending from +0.0):
+//!
+//! ```text
+//! m      = max_w x_w                 (x = cost[n, :, v, u])
+//! z_w    = x_w − m
+//! S      = Σ_w exp(z_w)
+//! logP_w = z_w − log(S)
+//! ℓ      = −(Σ_w p*_w · logP_w)
+//! L      = (Σ_{valid pixels, (n, v, u) row-major} ℓ) / N_gt
+//! ```
+//!
+//! Backward (the cost only; the target is a constant), in the order PyTorch's autograd
+//! evaluates the same graph:
+//!
+//! ```text
+//! c        = d_loss / N_gt
+//! g_w      = (−c) · p*_w                 (∂L/∂logP_w)
+//! G        = Σ_w g_w
+//! d_cost_w = g_w − exp(logP_w) · G      (log-softmax backward)
+//! ```
+//!
+//! so `d_cost_w = c · (Σ p* · P_w − p*_w)`; invalid pixels get exactly +0.0. With no
+//! valid pixel, `L = +0.0` and `d_cost = 0` ([`EMPTY_LOSS`]).
+//!
+//! Layouts: `cost` `(N, D, H, W)`; `depth_gt` `(N, H, W)`; the loss is a scalar.
+//! `exp` and `log` are `libm::exp` and `libm::log`.
+
+pub mod cases;
+pub mod op;
+
+use ndarray::{Array4, ArrayView3, ArrayView4};
+use serde::{Deserialize, Serialize};
+
+use crate::depth_bins::DepthBins;
+use crate::profile::Profile;
+use crate::tensor::{ensure_finite, ensure_shape};
+use crate::{Error, Result};
+
+/// The loss when no pixel is valid. Upstream (`depth_loss_head.py`, `get_loss`) returns
+/// `depth_preds.mean() * 0.0`, which is +0.0 for the positive soft-argmin depths it
+/// averages and has a zero gradient; the oracle returns +0.0 and a zero `d_cost`.
+pub const EMPTY_LOSS: f64 = 0.0;
+
+/// Upstream's threshold of the hard-assigned target: a bilinear weight `>= 0.5` becomes
+/// 1, anything smaller 0 (`depth_loss_head.py`, `loss_type == "hard_ce"`).
+pub const HARD_THRESHOLD: f64 = 0.5;
+
+/// Upstream's clamp of the target sum: Gaussian and Laplacian weights are divided by
+/// `max(Σ_w p_w, 1)` (`depth_loss_head.py`, `torch.clamp(..., min=1.0)`).
+pub const CLAMP_SUM_MIN: f64 = 1.0;
+
+/// Default valid range, metres: the detection range along the optical axis in both
+/// profiles (paper Sec. 4.1: Z in [2, 59.6]; upstream `POINT_CLOUD_RANGE` x in
+/// [2, 59.6], used as `min_depth`, `max_depth` in `depth_loss_head.py`).
+pub const DEFAULT_VALID_RANGE: (f64, f64) = (2.0, 59.6);
+
+/// How the hard-assigned target picks its bins.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum HardRule {
+    /// Paper (supplementary Sec. 2.1): `p_w = 1` for the one level `d(w)` closest to
+    /// `d*`, 0 elsewhere; at an exact tie the lower `w` wins. Always sums to 1.
+    Nearest,
+    /// Upstream: the bilinear weight thresholded, `p_w = 1` if
+    /// `1 − min(|d* − d(w)| / v_d, 1) >= 0.5`. Exactly halfway between two levels both
+    /// get 1 (sum 2); more than half an interval outside the levels none does (sum 0).
+    Threshold,
+}
+
+/// How the Gaussian and Laplacian weights `e_w` are turned into `p*_w`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Normalisation {
+    /// Paper ("p_w ∝ exp(...)"): `p_w = e_w / Σ e`. Evaluated stably: the exponents are
+    /// shifted by their maximum before `exp`, so `Σ e >= 1` and nothing underflows to
+    /// 0/0. Always sums to 1 (up to rounding).
+    Sum,
+    /// Upstream: `p_w = e_w / max(Σ e, 1)` with the unshifted `e_w`; sums to
+    /// `min(Σ e, 1)`.
+    ClampedSum,
+}
+
+/// The target distribution `p*` over depth levels.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Target {
+    /// Eq. 6: `p_w = max(1 − |d* − d(w)| / v_d, 0)`, not normalised, in both profiles
+    /// (upstream `ce`). Sums to 1 when `d*` lies between two levels, to less outside.
+    Bilinear,
+    /// Table 4 "Hard-assigned" (upstream `hard_ce`).
+    HardAssigned {
+        /// Which reading.
+        rule: HardRule,
+    },
+    /// Table 4 "Gaussian σ" (upstream `gaussian_<σ>`):
+    /// `e_w = exp(−0.5 · |d* − d(w)|² / σ²)`, evaluated as `(−0.5 · (t · t)) / (σ · σ)`.
+    Gaussian {
+        /// σ, metres, > 0.
+        sigma: f64,
+        /// Which normalisation.
+        normalisation: Normalisation,
+    },
+    /// Table 4 "Laplacian λ" (upstream `laplacian_<λ>`): `e_w = exp(−|d* − d(w)| / λ)`,
+    /// evaluated as `(−t) / λ`.
+    Laplacian {
+        /// λ, metres, > 0.
+        lambda: f64,
+        /// Which normalisation.
+        normalisation: Normalisation,
+    },
+}
+
+impl Target {
+    /// The hard-assigned target as `profile` reads it.
+    pub fn hard_assigned(profile: Profile) -> Self {
+        Target::HardAssigned {
+            rule: match profile {
+                Profile::Paper => HardRule::Nearest,
+                Profile::Upstream => HardRule::Threshold,
+            },
+        }
+    }
+
+    /// The Gaussian target with `sigma`, normalised as `profile` reads it.
+    pub fn gaussian(profile: Profile, sigma: f64) -> Self {
+        Target::Gaussian {
+            sigma,
+            normalisation: Normalisation::for_profile(profile),
+        }
+    }
+
+    /// The Laplacian target with `lambda`, normalised as `profile` reads it.
+    pub fn laplacian(profile: Profile, lambda: f64) -> Self {
+        Target::Laplacian {
+            lambda,
+            normalisation: Normalisation::for_profile(profile),
+        }
+    }
+
+    /// Checks σ or λ.
+    pub fn validate(&self) -> Result<()> {
+        let (name, value) = match *self {
+            Target::Gaussian { sigma, .. } => ("target.sigma", sigma),
+            Target::Laplacian { lambda, .. } => ("target.lambda", lambda),
+            _ => return Ok(()),
+        };
+        if !(value.is_finite() && value > 0.0) {
+            return Err(Error::param(
+                name,
+                format!("must be finite and > 0, got {value}"),
+            ));
+        }
+        Ok(())
+    }
+}
+
+impl Normalisation {
+    /// Paper: [`Normalisation::Sum`]; upstream: [`Normalisation::ClampedSum`].
+    pub fn for_profile(profile: Profile) -> Self {
+        match profile {
+            Profile::Paper => Normalisation::Sum,
+            Profile::Upstream => Normalisation::ClampedSum,
+        }
+    }
+}
+
+/// Parameters of the depth loss.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DepthLossParams {
+    /// The profile these values were taken from (provenance only).
+    pub profile: Profile,
+    /// The levels `d(w)` of the cost's depth axis.
+    pub depth_bins: DepthBins,
+    /// A pixel is valid when `valid_min < d* < valid_max`.
+    pub valid_min: f64,
+    /// See `valid_min`.
+    pub valid_max: f64,
+    /// The target distribution.
+    pub target: Target,
+}
+
+/// The depth levels of the supervised cost at the paper's size: 288 levels over
+/// [2 m, 59.6 m], interval 0.2 m. Upstream supervises the cost after its 4× trilinear
+/// upsampling (`liga_backbone.py`, `build_depth_pred_module`, `prepare_depth`:
+/// `self.depth[i] = (i + 0.5) · interval + CV_DEPTH_MIN`); the paper's
+/// `d(w) = w · v_d + z_min` has offset 0.
+pub fn full_resolution_bins(profile: Profile) -> DepthBins {
+    DepthBins {
+        z_min: 2.0,
+        v_d: 0.2,
+        count: 288,
+        offset: match profile {
+            Profile::Paper => 0.0,
+            Profile::Upstream => 0.5,
+        },
+    }
+}
+
+impl DepthLossParams {
+    /// Each profile's defaults: [`full_resolution_bins`], the valid range
+    /// [`DEFAULT_VALID_RANGE`], and the bilinear target of Eq. 6 (the final model's
+    /// `ce` loss). Swap `target` for the other variants (see [`Target::hard_assigned`],
+    /// [`Target::gaussian`], [`Target::laplacian`]).
+    pub fn for_profile(profile: Profile) -> Self {
+        DepthLossParams {
+            profile,
+            depth_bins: full_resolution_bins(profile),
+            valid_min: DEFAULT_VALID_RANGE.0,
+            valid_max: DEFAULT_VALID_RANGE.1,
+            target: Target::Bilinear,
+        }
+    }
+
+    /// Checks every field.
+    pub fn validate(&self) -> Result<()> {
+        self.depth_bins.validate("depth_bins")?;
+        if !(self.valid_min.is_finite()
+            && self.valid_max.is_finite()
+            && self.valid_min < self.valid_max)
+        {
+            return Err(Error::param(
+                "valid_min",
+                format!(
+                    "need finite valid_min < valid_max, got {} and {}",
+                    self.valid_min, self.valid_max
+                ),
+            ));
+        }
+        self.target.validate()
+    }
+
+    /// Whether a ground-truth depth is supervised: `valid_min < d* < valid_max`.
+    pub fn is_valid(&self, d_star: f64) -> bool {
+        d_star > self.valid_min && d_star < self.valid_max
+    }
+}
+
+/// Writes the target `p*_w` for ground-truth depth `d_star` into `p_star` (length `D`).
+///
+/// `t_w = |d(w) − d*|` throughout. See [`Target`] for each variant's formula.
+///
+/// ```
+/// use liga_ref::depth_bins::DepthBins;
+/// use liga_ref::depth_loss::{target_distribution, Target};
+/// let bins = DepthBins { z_min: 2.0, v_d: 0.5, count: 4, offset: 0.0 };
+/// let mut p = [0.0; 4];
+/// target_distribution(&Target::Bilinear, &bins, 2.75, &mut p); // between d(1) and d(2)
+/// assert_eq!(p, [0.0, 0.5, 0.5, 0.0]);
+/// ```
+pub fn target_distribution(target: &Target, bins: &DepthBins, d_star: f64, p_star: &mut [f64]) {
+    debug_assert_eq!(p_star.len(), bins.count);
+    let t = |w: usize| (bins.depth(w) - d_star).abs();
+    let bilinear = |w: usize| 1.0 - (t(w) / bins.v_d).min(1.0);
+    match *target {
+        Target::Bilinear => {
+            for (w, p) in p_star.iter_mut().enumerate() {
+                *p = bilinear(w);
+            }
+        }
+        Target::HardAssigned {
+            rule: HardRule::Threshold,
+        } => {
+            for (w, p) in p_star.iter_mut().enumerate() {
+                *p = if bilinear(w) >= HARD_THRESHOLD {
+                    1.0
+                } else {
+                    0.0
+                };
+            }
+        }
+        Target::HardAssigned {
+            rule: HardRule::Nearest,
+        } => {
+            let mut best = 0;
+            for w in 1..bins.count {
+                if t(w) < t(best) {
+                    best = w;
+                }
+            }
+            for (w, p) in p_star.iter_mut().enumerate() {
+                *p = if w == best { 1.0 } else { 0.0 };
+            }
+        }
+        Target::Gaussian {
+            sigma,
+            normalisation,
+        } => {
+            for (w, p) in p_star.iter_mut().enumerate() {
+                let tw = t(w);
+                *p = (-0.5 * (tw * tw)) / (sigma * sigma);
+            }
+            normalise_exponents(p_star, normalisation);
+        }
+        Target::Laplacian {
+            lambda,
+            normalisation,
+        } => {
+            for (w, p) in p_star.iter_mut().enumerate() {
+                *p = (-t(w)) / lambda;
+            }
+            normalise_exponents(p_star, normalisation);
+        }
+    }
+}
+
+/// Turns exponents `a_w` (in place) into `p_w = exp(a_w) / norm`.
+fn normalise_exponents(a: &mut [f64], normalisation: Normalisation) {
+    match normalisation {
+        Normalisation::Sum => {
+            let m = max_value(a);
+            let mut sum = 0.0;
+            for v in a.iter_mut() {
+                *v = libm::exp(*v - m);
+                sum += *v;
+            }
+            for v in a.iter_mut() {
+                *v /= sum;
+            }
+        }
+        Normalisation::ClampedSum => {
+            let mut sum = 0.0;
+            for v in a.iter_mut() {
+                *v = libm::exp(*v);
+                sum += *v;
+            }
+            let norm = sum.max(CLAMP_SUM_MIN);
+            for v in a.iter_mut() {
+                *v /= norm;
+            }
+        }
+    }
+}
+
+/// The first maximum of a non-empty slice by an ascending scan with `>` (the value
+/// only is used, so ties do not matter).
+fn max_value(x: &[f64]) -> f64 {
+    let mut m = x[0];
+    for &v in &x[1..] {
+        if v > m {
+            m = v;
+        }
+    }
+    m
+}
+
+/// Log-softmax of one pixel's logits, forward: `log_p_w = (x_w − m) − log Σ exp(x_j − m)`
+/// with `m = max x`, sums ascending. Errors if some `x_w − m` is not finite (logits more
+/// than ~1.8e308 apart), naming bin `w`.
+///
+/// ```
+/// use liga_ref::depth_loss::log_softmax_forward;
+/// let mut lp = [0.0; 2];
+/// log_softmax_forward(&[1000.0, -1000.0], &mut lp).unwrap();
+/// assert_eq!(lp, [0.0, -2000.0]);
+/// ```
+pub fn log_softmax_forward(x: &[f64], log_p: &mut [f64]) -> std::result::Result<(), usize> {
+    let m = max_value(x);
+    let mut sum = 0.0;
+    for (w, (&xw, lp)) in x.iter().zip(log_p.iter_mut()).enumerate() {
+        let z = xw - m;
+        if !z.is_finite() {
+            return Err(w);
+        }
+        *lp = z;
+        sum += libm::exp(z);
+    }
+    let lse = libm::log(sum);
+    for lp in log_p.iter_mut() {
+        *lp -= lse;
+    }
+    Ok(())
+}
+
+/// Log-softmax backward for one pixel: `d_x_j = g_j − exp(log_p_j) · Σ_w g_w`, the
+/// sum ascending. Same order as [`log_softmax_forward`]'s output, then `d_log_p`.
+pub fn log_softmax_backward(log_p: &[f64], d_log_p: &[f64], d_x: &mut [f64]) {
+    let mut total = 0.0;
+    for &g in d_log_p {
+        total += g;
+    }
+    for ((dx, &lp), &g) in d_x.iter_mut().zip(log_p).zip(d_log_p) {
+        *dx = g - libm::exp(lp) * total;
+    }
+}
+
+/// Checks the inputs and returns `(N, D, H, W)`.
+fn check_inputs(
+    cost: &ArrayView4<f64>,
+    depth_gt: &ArrayView3<f64>,
+    params: &DepthLossParams,
+) -> Result<(usize, usize, usize, usize)> {
+    params.validate()?;
+    let (n, d, h, w) = cost.dim();
+    if n == 0 || h == 0 || w == 0 || d != params.depth_bins.count {
+        return Err(Error::shape(
+            "cost",
+            format!(
+                "(N, D, H, W) with N, H, W >= 1 and D = depth_bins.count = {}",
+                params.depth_bins.count
+            ),
+            cost.shape(),
+        ));
+    }
+    ensure_shape("depth_gt", depth_gt, &[n, h, w], "(N, H, W) of cost")?;
+    ensure_finite("cost", cost)?;
+    ensure_finite("depth_gt", depth_gt)?;
+    Ok((n, d, h, w))
+}
+
+/// The loss and its normaliser.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DepthLoss {
+    /// `L_depth`, a scalar.
+    pub loss: f64,
+    /// `N_gt`, the number of valid pixels.
+    pub num_valid: usize,
+}
+
+/// The per-element intermediates of the forward, for fixtures and debugging.
+#[derive(Clone, Debug, PartialEq)]
+pub struct DepthLossIntermediates {
+    /// `p*`, `(N, D, H, W)`; exactly 0 at invalid pixels.
+    pub target: Array4<f64>,
+    /// `log P_st`, `(N, D, H, W)`, at every pixel (valid or not).
+    pub log_prob: Array4<f64>,
+}
+
+/// One pixel's logits gathered from the strided depth axis.
+fn gather(cost: &[f64], base: usize, stride: usize, out: &mut [f64]) {
+    for (w, v) in out.iter_mut().enumerate() {
+        *v = cost[base + w * stride];
+    }
+}
+
+fn log_softmax_pixel(x: &[f64], log_p: &mut [f64], at: [usize; 3]) -> Result<()> {
+    log_softmax_forward(x, log_p).map_err(|w| Error::NonFinite {
+        tensor: "cost − max over depth (logits too far apart)".to_string(),
+        index: vec![at[0], w, at[1], at[2]],
+        value: f64::NEG_INFINITY,
+    })
+}
+
+/// Eq. 6 / S3, forward.
+///
+/// * `cost` — logits over depth, `(N, D, H, W)`, finite, `D = depth_bins.count`.
+/// * `depth_gt` — `d*` in metres, `(N, H, W)`, finite; 0 (or anything outside
+///   `(valid_min, valid_max)`) marks a pixel without supervision.
+///
+/// Only valid pixels are evaluated (and checked for logits too far apart);
+/// [`forward_with_intermediates`] also returns `p*` and `log P_st` everywhere.
+///
+/// ```
+/// use liga_ref::depth_bins::DepthBins;
+/// use liga_ref::depth_loss::{forward, DepthLossParams, Target};
+/// use liga_ref::profile::Profile;
+/// use ndarray::{Array3, Array4};
+///
+/// let params = DepthLossParams {
+///     profile: Profile::Paper,
+///     depth_bins: DepthBins { z_min: 2.0, v_d: 1.0, count: 2, offset: 0.0 },
+///     valid_min: 2.0,
+///     valid_max: 4.0,
+///     target: Target::Bilinear,
+/// };
+/// // Flat logits, d* halfway between the two levels: loss = log 2.
+/// let cost = Array4::<f64>::zeros((1, 2, 1, 1));
+/// let gt = Array3::from_elem((1, 1, 1), 2.5);
+/// let out = forward(cost.view(), gt.view(), &params).unwrap();
+/// assert_eq!(out.num_valid, 1);
+/// assert!((out.loss - 2f64.ln()).abs() < 1e-15);
+/// ```
+pub fn forward(
+    cost: ArrayView4<f64>,
+    depth_gt: ArrayView3<f64>,
+    params: &DepthLossParams,
+) -> Result<DepthLoss> {
+    forward_impl(cost, depth_gt, params, None)
+}
+
+/// [`forward`], plus `p*` and `log P_st` at every pixel (the latter checked at every
+/// pixel too).
+pub fn forward_with_intermediates(
+    cost: ArrayView4<f64>,
+    depth_gt: ArrayView3<f64>,
+    params: &DepthLossParams,
+) -> Result<(DepthLoss, DepthLossIntermediates)> {
+    let (n, d, h, w) = cost.dim();
+    let mut target = Array4::zeros((n, d, h, w));
+    let mut log_prob = Array4::zeros((n, d, h, w));
+    let loss = forward_impl(cost, depth_gt, params, Some((&mut target, &mut log_prob)))?;
+    Ok((loss, DepthLossIntermediates { target, log_prob }))
+}
+
+fn forward_impl(
+    cost: ArrayView4<f64>,
+    depth_gt: ArrayView3<f64>,
+    params: &DepthLossParams,
+    mut record: Option<(&mut Array4<f64>, &mut Array4<f64>)>,
+) -> Result<DepthLoss> {
+    let (n_batch, levels, height, width) = check_inputs(&cost, &depth_gt, params)?;
+    let cost_std = cost.as_standard_layout();
+    let x_all = cost_std.as_slice().expect("standard layout");
+    let plane = height * width;
+    let mut x = vec![0.0; levels];
+    let mut lp = vec![0.0; levels];
+    let mut p = vec![0.0; levels];
+    let mut total = 0.0;
+    let mut num_valid = 0usize;
+    for n in 0..n_batch {
+        for v in 0..height {
+            for u in 0..width {
+                let d_star = depth_gt[[n, v, u]];
+                let valid = params.is_valid(d_star);
+                if !valid && record.is_none() {
+                    continue;
+                }
+                let base = n * levels * plane + v * width + u;
+                gather(x_all, base, plane, &mut x);
+                log_softmax_pixel(&x, &mut lp, [n, v, u])?;
+                if let Some((_, log_prob)) = record.as_mut() {
+                    for (w, &l) in lp.iter().enumerate() {
+                        log_prob[[n, w, v, u]] = l;
+                    }
+                }
+                if !valid {
+                    continue;
+                }
+                target_distribution(&params.target, &params.depth_bins, d_star, &mut p);
+                let mut s = 0.0;
+                for (&pw, &l) in p.iter().zip(&lp) {
+                    s += pw * l;
+                }
+                if let Some((target, _)) = record.as_mut() {
+                    for (w, &pw) in p.iter().enumerate() {
+                        target[[n, w, v, u]] = pw;
+                    }
+                }
+                total += -s;
+                num_valid += 1;
+            }
+        }
+    }
+    let loss = if num_valid == 0 {
+        EMPTY_LOSS
+    } else {
+        total / num_valid as f64
+    };
+    Ok(DepthLoss { loss, num_valid })
+}
+
+/// Eq. 6 / S3, backward: `d_cost = ∂L/∂cost · d_loss`, `(N, D, H, W)`, fresh.
+///
+/// Same arguments as [`forward`], then the scalar cotangent `d_loss` (finite). See the
+/// module doc for the evaluation order. Invalid pixels, and every pixel when none is
+/// valid, get +0.0. The loss is smooth in the cost, so there are no kinks; it is not
+/// differentiated with respect to `depth_gt`.
+pub fn backward(
+    cost: ArrayView4<f64>,
+    depth_gt: ArrayView3<f64>,
+    params: &DepthLossParams,
+    d_loss: f64,
+) -> Result<Array4<f64>> {
+    let (n_batch, levels, height, width) = check_inputs(&cost, &depth_gt, params)?;
+    if !d_loss.is_finite() {
+        return Err(Error::NonFinite {
+            tensor: "d_loss".into(),
+            index: vec![],
+            value: d_loss,
+        });
+    }
+    let cost_std = cost.as_standard_layout();
+    let x_all = cost_std.as_slice().expect("standard layout");
+    let plane = height * width;
+    let mut d_cost = vec![0.0; n_batch * levels * plane];
+    let num_valid = depth_gt.iter().filter(|&&d| params.is_valid(d)).count();
+    if num_valid == 0 {
+        return Ok(
+            Array4::from_shape_vec((n_batch, levels, height, width), d_cost)
+                .expect("shape matches length"),
+        );
+    }
+    let c = d_loss / num_valid as f64;
+    let mut x = vec![0.0; levels];
+    let mut lp = vec![0.0; levels];
+    let mut p = vec![0.0; levels];
+    let mut g = vec![0.0; levels];
+    let mut dx = vec![0.0; levels];
+    for n in 0..n_batch {
+        for v in 0..height {
+            for u in 0..width {
+                let d_star = depth_gt[[n, v, u]];
+                if !params.is_valid(d_star) {
+                    continue;
+                }
+                let base = n * levels * plane + v * width + u;
+                gather(x_all, base, plane, &mut x);
+                log_softmax_pixel(&x, &mut lp, [n, v, u])?;
+                target_distribution(&params.target, &params.depth_bins, d_star, &mut p);
+                for (gw, &pw) in g.iter_mut().zip(&p) {
+                    *gw = (-c) * pw;
+                }
+                log_softmax_backward(&lp, &g, &mut dx);
+                for (w, &v) in dx.iter().enumerate() {
+                    d_cost[base + w * plane] = v;
+                }
+            }
+        }
+    }
+    Ok(
+        Array4::from_shape_vec((n_batch, levels, height, width), d_cost)
+            .expect("shape matches length"),
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn dyadic_bins() -> DepthBins {
+        DepthBins {
+            z_min: 2.0,
+            v_d: 0.5,
+            count: 6,
+            offset: 0.5,
+        }
+    }
+
+    #[test]
+    fn upstream_hard_target_doubles_at_exactly_halfway() {
+        let bins = dyadic_bins(); // centres 2.25, 2.75, ...
+        let mut p = vec![0.0; 6];
+        target_distribution(
+            &Target::hard_assigned(Profile::Upstream),
+            &bins,
+            2.5,
+            &mut p,
+        );
+        assert_eq!(p, vec![1.0, 1.0, 0.0, 0.0, 0.0, 0.0]);
+        target_distribution(&Target::hard_assigned(Profile::Paper), &bins, 2.5, &mut p);
+        assert_eq!(p, vec![1.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
+    }
+
+    #[test]
+    fn bilinear_below_the_first_centre_sums_below_one() {
+        let bins = dyadic_bins();
+        let mut p = vec![0.0; 6];
+        target_distribution(&Target::Bilinear, &bins, 2.125, &mut p);
+        assert_eq!(p, vec![0.75, 0.0, 0.0, 0.0, 0.0, 0.0]);
+    }
+
+    #[test]
+    fn clamped_sum_leaves_narrow_targets_unnormalised() {
+        let bins = dyadic_bins();
+        let mut p = vec![0.0; 6];
+        target_distribution(
+            &Target::gaussian(Profile::Upstream, 0.05),
+            &bins,
+            2.5,
+            &mut p,
+        );
+        // exp(−0.5 · 0.25² / 0.05²) = exp(−12.5) on each neighbour: sum 7.5e-6, kept.
+        for w in [0, 1] {
+            approx::assert_relative_eq!(p[w], libm::exp(-12.5), max_relative = 1e-14);
+        }
+        target_distribution(&Target::gaussian(Profile::Paper, 0.05), &bins, 2.5, &mut p);
+        assert_eq!(p[0], 0.5);
+        assert_eq!(p[1], 0.5);
+    }
+
+    #[test]
+    fn rejects_bad_sigma() {
+        let mut params = DepthLossParams::for_profile(Profile::Paper);
+        params.target = Target::gaussian(Profile::Paper, 0.0);
+        assert!(params.validate().is_err());
+        params.target = Target::laplacian(Profile::Paper, f64::NAN);
+        assert!(params.validate().is_err());
+    }
+}

@@ -1,0 +1,602 @@
+//! Registry adapters for Eq. 4, LiDAR feature imitation: the adapter `g`
+//! ([`crate::adapter`]), the foreground mask ([`crate::imitation_mask`]), the loss over
+//! the final config's pair set and the running-scale step ([`crate::imitation`]).
+//!
+//! The loss op imitates up to two pairs, named after the final upstream config: `bev`
+//! (the BEV feature after the BEV hourglass, `(N, C, Y, X)`) and `volume` (the 3D volume,
+//! `(N, C, Z, Y, X)`). A pair takes part when its `stereo_<pair>` tensor is given.
+
+use std::f64::consts::PI;
+
+use ndarray::{Array1, Array2, Array3, ArrayD, Ix1, Ix2, Ix3, IxDyn};
+use serde::{Deserialize, Serialize};
+
+use crate::gradcheck::Tolerance;
+use crate::imitation::{self, ImitationParams, PairInputs, ScaleRule, ScaleUpdateParams};
+use crate::imitation_mask::{foreground_mask, ForegroundMaskParams, UPSTREAM_RANGE};
+use crate::profile::Profile;
+use crate::registry::{parse_params, reject_unknown_inputs, ExampleSize, Op, OpInfo, TensorDoc};
+use crate::rng::SeededRng;
+use crate::tensor::{from_flat, take, TensorMap};
+use crate::{adapter, Error, Result};
+
+/// Tolerance for f64 candidates of the adapter and the loss: sums of `C_in` products per
+/// element and sums over all positive cells; another summation order moves the result by
+/// a few ulp per term.
+pub const TOLERANCE: Tolerance = Tolerance::new(1e-12, 1e-10);
+
+/// Masks are 0/1: compared exactly.
+pub const MASK_TOLERANCE: Tolerance = Tolerance::new(0.0, 0.0);
+
+/// The pair names of the loss op, in the order their losses are summed.
+pub const PAIRS: [&str; 2] = ["bev", "volume"];
+
+/// Parameters of the loss op: one [`ImitationParams`] per pair.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ImitationSetParams {
+    /// The `bev` pair (upstream `spatial_features_2d`, 64 channels, `conv2d` adapter).
+    pub bev: ImitationParams,
+    /// The `volume` pair (upstream `volume_features`, 32 channels, `conv3d` adapter).
+    pub volume: ImitationParams,
+}
+
+impl ImitationSetParams {
+    /// Both pairs with the profile's parameters (the final config treats them alike).
+    pub fn for_profile(profile: Profile) -> Self {
+        ImitationSetParams {
+            bev: ImitationParams::for_profile(profile),
+            volume: ImitationParams::for_profile(profile),
+        }
+    }
+
+    fn of(&self, pair: &str) -> &ImitationParams {
+        if pair == "bev" {
+            &self.bev
+        } else {
+            &self.volume
+        }
+    }
+}
+
+/// Parameters of the adapter op.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AdapterParams {
+    /// The profile these values were taken from (provenance only).
+    pub profile: Profile,
+    /// Whether a ReLU follows the convolution.
+    pub relu: bool,
+}
+
+fn scalar(v: f64) -> ArrayD<f64> {
+    ArrayD::from_elem(IxDyn(&[]), v)
+}
+
+fn take_dyn(inputs: &TensorMap, name: &str, layout: &str, source: &str) -> Result<ArrayD<f64>> {
+    take::<IxDyn>(inputs, name, layout, source)
+}
+
+fn take_scalar(inputs: &TensorMap, name: &str, source: &str) -> Result<f64> {
+    let t = take::<ndarray::Ix0>(inputs, name, "() a scalar", source)?;
+    Ok(t[()])
+}
+
+// ---------------------------------------------------------------------------------------
+// The adapter g.
+
+/// The adapter `g` in the registry.
+pub struct ImitationAdapterOp;
+
+/// The tensors of [`ImitationAdapterOp`].
+const IMITATION_ADAPTER_TENSORS: &[TensorDoc] = &[
+    TensorDoc::input(
+        "feature",
+        "(N, C_in, Y, X) or (N, C_in, Z, Y, X)",
+        "stereo feature F",
+    ),
+    TensorDoc::input("weight", "(C_out, C_in)", "1x1 convolution weight W"),
+    TensorDoc::input("bias", "(C_out)", "bias b"),
+    TensorDoc::cotangent("d_adapted", "(N, C_out, ...)", "seed gradient of adapted"),
+    TensorDoc::output("adapted", "(N, C_out, ...)", "g(F)"),
+    TensorDoc::gradient("d_feature", "layout of feature", "dL/dF"),
+    TensorDoc::gradient("d_weight", "(C_out, C_in)", "dL/dW"),
+    TensorDoc::gradient("d_bias", "(C_out)", "dL/db"),
+];
+
+impl Op for ImitationAdapterOp {
+    fn info(&self) -> OpInfo {
+        OpInfo {
+            name: "imitation-adapter",
+            id: "imitation_adapter",
+            equation: "Eq. 4 (g)",
+            title: "imitation adapter: 1x1 convolution with optional ReLU",
+            spec_page: "spec/imitation.md",
+            module: "liga_ref::adapter",
+            tensors: IMITATION_ADAPTER_TENSORS,
+        }
+    }
+    fn default_params(&self, profile: Profile) -> serde_json::Value {
+        serde_json::to_value(AdapterParams {
+            profile,
+            relu: false,
+        })
+        .expect("params serialize")
+    }
+    fn default_tolerance(&self) -> (Tolerance, Tolerance) {
+        (TOLERANCE, TOLERANCE)
+    }
+    fn run(
+        &self,
+        params: &serde_json::Value,
+        inputs: &TensorMap,
+        source: &str,
+    ) -> Result<TensorMap> {
+        let p: AdapterParams = parse_params(params, source)?;
+        reject_unknown_inputs(self, inputs, source)?;
+        let f = take_dyn(
+            inputs,
+            "feature",
+            "(N, C_in, Y, X) or (N, C_in, Z, Y, X)",
+            source,
+        )?;
+        let w = take::<Ix2>(inputs, "weight", "(C_out, C_in)", source)?;
+        let b = take::<Ix1>(inputs, "bias", "(C_out)", source)?;
+        let mut out = TensorMap::new();
+        out.insert(
+            "adapted".into(),
+            adapter::forward(f.view(), w.view(), b.view(), p.relu)?,
+        );
+        if inputs.contains_key("d_adapted") {
+            let d = take_dyn(inputs, "d_adapted", "(N, C_out, ...)", source)?;
+            let g = adapter::backward(f.view(), w.view(), b.view(), p.relu, d.view())?;
+            out.insert("d_feature".into(), g.d_feature);
+            out.insert("d_weight".into(), g.d_weight.into_dyn());
+            out.insert("d_bias".into(), g.d_bias.into_dyn());
+        }
+        Ok(out)
+    }
+    fn example_inputs(
+        &self,
+        params: &serde_json::Value,
+        size: ExampleSize,
+        seed: u64,
+        with_cotangents: bool,
+    ) -> Result<TensorMap> {
+        let _: AdapterParams = parse_params(params, "params")?;
+        let shape: Vec<usize> = match size {
+            ExampleSize::Toy => vec![1, 3, 2, 3, 4],
+            ExampleSize::Paper => vec![1, 32, 5, 304, 288],
+        };
+        let mut rng = SeededRng::new(seed);
+        let c = shape[1];
+        let len: usize = shape.iter().product();
+        let mut map = TensorMap::new();
+        map.insert(
+            "feature".into(),
+            from_flat(&shape, rng.uniform_vec(len, -1.0, 1.0))?,
+        );
+        map.insert(
+            "weight".into(),
+            from_flat(&[c, c], rng.uniform_vec(c * c, -0.3, 0.3))?,
+        );
+        map.insert(
+            "bias".into(),
+            from_flat(&[c], rng.uniform_vec(c, -0.1, 0.1))?,
+        );
+        if with_cotangents {
+            map.insert(
+                "d_adapted".into(),
+                from_flat(&shape, rng.uniform_vec(len, -1.0, 1.0))?,
+            );
+        }
+        Ok(map)
+    }
+}
+
+// ---------------------------------------------------------------------------------------
+// The foreground mask.
+
+/// `M_fg` in the registry.
+pub struct ImitationMaskOp;
+
+/// The tensors of [`ImitationMaskOp`].
+const IMITATION_MASK_TENSORS: &[TensorDoc] = &[
+    TensorDoc::fixed_input(
+        "boxes",
+        "(N, M, 7)",
+        "LiDAR-frame [x, y, z, dx, dy, dz, heading] per sample; all-zero rows are padding",
+    ),
+    TensorDoc::output("fg_mask", "(N, Y, X) or (N, Z, Y, X)", "M_fg, 0 or 1"),
+];
+
+impl Op for ImitationMaskOp {
+    fn info(&self) -> OpInfo {
+        OpInfo {
+            name: "imitation-mask",
+            id: "imitation_mask",
+            equation: "Eq. 4 (M_fg)",
+            title: "foreground mask of the imitation loss from ground-truth boxes",
+            spec_page: "spec/imitation.md",
+            module: "liga_ref::imitation_mask",
+            tensors: IMITATION_MASK_TENSORS,
+        }
+    }
+    fn default_params(&self, profile: Profile) -> serde_json::Value {
+        serde_json::to_value(ForegroundMaskParams::for_profile(profile)).expect("params serialize")
+    }
+    fn default_tolerance(&self) -> (Tolerance, Tolerance) {
+        (MASK_TOLERANCE, MASK_TOLERANCE)
+    }
+    fn run(
+        &self,
+        params: &serde_json::Value,
+        inputs: &TensorMap,
+        source: &str,
+    ) -> Result<TensorMap> {
+        let p: ForegroundMaskParams = parse_params(params, source)?;
+        reject_unknown_inputs(self, inputs, source)?;
+        let boxes = take::<Ix3>(inputs, "boxes", "(N, M, 7)", source)?;
+        let mut out = TensorMap::new();
+        out.insert("fg_mask".into(), foreground_mask(boxes.view(), &p)?);
+        Ok(out)
+    }
+    fn example_inputs(
+        &self,
+        params: &serde_json::Value,
+        size: ExampleSize,
+        seed: u64,
+        _with_cotangents: bool,
+    ) -> Result<TensorMap> {
+        let p: ForegroundMaskParams = parse_params(params, "params")?;
+        p.validate()?;
+        let count = match size {
+            ExampleSize::Toy => 3,
+            ExampleSize::Paper => 40,
+        };
+        let mut map = TensorMap::new();
+        map.insert(
+            "boxes".into(),
+            random_cars(&mut SeededRng::new(seed), 1, count, &p.range).into_dyn(),
+        );
+        Ok(map)
+    }
+}
+
+/// `count` car-sized boxes per sample with centres inside `range` (LiDAR frame) and
+/// headings in `[−π, π)`: `(n, count, 7)`.
+pub fn random_cars(rng: &mut SeededRng, n: usize, count: usize, range: &[f64; 6]) -> Array3<f64> {
+    let mut boxes = Array3::zeros((n, count, 7));
+    for i in 0..n {
+        for m in 0..count {
+            let row = [
+                rng.uniform(range[0] + 2.0, range[3] - 2.0),
+                rng.uniform(range[1] + 2.0, range[4] - 2.0),
+                rng.uniform(range[2] + 1.0, range[5] - 1.0),
+                rng.uniform(3.2, 4.6),
+                rng.uniform(1.4, 1.9),
+                rng.uniform(1.3, 1.8),
+                rng.uniform(-PI, PI),
+            ];
+            for (j, v) in row.into_iter().enumerate() {
+                boxes[[i, m, j]] = v;
+            }
+        }
+    }
+    boxes
+}
+
+// ---------------------------------------------------------------------------------------
+// The loss over the pair set.
+
+/// Eq. 4 over the pair set in the registry.
+pub struct ImitationLossOp;
+
+fn pair_name(pair: &str, what: &str) -> String {
+    format!("{what}_{pair}")
+}
+
+/// The tensors of [`ImitationLossOp`]: per pair (`bev`, then `volume`, the order of
+/// [`PAIRS`]) its inputs, outputs and gradients, then the shared cotangent and total.
+const IMITATION_LOSS_TENSORS: &[TensorDoc] = &[
+    TensorDoc::input(
+        "stereo_bev",
+        "(N, C_in, Y, X)",
+        "stereo feature F (the pair takes part iff given)",
+    ),
+    TensorDoc::input("weight_bev", "(C_out, C_in)", "adapter weight W"),
+    TensorDoc::input("bias_bev", "(C_out)", "adapter bias b"),
+    TensorDoc::fixed_input(
+        "lidar_bev",
+        "(N, C_out, Y, X)",
+        "LiDAR feature F^lidar (teacher)",
+    ),
+    TensorDoc::fixed_input(
+        "fg_mask_bev",
+        "(N, Y, X)",
+        "M_fg, 0 or 1 (see imitation-mask)",
+    ),
+    TensorDoc::fixed_input(
+        "scale_bev",
+        "(C_out)",
+        "running scale (scale rule `given` only)",
+    ),
+    TensorDoc::output("loss_bev", "()", "the pair's loss term"),
+    TensorDoc::output("n_pos_bev", "()", "N_pos = sum of positive_mask"),
+    TensorDoc::output("positive_mask_bev", "(N, Y, X)", "M_fg * M_sp"),
+    TensorDoc::output("scale_used_bev", "(C_out)", "the scale sigma used"),
+    TensorDoc::gradient("d_stereo_bev", "(N, C_in, Y, X)", "dL/dF"),
+    TensorDoc::gradient("d_weight_bev", "(C_out, C_in)", "dL/dW"),
+    TensorDoc::gradient("d_bias_bev", "(C_out)", "dL/db"),
+    TensorDoc::input(
+        "stereo_volume",
+        "(N, C_in, Z, Y, X)",
+        "stereo feature F (the pair takes part iff given)",
+    ),
+    TensorDoc::input("weight_volume", "(C_out, C_in)", "adapter weight W"),
+    TensorDoc::input("bias_volume", "(C_out)", "adapter bias b"),
+    TensorDoc::fixed_input(
+        "lidar_volume",
+        "(N, C_out, Z, Y, X)",
+        "LiDAR feature F^lidar (teacher)",
+    ),
+    TensorDoc::fixed_input(
+        "fg_mask_volume",
+        "(N, Z, Y, X)",
+        "M_fg, 0 or 1 (see imitation-mask)",
+    ),
+    TensorDoc::fixed_input(
+        "scale_volume",
+        "(C_out)",
+        "running scale (scale rule `given` only)",
+    ),
+    TensorDoc::output("loss_volume", "()", "the pair's loss term"),
+    TensorDoc::output("n_pos_volume", "()", "N_pos = sum of positive_mask"),
+    TensorDoc::output("positive_mask_volume", "(N, Z, Y, X)", "M_fg * M_sp"),
+    TensorDoc::output("scale_used_volume", "(C_out)", "the scale sigma used"),
+    TensorDoc::gradient("d_stereo_volume", "(N, C_in, Z, Y, X)", "dL/dF"),
+    TensorDoc::gradient("d_weight_volume", "(C_out, C_in)", "dL/dW"),
+    TensorDoc::gradient("d_bias_volume", "(C_out)", "dL/db"),
+    TensorDoc::cotangent("d_loss", "()", "seed gradient of loss"),
+    TensorDoc::output(
+        "loss",
+        "()",
+        "L_im, the sum of the pairs' terms (bev first)",
+    ),
+];
+
+impl Op for ImitationLossOp {
+    fn info(&self) -> OpInfo {
+        OpInfo {
+            name: "imitation",
+            id: "imitation",
+            equation: "Eq. 4",
+            title: "LiDAR feature imitation loss over the imitated pairs (bev, volume)",
+            spec_page: "spec/imitation.md",
+            module: "liga_ref::imitation",
+            tensors: IMITATION_LOSS_TENSORS,
+        }
+    }
+    fn default_params(&self, profile: Profile) -> serde_json::Value {
+        serde_json::to_value(ImitationSetParams::for_profile(profile)).expect("params serialize")
+    }
+    fn default_tolerance(&self) -> (Tolerance, Tolerance) {
+        (TOLERANCE, TOLERANCE)
+    }
+    fn run(
+        &self,
+        params: &serde_json::Value,
+        inputs: &TensorMap,
+        source: &str,
+    ) -> Result<TensorMap> {
+        let p: ImitationSetParams = parse_params(params, source)?;
+        reject_unknown_inputs(self, inputs, source)?;
+        let d_loss = if inputs.contains_key("d_loss") {
+            Some(take_scalar(inputs, "d_loss", source)?)
+        } else {
+            None
+        };
+        let mut out = TensorMap::new();
+        let mut total = 0.0;
+        let mut any = false;
+        for pair in PAIRS {
+            let n = |what: &str| pair_name(pair, what);
+            if !inputs.contains_key(&n("stereo")) {
+                for what in ["weight", "bias", "lidar", "fg_mask", "scale"] {
+                    if inputs.contains_key(&n(what)) {
+                        return Err(Error::format(
+                            source,
+                            format!("`{}` given without `{}`", n(what), n("stereo")),
+                        ));
+                    }
+                }
+                continue;
+            }
+            any = true;
+            let stereo = take_dyn(inputs, &n("stereo"), "(N, C_in, ...)", source)?;
+            let weight = take::<Ix2>(inputs, &n("weight"), "(C_out, C_in)", source)?;
+            let bias = take::<Ix1>(inputs, &n("bias"), "(C_out)", source)?;
+            let lidar = take_dyn(inputs, &n("lidar"), "(N, C_out, ...)", source)?;
+            let fg = take_dyn(inputs, &n("fg_mask"), "(N, ...)", source)?;
+            let scale = if inputs.contains_key(&n("scale")) {
+                Some(take::<Ix1>(inputs, &n("scale"), "(C_out)", source)?)
+            } else {
+                None
+            };
+            let x = PairInputs {
+                stereo: stereo.view(),
+                weight: weight.view(),
+                bias: bias.view(),
+                lidar: lidar.view(),
+                fg_mask: fg.view(),
+                scale: scale.as_ref().map(|s| s.view()),
+            };
+            let pp = p.of(pair);
+            let res = imitation::forward(&x, pp)?;
+            total += res.loss;
+            out.insert(n("loss"), scalar(res.loss));
+            out.insert(n("n_pos"), scalar(res.n_pos as f64));
+            out.insert(n("positive_mask"), res.positive_mask);
+            out.insert(n("scale_used"), res.scale.into_dyn());
+            if let Some(d) = d_loss {
+                let g = imitation::backward(&x, pp, d)?;
+                out.insert(n("d_stereo"), g.d_stereo);
+                out.insert(n("d_weight"), g.d_weight.into_dyn());
+                out.insert(n("d_bias"), g.d_bias.into_dyn());
+            }
+        }
+        if !any {
+            return Err(Error::format(
+                source,
+                "no imitated pair: give `stereo_bev` and/or `stereo_volume` with their tensors",
+            ));
+        }
+        out.insert("loss".into(), scalar(total));
+        Ok(out)
+    }
+    fn example_inputs(
+        &self,
+        params: &serde_json::Value,
+        size: ExampleSize,
+        seed: u64,
+        with_cotangents: bool,
+    ) -> Result<TensorMap> {
+        let p: ImitationSetParams = parse_params(params, "params")?;
+        let (c_bev, c_vol, z, y, x, boxes) = match size {
+            ExampleSize::Toy => (3, 2, 2, 6, 5, 2),
+            ExampleSize::Paper => (64, 32, 5, 304, 288, 40),
+        };
+        let mut rng = SeededRng::new(seed);
+        let mut map = TensorMap::new();
+        let cars = random_cars(&mut rng, 1, boxes, &UPSTREAM_RANGE);
+        for pair in PAIRS {
+            let (c, spatial) = if pair == "bev" {
+                (c_bev, vec![y, x])
+            } else {
+                (c_vol, vec![z, y, x])
+            };
+            let pp = p.of(pair);
+            let mut mask_params = ForegroundMaskParams::for_profile(pp.profile);
+            mask_params.range = UPSTREAM_RANGE;
+            mask_params.grid = spatial.clone();
+            let fg = foreground_mask(cars.view(), &mask_params)?;
+            let n = |what: &str| pair_name(pair, what);
+            let mut shape = vec![1, c];
+            shape.extend_from_slice(&spatial);
+            let len: usize = shape.iter().product();
+            map.insert(
+                n("stereo"),
+                from_flat(&shape, rng.uniform_vec(len, -1.0, 1.0))?,
+            );
+            let w: Array2<f64> =
+                Array2::from_shape_vec((c, c), rng.uniform_vec(c * c, -0.3, 0.3)).expect("shape");
+            map.insert(n("weight"), w.into_dyn());
+            map.insert(n("bias"), from_flat(&[c], rng.uniform_vec(c, -0.1, 0.1))?);
+            // LiDAR features: about half of the cells empty (all channels 0).
+            let mut lidar = rng.uniform_vec(len, -1.0, 2.0);
+            let cells = len / c;
+            for s in 0..cells {
+                if rng.below(2) == 0 {
+                    for ch in 0..c {
+                        lidar[ch * cells + s] = 0.0;
+                    }
+                }
+            }
+            map.insert(n("lidar"), from_flat(&shape, lidar)?);
+            map.insert(n("fg_mask"), fg);
+            if pp.scale == ScaleRule::Given {
+                map.insert(
+                    n("scale"),
+                    Array1::from_vec(rng.uniform_vec(c, 0.5, 2.0)).into_dyn(),
+                );
+            }
+        }
+        if with_cotangents {
+            map.insert("d_loss".into(), scalar(1.0));
+        }
+        Ok(map)
+    }
+}
+
+// ---------------------------------------------------------------------------------------
+// The running-scale step.
+
+/// The upstream running-scale update in the registry.
+pub struct ImitationScaleUpdateOp;
+
+/// The tensors of [`ImitationScaleUpdateOp`].
+const IMITATION_SCALE_UPDATE_TENSORS: &[TensorDoc] = &[
+    TensorDoc::fixed_input("scale", "(C)", "running scale before the step"),
+    TensorDoc::fixed_input("lidar", "(N, C, Y, X) or (N, C, Z, Y, X)", "LiDAR feature"),
+    TensorDoc::fixed_input("fg_mask", "(N, Y, X) or (N, Z, Y, X)", "M_fg, 0 or 1"),
+    TensorDoc::output("new_scale", "(C)", "running scale after the step"),
+    TensorDoc::output(
+        "batch_scale",
+        "(C)",
+        "mean |F^lidar| over the positive cells (0 if no update)",
+    ),
+    TensorDoc::output("positive_cells", "()", "number of positive cells"),
+    TensorDoc::output("updated", "()", "1 if positive_cells > min_cells, else 0"),
+];
+
+impl Op for ImitationScaleUpdateOp {
+    fn info(&self) -> OpInfo {
+        OpInfo {
+            name: "imitation-scale-update",
+            id: "imitation_scale_update",
+            equation: "Eq. 4 (upstream running scale)",
+            title:
+                "upstream running-scale step of the imitation target (momentum 0.99, > 10 cells)",
+            spec_page: "spec/imitation.md",
+            module: "liga_ref::imitation::update_running_scale",
+            tensors: IMITATION_SCALE_UPDATE_TENSORS,
+        }
+    }
+    fn default_params(&self, _profile: Profile) -> serde_json::Value {
+        serde_json::to_value(ScaleUpdateParams::default()).expect("params serialize")
+    }
+    fn default_tolerance(&self) -> (Tolerance, Tolerance) {
+        (TOLERANCE, TOLERANCE)
+    }
+    fn run(
+        &self,
+        params: &serde_json::Value,
+        inputs: &TensorMap,
+        source: &str,
+    ) -> Result<TensorMap> {
+        let p: ScaleUpdateParams = parse_params(params, source)?;
+        reject_unknown_inputs(self, inputs, source)?;
+        let scale = take::<Ix1>(inputs, "scale", "(C)", source)?;
+        let lidar = take_dyn(inputs, "lidar", "(N, C, ...)", source)?;
+        let fg = take_dyn(inputs, "fg_mask", "(N, ...)", source)?;
+        let u = imitation::update_running_scale(scale.view(), lidar.view(), fg.view(), &p)?;
+        let mut out = TensorMap::new();
+        out.insert("new_scale".into(), u.scale.into_dyn());
+        out.insert("batch_scale".into(), u.batch_scale.into_dyn());
+        out.insert("positive_cells".into(), scalar(u.positive_cells as f64));
+        out.insert("updated".into(), scalar(if u.updated { 1.0 } else { 0.0 }));
+        Ok(out)
+    }
+    fn example_inputs(
+        &self,
+        params: &serde_json::Value,
+        size: ExampleSize,
+        seed: u64,
+        _with_cotangents: bool,
+    ) -> Result<TensorMap> {
+        let _: ScaleUpdateParams = parse_params(params, "params")?;
+        let loss = ImitationLossOp;
+        let set = serde_json::to_value(ImitationSetParams::for_profile(Profile::Upstream))
+            .expect("params serialize");
+        let ex = loss.example_inputs(&set, size, seed, false)?;
+        let mut map = TensorMap::new();
+        for (from, to) in [
+            ("scale_volume", "scale"),
+            ("lidar_volume", "lidar"),
+            ("fg_mask_volume", "fg_mask"),
+        ] {
+            map.insert(to.into(), ex[from].clone());
+        }
+        Ok(map)
+    }
+}

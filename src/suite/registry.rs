@@ -1,0 +1,331 @@
+//! The op registry behind the command line and the fixture generator.
+//!
+//! Each op of the paper has, besides its math module (e.g. [`crate::plane_sweep`]), an
+//! adapter beside it (`<module>/op.rs`, e.g. [`crate::plane_sweep::op`]) that names its
+//! tensors, parses its parameters from JSON, runs forward (and backward when a cotangent
+//! is given) on a [`TensorMap`], and makes example inputs; and its golden cases
+//! (`<module>/cases.rs`). `liga-ref run`/`compare`/`list`/`params`/`inputs` and the case
+//! generator in [`crate::cases`] all go through [`Op::run`], so the golden fixtures are
+//! produced by the very code path a user runs.
+//!
+//! [`REGISTRY`] pairs each adapter with its case list, so that neither imports the other:
+//! the cases run the adapter, and the adapter knows nothing of its cases.
+//!
+//! Naming rule: a cotangent for output `y` is called `d_y`; the gradient for input `x`
+//! is called `d_x`. `run` returns the outputs, plus the gradients of every
+//! differentiable input when every cotangent is given.
+
+use serde::de::DeserializeOwned;
+
+use crate::fixtures::FixtureFile;
+use crate::gradcheck::Tolerance;
+use crate::profile::Profile;
+use crate::tensor::TensorMap;
+use crate::{
+    bev, box_coder, depth_estimate, depth_loss, depth_metrics, imitation, iou3d, iou_loss,
+    plane_sweep, prob_volume, voxel_resample,
+};
+use crate::{Error, Result};
+
+/// What a tensor is to an op.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Role {
+    /// Always required.
+    Input,
+    /// An input that no gradient is returned for (e.g. calibration).
+    NonDifferentiableInput,
+    /// The seed gradient of an output; optional, and when given `run` also returns the
+    /// gradients.
+    Cotangent,
+    /// Returned by `run`.
+    Output,
+    /// Returned by `run` when the cotangents are given.
+    Gradient,
+}
+
+impl Role {
+    /// A word for tables.
+    pub fn label(self) -> &'static str {
+        match self {
+            Role::Input => "input",
+            Role::NonDifferentiableInput => "input (no gradient)",
+            Role::Cotangent => "cotangent (optional)",
+            Role::Output => "output",
+            Role::Gradient => "gradient",
+        }
+    }
+}
+
+/// One tensor of an op's interface.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct TensorDoc {
+    /// The name in `.npz` files and fixtures.
+    pub name: &'static str,
+    /// Its layout, e.g. `(N, C, H, W)`.
+    pub layout: &'static str,
+    /// Its role.
+    pub role: Role,
+    /// One line on its meaning.
+    pub meaning: &'static str,
+}
+
+impl TensorDoc {
+    /// A required input that gets a gradient.
+    pub const fn input(name: &'static str, layout: &'static str, meaning: &'static str) -> Self {
+        Self::new(name, layout, Role::Input, meaning)
+    }
+    /// A required input that gets no gradient (calibration, masks, ground truth).
+    pub const fn fixed_input(
+        name: &'static str,
+        layout: &'static str,
+        meaning: &'static str,
+    ) -> Self {
+        Self::new(name, layout, Role::NonDifferentiableInput, meaning)
+    }
+    /// The seed gradient of an output.
+    pub const fn cotangent(
+        name: &'static str,
+        layout: &'static str,
+        meaning: &'static str,
+    ) -> Self {
+        Self::new(name, layout, Role::Cotangent, meaning)
+    }
+    /// An output.
+    pub const fn output(name: &'static str, layout: &'static str, meaning: &'static str) -> Self {
+        Self::new(name, layout, Role::Output, meaning)
+    }
+    /// The gradient of an input.
+    pub const fn gradient(name: &'static str, layout: &'static str, meaning: &'static str) -> Self {
+        Self::new(name, layout, Role::Gradient, meaning)
+    }
+    const fn new(
+        name: &'static str,
+        layout: &'static str,
+        role: Role,
+        meaning: &'static str,
+    ) -> Self {
+        TensorDoc {
+            name,
+            layout,
+            role,
+            meaning,
+        }
+    }
+}
+
+/// Sizes for generated example inputs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ExampleSize {
+    /// A few elements per axis: quick to run and read.
+    Toy,
+    /// The sizes the paper trains with (KITTI, 320 × 1248 input).
+    Paper,
+}
+
+/// An op's descriptor: names, paper reference, spec page and module.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct OpInfo {
+    /// The command-line name, kebab-case (e.g. `plane-sweep`).
+    pub name: &'static str,
+    /// The fixture identifier and file stem, snake_case (e.g. `plane_sweep`).
+    pub id: &'static str,
+    /// The paper reference (e.g. `Eq. 1`).
+    pub equation: &'static str,
+    /// What it computes, in a few words.
+    pub title: &'static str,
+    /// The spec page, relative to the repository root.
+    pub spec_page: &'static str,
+    /// The math module, e.g. `liga_ref::plane_sweep`.
+    pub module: &'static str,
+    /// The tensors it reads and writes, in the order `liga-ref list` shows them.
+    pub tensors: &'static [TensorDoc],
+}
+
+/// An op of the paper, as the command line and the generator see it.
+pub trait Op: Sync {
+    /// What the op is and where it is defined: its names, paper reference, spec page
+    /// module and tensors. The getters below read it.
+    fn info(&self) -> OpInfo;
+    /// The command-line name, kebab-case (e.g. `plane-sweep`).
+    fn name(&self) -> &'static str {
+        self.info().name
+    }
+    /// The fixture identifier and file stem, snake_case (e.g. `plane_sweep`).
+    fn id(&self) -> &'static str {
+        self.info().id
+    }
+    /// The paper reference (e.g. `Eq. 1`).
+    fn equation(&self) -> &'static str {
+        self.info().equation
+    }
+    /// What it computes, in a few words.
+    fn title(&self) -> &'static str {
+        self.info().title
+    }
+    /// The spec page, relative to the repository root.
+    fn spec_page(&self) -> &'static str {
+        self.info().spec_page
+    }
+    /// The math module, e.g. `liga_ref::plane_sweep`.
+    fn module(&self) -> &'static str {
+        self.info().module
+    }
+    /// The tensors it reads and writes.
+    fn tensors(&self) -> &'static [TensorDoc] {
+        self.info().tensors
+    }
+    /// Its full parameter struct for `profile`, as JSON.
+    fn default_params(&self, profile: Profile) -> serde_json::Value;
+    /// The default tolerance `compare` applies to outputs and to gradients, for an f64
+    /// candidate.
+    fn default_tolerance(&self) -> (Tolerance, Tolerance);
+    /// Runs forward, and backward if the cotangents are present. `source` names where
+    /// the inputs came from, for error messages.
+    fn run(
+        &self,
+        params: &serde_json::Value,
+        inputs: &TensorMap,
+        source: &str,
+    ) -> Result<TensorMap>;
+    /// Seeded random inputs of the given size (with cotangents if asked).
+    fn example_inputs(
+        &self,
+        params: &serde_json::Value,
+        size: ExampleSize,
+        seed: u64,
+        with_cotangents: bool,
+    ) -> Result<TensorMap>;
+}
+
+/// An op and the function that builds its golden fixture file from its named cases.
+pub struct Entry {
+    /// The adapter.
+    pub op: &'static dyn Op,
+    /// Its fixture file, built by its case functions (`<module>/cases.rs`).
+    pub fixture: fn() -> Result<FixtureFile>,
+}
+
+/// Every op with its case list, in paper order.
+pub static REGISTRY: &[Entry] = &[
+    Entry {
+        op: &plane_sweep::op::PlaneSweepOp,
+        fixture: plane_sweep::cases::fixture,
+    },
+    Entry {
+        op: &prob_volume::op::ProbVolumeOp,
+        fixture: prob_volume::cases::fixture,
+    },
+    Entry {
+        op: &voxel_resample::op::VoxelResampleOp,
+        fixture: voxel_resample::cases::fixture,
+    },
+    Entry {
+        op: &bev::op::BevOp,
+        fixture: bev::cases::fixture,
+    },
+    Entry {
+        op: &imitation::op::ImitationAdapterOp,
+        fixture: imitation::cases::adapter_fixture,
+    },
+    Entry {
+        op: &imitation::op::ImitationMaskOp,
+        fixture: imitation::cases::mask_fixture,
+    },
+    Entry {
+        op: &imitation::op::ImitationLossOp,
+        fixture: imitation::cases::loss_fixture,
+    },
+    Entry {
+        op: &imitation::op::ImitationScaleUpdateOp,
+        fixture: imitation::cases::scale_update_fixture,
+    },
+    Entry {
+        op: &depth_loss::op::DepthLossOp,
+        fixture: depth_loss::cases::fixture,
+    },
+    Entry {
+        op: &depth_estimate::op::DepthEstimateOp,
+        fixture: depth_estimate::cases::fixture,
+    },
+    Entry {
+        op: &depth_metrics::op::DepthMetricsOp,
+        fixture: depth_metrics::cases::fixture,
+    },
+    Entry {
+        op: &box_coder::op::BoxEncodeOp,
+        fixture: box_coder::cases::encode_fixture,
+    },
+    Entry {
+        op: &box_coder::op::BoxDecodeOp,
+        fixture: box_coder::cases::decode_fixture,
+    },
+    Entry {
+        op: &iou3d::op::Iou3dPairwiseOp,
+        fixture: iou3d::cases::pairwise_fixture,
+    },
+    Entry {
+        op: &iou3d::op::Iou3dElementwiseOp,
+        fixture: iou3d::cases::elementwise_fixture,
+    },
+    Entry {
+        op: &iou_loss::op::IouLossOp,
+        fixture: iou_loss::cases::fixture,
+    },
+];
+
+/// Every op, in paper order.
+pub fn all() -> Vec<&'static dyn Op> {
+    REGISTRY.iter().map(|e| e.op).collect()
+}
+
+/// The golden fixture file of `op`, built by its case functions.
+pub fn fixture_of(op: &dyn Op) -> Result<FixtureFile> {
+    let entry = REGISTRY
+        .iter()
+        .find(|e| e.op.id() == op.id())
+        .ok_or_else(|| Error::UnknownOp(op.id().to_string()))?;
+    (entry.fixture)()
+}
+
+/// The op called `name` (kebab-case or snake_case).
+pub fn by_name(name: &str) -> Result<&'static dyn Op> {
+    all()
+        .into_iter()
+        .find(|op| op.name() == name || op.id() == name)
+        .ok_or_else(|| Error::UnknownOp(name.to_string()))
+}
+
+/// Parses an op's parameter struct from JSON; `source` names the file in errors.
+pub fn parse_params<T: DeserializeOwned>(params: &serde_json::Value, source: &str) -> Result<T> {
+    serde_json::from_value(params.clone())
+        .map_err(|e| Error::format(source, format!("parameters: {e}")))
+}
+
+/// Errors if `inputs` holds a tensor the op does not read (a typo guard).
+pub fn reject_unknown_inputs(op: &dyn Op, inputs: &TensorMap, source: &str) -> Result<()> {
+    let known: Vec<&str> = op
+        .tensors()
+        .iter()
+        .filter(|t| {
+            matches!(
+                t.role,
+                Role::Input | Role::NonDifferentiableInput | Role::Cotangent
+            )
+        })
+        .map(|t| t.name)
+        .collect();
+    for name in inputs.keys() {
+        if !known.contains(&name.as_str()) {
+            return Err(Error::format(
+                source,
+                format!(
+                    "unexpected tensor `{name}` for op `{}` (it reads: {})",
+                    op.name(),
+                    known.join(", ")
+                ),
+            ));
+        }
+    }
+    Ok(())
+}

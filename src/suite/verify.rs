@@ -1,0 +1,567 @@
+//! Judging another implementation's results: `liga-ref verify` (against the golden
+//! fixtures) and `liga-ref compare` (against the oracle on arbitrary `.npz` inputs).
+//!
+//! A candidate directory holds one file per fixture file, with the same name
+//! (`<op>.json`), in schema `liga-ref-candidate` version 1 (`spec/fixtures.md`,
+//! "Candidates"):
+//!
+//! ```json
+//! {"schema": "liga-ref-candidate", "schema_version": 1, "op": "plane_sweep",
+//!  "implementation": "free text",
+//!  "results": [{"id": 1, "outputs": {"volume": {"shape": [...], "data": [...]}},
+//!               "gradients": {"d_feat_left": {...}, "d_feat_right": {...}}}]}
+//! ```
+//!
+//! Every expected tensor is compared elementwise with the case's group tolerance:
+//! `|got − expected| <= atol + rtol · |expected|`; a non-finite expected value must be
+//! matched exactly (NaN by NaN). A missing file, case or tensor, a shape mismatch, or
+//! an unknown case id fails.
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::fs;
+use std::path::Path;
+
+use ndarray::ArrayD;
+use serde::{Deserialize, Serialize};
+
+use crate::fixtures::{
+    read_fixture_file, read_json_with_schema, sha256_hex, tensors_from_json, FixtureFile, Manifest,
+    TensorsJson, CANDIDATE_SCHEMA, MANIFEST_FILE, MANIFEST_SCHEMA,
+};
+use crate::gradcheck::{unravel, Tolerance};
+use crate::{Error, Result};
+
+/// One case's results in a candidate file.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CandidateResult {
+    /// The fixture case id.
+    pub id: u32,
+    /// Every output of the case.
+    pub outputs: TensorsJson,
+    /// Every gradient of the case (may be omitted with `--forward-only`).
+    #[serde(default)]
+    pub gradients: TensorsJson,
+}
+
+/// A candidate file.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CandidateFile {
+    /// Always `liga-ref-candidate`.
+    pub schema: String,
+    /// Always 1.
+    pub schema_version: u32,
+    /// The fixture file's `op`.
+    pub op: String,
+    /// Free text naming the implementation.
+    pub implementation: String,
+    /// One entry per case.
+    pub results: Vec<CandidateResult>,
+}
+
+/// Where the largest error relative to its tolerance was found.
+#[derive(Clone, Debug, PartialEq)]
+pub struct WorstElement {
+    /// Row-major multi-index.
+    pub index: Vec<usize>,
+    /// The oracle's value.
+    pub expected: f64,
+    /// The candidate's value.
+    pub got: f64,
+    /// What the tolerance allowed there.
+    pub allowed: f64,
+}
+
+/// The comparison of one tensor.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TensorComparison {
+    /// The tensor's name.
+    pub name: String,
+    /// Whether every element passed.
+    pub passed: bool,
+    /// Elements outside tolerance.
+    pub failed_elements: usize,
+    /// Largest `|got − expected|` (over finite expected values).
+    pub max_abs: f64,
+    /// Largest `|got − expected| / |expected|` over expected values ≠ 0.
+    pub max_rel: f64,
+    /// The element with the largest `|got − expected| / allowed`.
+    pub worst: Option<WorstElement>,
+    /// Set when the tensor could not be compared at all (missing, wrong shape).
+    pub problem: Option<String>,
+}
+
+impl TensorComparison {
+    fn problem(name: &str, problem: String) -> Self {
+        TensorComparison {
+            name: name.to_string(),
+            passed: false,
+            failed_elements: 0,
+            max_abs: f64::NAN,
+            max_rel: f64::NAN,
+            worst: None,
+            problem: Some(problem),
+        }
+    }
+
+    /// One line for reports.
+    pub fn describe(&self) -> String {
+        if let Some(p) = &self.problem {
+            return format!("{}: {p}", self.name);
+        }
+        match &self.worst {
+            Some(w) => format!(
+                "{}{:?}: expected {:e}, got {:e}, |err| {:e} (allowed {:e}); {} element(s) out of tolerance",
+                self.name,
+                w.index,
+                w.expected,
+                w.got,
+                (w.got - w.expected).abs(),
+                w.allowed,
+                self.failed_elements
+            ),
+            None => format!("{}: empty", self.name),
+        }
+    }
+}
+
+fn same_non_finite(expected: f64, got: f64) -> bool {
+    (expected.is_nan() && got.is_nan()) || expected == got
+}
+
+/// Compares `got` with `expected` elementwise.
+pub fn compare_tensor(
+    name: &str,
+    expected: &ArrayD<f64>,
+    got: &ArrayD<f64>,
+    tol: Tolerance,
+) -> TensorComparison {
+    if expected.shape() != got.shape() {
+        return TensorComparison::problem(
+            name,
+            format!(
+                "shape {:?} where {:?} was expected",
+                got.shape(),
+                expected.shape()
+            ),
+        );
+    }
+    let mut cmp = TensorComparison {
+        name: name.to_string(),
+        passed: true,
+        failed_elements: 0,
+        max_abs: 0.0,
+        max_rel: 0.0,
+        worst: None,
+        problem: None,
+    };
+    let mut worst_ratio = -1.0f64;
+    for (flat, (&e, &g)) in expected.iter().zip(got.iter()).enumerate() {
+        let (ok, err, allowed) = if e.is_finite() {
+            let err = (g - e).abs();
+            let allowed = tol.allowed(e);
+            (err <= allowed, err, allowed)
+        } else {
+            let ok = same_non_finite(e, g);
+            (ok, if ok { 0.0 } else { f64::INFINITY }, 0.0)
+        };
+        if e.is_finite() {
+            if err.is_nan() || err > cmp.max_abs {
+                cmp.max_abs = if err.is_nan() { f64::INFINITY } else { err };
+            }
+            if e != 0.0 {
+                let rel = if err.is_nan() {
+                    f64::INFINITY
+                } else {
+                    err / e.abs()
+                };
+                cmp.max_rel = cmp.max_rel.max(rel);
+            }
+        }
+        if !ok {
+            cmp.passed = false;
+            cmp.failed_elements += 1;
+        }
+        let ratio = if ok {
+            if allowed > 0.0 {
+                err / allowed
+            } else {
+                0.0
+            }
+        } else if allowed > 0.0 && err.is_finite() {
+            err / allowed
+        } else {
+            f64::INFINITY
+        };
+        if ratio > worst_ratio {
+            worst_ratio = ratio;
+            cmp.worst = Some(WorstElement {
+                index: unravel(flat, expected.shape()),
+                expected: e,
+                got: g,
+                allowed,
+            });
+        }
+    }
+    cmp
+}
+
+/// One failed case in a report.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CaseFailure {
+    /// The case id (0 for a file-level problem).
+    pub id: u32,
+    /// The case function's name.
+    pub name: String,
+    /// Its flags.
+    pub flags: Vec<String>,
+    /// What failed.
+    pub reasons: Vec<String>,
+}
+
+/// The verdict on one op.
+#[derive(Clone, Debug, PartialEq)]
+pub struct OpReport {
+    /// The op id.
+    pub op: String,
+    /// The candidate's `implementation` field, if its file was read.
+    pub implementation: Option<String>,
+    /// Cases in the fixture file.
+    pub cases: usize,
+    /// Cases whose every tensor passed.
+    pub passed: usize,
+    /// Largest absolute error over every compared element.
+    pub max_abs: f64,
+    /// Largest relative error over every compared element.
+    pub max_rel: f64,
+    /// `case <id> <tensor>[index]` of the element furthest out of (or nearest to) tolerance.
+    pub worst: Option<String>,
+    /// Every failed case.
+    pub failures: Vec<CaseFailure>,
+}
+
+impl OpReport {
+    /// Whether every case passed.
+    pub fn all_passed(&self) -> bool {
+        self.passed == self.cases && self.failures.is_empty()
+    }
+}
+
+/// Options of `liga-ref verify`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct VerifyOptions {
+    /// Only these ops (ids or CLI names); all if empty.
+    pub ops: Vec<String>,
+    /// Do not require or compare gradients.
+    pub forward_only: bool,
+    /// Multiplies every group's atol and rtol (e.g. for a float32 candidate).
+    pub tolerance_scale: f64,
+}
+
+impl Default for VerifyOptions {
+    fn default() -> Self {
+        VerifyOptions {
+            ops: Vec::new(),
+            forward_only: false,
+            tolerance_scale: 1.0,
+        }
+    }
+}
+
+/// Reads `MANIFEST.json` in `dir` and every file it lists, checking each file's SHA-256.
+pub fn read_suite(dir: &Path) -> Result<Vec<FixtureFile>> {
+    let manifest_path = dir.join(MANIFEST_FILE);
+    let manifest: Manifest = read_json_with_schema(&manifest_path, MANIFEST_SCHEMA)?;
+    let mut files = Vec::new();
+    for entry in &manifest.files {
+        let path = dir.join(&entry.file);
+        let bytes = fs::read(&path).map_err(|e| Error::io(&path, e))?;
+        let digest = sha256_hex(&bytes);
+        if digest != entry.sha256 {
+            return Err(Error::format(
+                &path,
+                format!(
+                    "SHA-256 is {digest} but {} lists {}: the file was changed or corrupted",
+                    manifest_path.display(),
+                    entry.sha256
+                ),
+            ));
+        }
+        files.push(read_fixture_file(&path)?);
+    }
+    Ok(files)
+}
+
+fn scaled(t: Tolerance, s: f64) -> Tolerance {
+    Tolerance::new(t.atol * s, t.rtol * s)
+}
+
+/// Judges the candidate directory against the fixture directory.
+pub fn verify(fixtures: &Path, candidate: &Path, options: &VerifyOptions) -> Result<Vec<OpReport>> {
+    if !(options.tolerance_scale.is_finite() && options.tolerance_scale > 0.0) {
+        return Err(Error::param("tolerance-scale", "must be finite and > 0"));
+    }
+    if !candidate.is_dir() {
+        return Err(Error::io(
+            candidate,
+            std::io::Error::new(
+                std::io::ErrorKind::NotFound,
+                "candidate directory not found",
+            ),
+        ));
+    }
+    let suite = read_suite(fixtures)?;
+    let selected: Vec<&FixtureFile> = if options.ops.is_empty() {
+        suite.iter().collect()
+    } else {
+        let mut chosen = Vec::new();
+        for name in &options.ops {
+            let id = crate::registry::by_name(name)?.id();
+            let file = suite
+                .iter()
+                .find(|f| f.op == id)
+                .ok_or_else(|| Error::format(fixtures, format!("no fixture file for op `{id}`")))?;
+            chosen.push(file);
+        }
+        chosen
+    };
+    selected
+        .into_iter()
+        .map(|f| verify_op(f, candidate, options))
+        .collect()
+}
+
+fn verify_op(
+    fixture: &FixtureFile,
+    candidate_dir: &Path,
+    options: &VerifyOptions,
+) -> Result<OpReport> {
+    let mut report = OpReport {
+        op: fixture.op.clone(),
+        implementation: None,
+        cases: fixture.number_of_cases,
+        passed: 0,
+        max_abs: 0.0,
+        max_rel: 0.0,
+        worst: None,
+        failures: Vec::new(),
+    };
+    let path = candidate_dir.join(fixture.file_name());
+    if !path.exists() {
+        report.failures.push(CaseFailure {
+            id: 0,
+            name: String::new(),
+            flags: Vec::new(),
+            reasons: vec![format!("candidate file {} is missing", path.display())],
+        });
+        return Ok(report);
+    }
+    let cand: CandidateFile = read_json_with_schema(&path, CANDIDATE_SCHEMA)?;
+    if cand.op != fixture.op {
+        return Err(Error::format(
+            &path,
+            format!(
+                "`op` is `{}` but this file must hold `{}`",
+                cand.op, fixture.op
+            ),
+        ));
+    }
+    report.implementation = Some(cand.implementation.clone());
+    let mut by_id: BTreeMap<u32, &CandidateResult> = BTreeMap::new();
+    for r in &cand.results {
+        if by_id.insert(r.id, r).is_some() {
+            return Err(Error::format(
+                &path,
+                format!("case id {} appears more than once in `results`", r.id),
+            ));
+        }
+    }
+    let mut worst_ratio = -1.0f64;
+    for (group, case) in fixture.cases() {
+        let mut reasons = Vec::new();
+        match by_id.remove(&case.id) {
+            None => reasons.push("no result for this case".to_string()),
+            Some(result) => {
+                let parts: Vec<(&str, &TensorsJson, &TensorsJson, Tolerance)> = {
+                    let mut p = vec![("outputs", &case.outputs, &result.outputs, group.tolerance)];
+                    if !options.forward_only {
+                        p.push((
+                            "gradients",
+                            &case.gradients,
+                            &result.gradients,
+                            group.gradient_tolerance,
+                        ));
+                    }
+                    p
+                };
+                for (part, expected_map, got_map, tol) in parts {
+                    let tol = scaled(tol, options.tolerance_scale);
+                    let expected =
+                        tensors_from_json(expected_map, &format!("case {} {part}", case.id))?;
+                    for (name, e) in &expected {
+                        let cmp = match got_map.get(name) {
+                            None => {
+                                TensorComparison::problem(name, format!("missing from `{part}`"))
+                            }
+                            Some(t) => match t.to_array(&format!(
+                                "{} case {} {part}.{name}",
+                                path.display(),
+                                case.id
+                            )) {
+                                Ok(g) => compare_tensor(name, e, &g, tol),
+                                Err(err) => TensorComparison::problem(name, err.to_string()),
+                            },
+                        };
+                        if cmp.problem.is_none() {
+                            report.max_abs = report.max_abs.max(cmp.max_abs);
+                            report.max_rel = report.max_rel.max(cmp.max_rel);
+                            if let Some(w) = &cmp.worst {
+                                let err = (w.got - w.expected).abs();
+                                let ratio = if w.allowed > 0.0 && err.is_finite() {
+                                    err / w.allowed
+                                } else if err == 0.0 {
+                                    0.0
+                                } else {
+                                    f64::INFINITY
+                                };
+                                if ratio > worst_ratio {
+                                    worst_ratio = ratio;
+                                    report.worst =
+                                        Some(format!("case {} {}{:?}", case.id, name, w.index));
+                                }
+                            }
+                        }
+                        if !cmp.passed {
+                            reasons.push(cmp.describe());
+                        }
+                    }
+                }
+            }
+        }
+        if reasons.is_empty() {
+            report.passed += 1;
+        } else {
+            report.failures.push(CaseFailure {
+                id: case.id,
+                name: case.name.clone(),
+                flags: case.flags.clone(),
+                reasons,
+            });
+        }
+    }
+    for (id, _) in by_id {
+        report.failures.push(CaseFailure {
+            id,
+            name: String::new(),
+            flags: Vec::new(),
+            reasons: vec![format!("case {id} is not in the fixture file")],
+        });
+    }
+    Ok(report)
+}
+
+/// The table `liga-ref verify` prints, then one block per failed case.
+pub fn render_reports(reports: &[OpReport]) -> String {
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        "{:<22} {:>6} {:>7} {:>12} {:>12}  worst element",
+        "op", "cases", "passed", "max |err|", "max rel err"
+    );
+    for r in reports {
+        let _ = writeln!(
+            out,
+            "{:<22} {:>6} {:>7} {:>12.3e} {:>12.3e}  {}",
+            r.op,
+            r.cases,
+            r.passed,
+            r.max_abs,
+            r.max_rel,
+            r.worst.as_deref().unwrap_or("-")
+        );
+    }
+    for r in reports {
+        for f in &r.failures {
+            if f.id == 0 {
+                let _ = writeln!(out, "FAIL {}: {}", r.op, f.reasons.join("; "));
+            } else {
+                let _ = writeln!(
+                    out,
+                    "FAIL {} case {} ({}) [{}]",
+                    r.op,
+                    f.id,
+                    f.name,
+                    f.flags.join(", ")
+                );
+                for reason in &f.reasons {
+                    let _ = writeln!(out, "    {reason}");
+                }
+            }
+        }
+    }
+    let total: usize = reports.iter().map(|r| r.cases).sum();
+    let passed: usize = reports.iter().map(|r| r.passed).sum();
+    let _ = writeln!(out, "{passed} of {total} cases passed");
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ndarray::arr1;
+
+    #[test]
+    fn compare_tensor_finds_the_worst_element() {
+        let e = arr1(&[1.0, 2.0, 0.0, f64::NAN]).into_dyn();
+        let g = arr1(&[1.0, 2.5, 0.0, f64::NAN]).into_dyn();
+        let c = compare_tensor("t", &e, &g, Tolerance::new(1e-12, 1e-12));
+        assert!(!c.passed);
+        assert_eq!(c.failed_elements, 1);
+        assert_eq!(c.worst.unwrap().index, vec![1]);
+        assert_eq!(c.max_abs, 0.5);
+        assert_eq!(c.max_rel, 0.25);
+    }
+
+    #[test]
+    fn nan_must_match_nan_and_finite_must_not_be_nan() {
+        let e = arr1(&[f64::NAN, 1.0]).into_dyn();
+        assert!(
+            !compare_tensor(
+                "t",
+                &e,
+                &arr1(&[0.0, 1.0]).into_dyn(),
+                Tolerance::new(1.0, 1.0)
+            )
+            .passed
+        );
+        assert!(
+            !compare_tensor(
+                "t",
+                &e,
+                &arr1(&[f64::NAN, f64::NAN]).into_dyn(),
+                Tolerance::new(1.0, 1.0)
+            )
+            .passed
+        );
+        assert!(
+            compare_tensor(
+                "t",
+                &e,
+                &arr1(&[f64::NAN, 1.5]).into_dyn(),
+                Tolerance::new(1.0, 0.0)
+            )
+            .passed
+        );
+    }
+
+    #[test]
+    fn shape_mismatch_is_a_problem_not_a_pass() {
+        let e = arr1(&[1.0, 2.0]).into_dyn();
+        let g = arr1(&[1.0]).into_dyn();
+        let c = compare_tensor("t", &e, &g, Tolerance::new(1.0, 1.0));
+        assert!(!c.passed);
+        assert!(c.problem.is_some());
+    }
+}

@@ -149,8 +149,12 @@ def rotated_bev_iou(anchors, gts):
 
 # ---------------------------------------------------------------- target-assign
 
-def assign(params, anchors5, gt_boxes, gt_classes):
-    """labels, gt_index, box_targets, max_iou, forced for anchors (n_y, n_x, C, R, 7)."""
+def assign(params, anchors5, gt_boxes, gt_classes, argmax=np.argmax):
+    """labels, gt_index, box_targets, max_iou, forced for anchors (n_y, n_x, C, R, 7).
+
+    `argmax` picks the best box per anchor (the spec: the first maximum, `np.argmax`);
+    the tests swap it to show that another tie rule is caught.
+    """
     n_y, n_x, n_c, n_r, _ = anchors5.shape
     anchors = anchors5.reshape(-1, 7)
     cls_of = np.broadcast_to(np.arange(n_c)[None, None, :, None], (n_y, n_x, n_c, n_r)).reshape(-1)
@@ -170,7 +174,7 @@ def assign(params, anchors5, gt_boxes, gt_classes):
                 iou = nearest_bev_iou(anchors[sel], gt_boxes[b, rows])
             else:
                 iou = rotated_bev_iou(anchors[sel], gt_boxes[b, rows])
-            arg = np.argmax(iou, axis=1)
+            arg = argmax(iou, axis=1)
             best = iou[np.arange(len(sel)), arg]
             g = iou.max(axis=0)
             force = np.any((iou == g[None, :]) & (g[None, :] > 0), axis=1)

@@ -29,6 +29,7 @@
 //! | `boxes/` | [`box_coder`] | supp. Eq. S1, box encoding against anchors | `spec/box_coder.md` |
 //! | `boxes/` | [`iou3d`] | supp. Eq. S2, rotated 3D IoU with exact gradient | `spec/iou3d.md` |
 //! | `boxes/` | [`iou_loss`] | supp. Eq. S2, the IoU loss | `spec/iou3d.md` |
+//! | `head3d/` | [`anchors`], [`target_assign`], [`det_loss`] | supp. Sec. 1 and Eq. 5's `L_det`: anchors, target assignment, detection loss | `spec/detection_head.md` |
 //!
 //! Every module is reachable at the crate root (`liga_ref::plane_sweep::forward`, …)
 //! whatever folder it lives in.
@@ -52,6 +53,7 @@ pub mod suite;
 
 pub mod boxes;
 pub mod depth;
+pub mod head3d;
 pub mod imitation;
 pub mod stereo;
 pub mod volume;
@@ -61,6 +63,7 @@ pub use suite::{cases, fixtures, npz, registry, verify};
 
 pub use boxes::{box_coder, iou3d, iou_loss};
 pub use depth::{depth_estimate, depth_loss, depth_metrics};
+pub use head3d::{anchors, det_loss, target_assign};
 pub use imitation::{adapter, mask as imitation_mask};
 pub use stereo::{depth_bins, plane_sweep, prob_volume};
 pub use volume::{bev, sample_index, sampling, voxel_grid, voxel_resample};

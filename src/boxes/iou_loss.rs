@@ -274,6 +274,38 @@ pub fn backward(
     })
 }
 
+/// The exact gradient of [`backward`] alone (`d_deltas`, `(N, 7)`), without upstream's
+/// finite differences: for callers that only need the exact gradient and whose boxes
+/// may be smaller than the difference step (the detection loss, `crate::det_loss`).
+pub fn backward_exact(
+    params: &IouLossParams,
+    deltas: ArrayView2<f64>,
+    anchors: &[Box3d],
+    gt: &[Box3d],
+    weights: &[f64],
+    d_loss: &[f64],
+) -> Result<Array2<f64>> {
+    let n = check_inputs(params, deltas, anchors, gt, weights)?;
+    if d_loss.len() != n {
+        return Err(Error::shape(
+            "d_loss",
+            format!("(N) with N = {n}"),
+            &[d_loss.len()],
+        ));
+    }
+    let preds = decode_all(params, deltas, anchors)?;
+    let mut d_deltas = Array2::zeros((n, 7));
+    for i in 0..n {
+        let d_iou = -weights[i] * d_loss[i];
+        let (d_pred, _) = iou_pair_backward(&params.iou, &preds[i], &gt[i], d_iou);
+        let exact = decode_one_backward(&params.coder, &row(deltas, i), &anchors[i], &d_pred);
+        for k in 0..7 {
+            d_deltas[[i, k]] = exact[k];
+        }
+    }
+    Ok(d_deltas)
+}
+
 /// Upstream's numerical Jacobian of `IoU(pred, gt)` with respect to the seven parameters
 /// of `pred`: `(IoU(pred + h e_k) − IoU(pred − h e_k)) / (2h)`, evaluated in f64 on the
 /// exact IoU. A perturbation that makes a size non-positive is an error naming the box.

@@ -129,6 +129,19 @@ impl VoxelGrid {
         self.len() == 0
     }
 
+    /// The bird's-eye-view grid `[n_y, n_x]` in the LiDAR frame (`x` forward, `y` left):
+    /// the grid's cells seen from above. Camera frame: `n_y` = the camera-x extent
+    /// (`y_lidar = −x_cam`) and `n_x` = the camera-z extent; LiDAR frame: `shape[1]`,
+    /// `shape[0]`. Paper 300 × 288, upstream 304 × 288: the one BEV grid per profile
+    /// that anchors, the imitation mask and paper-size examples share
+    /// (`spec/conventions.md`, "One BEV grid per profile").
+    pub fn bev_shape(&self) -> [usize; 2] {
+        match self.frame {
+            Frame::Camera => [self.shape[0], self.shape[2]],
+            Frame::Lidar => [self.shape[1], self.shape[0]],
+        }
+    }
+
     /// The volume extents in layout order, `(n_z, n_y, n_x)`.
     pub fn layout_dims(&self) -> (usize, usize, usize) {
         (self.shape[2], self.shape[1], self.shape[0])

@@ -237,8 +237,10 @@ fn thresholds() -> Vec<Vec<[f64; 8]>> {
     vec![vec![
         // Anchor (0, −1): I = 2.25 · 2 = 4.5, U = 8 + 6.5 − 4.5 = 10: IoU = 0.45 = unmatched.
         [1.375, -1.0, -1.0, 3.25, 2.0, 1.5, 0.0, 1.0],
-        // Anchors (2, 1) and (4, 1): I = 6, U = 10: IoU = 0.6 = matched.
-        [3.0, 1.0, -1.0, 4.0, 2.0, 1.5, 0.0, 1.0],
+        // A 6 × 2 car over x ∈ [0.25, 6.25]: the anchor at (2, 1) has I = 3.75 · 2 = 7.5,
+        // U = 8 + 12 − 7.5 = 12.5: IoU = 0.6 = matched, and is not forced (the anchor at
+        // (4, 1) lies inside the car: IoU 8/12).
+        [3.25, 1.0, -1.0, 6.0, 2.0, 1.5, 0.0, 1.0],
         // A pedestrian inside the anchor at (2, 1): I = 0.25, U = 0.5: IoU = 0.5 = matched.
         [2.0, 1.0, 0.25, 1.0, 0.25, 1.75, 0.0, 2.0],
     ]]
@@ -247,13 +249,13 @@ fn thresholds() -> Vec<Vec<[f64; 8]>> {
 /// IoUs exactly at the thresholds (hand-computed above).
 pub fn threshold_equality_paper() -> CaseSpec {
     let (b, c) = gt_tensors(&thresholds());
-    case("threshold_equality_paper", "IoU exactly 0.45 (car unmatched: ignored, not negative), exactly 0.6 (car matched: positive), exactly 0.5 (pedestrian matched)", &[], Profile::Paper, b, c)
+    case("threshold_equality_paper", "IoU exactly 0.45 (car unmatched: ignored, not negative), exactly 0.6 on an anchor that is not forced (car matched: positive), exactly 0.5 (pedestrian matched)", &[], Profile::Paper, b, c)
 }
 
 /// As [`threshold_equality_paper`], upstream.
 pub fn threshold_equality_upstream() -> CaseSpec {
     let (b, c) = gt_tensors(&thresholds());
-    case("threshold_equality_upstream", "IoU exactly 0.45 (car unmatched: ignored, not negative), exactly 0.6 (car matched: positive), exactly 0.5 (pedestrian matched)", &[], Profile::Upstream, b, c)
+    case("threshold_equality_upstream", "IoU exactly 0.45 (car unmatched: ignored, not negative), exactly 0.6 on an anchor that is not forced (car matched: positive), exactly 0.5 (pedestrian matched)", &[], Profile::Upstream, b, c)
 }
 
 fn forced_other() -> Vec<Vec<[f64; 8]>> {

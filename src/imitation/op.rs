@@ -163,10 +163,13 @@ impl Op for ImitationAdapterOp {
         seed: u64,
         with_cotangents: bool,
     ) -> Result<TensorMap> {
-        let _: AdapterParams = parse_params(params, "params")?;
+        let p: AdapterParams = parse_params(params, "params")?;
+        // Paper size: the profile's own BEV grid (300 × 288 paper, 304 × 288 upstream;
+        // spec/conventions.md, "One BEV grid per profile").
+        let [n_y, n_x] = crate::anchors::bev_grid(p.profile);
         let shape: Vec<usize> = match size {
             ExampleSize::Toy => vec![1, 3, 2, 3, 4],
-            ExampleSize::Paper => vec![1, 32, 5, 304, 288],
+            ExampleSize::Paper => vec![1, 32, 5, n_y, n_x],
         };
         let mut rng = SeededRng::new(seed);
         let c = shape[1];
@@ -462,13 +465,21 @@ impl Op for ImitationLossOp {
         with_cotangents: bool,
     ) -> Result<TensorMap> {
         let p: ImitationSetParams = parse_params(params, "params")?;
+        // Paper size: the profile's own BEV grid and range (300 × 288 over the paper's
+        // range, 304 × 288 over upstream's; spec/conventions.md, "One BEV grid per
+        // profile"), taken from the `bev` pair's profile. Toy size keeps upstream's range.
+        let [n_y, n_x] = crate::anchors::bev_grid(p.bev.profile);
         let (c_bev, c_vol, z, y, x, boxes) = match size {
             ExampleSize::Toy => (3, 2, 2, 6, 5, 2),
-            ExampleSize::Paper => (64, 32, 5, 304, 288, 40),
+            ExampleSize::Paper => (64, 32, 5, n_y, n_x, 40),
+        };
+        let range = match size {
+            ExampleSize::Toy => UPSTREAM_RANGE,
+            ExampleSize::Paper => ForegroundMaskParams::for_profile(p.bev.profile).range,
         };
         let mut rng = SeededRng::new(seed);
         let mut map = TensorMap::new();
-        let cars = random_cars(&mut rng, 1, boxes, &UPSTREAM_RANGE);
+        let cars = random_cars(&mut rng, 1, boxes, &range);
         for pair in PAIRS {
             let (c, spatial) = if pair == "bev" {
                 (c_bev, vec![y, x])
@@ -477,7 +488,7 @@ impl Op for ImitationLossOp {
             };
             let pp = p.of(pair);
             let mut mask_params = ForegroundMaskParams::for_profile(pp.profile);
-            mask_params.range = UPSTREAM_RANGE;
+            mask_params.range = range;
             mask_params.grid = spatial.clone();
             let fg = foreground_mask(cars.view(), &mask_params)?;
             let n = |what: &str| pair_name(pair, what);

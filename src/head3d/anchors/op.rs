@@ -27,7 +27,7 @@ impl Op for AnchorsOp {
             equation: "supp. Sec. 1",
             title: "3D anchor set on the BEV grid (per class one size, two rotations)",
             spec_page: "spec/detection_head.md",
-            module: "liga_ref::head3d::anchors",
+            module: "liga_ref::anchors",
             tensors: TENSORS,
         }
     }

@@ -63,7 +63,7 @@ impl Op for DetLossOp {
             equation: "Eq. 5 (L_det)",
             title: "3D detection loss: focal L_cls, L1 / smooth-L1, IoU and direction terms",
             spec_page: "spec/detection_head.md",
-            module: "liga_ref::head3d::det_loss",
+            module: "liga_ref::det_loss",
             tensors: TENSORS,
         }
     }

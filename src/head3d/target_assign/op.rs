@@ -38,7 +38,7 @@ impl Op for TargetAssignOp {
             equation: "supp. Sec. 1",
             title: "anchor labels, matched boxes and encoded targets (IoU thresholds, forced matches)",
             spec_page: "spec/detection_head.md",
-            module: "liga_ref::head3d::target_assign",
+            module: "liga_ref::target_assign",
             tensors: TENSORS,
         }
     }

@@ -466,7 +466,7 @@ fn det_loss_errors_name_the_tensor_and_index() {
     let mut m = ex.clone();
     let bad = ArrayD::zeros(ndarray::IxDyn(&[1, ex["cls_logits"].shape()[1], 2]));
     m.insert("cls_logits".into(), bad);
-    assert!(run(&m).contains("labels"), "{}", run(&m)); // K = 2 < the label 3 present, or a shape error
+    assert!(run(&m).contains("cls_logits"), "{}", run(&m)); // K = 2 but the anchors have 3 classes
     let mut m = ex.clone();
     m.remove("d_l_dir");
     assert!(run(&m).contains("d_l_dir"));

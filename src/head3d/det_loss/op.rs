@@ -82,7 +82,14 @@ impl Op for DetLossOp {
         let anchors = take::<Ix5>(inputs, "anchors", ANCHOR_LAYOUT, source)?;
         let labels = take::<Ix2>(inputs, "labels", "(B, A)", source)?;
         let targets = take::<Ix3>(inputs, "box_targets", "(B, A, 7)", source)?;
-        let (flat, _, _) = anchors_from_tensor(anchors.view())?;
+        let (flat, n_c, _) = anchors_from_tensor(anchors.view())?;
+        if cls.shape()[2] != n_c {
+            return Err(Error::shape(
+                "cls_logits",
+                format!("(B, A, K) with K = {n_c}, the anchors' class count"),
+                cls.shape(),
+            ));
+        }
         let x = DetLossInputs {
             cls_logits: cls.view(),
             box_codes: codes.view(),

@@ -24,9 +24,9 @@
 //!
 //! **Evaluation order.** Each term is one f64 sum from +0.0, over `b`, then `a`, then `k`
 //! ascending (the IoU term over the positives in `(b, a)` order), divided once by its
-//! normaliser. `−log p = softplus(−x)` and `−log(1−p) = softplus(x)` in the stable form
-//! `softplus(x) = max(x, 0) + log1p(exp(−|x|))`; `p = 1/(1+e^{−x})` for `x >= 0`,
-//! `e^{x}/(1+e^{x})` otherwise, and `1 − p` likewise from `−x` (`libm`). `q^γ` is `q · q`
+//! normaliser. With `e = exp(−|x|)` (`libm`, once per logit): `p = 1/(1+e)` and
+//! `1 − p = e/(1+e)` for `x >= 0` (swapped for `x < 0`); `−log p = max(−x, 0) + log1p(e)`
+//! and `−log(1−p) = max(x, 0) + log1p(e)` (the stable log-sigmoid form). `q^γ` is `q · q`
 //! when `γ = 2`, else `libm::pow`.
 //!
 //! **Backward.** Analytic and smooth in `x` (no kink at `x = 0`):
@@ -283,21 +283,6 @@ pub struct DetLossGrads {
     pub d_dir_logits: Array3<f64>,
 }
 
-/// `softplus(x) = log(1 + e^x)` in the stable form `max(x, 0) + log1p(exp(−|x|))`.
-pub fn softplus(x: f64) -> f64 {
-    x.max(0.0) + libm::log1p(libm::exp(-x.abs()))
-}
-
-/// `σ(x)`: `1/(1+e^{−x})` for `x >= 0`, `e^x/(1+e^x)` otherwise.
-pub fn sigmoid(x: f64) -> f64 {
-    if x >= 0.0 {
-        1.0 / (1.0 + libm::exp(-x))
-    } else {
-        let e = libm::exp(x);
-        e / (1.0 + e)
-    }
-}
-
 fn pow_gamma(q: f64, gamma: f64) -> f64 {
     if gamma == 2.0 {
         q * q
@@ -307,15 +292,21 @@ fn pow_gamma(q: f64, gamma: f64) -> f64 {
 }
 
 /// The focal term of one logit and its derivative: `(FL(x, z), ∂FL/∂x)`.
+///
+/// One `exp` and one `log1p`: `e = exp(−|x|)`; for `x >= 0`, `p = 1/(1 + e)`,
+/// `1 − p = e/(1 + e)` (swapped for `x < 0`); `−log p = max(−x, 0) + log1p(e)`,
+/// `−log(1 − p) = max(x, 0) + log1p(e)` (the stable `softplus`).
 pub fn focal(x: f64, positive: bool, alpha: f64, gamma: f64) -> (f64, f64) {
-    let p = sigmoid(x);
-    let q = sigmoid(-x);
+    let e = libm::exp(-x.abs());
+    let (big, small) = (1.0 / (1.0 + e), e / (1.0 + e));
+    let (p, q) = if x >= 0.0 { (big, small) } else { (small, big) };
+    let l = libm::log1p(e);
     if positive {
-        let s = softplus(-x); // −log p
+        let s = (-x).max(0.0) + l; // −log p
         let qg = pow_gamma(q, gamma);
         (alpha * qg * s, -(alpha * qg) * (gamma * p * s + q))
     } else {
-        let s = softplus(x); // −log(1 − p)
+        let s = x.max(0.0) + l; // −log(1 − p)
         let pg = pow_gamma(p, gamma);
         ((1.0 - alpha) * pg * s, (1.0 - alpha) * pg * (gamma * q * s + p))
     }

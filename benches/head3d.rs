@@ -26,23 +26,42 @@ fn bench(c: &mut Criterion) {
     for profile in Profile::ALL {
         let tp = TargetAssignParams::for_profile(profile);
         let ex = TargetAssignOp
-            .example_inputs(&serde_json::to_value(&tp).unwrap(), ExampleSize::Paper, 1, false)
+            .example_inputs(
+                &serde_json::to_value(&tp).unwrap(),
+                ExampleSize::Paper,
+                1,
+                false,
+            )
             .unwrap();
         let anchors = ex["anchors"].clone().into_dimensionality::<Ix5>().unwrap();
         let (flat, n_c, n_r) = anchors_from_tensor(anchors.view()).unwrap();
         let boxes = ex["gt_boxes"].clone().into_dimensionality::<Ix3>().unwrap();
-        let classes = ex["gt_classes"].clone().into_dimensionality::<Ix2>().unwrap();
+        let classes = ex["gt_classes"]
+            .clone()
+            .into_dimensionality::<Ix2>()
+            .unwrap();
         let gt = gt_from_tensors(boxes.view(), classes.view(), n_c).unwrap();
-        group.bench_function(format!("target_assign_{profile}_{}_anchors_40_boxes", flat.len()), |b| {
-            b.iter(|| black_box(assign(&tp, &flat, n_c, n_r, &gt).unwrap()))
-        });
+        group.bench_function(
+            format!("target_assign_{profile}_{}_anchors_40_boxes", flat.len()),
+            |b| b.iter(|| black_box(assign(&tp, &flat, n_c, n_r, &gt).unwrap())),
+        );
 
         let dp = DetLossParams::for_profile(profile);
         let ex = DetLossOp
-            .example_inputs(&serde_json::to_value(&dp).unwrap(), ExampleSize::Paper, 1, true)
+            .example_inputs(
+                &serde_json::to_value(&dp).unwrap(),
+                ExampleSize::Paper,
+                1,
+                true,
+            )
             .unwrap();
         let get3 = |n: &str| ex[n].clone().into_dimensionality::<Ix3>().unwrap();
-        let (cls, codes, dir, targets) = (get3("cls_logits"), get3("box_codes"), get3("dir_logits"), get3("box_targets"));
+        let (cls, codes, dir, targets) = (
+            get3("cls_logits"),
+            get3("box_codes"),
+            get3("dir_logits"),
+            get3("box_targets"),
+        );
         let labels = ex["labels"].clone().into_dimensionality::<Ix2>().unwrap();
         let x = DetLossInputs {
             cls_logits: cls.view(),
@@ -52,14 +71,20 @@ fn bench(c: &mut Criterion) {
             labels: labels.view(),
             box_targets: targets.view(),
         };
-        let seeds = DetLossCotangents { d_l_det: 1.0, ..Default::default() };
-        group.bench_function(format!("det_loss_{profile}_forward_and_all_gradients"), |b| {
-            b.iter(|| {
-                let f = forward(&dp, &x).unwrap();
-                let g = backward(&dp, &x, &seeds).unwrap();
-                black_box((f.l_det, g.d_box_codes[[0, 0, 0]]))
-            })
-        });
+        let seeds = DetLossCotangents {
+            d_l_det: 1.0,
+            ..Default::default()
+        };
+        group.bench_function(
+            format!("det_loss_{profile}_forward_and_all_gradients"),
+            |b| {
+                b.iter(|| {
+                    let f = forward(&dp, &x).unwrap();
+                    let g = backward(&dp, &x, &seeds).unwrap();
+                    black_box((f.l_det, g.d_box_codes[[0, 0, 0]]))
+                })
+            },
+        );
     }
     group.finish();
 }

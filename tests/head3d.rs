@@ -6,18 +6,21 @@
 use liga_ref::anchors::{anchors_from_tensor, bev_grid, flat_index, generate, AnchorParams};
 use liga_ref::boxes::Box3d;
 use liga_ref::det_loss::{
-    backward, direction_bin, focal, forward, reg_penalty, DetLossCotangents, DetLossInputs, DetLossParams, RegLoss,
-    UPSTREAM_BETA, UPSTREAM_DIR_OFFSET,
+    backward, direction_bin, focal, forward, reg_penalty, DetLossCotangents, DetLossInputs,
+    DetLossParams, RegLoss, UPSTREAM_BETA, UPSTREAM_DIR_OFFSET,
 };
-use liga_ref::gradcheck::{check_adjoint, check_gradient, dot, jvp_by_central_difference, Blocks, FiniteDifference, Tolerance};
+use liga_ref::gradcheck::{
+    check_adjoint, check_gradient, dot, jvp_by_central_difference, Blocks, FiniteDifference,
+    Tolerance,
+};
 use liga_ref::imitation_mask::ForegroundMaskParams;
 use liga_ref::iou3d::bev_overlap;
 use liga_ref::profile::Profile;
 use liga_ref::registry::{by_name, ExampleSize};
 use liga_ref::rng::SeededRng;
 use liga_ref::target_assign::{
-    assign, gt_from_tensors, iou_axis_aligned, match_iou, nearest_bev_rect, GtBox, Matching, TargetAssignParams,
-    ROTATED_PREFILTER_GAP,
+    assign, gt_from_tensors, iou_axis_aligned, match_iou, nearest_bev_rect, GtBox, Matching,
+    TargetAssignParams, ROTATED_PREFILTER_GAP,
 };
 use liga_ref::tensor::TensorMap;
 use ndarray::{Array2, Array3, ArrayD, Ix2, Ix3, Ix5};
@@ -31,11 +34,17 @@ fn anchor_grids_are_the_profiles_bev_grids() {
         let a = generate(&p).unwrap();
         let [n_y, n_x] = bev_grid(profile);
         assert_eq!(a.shape(), &[n_y, n_x, 3, 2, 7]);
-        assert_eq!(ForegroundMaskParams::for_profile(profile).grid, vec![n_y, n_x]);
+        assert_eq!(
+            ForegroundMaskParams::for_profile(profile).grid,
+            vec![n_y, n_x]
+        );
         // Classes: car centre −1.78 + 1.56/2, pedestrian and cyclist −0.6 + 1.73/2.
         assert_eq!(a[[0, 0, 0, 0, 2]], -1.78 + 1.56 / 2.0);
         assert_eq!(a[[0, 0, 1, 0, 2]], -0.6 + 1.73 / 2.0);
-        assert_eq!([a[[0, 0, 2, 1, 3]], a[[0, 0, 2, 1, 4]], a[[0, 0, 2, 1, 5]]], [1.76, 0.6, 1.73]);
+        assert_eq!(
+            [a[[0, 0, 2, 1, 3]], a[[0, 0, 2, 1, 4]], a[[0, 0, 2, 1, 5]]],
+            [1.76, 0.6, 1.73]
+        );
     }
     // 300 × 288 × 6 and 304 × 288 × 6 anchors.
     assert_eq!(bev_grid(Profile::Paper), [300, 288]);
@@ -47,12 +56,18 @@ fn paper_anchors_sit_on_cell_centres_and_upstream_anchors_on_the_range_edges() {
     let a = generate(&AnchorParams::for_profile(Profile::Paper)).unwrap();
     // Hand values: x_0 = 2 + 0.5 · 0.2, y_0 = −30 + 0.5 · 0.2, rotation π/2.
     assert!((a[[0, 0, 0, 0, 0]] - 2.1).abs() < 1e-12 && (a[[0, 0, 0, 0, 1]] + 29.9).abs() < 1e-12);
-    assert!((a[[299, 287, 0, 0, 0]] - 59.5).abs() < 1e-12 && (a[[299, 287, 0, 0, 1]] - 29.9).abs() < 1e-12);
+    assert!(
+        (a[[299, 287, 0, 0, 0]] - 59.5).abs() < 1e-12
+            && (a[[299, 287, 0, 0, 1]] - 29.9).abs() < 1e-12
+    );
     assert_eq!(a[[0, 0, 0, 1, 6]], core::f64::consts::FRAC_PI_2);
     let u = generate(&AnchorParams::for_profile(Profile::Upstream)).unwrap();
     assert_eq!(u[[0, 0, 0, 0, 0]], 2.0);
     assert_eq!(u[[0, 0, 0, 0, 1]], -30.4);
-    assert!((u[[303, 287, 0, 0, 0]] - 59.6).abs() < 1e-12 && (u[[303, 287, 0, 0, 1]] - 30.4).abs() < 1e-12);
+    assert!(
+        (u[[303, 287, 0, 0, 0]] - 59.6).abs() < 1e-12
+            && (u[[303, 287, 0, 0, 1]] - 30.4).abs() < 1e-12
+    );
     // Stride 57.6/287 along x: x_1 − x_0 ≈ 0.2006969.
     assert!((u[[0, 1, 0, 0, 0]] - 2.0 - 57.6 / 287.0).abs() < 1e-14);
     assert_eq!(u[[0, 0, 0, 1, 6]], 1.57);
@@ -89,11 +104,23 @@ fn nearest_bev_iou_by_hand() {
     // Two 4 × 2 rectangles shifted by 1 m: I = 3 · 2 = 6, U = 16 − 6 = 10 (hand-computed).
     let a = bx([0.0, 0.0, 0.0, 4.0, 2.0, 1.0, 0.0]);
     let g = bx([1.0, 0.0, 0.0, 4.0, 2.0, 1.0, 0.0]);
-    assert_eq!(iou_axis_aligned(&nearest_bev_rect(&a), &nearest_bev_rect(&g)), 0.6);
+    assert_eq!(
+        iou_axis_aligned(&nearest_bev_rect(&a), &nearest_bev_rect(&g)),
+        0.6
+    );
     // Heading 1.57 swaps the dims (|1.57| >= π/4); 0.78 keeps them; 2.4 (wraps to −0.74) keeps them.
-    assert_eq!(nearest_bev_rect(&bx([0.0, 0.0, 0.0, 4.0, 2.0, 1.0, 1.57])), [-1.0, -2.0, 1.0, 2.0]);
-    assert_eq!(nearest_bev_rect(&bx([0.0, 0.0, 0.0, 4.0, 2.0, 1.0, 0.78])), [-2.0, -1.0, 2.0, 1.0]);
-    assert_eq!(nearest_bev_rect(&bx([0.0, 0.0, 0.0, 4.0, 2.0, 1.0, 2.4])), [-2.0, -1.0, 2.0, 1.0]);
+    assert_eq!(
+        nearest_bev_rect(&bx([0.0, 0.0, 0.0, 4.0, 2.0, 1.0, 1.57])),
+        [-1.0, -2.0, 1.0, 2.0]
+    );
+    assert_eq!(
+        nearest_bev_rect(&bx([0.0, 0.0, 0.0, 4.0, 2.0, 1.0, 0.78])),
+        [-2.0, -1.0, 2.0, 1.0]
+    );
+    assert_eq!(
+        nearest_bev_rect(&bx([0.0, 0.0, 0.0, 4.0, 2.0, 1.0, 2.4])),
+        [-2.0, -1.0, 2.0, 1.0]
+    );
     // The rotated IoU of the same axis-aligned pair is the same ratio.
     assert!((match_iou(Matching::RotatedBev, &a, &g) - 0.6).abs() < 1e-15);
 }
@@ -104,16 +131,40 @@ fn the_rotated_prefilter_only_skips_disjoint_pairs() {
     let mut rng = SeededRng::new(11);
     let mut checked = 0;
     for _ in 0..4000 {
-        let a = bx([rng.uniform(-3.0, 3.0), rng.uniform(-3.0, 3.0), 0.0, rng.uniform(0.3, 4.0), rng.uniform(0.3, 2.0), 1.0, rng.uniform(-3.2, 3.2)]);
-        let b = bx([rng.uniform(-3.0, 3.0), rng.uniform(-3.0, 3.0), 0.0, rng.uniform(0.3, 4.0), rng.uniform(0.3, 2.0), 1.0, rng.uniform(-3.2, 3.2)]);
+        let a = bx([
+            rng.uniform(-3.0, 3.0),
+            rng.uniform(-3.0, 3.0),
+            0.0,
+            rng.uniform(0.3, 4.0),
+            rng.uniform(0.3, 2.0),
+            1.0,
+            rng.uniform(-3.2, 3.2),
+        ]);
+        let b = bx([
+            rng.uniform(-3.0, 3.0),
+            rng.uniform(-3.0, 3.0),
+            0.0,
+            rng.uniform(0.3, 4.0),
+            rng.uniform(0.3, 2.0),
+            1.0,
+            rng.uniform(-3.2, 3.2),
+        ]);
         let r = |q: &Box3d| {
             let c = q.bev_corners();
             let xs = c.map(|p| p[0]);
             let ys = c.map(|p| p[1]);
-            (xs.iter().cloned().fold(f64::INFINITY, f64::min), ys.iter().cloned().fold(f64::INFINITY, f64::min), xs.iter().cloned().fold(f64::NEG_INFINITY, f64::max), ys.iter().cloned().fold(f64::NEG_INFINITY, f64::max))
+            (
+                xs.iter().cloned().fold(f64::INFINITY, f64::min),
+                ys.iter().cloned().fold(f64::INFINITY, f64::min),
+                xs.iter().cloned().fold(f64::NEG_INFINITY, f64::max),
+                ys.iter().cloned().fold(f64::NEG_INFINITY, f64::max),
+            )
         };
         let (ra, rb) = (r(&a), r(&b));
-        let apart = ra.2 + ROTATED_PREFILTER_GAP <= rb.0 || rb.2 + ROTATED_PREFILTER_GAP <= ra.0 || ra.3 + ROTATED_PREFILTER_GAP <= rb.1 || rb.3 + ROTATED_PREFILTER_GAP <= ra.1;
+        let apart = ra.2 + ROTATED_PREFILTER_GAP <= rb.0
+            || rb.2 + ROTATED_PREFILTER_GAP <= ra.0
+            || ra.3 + ROTATED_PREFILTER_GAP <= rb.1
+            || rb.3 + ROTATED_PREFILTER_GAP <= ra.1;
         if apart {
             assert_eq!(bev_overlap(&a, &b), 0.0, "{a:?} {b:?}");
             checked += 1;
@@ -123,7 +174,13 @@ fn the_rotated_prefilter_only_skips_disjoint_pairs() {
 }
 
 /// Brute force over every pair (no prefilter), straight from the spec's rule table.
-fn brute_force(params: &TargetAssignParams, anchors: &[Box3d], n_c: usize, n_r: usize, gt: &[GtBox]) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+fn brute_force(
+    params: &TargetAssignParams,
+    anchors: &[Box3d],
+    n_c: usize,
+    n_r: usize,
+    gt: &[GtBox],
+) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
     let n = anchors.len();
     let (mut labels, mut best, mut forced) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
     for c in 0..n_c {
@@ -132,8 +189,17 @@ fn brute_force(params: &TargetAssignParams, anchors: &[Box3d], n_c: usize, n_r: 
             continue;
         }
         let idx: Vec<usize> = (0..n).filter(|a| (a / n_r) % n_c == c).collect();
-        let iou: Vec<Vec<f64>> = idx.iter().map(|&a| gts.iter().map(|g| match_iou(params.matching, &anchors[a], &g.bbox)).collect()).collect();
-        let g_max: Vec<f64> = (0..gts.len()).map(|j| iou.iter().map(|r| r[j]).fold(0.0, f64::max)).collect();
+        let iou: Vec<Vec<f64>> = idx
+            .iter()
+            .map(|&a| {
+                gts.iter()
+                    .map(|g| match_iou(params.matching, &anchors[a], &g.bbox))
+                    .collect()
+            })
+            .collect();
+        let g_max: Vec<f64> = (0..gts.len())
+            .map(|j| iou.iter().map(|r| r[j]).fold(0.0, f64::max))
+            .collect();
         for (i, &a) in idx.iter().enumerate() {
             let m = iou[i].iter().cloned().fold(0.0, f64::max);
             let f = iou[i].iter().zip(&g_max).any(|(&v, &g)| g > 0.0 && v == g);
@@ -157,18 +223,26 @@ fn assignment_equals_the_brute_force_rule_on_random_scenes() {
         let params = TargetAssignParams::for_profile(profile);
         let op = by_name("target-assign").unwrap();
         for seed in 0..4 {
-            let ex = op.example_inputs(&op.default_params(profile), ExampleSize::Toy, seed, false).unwrap();
+            let ex = op
+                .example_inputs(&op.default_params(profile), ExampleSize::Toy, seed, false)
+                .unwrap();
             let anchors = ex["anchors"].clone().into_dimensionality::<Ix5>().unwrap();
             let (flat, n_c, n_r) = anchors_from_tensor(anchors.view()).unwrap();
             let boxes = ex["gt_boxes"].clone().into_dimensionality::<Ix3>().unwrap();
-            let classes = ex["gt_classes"].clone().into_dimensionality::<Ix2>().unwrap();
+            let classes = ex["gt_classes"]
+                .clone()
+                .into_dimensionality::<Ix2>()
+                .unwrap();
             let gt = gt_from_tensors(boxes.view(), classes.view(), n_c).unwrap();
             let out = assign(&params, &flat, n_c, n_r, &gt).unwrap();
             let (labels, best, forced) = brute_force(&params, &flat, n_c, n_r, &gt[0]);
             assert_eq!(out.labels.row(0).to_vec(), labels, "{profile} seed {seed}");
             assert_eq!(out.max_iou.row(0).to_vec(), best);
             assert_eq!(out.forced.row(0).to_vec(), forced);
-            assert!(labels.iter().any(|&l| l > 0.0), "{profile} seed {seed}: no positive");
+            assert!(
+                labels.iter().any(|&l| l > 0.0),
+                "{profile} seed {seed}: no positive"
+            );
         }
     }
 }
@@ -188,9 +262,17 @@ fn thresholds_are_inclusive_for_positives_and_strict_for_negatives() {
     // IoU 0.6 exactly (shift 1 m) is positive; a second, far car makes the first car's
     // anchor not forced by it... the single anchor is forced anyway, so use two anchors.
     let mut anchors = one_cell_anchors();
-    anchors.extend(one_cell_anchors().iter().map(|a| bx([a.x + 1.0, a.y, a.z, a.dx, a.dy, a.dz, a.heading])));
+    anchors.extend(
+        one_cell_anchors()
+            .iter()
+            .map(|a| bx([a.x + 1.0, a.y, a.z, a.dx, a.dy, a.dz, a.heading])),
+    );
     // Car 4 × 2 at x = 1: IoU 1 with anchor 3 (forced), 0.6 with anchor 0 (threshold).
-    let car = GtBox { row: 0, bbox: bx([1.0, 0.0, -1.0, 4.0, 2.0, 1.5, 0.0]), class: 1 };
+    let car = GtBox {
+        row: 0,
+        bbox: bx([1.0, 0.0, -1.0, 4.0, 2.0, 1.5, 0.0]),
+        class: 1,
+    };
     let out = assign(&p, &anchors, 3, 1, &[vec![car]]).unwrap();
     assert_eq!(out.max_iou[[0, 0]], 0.6);
     assert_eq!(out.labels[[0, 0]], 1.0);
@@ -206,7 +288,9 @@ fn thresholds_are_inclusive_for_positives_and_strict_for_negatives() {
 fn assignment_errors_name_the_tensor_and_index() {
     let p = TargetAssignParams::for_profile(Profile::Upstream);
     let check = |boxes: Array3<f64>, classes: Array2<f64>, want: &str| {
-        let err = gt_from_tensors(boxes.view(), classes.view(), 3).unwrap_err().to_string();
+        let err = gt_from_tensors(boxes.view(), classes.view(), 3)
+            .unwrap_err()
+            .to_string();
         assert!(err.contains(want), "{err} lacks {want}");
     };
     let mut b = Array3::zeros((1, 2, 7));
@@ -227,18 +311,28 @@ fn assignment_errors_name_the_tensor_and_index() {
     check(b.clone(), c.clone(), "gt_boxes");
     let mut q = p.clone();
     q.unmatched[2] = 0.9;
-    let err = assign(&q, &one_cell_anchors(), 3, 1, &[vec![]]).unwrap_err().to_string();
+    let err = assign(&q, &one_cell_anchors(), 3, 1, &[vec![]])
+        .unwrap_err()
+        .to_string();
     assert!(err.contains("unmatched[2]"), "{err}");
     q = p.clone();
     q.matched.pop();
-    let err = assign(&q, &one_cell_anchors(), 3, 1, &[vec![]]).unwrap_err().to_string();
+    let err = assign(&q, &one_cell_anchors(), 3, 1, &[vec![]])
+        .unwrap_err()
+        .to_string();
     assert!(err.contains("matched"), "{err}");
     let mut t = TensorMap::new();
-    t.insert("anchors".into(), ArrayD::zeros(ndarray::IxDyn(&[1, 1, 3, 1, 7])));
+    t.insert(
+        "anchors".into(),
+        ArrayD::zeros(ndarray::IxDyn(&[1, 1, 3, 1, 7])),
+    );
     t.insert("gt_boxes".into(), ArrayD::zeros(ndarray::IxDyn(&[1, 1, 7])));
     t.insert("gt_classes".into(), ArrayD::zeros(ndarray::IxDyn(&[1, 1])));
     let op = by_name("target-assign").unwrap();
-    let err = op.run(&op.default_params(Profile::Paper), &t, "test").unwrap_err().to_string();
+    let err = op
+        .run(&op.default_params(Profile::Paper), &t, "test")
+        .unwrap_err()
+        .to_string();
     assert!(err.contains("anchors[0, 0, 0, 0]"), "{err}");
 }
 
@@ -254,7 +348,7 @@ fn focal_terms_by_hand() {
     assert!((f0 - 0.75 * 0.25 * ln2).abs() < 1e-16);
     assert!((g1 + 0.0625 * (ln2 + 0.5)).abs() < 1e-16); // −0.0746
     assert!((g0 - 0.1875 * (ln2 + 0.5)).abs() < 1e-16); // 0.2237
-    // Saturated logits stay exact: FL(−800, 1) = 0.25 · 800, FL(800, 0) = 0.75 · 800.
+                                                        // Saturated logits stay exact: FL(−800, 1) = 0.25 · 800, FL(800, 0) = 0.75 · 800.
     assert_eq!(focal(-800.0, true, 0.25, 2.0).0, 200.0);
     assert_eq!(focal(800.0, false, 0.25, 2.0).0, 600.0);
     assert_eq!(focal(-800.0, true, 0.25, 2.0).1, -0.25);
@@ -267,7 +361,9 @@ fn focal_terms_by_hand() {
 
 #[test]
 fn regression_penalties_and_direction_bins_at_their_decision_points() {
-    let sl1 = RegLoss::SmoothL1 { beta: UPSTREAM_BETA };
+    let sl1 = RegLoss::SmoothL1 {
+        beta: UPSTREAM_BETA,
+    };
     assert_eq!(reg_penalty(sl1, UPSTREAM_BETA), (0.5 * UPSTREAM_BETA, 1.0));
     assert_eq!(reg_penalty(sl1, -UPSTREAM_BETA).1, -1.0);
     assert_eq!(reg_penalty(sl1, 0.0), (0.0, 0.0));
@@ -293,7 +389,11 @@ fn normalisers_by_hand() {
         // Two samples: 3 and 1 positives of a 3-anchor cell repeated 3 times (9 anchors).
         let mut a9 = Vec::new();
         for k in 0..3 {
-            a9.extend(anchors.iter().map(|a| bx([a.x + 10.0 * k as f64, a.y, a.z, a.dx, a.dy, a.dz, a.heading])));
+            a9.extend(
+                anchors
+                    .iter()
+                    .map(|a| bx([a.x + 10.0 * k as f64, a.y, a.z, a.dx, a.dy, a.dz, a.heading])),
+            );
         }
         let mut labels = Array2::zeros((2, 9));
         for a in [0, 3, 6] {
@@ -329,7 +429,15 @@ fn normalisers_by_hand() {
         let want = (4.0 * 0.0625 * ln2 + n_neg_logits * 0.1875 * ln2) / n_cls;
         assert!((f.l_cls - want).abs() < 1e-14, "{} vs {want}", f.l_cls);
         let w = p.weights;
-        assert!((f.l_det - (w.cls * f.l_cls + w.reg_l1 * f.l_reg_l1 + w.reg_iou * f.l_reg_iou + w.dir * f.l_dir)).abs() < 1e-15);
+        assert!(
+            (f.l_det
+                - (w.cls * f.l_cls
+                    + w.reg_l1 * f.l_reg_l1
+                    + w.reg_iou * f.l_reg_iou
+                    + w.dir * f.l_dir))
+                .abs()
+                < 1e-15
+        );
         let _ = n_a;
     }
 }
@@ -347,7 +455,9 @@ struct Example {
 
 fn example(profile: Profile, seed: u64) -> Example {
     let op = by_name("det-loss").unwrap();
-    let ex = op.example_inputs(&op.default_params(profile), ExampleSize::Toy, seed, false).unwrap();
+    let ex = op
+        .example_inputs(&op.default_params(profile), ExampleSize::Toy, seed, false)
+        .unwrap();
     let get3 = |n: &str| ex[n].clone().into_dimensionality::<Ix3>().unwrap();
     let anchors = ex["anchors"].clone().into_dimensionality::<Ix5>().unwrap();
     Example {
@@ -371,20 +481,54 @@ fn unflatten(e: &Example, v: &[f64]) -> (Array3<f64>, Array3<f64>, Array3<f64>) 
 
 fn outputs(p: &DetLossParams, e: &Example, v: &[f64]) -> Vec<f64> {
     let (c, b, d) = unflatten(e, v);
-    let f = forward(p, &DetLossInputs { cls_logits: c.view(), box_codes: b.view(), dir_logits: d.view(), anchors: &e.anchors, labels: e.labels.view(), box_targets: e.targets.view() }).unwrap();
+    let f = forward(
+        p,
+        &DetLossInputs {
+            cls_logits: c.view(),
+            box_codes: b.view(),
+            dir_logits: d.view(),
+            anchors: &e.anchors,
+            labels: e.labels.view(),
+            box_targets: e.targets.view(),
+        },
+    )
+    .unwrap();
     vec![f.l_cls, f.l_reg_l1, f.l_reg_iou, f.l_dir, f.l_det]
 }
 
 fn grads(p: &DetLossParams, e: &Example, v: &[f64], seeds: [f64; 5]) -> Vec<f64> {
     let (c, b, d) = unflatten(e, v);
-    let x = DetLossInputs { cls_logits: c.view(), box_codes: b.view(), dir_logits: d.view(), anchors: &e.anchors, labels: e.labels.view(), box_targets: e.targets.view() };
-    let cot = DetLossCotangents { d_l_cls: seeds[0], d_l_reg_l1: seeds[1], d_l_reg_iou: seeds[2], d_l_dir: seeds[3], d_l_det: seeds[4] };
+    let x = DetLossInputs {
+        cls_logits: c.view(),
+        box_codes: b.view(),
+        dir_logits: d.view(),
+        anchors: &e.anchors,
+        labels: e.labels.view(),
+        box_targets: e.targets.view(),
+    };
+    let cot = DetLossCotangents {
+        d_l_cls: seeds[0],
+        d_l_reg_l1: seeds[1],
+        d_l_reg_iou: seeds[2],
+        d_l_dir: seeds[3],
+        d_l_det: seeds[4],
+    };
     let g = backward(p, &x, &cot).unwrap();
-    g.d_cls_logits.iter().chain(g.d_box_codes.iter()).chain(g.d_dir_logits.iter()).copied().collect()
+    g.d_cls_logits
+        .iter()
+        .chain(g.d_box_codes.iter())
+        .chain(g.d_dir_logits.iter())
+        .copied()
+        .collect()
 }
 
 fn flat_inputs(e: &Example) -> Vec<f64> {
-    e.cls.iter().chain(e.codes.iter()).chain(e.dir.iter()).copied().collect()
+    e.cls
+        .iter()
+        .chain(e.codes.iter())
+        .chain(e.dir.iter())
+        .copied()
+        .collect()
 }
 
 #[test]
@@ -393,17 +537,31 @@ fn det_loss_gradients_match_central_differences_in_both_profiles() {
         let p = DetLossParams::for_profile(profile);
         for seed in [1, 2] {
             let e = example(profile, seed);
-            assert!(e.labels.iter().any(|&l| l > 0.0) && e.labels.iter().any(|&l| l < 0.0) || e.labels.iter().any(|&l| l > 0.0));
+            assert!(
+                e.labels.iter().any(|&l| l > 0.0) && e.labels.iter().any(|&l| l < 0.0)
+                    || e.labels.iter().any(|&l| l > 0.0)
+            );
             let x = flat_inputs(&e);
-            let blocks = Blocks::new(&[("cls_logits", e.cls.shape()), ("box_codes", e.codes.shape()), ("dir_logits", e.dir.shape())]);
+            let blocks = Blocks::new(&[
+                ("cls_logits", e.cls.shape()),
+                ("box_codes", e.codes.shape()),
+                ("dir_logits", e.dir.shape()),
+            ]);
             // Each term on its own, and L_det.
             for t in 0..5 {
                 let mut seeds = [0.0; 5];
                 seeds[t] = 1.0;
                 let analytic = grads(&p, &e, &x, seeds);
                 let label = format!("{profile} seed {seed} term {t}");
-                check_gradient(&label, |v| outputs(&p, &e, v)[t], &x, &analytic, &blocks, &FiniteDifference::default())
-                    .unwrap_or_else(|f| panic!("{f}"));
+                check_gradient(
+                    &label,
+                    |v| outputs(&p, &e, v)[t],
+                    &x,
+                    &analytic,
+                    &blocks,
+                    &FiniteDifference::default(),
+                )
+                .unwrap_or_else(|f| panic!("{f}"));
             }
         }
     }
@@ -420,7 +578,15 @@ fn det_loss_backward_is_the_adjoint_of_its_linearisation() {
         let v = [0.3, -0.7, 1.1, 0.4, 0.9];
         let j_u = jvp_by_central_difference(|y| outputs(&p, &e, y), &x, &u, 1e-6);
         let jt_v = grads(&p, &e, &x, v);
-        check_adjoint(&format!("det-loss {profile}"), &j_u, &v, &u, &jt_v, Tolerance::new(1e-8, 1e-6)).unwrap_or_else(|f| panic!("{f}"));
+        check_adjoint(
+            &format!("det-loss {profile}"),
+            &j_u,
+            &v,
+            &u,
+            &jt_v,
+            Tolerance::new(1e-8, 1e-6),
+        )
+        .unwrap_or_else(|f| panic!("{f}"));
         assert!(dot(&u, &jt_v).abs() > 1e-3);
     }
 }
@@ -451,7 +617,9 @@ fn ignored_anchors_and_negatives_get_no_regression_gradient() {
 fn det_loss_errors_name_the_tensor_and_index() {
     let op = by_name("det-loss").unwrap();
     let params = op.default_params(Profile::Upstream);
-    let ex = op.example_inputs(&params, ExampleSize::Toy, 1, true).unwrap();
+    let ex = op
+        .example_inputs(&params, ExampleSize::Toy, 1, true)
+        .unwrap();
     let run = |m: &TensorMap| op.run(&params, m, "test").unwrap_err().to_string();
     let mut m = ex.clone();
     m.get_mut("labels").unwrap()[[0, 3]] = 0.5;
@@ -462,7 +630,10 @@ fn det_loss_errors_name_the_tensor_and_index() {
     let mut m = ex.clone();
     m.get_mut("cls_logits").unwrap()[[0, 7, 2]] = f64::NAN;
     let err = run(&m);
-    assert!(err.contains("cls_logits") && err.contains("[0, 7, 2]"), "{err}");
+    assert!(
+        err.contains("cls_logits") && err.contains("[0, 7, 2]"),
+        "{err}"
+    );
     let mut m = ex.clone();
     let bad = ArrayD::zeros(ndarray::IxDyn(&[1, ex["cls_logits"].shape()[1], 2]));
     m.insert("cls_logits".into(), bad);
@@ -475,5 +646,9 @@ fn det_loss_errors_name_the_tensor_and_index() {
     let a = (0..labels.ncols()).find(|&a| labels[[0, a]] > 0.0).unwrap();
     let mut m = ex.clone();
     m.get_mut("box_codes").unwrap()[[0, a, 3]] = 800.0;
-    assert!(run(&m).contains(&format!("box_codes[0, {a}]")), "{}", run(&m));
+    assert!(
+        run(&m).contains(&format!("box_codes[0, {a}]")),
+        "{}",
+        run(&m)
+    );
 }

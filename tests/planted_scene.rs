@@ -10,6 +10,9 @@
 //! with the box reaches the class's matched threshold unless it is a forced match. And
 //! every planted box gets a positive.
 
+// Explicit indices mirror the grid indices (STYLE.md, practice 4).
+#![allow(clippy::needless_range_loop)]
+
 use liga_ref::anchors::{anchors_from_tensor, bev_grid, generate, AnchorParams};
 use liga_ref::box_coder::decode_one;
 use liga_ref::boxes::Box3d;
@@ -23,7 +26,10 @@ use ndarray::{s, Array3};
 fn planted() -> Vec<(Box3d, usize)> {
     vec![
         (Box3d::from_array([20.3, 3.1, -0.9, 3.9, 1.6, 1.5, 0.3]), 1),
-        (Box3d::from_array([12.6, -4.45, 0.3, 0.8, 0.6, 1.7, -1.2]), 2),
+        (
+            Box3d::from_array([12.6, -4.45, 0.3, 0.8, 0.6, 1.7, -1.2]),
+            2,
+        ),
     ]
 }
 
@@ -48,7 +54,11 @@ fn check_profile(profile: Profile) {
     let [n_y, n_x] = bev_grid(profile);
     assert_eq!(ap.grid, [n_y, n_x]);
     let mask_params = ForegroundMaskParams::for_profile(profile);
-    assert_eq!(mask_params.grid, vec![n_y, n_x], "{profile}: mask and anchors share one grid");
+    assert_eq!(
+        mask_params.grid,
+        vec![n_y, n_x],
+        "{profile}: mask and anchors share one grid"
+    );
     let voxels = VoxelGrid::for_profile(profile);
     assert_eq!(voxels.bev_shape(), [n_y, n_x]);
 
@@ -56,14 +66,29 @@ fn check_profile(profile: Profile) {
     // grid is paper-size work; the window keeps every anchor value of the full tensor).
     let full = generate(&ap).unwrap();
     let (y0, x0) = (n_y / 2 - 45, 40);
-    let window = full.slice(s![y0..y0 + 60, x0..x0 + 60, .., .., ..]).to_owned();
+    let window = full
+        .slice(s![y0..y0 + 60, x0..x0 + 60, .., .., ..])
+        .to_owned();
     let (anchors, n_c, n_r) = anchors_from_tensor(window.view()).unwrap();
     let boxes = planted();
     for (b, _) in &boxes {
-        let inside = anchors.iter().any(|a| (a.x - b.x).abs() < 1.0 && (a.y - b.y).abs() < 1.0);
-        assert!(inside, "{profile}: the window must contain the planted boxes");
+        let inside = anchors
+            .iter()
+            .any(|a| (a.x - b.x).abs() < 1.0 && (a.y - b.y).abs() < 1.0);
+        assert!(
+            inside,
+            "{profile}: the window must contain the planted boxes"
+        );
     }
-    let gt: Vec<GtBox> = boxes.iter().enumerate().map(|(row, (bbox, class))| GtBox { row, bbox: *bbox, class: *class }).collect();
+    let gt: Vec<GtBox> = boxes
+        .iter()
+        .enumerate()
+        .map(|(row, (bbox, class))| GtBox {
+            row,
+            bbox: *bbox,
+            class: *class,
+        })
+        .collect();
     let params = TargetAssignParams::for_profile(profile);
     let out = assign(&params, &anchors, n_c, n_r, &[gt]).unwrap();
 
@@ -90,17 +115,32 @@ fn check_profile(profile: Profile) {
         let (planted_box, class) = boxes[m];
         assert_eq!(out.labels[[0, a]], class as f64);
         // The foreground mask of Eq. 4 puts this cell inside the box.
-        assert_eq!(mask[[0, iy, ix]], 1.0, "{profile}: positive anchor at cell ({iy}, {ix}) outside M_fg");
+        assert_eq!(
+            mask[[0, iy, ix]],
+            1.0,
+            "{profile}: positive anchor at cell ({iy}, {ix}) outside M_fg"
+        );
         // The mask's cell position is the anchor (both profiles' rules agree).
-        assert!((xs[ix] - anchor.x).abs() <= 1e-12 && (ys[iy] - anchor.y).abs() <= 1e-12, "{profile}: mask cell ({iy}, {ix}) is not at the anchor");
+        assert!(
+            (xs[ix] - anchor.x).abs() <= 1e-12 && (ys[iy] - anchor.y).abs() <= 1e-12,
+            "{profile}: mask cell ({iy}, {ix}) is not at the anchor"
+        );
         // The voxel grid's cell centre: the same point (paper), within the drift (upstream).
         let (vx, vy) = voxel_cell_centre(&voxels, iy, ix);
         let drift = match profile {
             Profile::Paper => 1e-12,
             Profile::Upstream => 0.1 + 1e-9,
         };
-        assert!((vx - anchor.x).abs() <= drift && (vy - anchor.y).abs() <= drift, "{profile}: voxel centre ({vx}, {vy}) vs anchor ({}, {})", anchor.x, anchor.y);
-        assert!(planted_box.contains_bev_point(vx, vy), "{profile}: the voxel centre of a positive cell is outside the box");
+        assert!(
+            (vx - anchor.x).abs() <= drift && (vy - anchor.y).abs() <= drift,
+            "{profile}: voxel centre ({vx}, {vy}) vs anchor ({}, {})",
+            anchor.x,
+            anchor.y
+        );
+        assert!(
+            planted_box.contains_bev_point(vx, vy),
+            "{profile}: the voxel centre of a positive cell is outside the box"
+        );
         // Decoding the target gives the planted box.
         let mut t = [0.0; 7];
         for k in 0..7 {
@@ -109,15 +149,26 @@ fn check_profile(profile: Profile) {
         let back = decode_one(&params.coder, &t, anchor);
         for (u, v) in back.to_array().iter().zip(planted_box.to_array()) {
             let scale = v.abs().max(1.0);
-            let wrapped = (u - v).abs().min(((u - v).abs() - 2.0 * core::f64::consts::PI).abs());
-            assert!(wrapped <= 1e-12 * scale, "{profile}: decode(target) {u} vs planted {v}");
+            let wrapped = (u - v)
+                .abs()
+                .min(((u - v).abs() - 2.0 * core::f64::consts::PI).abs());
+            assert!(
+                wrapped <= 1e-12 * scale,
+                "{profile}: decode(target) {u} vs planted {v}"
+            );
         }
         // Above the matched threshold, or a forced match.
         let iou = match_iou(params.matching, anchor, &planted_box);
         assert_eq!(iou, out.max_iou[[0, a]]);
-        assert!(iou >= params.matched[class - 1] || out.forced[[0, a]] == 1.0, "{profile}: IoU {iou} below threshold and not forced");
+        assert!(
+            iou >= params.matched[class - 1] || out.forced[[0, a]] == 1.0,
+            "{profile}: IoU {iou} below threshold and not forced"
+        );
     }
-    assert!(positives_per_box.iter().all(|&n| n > 0), "{profile}: {positives_per_box:?}");
+    assert!(
+        positives_per_box.iter().all(|&n| n > 0),
+        "{profile}: {positives_per_box:?}"
+    );
 }
 
 #[test]

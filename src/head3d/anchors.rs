@@ -19,7 +19,6 @@
 //! Each coordinate is computed with one division (the stride), one product and one sum,
 //! in that order, in f64 (upstream builds them in float32 with `torch.arange`).
 
-
 pub mod cases;
 pub mod op;
 
@@ -227,7 +226,15 @@ impl AnchorParams {
 }
 
 /// The flat anchor index of `(iy, ix, c, r)`: `((iy · n_x + ix) · C + c) · R + r`.
-pub fn flat_index(n_x: usize, n_class: usize, n_rot: usize, iy: usize, ix: usize, c: usize, r: usize) -> usize {
+pub fn flat_index(
+    n_x: usize,
+    n_class: usize,
+    n_rot: usize,
+    iy: usize,
+    ix: usize,
+    c: usize,
+    r: usize,
+) -> usize {
     ((iy * n_x + ix) * n_class + c) * n_rot + r
 }
 

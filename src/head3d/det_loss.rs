@@ -36,7 +36,6 @@
 //! `∂d_6/∂δ_6 = cos(δ_6 − t_6)`; the IoU term through [`crate::iou_loss::backward_exact`];
 //! the direction term `softmax(ℓ) − onehot(bin)`. Targets, labels and anchors are constants.
 
-
 pub mod cases;
 pub mod op;
 
@@ -52,6 +51,7 @@ use crate::{Error, Result};
 
 /// Upstream's direction offset, the literal `DIR_OFFSET: 0.78539` of
 /// `liga.3d-and-bev.yaml` (π/4 truncated).
+#[allow(clippy::approx_constant)] // upstream's truncated literal, deliberately not FRAC_PI_4
 pub const UPSTREAM_DIR_OFFSET: f64 = 0.78539;
 
 /// Upstream's `CLAMP_VALUE: 10.0` (`liga.3d-and-bev.yaml`, `anchor_head_template.py`).
@@ -138,7 +138,11 @@ impl DetLossParams {
             dir: 0.2,
         };
         let (reg_loss, dir_offset, normaliser) = match profile {
-            Profile::Paper => (RegLoss::L1, core::f64::consts::FRAC_PI_4, Normaliser::Positives),
+            Profile::Paper => (
+                RegLoss::L1,
+                core::f64::consts::FRAC_PI_4,
+                Normaliser::Positives,
+            ),
             Profile::Upstream => (
                 RegLoss::SmoothL1 {
                     beta: UPSTREAM_BETA,
@@ -176,11 +180,17 @@ impl DetLossParams {
         };
         finite("alpha", self.alpha)?;
         if !(0.0..=1.0).contains(&self.alpha) {
-            return Err(Error::param("alpha", format!("must be in [0, 1], got {}", self.alpha)));
+            return Err(Error::param(
+                "alpha",
+                format!("must be in [0, 1], got {}", self.alpha),
+            ));
         }
         finite("gamma", self.gamma)?;
         if self.gamma < 0.0 {
-            return Err(Error::param("gamma", format!("must be >= 0, got {}", self.gamma)));
+            return Err(Error::param(
+                "gamma",
+                format!("must be >= 0, got {}", self.gamma),
+            ));
         }
         if let RegLoss::SmoothL1 { beta } = self.reg_loss {
             if !(beta.is_finite() && beta > 0.0) {
@@ -203,7 +213,12 @@ impl DetLossParams {
             }
         }
         let w = &self.weights;
-        for (name, v) in [("weights.cls", w.cls), ("weights.reg_l1", w.reg_l1), ("weights.reg_iou", w.reg_iou), ("weights.dir", w.dir)] {
+        for (name, v) in [
+            ("weights.cls", w.cls),
+            ("weights.reg_l1", w.reg_l1),
+            ("weights.reg_iou", w.reg_iou),
+            ("weights.dir", w.dir),
+        ] {
             finite(name, v)?;
         }
         Ok(())
@@ -308,7 +323,10 @@ pub fn focal(x: f64, positive: bool, alpha: f64, gamma: f64) -> (f64, f64) {
     } else {
         let s = x.max(0.0) + l; // −log(1 − p)
         let pg = pow_gamma(p, gamma);
-        ((1.0 - alpha) * pg * s, (1.0 - alpha) * pg * (gamma * q * s + p))
+        (
+            (1.0 - alpha) * pg * s,
+            (1.0 - alpha) * pg * (gamma * q * s + p),
+        )
     }
 }
 
@@ -382,17 +400,32 @@ fn check(params: &DetLossParams, x: &DetLossInputs) -> Result<Checked> {
     if n_a != x.anchors.len() || n_k == 0 {
         return Err(Error::shape(
             "cls_logits",
-            format!("(B, A, K) with A = {} anchors and K >= 1 classes", x.anchors.len()),
+            format!(
+                "(B, A, K) with A = {} anchors and K >= 1 classes",
+                x.anchors.len()
+            ),
             s,
         ));
     }
-    for (name, t, last) in [("box_codes", &x.box_codes, 7usize), ("dir_logits", &x.dir_logits, 2), ("box_targets", &x.box_targets, 7)] {
+    for (name, t, last) in [
+        ("box_codes", &x.box_codes, 7usize),
+        ("dir_logits", &x.dir_logits, 2),
+        ("box_targets", &x.box_targets, 7),
+    ] {
         if t.shape() != [n_b, n_a, last] {
-            return Err(Error::shape(name, format!("(B, A, {last}) = [{n_b}, {n_a}, {last}]"), t.shape()));
+            return Err(Error::shape(
+                name,
+                format!("(B, A, {last}) = [{n_b}, {n_a}, {last}]"),
+                t.shape(),
+            ));
         }
     }
     if x.labels.shape() != [n_b, n_a] {
-        return Err(Error::shape("labels", format!("(B, A) = [{n_b}, {n_a}]"), x.labels.shape()));
+        return Err(Error::shape(
+            "labels",
+            format!("(B, A) = [{n_b}, {n_a}]"),
+            x.labels.shape(),
+        ));
     }
     crate::tensor::ensure_finite("cls_logits", &x.cls_logits)?;
     crate::tensor::ensure_finite("box_codes", &x.box_codes)?;
@@ -500,7 +533,13 @@ pub fn forward(params: &DetLossParams, x: &DetLossInputs) -> Result<DetLossForwa
     }
     let (codes, anchors) = positive_codes(x, &c);
     let ones = vec![1.0; c.positives.len()];
-    let iou = crate::iou_loss::forward(&params.iou_loss_params(), codes.view(), &anchors, &c.target_boxes, &ones)?;
+    let iou = crate::iou_loss::forward(
+        &params.iou_loss_params(),
+        codes.view(),
+        &anchors,
+        &c.target_boxes,
+        &ones,
+    )?;
     let s_iou: f64 = iou.loss.iter().fold(0.0, |acc, v| acc + v);
     let l_cls = s_cls / c.n_cls;
     let l_reg_l1 = s_l1 / c.n_reg;
@@ -534,9 +573,19 @@ pub fn softmax_ce(l0: f64, l1: f64, bin: usize) -> (f64, [f64; 2]) {
 }
 
 /// The gradients of `Σ_t d_t · L_t` (the five outputs) with respect to the predictions.
-pub fn backward(params: &DetLossParams, x: &DetLossInputs, d: &DetLossCotangents) -> Result<DetLossGrads> {
+pub fn backward(
+    params: &DetLossParams,
+    x: &DetLossInputs,
+    d: &DetLossCotangents,
+) -> Result<DetLossGrads> {
     let c = check(params, x)?;
-    for (name, v) in [("d_l_cls", d.d_l_cls), ("d_l_reg_l1", d.d_l_reg_l1), ("d_l_reg_iou", d.d_l_reg_iou), ("d_l_dir", d.d_l_dir), ("d_l_det", d.d_l_det)] {
+    for (name, v) in [
+        ("d_l_cls", d.d_l_cls),
+        ("d_l_reg_l1", d.d_l_reg_l1),
+        ("d_l_reg_iou", d.d_l_reg_iou),
+        ("d_l_dir", d.d_l_dir),
+        ("d_l_det", d.d_l_det),
+    ] {
         if !v.is_finite() {
             return Err(Error::NonFinite {
                 tensor: name.into(),
@@ -560,7 +609,8 @@ pub fn backward(params: &DetLossParams, x: &DetLossInputs, d: &DetLossCotangents
             }
             for k in 0..c.n_k {
                 let z = l == (k + 1) as f64;
-                d_cls[[b, a, k]] = g_cls * focal(x.cls_logits[[b, a, k]], z, params.alpha, params.gamma).1;
+                d_cls[[b, a, k]] =
+                    g_cls * focal(x.cls_logits[[b, a, k]], z, params.alpha, params.gamma).1;
             }
         }
     }
@@ -579,7 +629,14 @@ pub fn backward(params: &DetLossParams, x: &DetLossInputs, d: &DetLossCotangents
     let (codes, anchors) = positive_codes(x, &c);
     let ones = vec![1.0; c.positives.len()];
     let seeds = vec![g_iou; c.positives.len()];
-    let d_iou = crate::iou_loss::backward_exact(&params.iou_loss_params(), codes.view(), &anchors, &c.target_boxes, &ones, &seeds)?;
+    let d_iou = crate::iou_loss::backward_exact(
+        &params.iou_loss_params(),
+        codes.view(),
+        &anchors,
+        &c.target_boxes,
+        &ones,
+        &seeds,
+    )?;
     for (i, &(b, a)) in c.positives.iter().enumerate() {
         for k in 0..7 {
             d_box[[b, a, k]] += d_iou[[i, k]];

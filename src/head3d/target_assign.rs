@@ -27,7 +27,6 @@
 //! box `j` in row order, anchors in flat order update `m_a` only on a strictly larger IoU,
 //! which gives the first-index argmax.
 
-
 pub mod cases;
 pub mod op;
 
@@ -221,7 +220,12 @@ pub fn nearest_bev_rect(b: &Box3d) -> Rect {
     } else {
         (b.dy, b.dx)
     };
-    [b.x - d0 / 2.0, b.y - d1 / 2.0, b.x + d0 / 2.0, b.y + d1 / 2.0]
+    [
+        b.x - d0 / 2.0,
+        b.y - d1 / 2.0,
+        b.x + d0 / 2.0,
+        b.y + d1 / 2.0,
+    ]
 }
 
 /// Upstream's `boxes_iou_normal` of two rectangles: `I / max(area_a + area_b − I, 1e-6)`,
@@ -310,7 +314,11 @@ fn match_class(
         for (i, &a) in class_anchors.iter().enumerate() {
             let ar = &anchor_rects[a];
             // Strict overlap (beyond `gap`) of the bounding rectangles.
-            if ar[2] + gap <= gr[0] || gr[2] + gap <= ar[0] || ar[3] + gap <= gr[1] || gr[3] + gap <= ar[1] {
+            if ar[2] + gap <= gr[0]
+                || gr[2] + gap <= ar[0]
+                || ar[3] + gap <= gr[1]
+                || gr[3] + gap <= ar[1]
+            {
                 continue;
             }
             let iou = match matching {

@@ -22,8 +22,8 @@ use crate::gradcheck::Tolerance;
 use crate::profile::Profile;
 use crate::tensor::TensorMap;
 use crate::{
-    anchors, bev, box_coder, depth_estimate, depth_loss, depth_metrics, det_loss, imitation,
-    iou3d, iou_loss, plane_sweep, prob_volume, target_assign, voxel_resample,
+    anchors, bev, box_coder, depth_estimate, depth_loss, depth_metrics, det_loss, imitation, iou3d,
+    iou_loss, plane_sweep, prob_volume, target_assign, voxel_resample,
 };
 use crate::{Error, Result};
 
@@ -272,9 +272,18 @@ pub static REGISTRY: &[Entry] = &[
         op: &iou_loss::op::IouLossOp,
         fixture: iou_loss::cases::fixture,
     },
-    Entry { op: &anchors::op::AnchorsOp, fixture: anchors::cases::fixture },
-    Entry { op: &target_assign::op::TargetAssignOp, fixture: target_assign::cases::fixture },
-    Entry { op: &det_loss::op::DetLossOp, fixture: det_loss::cases::fixture },
+    Entry {
+        op: &anchors::op::AnchorsOp,
+        fixture: anchors::cases::fixture,
+    },
+    Entry {
+        op: &target_assign::op::TargetAssignOp,
+        fixture: target_assign::cases::fixture,
+    },
+    Entry {
+        op: &det_loss::op::DetLossOp,
+        fixture: det_loss::cases::fixture,
+    },
 ];
 
 /// Every op, in paper order.

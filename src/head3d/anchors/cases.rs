@@ -17,7 +17,13 @@ pub const NOTES: &[(&str, &str)] = &[
     ("literal_1_57", "The second rotation is 1.57, not pi/2 (upstream)."),
 ];
 
-fn case(name: &'static str, comment: &str, flags: &[&'static str], group: &'static str, p: AnchorParams) -> CaseSpec {
+fn case(
+    name: &'static str,
+    comment: &str,
+    flags: &[&'static str],
+    group: &'static str,
+    p: AnchorParams,
+) -> CaseSpec {
     let mut all = vec![match p.profile {
         Profile::Paper => "paper_profile",
         Profile::Upstream => "upstream_profile",
@@ -43,22 +49,46 @@ fn small(profile: Profile, grid: [usize; 2]) -> AnchorParams {
 
 /// Paper: 4 × 3 cells of 1.6 m × 1.2 m.
 pub fn small_grid_paper() -> CaseSpec {
-    case("small_grid_paper", "A 4 x 3 grid (n_y x n_x) on the cell centres, three classes, rotations 0 and pi/2", &["small_grid"], "paper_small_grid", small(Profile::Paper, [4, 3]))
+    case(
+        "small_grid_paper",
+        "A 4 x 3 grid (n_y x n_x) on the cell centres, three classes, rotations 0 and pi/2",
+        &["small_grid"],
+        "paper_small_grid",
+        small(Profile::Paper, [4, 3]),
+    )
 }
 
 /// Upstream: the same range and grid, corner-aligned.
 pub fn small_grid_upstream() -> CaseSpec {
-    case("small_grid_upstream", "The same 4 x 3 grid corner-aligned: the first and last anchors sit on the range's edges", &["small_grid", "literal_1_57"], "upstream_small_grid", small(Profile::Upstream, [4, 3]))
+    case(
+        "small_grid_upstream",
+        "The same 4 x 3 grid corner-aligned: the first and last anchors sit on the range's edges",
+        &["small_grid", "literal_1_57"],
+        "upstream_small_grid",
+        small(Profile::Upstream, [4, 3]),
+    )
 }
 
 /// One cell along x: the centre (paper) and x_min (upstream).
 pub fn single_cell_paper() -> CaseSpec {
-    case("single_cell_paper", "n_x = 1: the anchor sits on the cell centre x = (x_min + x_max)/2", &["small_grid", "single_cell"], "paper_single_cell", small(Profile::Paper, [2, 1]))
+    case(
+        "single_cell_paper",
+        "n_x = 1: the anchor sits on the cell centre x = (x_min + x_max)/2",
+        &["small_grid", "single_cell"],
+        "paper_single_cell",
+        small(Profile::Paper, [2, 1]),
+    )
 }
 
 /// One cell along x, upstream: `x_0 = x_min` (upstream divides by n − 1 = 0; arange then yields x_min).
 pub fn single_cell_upstream() -> CaseSpec {
-    case("single_cell_upstream", "n_x = 1 corner-aligned: x_0 = x_min", &["small_grid", "single_cell", "literal_1_57"], "upstream_single_cell", small(Profile::Upstream, [2, 1]))
+    case(
+        "single_cell_upstream",
+        "n_x = 1 corner-aligned: x_0 = x_min",
+        &["small_grid", "single_cell", "literal_1_57"],
+        "upstream_single_cell",
+        small(Profile::Upstream, [2, 1]),
+    )
 }
 
 /// The upstream rotations with cell-centre positions, for a reader comparing the two
@@ -67,7 +97,13 @@ pub fn cell_centres_with_1_57() -> CaseSpec {
     let mut p = small(Profile::Upstream, [2, 2]);
     p.positions = AnchorPositions::CellCentres;
     p.rotations = vec![0.0, UPSTREAM_ROTATION_90];
-    case("cell_centres_with_1_57", "Cell centres with upstream's rotations: only the rotation differs from the paper profile", &["small_grid", "literal_1_57"], "upstream_cell_centres", p)
+    case(
+        "cell_centres_with_1_57",
+        "Cell centres with upstream's rotations: only the rotation differs from the paper profile",
+        &["small_grid", "literal_1_57"],
+        "upstream_cell_centres",
+        p,
+    )
 }
 
 /// `fixtures/anchors.json`.

@@ -37,7 +37,12 @@ impl Op for AnchorsOp {
     fn default_tolerance(&self) -> (Tolerance, Tolerance) {
         (TOLERANCE, TOLERANCE)
     }
-    fn run(&self, params: &serde_json::Value, inputs: &TensorMap, source: &str) -> Result<TensorMap> {
+    fn run(
+        &self,
+        params: &serde_json::Value,
+        inputs: &TensorMap,
+        source: &str,
+    ) -> Result<TensorMap> {
         let p: AnchorParams = parse_params(params, source)?;
         reject_unknown_inputs(self, inputs, source)?;
         let mut out = TensorMap::new();

@@ -11,7 +11,9 @@ use crate::anchors::{anchors_from_tensor, generate, AnchorParams};
 use crate::box_coder::encode_one;
 use crate::boxes::Box3d;
 use crate::cases::{build_fixture, case_rng, CaseSpec};
-use crate::det_loss::op::{predictions_near_targets, DetLossOp, GRADIENT_TOLERANCE, TERMS, TOLERANCE};
+use crate::det_loss::op::{
+    predictions_near_targets, DetLossOp, GRADIENT_TOLERANCE, TERMS, TOLERANCE,
+};
 use crate::det_loss::{target_heading, DetLossParams, UPSTREAM_BETA};
 use crate::fixtures::FixtureFile;
 use crate::profile::Profile;
@@ -116,7 +118,12 @@ fn random_labels(name: &str, n_b: usize, pos: f64, ign: f64) -> Array2<f64> {
     l
 }
 
-fn flags_of(profile: Profile, labels: &Array2<f64>, inputs: &TensorMap, extra: &[&'static str]) -> Vec<&'static str> {
+fn flags_of(
+    profile: Profile,
+    labels: &Array2<f64>,
+    inputs: &TensorMap,
+    extra: &[&'static str],
+) -> Vec<&'static str> {
     let p = DetLossParams::for_profile(profile);
     let mut f = vec![match profile {
         Profile::Paper => "paper_profile",
@@ -131,7 +138,11 @@ fn flags_of(profile: Profile, labels: &Array2<f64>, inputs: &TensorMap, extra: &
     if profile == Profile::Upstream && total > 0 && (total as f64) / (n_b as f64) < 10.0 {
         f.push("upstream_clamp_active");
     }
-    if labels.rows().into_iter().any(|r| r.iter().filter(|&&l| l > 0.0).count() > 10) {
+    if labels
+        .rows()
+        .into_iter()
+        .any(|r| r.iter().filter(|&&l| l > 0.0).count() > 10)
+    {
         f.push("many_positives");
     }
     if labels.iter().any(|&l| l < 0.0) {
@@ -145,7 +156,10 @@ fn flags_of(profile: Profile, labels: &Array2<f64>, inputs: &TensorMap, extra: &
         f.push("large_logits");
     }
     let (codes, targets) = (&inputs["box_codes"], &inputs["box_targets"]);
-    let anchors = inputs["anchors"].clone().into_dimensionality::<ndarray::Ix5>().expect("5-d");
+    let anchors = inputs["anchors"]
+        .clone()
+        .into_dimensionality::<ndarray::Ix5>()
+        .expect("5-d");
     let (flat, _, _) = anchors_from_tensor(anchors.view()).expect("valid");
     let mut zero = false;
     let mut at_beta = false;
@@ -165,7 +179,8 @@ fn flags_of(profile: Profile, labels: &Array2<f64>, inputs: &TensorMap, extra: &
                 t[k] = targets[[b, a, k]];
             }
             let h = target_heading(&p, &t, &flat[a]);
-            let v = crate::box_coder::limit_period(h - p.dir_offset, 0.0, 2.0 * core::f64::consts::PI);
+            let v =
+                crate::box_coder::limit_period(h - p.dir_offset, 0.0, 2.0 * core::f64::consts::PI);
             let pi = core::f64::consts::PI;
             boundary |= v.abs() < 1e-9 || (v - pi).abs() < 1e-9 || (v - 2.0 * pi).abs() < 1e-9;
         }
@@ -182,7 +197,14 @@ fn flags_of(profile: Profile, labels: &Array2<f64>, inputs: &TensorMap, extra: &
     f
 }
 
-fn case(name: &'static str, comment: &str, extra: &[&'static str], profile: Profile, inputs: TensorMap, labels: &Array2<f64>) -> CaseSpec {
+fn case(
+    name: &'static str,
+    comment: &str,
+    extra: &[&'static str],
+    profile: Profile,
+    inputs: TensorMap,
+    labels: &Array2<f64>,
+) -> CaseSpec {
     CaseSpec {
         name,
         comment: comment.to_string(),
@@ -197,7 +219,14 @@ fn case(name: &'static str, comment: &str, extra: &[&'static str], profile: Prof
 fn generic(name: &'static str, profile: Profile) -> CaseSpec {
     let labels = random_labels(name, 2, 0.3, 0.15);
     let (inputs, _) = make_inputs(profile, name, labels.clone());
-    case(name, "Two samples, about 30 % positives and 15 % ignored anchors; predictions near the targets", &[], profile, inputs, &labels)
+    case(
+        name,
+        "Two samples, about 30 % positives and 15 % ignored anchors; predictions near the targets",
+        &[],
+        profile,
+        inputs,
+        &labels,
+    )
 }
 
 /// Random batch, paper.
@@ -216,7 +245,14 @@ fn many(name: &'static str, profile: Profile) -> CaseSpec {
         labels[[0, a]] = ((a / 2) % 3 + 1) as f64;
     }
     let (inputs, _) = make_inputs(profile, name, labels.clone());
-    case(name, "Every one of the 12 anchors positive: above upstream's clamp of 10", &[], profile, inputs, &labels)
+    case(
+        name,
+        "Every one of the 12 anchors positive: above upstream's clamp of 10",
+        &[],
+        profile,
+        inputs,
+        &labels,
+    )
 }
 
 /// All 12 anchors positive, paper.
@@ -301,7 +337,14 @@ pub fn dir_boundary_headings_upstream() -> CaseSpec {
     let pi = core::f64::consts::PI;
     // heading_g = t_6 + 0: exactly the offset (v = 0, bin 0), 1e-12 below it (v just under
     // 2π, bin 1), and offset + π (v ≈ π: bin by the f64 rounding of the formula).
-    let headings = [off, off - 1e-12, off + pi, off + pi - 1e-12, off + 1e-12, -pi + off];
+    let headings = [
+        off,
+        off - 1e-12,
+        off + pi,
+        off + pi - 1e-12,
+        off + 1e-12,
+        -pi + off,
+    ];
     for (i, h) in headings.iter().enumerate() {
         let a = 2 * i;
         targets[[0, a, 6]] = *h;
@@ -334,7 +377,14 @@ pub fn dir_boundary_headings_paper() -> CaseSpec {
     }
     inputs.insert("box_targets".into(), targets);
     inputs.insert("box_codes".into(), codes);
-    case(name, "Target headings at pi/4, 1e-12 below and above it, and at pi/4 + pi (and 1e-12 below)", &[], profile, inputs, &labels)
+    case(
+        name,
+        "Target headings at pi/4, 1e-12 below and above it, and at pi/4 + pi (and 1e-12 below)",
+        &[],
+        profile,
+        inputs,
+        &labels,
+    )
 }
 
 /// `fixtures/det_loss.json`.

@@ -5,11 +5,11 @@ use ndarray::{Array0, Array1, Array3, ArrayD, Ix0, Ix2, Ix3, Ix5};
 use crate::gradcheck::Tolerance;
 use crate::head3d::anchors::{anchors_from_tensor, generate, AnchorParams};
 use crate::head3d::det_loss::{backward, forward, DetLossCotangents, DetLossInputs, DetLossParams};
-use crate::head3d::target_assign::{assign, gt_from_tensors, TargetAssignParams};
 use crate::head3d::target_assign::op::random_gt;
+use crate::head3d::target_assign::{assign, gt_from_tensors, TargetAssignParams};
 use crate::profile::Profile;
-use crate::rng::SeededRng;
 use crate::registry::{parse_params, reject_unknown_inputs, ExampleSize, Op, OpInfo, TensorDoc};
+use crate::rng::SeededRng;
 use crate::tensor::{take, to_dyn, TensorMap};
 use crate::{Error, Result};
 
@@ -28,24 +28,52 @@ const ANCHOR_LAYOUT: &str = "(n_y, n_x, C, R, 7) [x, y, z, dx, dy, dz, heading]"
 pub const TERMS: [&str; 5] = ["l_cls", "l_reg_l1", "l_reg_iou", "l_dir", "l_det"];
 
 const TENSORS: &[TensorDoc] = &[
-    TensorDoc::input("cls_logits", "(B, A, K)", "class logits x (the head's (B, n_y, n_x, C R K) reshaped)"),
-    TensorDoc::input("box_codes", "(B, A, 7)", "box regression delta_p, coder column order"),
+    TensorDoc::input(
+        "cls_logits",
+        "(B, A, K)",
+        "class logits x (the head's (B, n_y, n_x, C R K) reshaped)",
+    ),
+    TensorDoc::input(
+        "box_codes",
+        "(B, A, 7)",
+        "box regression delta_p, coder column order",
+    ),
     TensorDoc::input("dir_logits", "(B, A, 2)", "direction logits"),
     TensorDoc::fixed_input("anchors", ANCHOR_LAYOUT, "the anchor set xi_a"),
-    TensorDoc::fixed_input("labels", "(B, A)", "-1 ignored, 0 negative, 1..=K positive (op `target-assign`)"),
-    TensorDoc::fixed_input("box_targets", "(B, A, 7)", "encoded targets t (read at positives)"),
+    TensorDoc::fixed_input(
+        "labels",
+        "(B, A)",
+        "-1 ignored, 0 negative, 1..=K positive (op `target-assign`)",
+    ),
+    TensorDoc::fixed_input(
+        "box_targets",
+        "(B, A, 7)",
+        "encoded targets t (read at positives)",
+    ),
     TensorDoc::cotangent("d_l_cls", "()", "seed gradient of l_cls"),
     TensorDoc::cotangent("d_l_reg_l1", "()", "seed gradient of l_reg_l1"),
     TensorDoc::cotangent("d_l_reg_iou", "()", "seed gradient of l_reg_iou"),
     TensorDoc::cotangent("d_l_dir", "()", "seed gradient of l_dir"),
     TensorDoc::cotangent("d_l_det", "()", "seed gradient of l_det"),
     TensorDoc::output("l_cls", "()", "L_cls, normalised, before lambda_cls"),
-    TensorDoc::output("l_reg_l1", "()", "L_reg^L1, normalised, before lambda_reg^L1"),
-    TensorDoc::output("l_reg_iou", "()", "L_reg^IoU, normalised, before lambda_reg^IoU"),
+    TensorDoc::output(
+        "l_reg_l1",
+        "()",
+        "L_reg^L1, normalised, before lambda_reg^L1",
+    ),
+    TensorDoc::output(
+        "l_reg_iou",
+        "()",
+        "L_reg^IoU, normalised, before lambda_reg^IoU",
+    ),
     TensorDoc::output("l_dir", "()", "L_dir, normalised, before lambda_dir"),
     TensorDoc::output("l_det", "()", "L_det = sum of lambda_t L_t (Eq. 5)"),
     TensorDoc::output("num_pos", "(B)", "positive anchors per sample N_b"),
-    TensorDoc::output("dir_targets", "(B, A)", "direction bin of each positive, -1 elsewhere"),
+    TensorDoc::output(
+        "dir_targets",
+        "(B, A)",
+        "direction bin of each positive, -1 elsewhere",
+    ),
     TensorDoc::gradient("d_cls_logits", "(B, A, K)", "d(sum_t d_t L_t)/dx"),
     TensorDoc::gradient("d_box_codes", "(B, A, 7)", "d(sum_t d_t L_t)/d delta_p"),
     TensorDoc::gradient("d_dir_logits", "(B, A, 2)", "d(sum_t d_t L_t)/d logits"),
@@ -73,7 +101,12 @@ impl Op for DetLossOp {
     fn default_tolerance(&self) -> (Tolerance, Tolerance) {
         (TOLERANCE, GRADIENT_TOLERANCE)
     }
-    fn run(&self, params: &serde_json::Value, inputs: &TensorMap, source: &str) -> Result<TensorMap> {
+    fn run(
+        &self,
+        params: &serde_json::Value,
+        inputs: &TensorMap,
+        source: &str,
+    ) -> Result<TensorMap> {
         let p: DetLossParams = parse_params(params, source)?;
         reject_unknown_inputs(self, inputs, source)?;
         let cls = take::<Ix3>(inputs, "cls_logits", "(B, A, K)", source)?;
@@ -100,7 +133,10 @@ impl Op for DetLossOp {
         };
         let f = forward(&p, &x)?;
         let mut out = TensorMap::new();
-        for (name, v) in TERMS.iter().zip([f.l_cls, f.l_reg_l1, f.l_reg_iou, f.l_dir, f.l_det]) {
+        for (name, v) in TERMS
+            .iter()
+            .zip([f.l_cls, f.l_reg_l1, f.l_reg_iou, f.l_dir, f.l_det])
+        {
             out.insert((*name).into(), scalar(v));
         }
         out.insert(
@@ -108,12 +144,20 @@ impl Op for DetLossOp {
             to_dyn(Array1::from_iter(f.num_pos.iter().map(|&n| n as f64))),
         );
         out.insert("dir_targets".into(), to_dyn(f.dir_targets));
-        let given: Vec<&str> = TERMS.iter().copied().filter(|t| inputs.contains_key(&format!("d_{t}"))).collect();
+        let given: Vec<&str> = TERMS
+            .iter()
+            .copied()
+            .filter(|t| inputs.contains_key(&format!("d_{t}")))
+            .collect();
         if given.is_empty() {
             return Ok(out);
         }
         if given.len() != TERMS.len() {
-            let missing: Vec<String> = TERMS.iter().filter(|t| !given.contains(t)).map(|t| format!("d_{t}")).collect();
+            let missing: Vec<String> = TERMS
+                .iter()
+                .filter(|t| !given.contains(t))
+                .map(|t| format!("d_{t}"))
+                .collect();
             return Err(Error::MissingTensor {
                 name: missing.join(", "),
                 file: format!("{source} (the backward needs all five cotangents)"),
@@ -121,7 +165,9 @@ impl Op for DetLossOp {
         }
         let mut seeds = [0.0; 5];
         for (s, t) in seeds.iter_mut().zip(TERMS) {
-            *s = *take::<Ix0>(inputs, &format!("d_{t}"), "()", source)?.first().expect("scalar");
+            *s = *take::<Ix0>(inputs, &format!("d_{t}"), "()", source)?
+                .first()
+                .expect("scalar");
         }
         let d = DetLossCotangents {
             d_l_cls: seeds[0],
@@ -172,7 +218,10 @@ impl Op for DetLossOp {
         map.insert("box_targets".into(), to_dyn(a.box_targets));
         if with_cotangents {
             for t in TERMS {
-                map.insert(format!("d_{t}"), scalar(if t == "l_det" { 1.0 } else { 0.0 }));
+                map.insert(
+                    format!("d_{t}"),
+                    scalar(if t == "l_det" { 1.0 } else { 0.0 }),
+                );
             }
         }
         Ok(map)
@@ -199,7 +248,11 @@ pub fn predictions_near_targets(
             }
             for k in 0..7 {
                 let off = rng.uniform(0.02, 0.2) * if rng.below(2) == 0 { -1.0 } else { 1.0 };
-                codes[[b, a, k]] = if labels[[b, a]] > 0.0 { targets[[b, a, k]] + off } else { off };
+                codes[[b, a, k]] = if labels[[b, a]] > 0.0 {
+                    targets[[b, a, k]] + off
+                } else {
+                    off
+                };
             }
             for k in 0..2 {
                 dir[[b, a, k]] = rng.uniform(-2.0, 2.0);

@@ -7,7 +7,9 @@
 
 use ndarray::{Array2, Array3, Array5};
 
-use crate::anchors::{anchors_from_tensor, generate, AnchorClass, AnchorParams, AnchorPositions, UPSTREAM_ROTATION_90};
+use crate::anchors::{
+    anchors_from_tensor, generate, AnchorClass, AnchorParams, AnchorPositions, UPSTREAM_ROTATION_90,
+};
 use crate::boxes::Box3d;
 use crate::cases::{build_fixture, case_rng, CaseSpec};
 use crate::fixtures::FixtureFile;
@@ -43,9 +45,21 @@ pub fn test_anchors(profile: Profile) -> Array5<f64> {
         AnchorPositions::CornerAligned => [0.0, -1.0, -3.0, 6.0, 1.0, 1.0],
     };
     p.classes = vec![
-        AnchorClass { name: "Car".into(), size: [4.0, 2.0, 1.5], bottom_z: -1.75 },
-        AnchorClass { name: "Pedestrian".into(), size: [1.0, 0.5, 1.75], bottom_z: -0.625 },
-        AnchorClass { name: "Cyclist".into(), size: [2.0, 0.5, 1.75], bottom_z: -0.625 },
+        AnchorClass {
+            name: "Car".into(),
+            size: [4.0, 2.0, 1.5],
+            bottom_z: -1.75,
+        },
+        AnchorClass {
+            name: "Pedestrian".into(),
+            size: [1.0, 0.5, 1.75],
+            bottom_z: -0.625,
+        },
+        AnchorClass {
+            name: "Cyclist".into(),
+            size: [2.0, 0.5, 1.75],
+            bottom_z: -0.625,
+        },
     ];
     if profile == Profile::Upstream {
         p.rotations = vec![0.0, UPSTREAM_ROTATION_90];
@@ -74,7 +88,12 @@ fn gt_tensors(samples: &[Vec<[f64; 8]>]) -> (Array3<f64>, Array2<f64>) {
 /// The edge-case flags these inputs hit, by exact predicates on the IoUs of every
 /// anchor–box pair of the same class (the assignment's own rules, evaluated without its
 /// prefilter) and on the assignment under the other matching.
-pub fn computed_flags(params: &TargetAssignParams, anchors: &Array5<f64>, boxes: &Array3<f64>, classes: &Array2<f64>) -> Vec<&'static str> {
+pub fn computed_flags(
+    params: &TargetAssignParams,
+    anchors: &Array5<f64>,
+    boxes: &Array3<f64>,
+    classes: &Array2<f64>,
+) -> Vec<&'static str> {
     let (flat, n_c, n_r) = anchors_from_tensor(anchors.view()).expect("valid anchors");
     let gt = gt_from_tensors(boxes.view(), classes.view(), n_c).expect("valid boxes");
     let mut flags = Vec::new();
@@ -91,13 +110,31 @@ pub fn computed_flags(params: &TargetAssignParams, anchors: &Array5<f64>, boxes:
             add("empty_gt", &mut flags);
         }
         for c in 0..n_c {
-            let gts: Vec<&Box3d> = sample.iter().filter(|g| g.class == c + 1).map(|g| &g.bbox).collect();
+            let gts: Vec<&Box3d> = sample
+                .iter()
+                .filter(|g| g.class == c + 1)
+                .map(|g| &g.bbox)
+                .collect();
             if gts.is_empty() {
                 continue;
             }
-            let class_anchors: Vec<&Box3d> = flat.iter().enumerate().filter(|(a, _)| (a / n_r) % n_c == c).map(|(_, b)| b).collect();
-            let iou: Vec<Vec<f64>> = class_anchors.iter().map(|a| gts.iter().map(|g| match_iou(params.matching, a, g)).collect()).collect();
-            let g_max: Vec<f64> = (0..gts.len()).map(|j| iou.iter().map(|r| r[j]).fold(0.0, f64::max)).collect();
+            let class_anchors: Vec<&Box3d> = flat
+                .iter()
+                .enumerate()
+                .filter(|(a, _)| (a / n_r) % n_c == c)
+                .map(|(_, b)| b)
+                .collect();
+            let iou: Vec<Vec<f64>> = class_anchors
+                .iter()
+                .map(|a| {
+                    gts.iter()
+                        .map(|g| match_iou(params.matching, a, g))
+                        .collect()
+                })
+                .collect();
+            let g_max: Vec<f64> = (0..gts.len())
+                .map(|j| iou.iter().map(|r| r[j]).fold(0.0, f64::max))
+                .collect();
             for (j, &g) in g_max.iter().enumerate() {
                 if g == 0.0 {
                     add("gt_outside_grid", &mut flags);
@@ -135,7 +172,14 @@ pub fn computed_flags(params: &TargetAssignParams, anchors: &Array5<f64>, boxes:
     flags
 }
 
-fn case(name: &'static str, comment: &str, extra: &[&'static str], profile: Profile, boxes: Array3<f64>, classes: Array2<f64>) -> CaseSpec {
+fn case(
+    name: &'static str,
+    comment: &str,
+    extra: &[&'static str],
+    profile: Profile,
+    boxes: Array3<f64>,
+    classes: Array2<f64>,
+) -> CaseSpec {
     let p = TargetAssignParams::for_profile(profile);
     let anchors = test_anchors(profile);
     let mut flags = vec![match profile {
@@ -193,7 +237,10 @@ pub fn two_samples_upstream() -> CaseSpec {
 fn empty_and_outside() -> Vec<Vec<[f64; 8]>> {
     vec![
         vec![PAD, PAD],
-        vec![[40.0, 20.0, -1.0, 3.9, 1.6, 1.5, 0.3, 1.0], [2.1, -1.0, 0.25, 0.8, 0.6, 1.7, 0.1, 2.0]],
+        vec![
+            [40.0, 20.0, -1.0, 3.9, 1.6, 1.5, 0.3, 1.0],
+            [2.1, -1.0, 0.25, 0.8, 0.6, 1.7, 0.1, 2.0],
+        ],
     ]
 }
 
@@ -271,29 +318,60 @@ fn forced_other() -> Vec<Vec<[f64; 8]>> {
 /// A forced anchor takes its own best box.
 pub fn forced_takes_own_argmax_upstream() -> CaseSpec {
     let (b, c) = gt_tensors(&forced_other());
-    case("forced_takes_own_argmax_upstream", "The anchor at (6, 1) is forced by car B but its best box is car A: gt_index = row 0", &[], Profile::Upstream, b, c)
+    case(
+        "forced_takes_own_argmax_upstream",
+        "The anchor at (6, 1) is forced by car B but its best box is car A: gt_index = row 0",
+        &[],
+        Profile::Upstream,
+        b,
+        c,
+    )
 }
 
 /// As [`forced_takes_own_argmax_upstream`], paper.
 pub fn forced_takes_own_argmax_paper() -> CaseSpec {
     let (b, c) = gt_tensors(&forced_other());
-    case("forced_takes_own_argmax_paper", "The anchor at (6, 1) is forced by car B but its best box is car A: gt_index = row 0", &[], Profile::Paper, b, c)
+    case(
+        "forced_takes_own_argmax_paper",
+        "The anchor at (6, 1) is forced by car B but its best box is car A: gt_index = row 0",
+        &[],
+        Profile::Paper,
+        b,
+        c,
+    )
 }
 
 fn rotated() -> Vec<Vec<[f64; 8]>> {
-    vec![vec![[3.1, 0.1, -1.0, 4.0, 1.8, 1.5, 0.7, 1.0], [1.0, -0.8, 0.2, 1.8, 0.6, 1.7, 0.8, 3.0]]]
+    vec![vec![
+        [3.1, 0.1, -1.0, 4.0, 1.8, 1.5, 0.7, 1.0],
+        [1.0, -0.8, 0.2, 1.8, 0.6, 1.7, 0.8, 3.0],
+    ]]
 }
 
 /// Rotated boxes: the matchings differ.
 pub fn rotated_gt_paper() -> CaseSpec {
     let (b, c) = gt_tensors(&rotated());
-    case("rotated_gt_paper", "A car and a cyclist at 0.7-0.8 rad: the rotated and the nearest axis-aligned IoU disagree", &[], Profile::Paper, b, c)
+    case(
+        "rotated_gt_paper",
+        "A car and a cyclist at 0.7-0.8 rad: the rotated and the nearest axis-aligned IoU disagree",
+        &[],
+        Profile::Paper,
+        b,
+        c,
+    )
 }
 
 /// As [`rotated_gt_paper`], upstream.
 pub fn rotated_gt_upstream() -> CaseSpec {
     let (b, c) = gt_tensors(&rotated());
-    case("rotated_gt_upstream", "A car and a cyclist at 0.7-0.8 rad: the rotated and the nearest axis-aligned IoU disagree", &[], Profile::Upstream, b, c)
+    case(
+        "rotated_gt_upstream",
+        "A car and a cyclist at 0.7-0.8 rad: the rotated and the nearest axis-aligned IoU disagree",
+        &[],
+        Profile::Upstream,
+        b,
+        c,
+    )
 }
 
 fn random_scene(name: &str) -> (Array3<f64>, Array2<f64>) {
@@ -304,13 +382,27 @@ fn random_scene(name: &str) -> (Array3<f64>, Array2<f64>) {
 /// Random boxes, paper.
 pub fn random_scene_paper() -> CaseSpec {
     let (b, c) = random_scene("random_scene_paper");
-    case("random_scene_paper", "Four random boxes over the grid", &["random_scene"], Profile::Paper, b, c)
+    case(
+        "random_scene_paper",
+        "Four random boxes over the grid",
+        &["random_scene"],
+        Profile::Paper,
+        b,
+        c,
+    )
 }
 
 /// Random boxes, upstream.
 pub fn random_scene_upstream() -> CaseSpec {
     let (b, c) = random_scene("random_scene_upstream");
-    case("random_scene_upstream", "Four random boxes over the grid", &["random_scene"], Profile::Upstream, b, c)
+    case(
+        "random_scene_upstream",
+        "Four random boxes over the grid",
+        &["random_scene"],
+        Profile::Upstream,
+        b,
+        c,
+    )
 }
 
 /// `fixtures/target_assign.json`.

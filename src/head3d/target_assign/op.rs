@@ -6,8 +6,8 @@ use crate::gradcheck::Tolerance;
 use crate::head3d::anchors::{anchors_from_tensor, generate, AnchorParams};
 use crate::head3d::target_assign::{assign, gt_from_tensors, TargetAssignParams};
 use crate::profile::Profile;
-use crate::rng::SeededRng;
 use crate::registry::{parse_params, reject_unknown_inputs, ExampleSize, Op, OpInfo, TensorDoc};
+use crate::rng::SeededRng;
 use crate::tensor::{take, to_dyn, TensorMap};
 use crate::Result;
 
@@ -21,12 +21,32 @@ const ANCHOR_LAYOUT: &str = "(n_y, n_x, C, R, 7) [x, y, z, dx, dy, dz, heading]"
 
 const TENSORS: &[TensorDoc] = &[
     TensorDoc::fixed_input("anchors", ANCHOR_LAYOUT, "the anchor set (op `anchors`)"),
-    TensorDoc::fixed_input("gt_boxes", "(B, M, 7)", "ground-truth boxes, canonical; padding rows all zero"),
-    TensorDoc::fixed_input("gt_classes", "(B, M)", "class id 1..=C per row, 0 = padding"),
+    TensorDoc::fixed_input(
+        "gt_boxes",
+        "(B, M, 7)",
+        "ground-truth boxes, canonical; padding rows all zero",
+    ),
+    TensorDoc::fixed_input(
+        "gt_classes",
+        "(B, M)",
+        "class id 1..=C per row, 0 = padding",
+    ),
     TensorDoc::output("labels", "(B, A)", "-1 ignored, 0 negative, 1..=C positive"),
-    TensorDoc::output("gt_index", "(B, A)", "row of gt_boxes[b] matched by a positive anchor, -1 elsewhere"),
-    TensorDoc::output("box_targets", "(B, A, 7)", "encode(gt, anchor) for positives, 0 elsewhere"),
-    TensorDoc::output("max_iou", "(B, A)", "the anchor's best BEV IoU with a box of its class"),
+    TensorDoc::output(
+        "gt_index",
+        "(B, A)",
+        "row of gt_boxes[b] matched by a positive anchor, -1 elsewhere",
+    ),
+    TensorDoc::output(
+        "box_targets",
+        "(B, A, 7)",
+        "encode(gt, anchor) for positives, 0 elsewhere",
+    ),
+    TensorDoc::output(
+        "max_iou",
+        "(B, A)",
+        "the anchor's best BEV IoU with a box of its class",
+    ),
     TensorDoc::output("forced", "(B, A)", "1 where the anchor is a forced match"),
 ];
 
@@ -36,7 +56,8 @@ impl Op for TargetAssignOp {
             name: "target-assign",
             id: "target_assign",
             equation: "supp. Sec. 1",
-            title: "anchor labels, matched boxes and encoded targets (IoU thresholds, forced matches)",
+            title:
+                "anchor labels, matched boxes and encoded targets (IoU thresholds, forced matches)",
             spec_page: "spec/detection_head.md",
             module: "liga_ref::target_assign",
             tensors: TENSORS,
@@ -48,7 +69,12 @@ impl Op for TargetAssignOp {
     fn default_tolerance(&self) -> (Tolerance, Tolerance) {
         (TOLERANCE, TOLERANCE)
     }
-    fn run(&self, params: &serde_json::Value, inputs: &TensorMap, source: &str) -> Result<TensorMap> {
+    fn run(
+        &self,
+        params: &serde_json::Value,
+        inputs: &TensorMap,
+        source: &str,
+    ) -> Result<TensorMap> {
         let p: TargetAssignParams = parse_params(params, source)?;
         reject_unknown_inputs(self, inputs, source)?;
         let anchors = take::<Ix5>(inputs, "anchors", ANCHOR_LAYOUT, source)?;
@@ -98,7 +124,12 @@ impl Op for TargetAssignOp {
 /// `count` boxes per sample (`n` samples): classes cycling Car, Pedestrian, Cyclist,
 /// KITTI-like sizes (±15 %), centres inside `range` (1 m from its edges), bottoms near the
 /// anchors' and any heading in `[−π, π)`.
-pub fn random_gt(rng: &mut SeededRng, n: usize, count: usize, range: &[f64; 6]) -> (Array3<f64>, Array2<f64>) {
+pub fn random_gt(
+    rng: &mut SeededRng,
+    n: usize,
+    count: usize,
+    range: &[f64; 6],
+) -> (Array3<f64>, Array2<f64>) {
     let mut boxes = Array3::zeros((n, count, 7));
     let mut classes = Array2::zeros((n, count));
     let sizes = [[3.9, 1.6, 1.56], [0.8, 0.6, 1.73], [1.76, 0.6, 1.73]];

@@ -29,6 +29,8 @@
 //! | `boxes/` | [`box_coder`] | supp. Eq. S1, box encoding against anchors | `spec/box_coder.md` |
 //! | `boxes/` | [`iou3d`] | supp. Eq. S2, rotated 3D IoU with exact gradient | `spec/iou3d.md` |
 //! | `boxes/` | [`iou_loss`] | supp. Eq. S2, the IoU loss | `spec/iou3d.md` |
+//! | `head2d/` | [`head2d::targets`], [`head2d::anchors`], [`head2d::assign`], [`head2d::loss`] | Sec. 3.3, the auxiliary 2D head: targets, anchors, ATSS with 3D centres, `L_2d` | `spec/head2d.md` |
+//! | `training/` | [`training::total_loss`] | Eq. 5, the total loss | `spec/total_loss.md` |
 //!
 //! Every module is reachable at the crate root (`liga_ref::plane_sweep::forward`, …)
 //! whatever folder it lives in.
@@ -52,8 +54,10 @@ pub mod suite;
 
 pub mod boxes;
 pub mod depth;
+pub mod head2d;
 pub mod imitation;
 pub mod stereo;
+pub mod training;
 pub mod volume;
 
 pub use common::{error, gradcheck, profile, rng, tensor};

@@ -25,6 +25,7 @@ use crate::{
     bev, box_coder, depth_estimate, depth_loss, depth_metrics, imitation, iou3d, iou_loss,
     plane_sweep, prob_volume, voxel_resample,
 };
+use crate::{head2d, training};
 use crate::{Error, Result};
 
 /// What a tensor is to an op.
@@ -241,6 +242,22 @@ pub static REGISTRY: &[Entry] = &[
         fixture: imitation::cases::scale_update_fixture,
     },
     Entry {
+        op: &head2d::op::Targets2dOp,
+        fixture: head2d::cases::targets_fixture,
+    },
+    Entry {
+        op: &head2d::op::Anchors2dOp,
+        fixture: head2d::cases::anchors_fixture,
+    },
+    Entry {
+        op: &head2d::op::Assign2dOp,
+        fixture: head2d::cases::assign_fixture,
+    },
+    Entry {
+        op: &head2d::op::Loss2dOp,
+        fixture: head2d::cases::loss_fixture,
+    },
+    Entry {
         op: &depth_loss::op::DepthLossOp,
         fixture: depth_loss::cases::fixture,
     },
@@ -271,6 +288,10 @@ pub static REGISTRY: &[Entry] = &[
     Entry {
         op: &iou_loss::op::IouLossOp,
         fixture: iou_loss::cases::fixture,
+    },
+    Entry {
+        op: &training::op::TotalLossOp,
+        fixture: training::cases::fixture,
     },
 ];
 

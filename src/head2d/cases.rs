@@ -213,7 +213,7 @@ pub fn anchors_fixture() -> Result<FixtureFile> {
 
 /// Flags of `assign_2d.json`.
 pub const ASSIGN_NOTES: &[(&str, &str)] = &[
-    ("generic", "Random ground truth in a 64 x 128 image; toy anchors (strides 8, 16, 32)."),
+    ("generic", "Random ground truth in a 48 x 96 image; toy anchors (strides 8, 16, 32; 96 anchors)."),
     ("level_smaller_than_k", "A level has fewer anchors than k = 9: all of them are candidates (min(k, A_l))."),
     ("level_without_positives", "Some level has no positive anchor at all."),
     ("distance_tie_at_k", "Two anchors of one level are at exactly the same distance from a projected centre across the k-th place: the lower anchor index is the candidate."),
@@ -378,7 +378,7 @@ fn assign_case(
 fn generic_assign_data(name: &str) -> AssignCaseData {
     let mut rng = case_rng(name);
     let (anchors, num_level) = toy_anchors();
-    let (gt, centres, labels) = random_gt_2d(&mut rng, 3, 64.0, 128.0, 3);
+    let (gt, centres, labels) = random_gt_2d(&mut rng, 3, 48.0, 96.0, 3);
     AssignCaseData {
         anchors,
         num_level,
@@ -429,7 +429,7 @@ pub fn assign_distance_tie() -> CaseSpec {
     )
 }
 
-/// Nine disjoint 8-px anchors in one level inside an 80-px box: every IoU is 0.01.
+/// Nine disjoint 8-px anchors in one level inside a 48 × 52 box: every IoU is 64/2496.
 pub fn assign_all_ious_equal() -> CaseSpec {
     let anchors: Vec<Box2d> = (0..9)
         .map(|i| {
@@ -439,13 +439,13 @@ pub fn assign_all_ious_equal() -> CaseSpec {
         .collect();
     assign_case(
         "assign_all_ious_equal",
-        "One level of 9 anchors, all inside an 80 x 80 box: 9 equal IoUs of 0.01, all positive",
+        "One level of 9 anchors inside a 48 x 52 box: 9 equal IoUs 64/2496 (summed left to right their mean is 1 ulp low), all positive",
         &[],
         Profile::Upstream,
         AssignCaseData {
             anchors,
             num_level: vec![9],
-            gt: vec![[0.0, 0.0, 80.0, 80.0]],
+            gt: vec![[0.0, 0.0, 48.0, 52.0]],
             centres: vec![[24.0, 24.0]],
             labels: vec![2],
         },
@@ -475,10 +475,10 @@ pub fn assign_inside_margin() -> CaseSpec {
     let (anchors, num_level) = toy_anchors();
     assign_case(
         "assign_inside_margin",
-        "Box [-0.01, 4, 30, 36] with centre (2, 20): the anchors at x = 0 are exactly 0.01 px inside, so excluded",
+        "Box [-0.01, 0, 16, 32] with centre (4, 16): the anchors at x = 0 qualify by IoU but are exactly 0.01 px inside, so excluded",
         &[],
         Profile::Upstream,
-        AssignCaseData { anchors, num_level, gt: vec![[-0.01, 4.0, 30.0, 36.0]], centres: vec![[2.0, 20.0]], labels: vec![0] },
+        AssignCaseData { anchors, num_level, gt: vec![[-0.01, 0.0, 16.0, 32.0]], centres: vec![[4.0, 16.0]], labels: vec![0] },
     )
 }
 
@@ -487,14 +487,14 @@ pub fn assign_degenerate_gt() -> CaseSpec {
     let (anchors, num_level) = toy_anchors();
     assign_case(
         "assign_degenerate_gt",
-        "Box 0 is [0, 10, 0, 50] (fully outside, clipped to zero width): no positive; box 1 is normal",
+        "Box 0 is [0, 10, 0, 44] (fully outside, clipped to zero width): no positive; box 1 is normal",
         &[],
         Profile::Upstream,
         AssignCaseData {
             anchors,
             num_level,
-            gt: vec![[0.0, 10.0, 0.0, 50.0], [60.0, 10.0, 100.0, 50.0]],
-            centres: vec![[-30.0, 30.0], [80.0, 30.0]],
+            gt: vec![[0.0, 10.0, 0.0, 44.0], [56.0, 8.0, 90.0, 44.0]],
+            centres: vec![[-30.0, 30.0], [73.0, 26.0]],
             labels: vec![0, 1],
         },
     )
@@ -677,8 +677,14 @@ fn loss_case(
 fn generic_loss_data(name: &str) -> LossCaseData {
     let mut rng = case_rng(name);
     let ap = AssignParams::for_profile(Profile::Upstream);
-    let (anchors, num_level) = toy_anchors();
-    let (gt, centres, gt_labels) = random_gt_2d(&mut rng, 3, 64.0, 128.0, 3);
+    // A smaller map than the assignment cases (a 32 × 48 image, strides 8 and 16: 30
+    // anchors) keeps the fixture small.
+    let mut small = toy_anchor_params();
+    small.image_size = [32, 48];
+    small.strides = vec![8, 16];
+    let g = generate(&small).expect("anchors");
+    let (anchors, num_level) = (g.boxes, g.num_level);
+    let (gt, centres, gt_labels) = random_gt_2d(&mut rng, 3, 32.0, 48.0, 3);
     let r = assign(&ap, &anchors, &num_level, &gt, &centres, &gt_labels).expect("valid");
     let a = anchors.len();
     LossCaseData {
@@ -696,7 +702,7 @@ fn generic_loss_data(name: &str) -> LossCaseData {
 pub fn loss_generic_paper() -> CaseSpec {
     loss_case(
         "loss_generic_paper",
-        "168 toy anchors assigned to three random boxes",
+        "30 toy anchors assigned to three random boxes",
         &["generic"],
         Profile::Paper,
         generic_loss_data("loss_generic_paper"),
@@ -707,7 +713,7 @@ pub fn loss_generic_paper() -> CaseSpec {
 pub fn loss_generic_upstream() -> CaseSpec {
     loss_case(
         "loss_generic_upstream",
-        "168 toy anchors assigned to three random boxes",
+        "30 toy anchors assigned to three random boxes",
         &["generic"],
         Profile::Upstream,
         generic_loss_data("loss_generic_upstream"),

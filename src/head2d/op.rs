@@ -449,12 +449,13 @@ impl Op for Assign2dOp {
     }
 }
 
-/// The anchors of the toy examples and fixtures: a 64 × 128 image, strides 8, 16, 32,
-/// sides 32, 64, 128, centres at `i · stride` (upstream's offset).
+/// The anchors of the toy examples and fixtures: a 48 × 96 image, strides 8, 16, 32
+/// (maps 6 × 12, 3 × 6, 2 × 3: 96 anchors), sides 32, 64, 128, centres at `i · stride`
+/// (upstream's offset).
 pub fn toy_anchor_params() -> AnchorParams {
     AnchorParams {
         profile: Profile::Upstream,
-        image_size: [64, 128],
+        image_size: [48, 96],
         strides: vec![8, 16, 32],
         anchor_scale: 4.0,
         center_offset: 0.0,

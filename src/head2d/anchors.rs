@@ -31,7 +31,7 @@ use crate::{Error, Result};
 pub type Box2d = [f64; 4];
 
 /// The largest number of anchors this oracle builds (a guard against absurd parameters;
-/// the paper's size has 33 150).
+/// the paper's size has 33 250).
 pub const MAX_ANCHORS: usize = 50_000_000;
 
 /// Parameters of `anchors-2d`.
@@ -133,7 +133,7 @@ pub struct Anchors2d {
 /// use liga_ref::profile::Profile;
 /// let a = generate(&AnchorParams::for_profile(Profile::Upstream)).unwrap();
 /// assert_eq!(a.num_level, vec![80 * 312, 40 * 156, 20 * 78, 10 * 39, 5 * 20]);
-/// assert_eq!(a.boxes.len(), 33_150);
+/// assert_eq!(a.boxes.len(), 33_250);
 /// assert_eq!(a.boxes[1], [4.0 - 32.0, -32.0, 4.0 + 32.0, 32.0]);
 /// ```
 pub fn generate(p: &AnchorParams) -> Result<Anchors2d> {

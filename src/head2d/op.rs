@@ -489,7 +489,7 @@ pub fn random_gt_2d(
 }
 
 /// Example inputs of `assign-2d`: toy anchors and 3 boxes, or the paper's upstream
-/// anchors (33 150) and 20 boxes.
+/// anchors (33 250) and 20 boxes.
 pub fn example_assign_inputs(
     p: &AssignParams,
     size: ExampleSize,

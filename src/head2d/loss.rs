@@ -240,14 +240,21 @@ pub fn sigmoid(x: f64) -> f64 {
 
 /// The focal term `FL(x, z)` and `∂FL/∂x` (module doc).
 pub fn focal(x: f64, positive: bool, alpha: f64, gamma: f64) -> (f64, f64) {
-    let p = sigmoid(x);
-    let q = sigmoid(-x);
+    // One exponential serves σ(x), σ(−x) and both softplus values; the bits are those of
+    // `sigmoid(±x)` and `softplus(±x)` above.
+    let e = libm::exp(-x.abs());
+    let l = libm::log1p(e);
+    let (p, q) = if x >= 0.0 {
+        (1.0 / (1.0 + e), e / (1.0 + e))
+    } else {
+        (e / (1.0 + e), 1.0 / (1.0 + e))
+    };
     if positive {
-        let sp = softplus(-x);
+        let sp = (-x).max(0.0) + l;
         let qg = libm::pow(q, gamma);
         (alpha * qg * sp, -alpha * qg * (gamma * p * sp + q))
     } else {
-        let sp = softplus(x);
+        let sp = x.max(0.0) + l;
         let pg = libm::pow(p, gamma);
         (
             (1.0 - alpha) * pg * sp,
@@ -486,6 +493,11 @@ fn validate(p: &Loss2dParams, x: &Loss2dInputs) -> Result<()> {
 
 /// The forward pass of the module doc.
 pub fn forward(p: &Loss2dParams, x: &Loss2dInputs) -> Result<Loss2d> {
+    forward_impl(p, x, true)
+}
+
+/// The forward pass; `with_cls = false` skips the focal sum (backward needs only `N`).
+fn forward_impl(p: &Loss2dParams, x: &Loss2dInputs, with_cls: bool) -> Result<Loss2d> {
     validate(p, x)?;
     let n = x.anchors.len();
     let k = p.num_classes;
@@ -495,8 +507,10 @@ pub fn forward(p: &Loss2dParams, x: &Loss2dInputs) -> Result<Loss2d> {
         if x.labels[a] < k {
             n_pos += 1;
         }
-        for c in 0..k {
-            cls_sum += focal(x.cls_logits[a * k + c], x.labels[a] == c, p.alpha, p.gamma).0;
+        if with_cls {
+            for c in 0..k {
+                cls_sum += focal(x.cls_logits[a * k + c], x.labels[a] == c, p.alpha, p.gamma).0;
+            }
         }
     }
     let num_pos = n_pos.max(1) as f64;
@@ -553,7 +567,7 @@ pub fn forward(p: &Loss2dParams, x: &Loss2dInputs) -> Result<Loss2d> {
 
 /// The exact gradients of `ḡ_cls L_cls + ḡ_bbox L_bbox + ḡ_ctr L_ctr + ḡ_2d L_2d`.
 pub fn backward(p: &Loss2dParams, x: &Loss2dInputs, g: &Loss2dCotangents) -> Result<Loss2dGrad> {
-    let f = forward(p, x)?;
+    let f = forward_impl(p, x, false)?;
     let n = x.anchors.len();
     let k = p.num_classes;
     let g_cls = (g.d_loss_cls + g.d_loss_2d) * p.cls_weight / f.num_pos;

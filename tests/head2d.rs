@@ -328,7 +328,7 @@ fn equal_ious_between_boxes_go_to_the_lower_index_and_larger_iou_wins() {
     )
     .unwrap();
     assert!(r.assigned_gt.iter().all(|x| *x != Some(1)));
-    assert!(r.assigned_gt.iter().any(|x| *x == Some(0)));
+    assert!(r.assigned_gt.contains(&Some(0)));
     assert_eq!(
         r.positives_before_resolution[0],
         r.positives_before_resolution[1]
@@ -454,7 +454,8 @@ fn golden_threshold_decisions_are_exact_or_far_away() {
                     let gap = (iou_2d(&anchors[a], &gt[j], p.union_floor) - r.thresholds[j]).abs();
                     assert!(
                         gap == 0.0 && c.flags.iter().any(|f| f == "iou_at_threshold")
-                            || !(gap < 1e-9),
+                            || gap.is_nan()
+                            || gap >= 1e-9,
                         "{}: candidate {a} of box {j} is {gap:e} from its threshold",
                         c.name
                     );

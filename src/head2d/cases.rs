@@ -677,14 +677,15 @@ fn loss_case(
 fn generic_loss_data(name: &str) -> LossCaseData {
     let mut rng = case_rng(name);
     let ap = AssignParams::for_profile(Profile::Upstream);
-    // A smaller map than the assignment cases (a 32 × 48 image, strides 8 and 16: 30
-    // anchors) keeps the fixture small.
+    // A smaller map than the assignment cases (a 32 × 32 image, strides 8 and 16: 20
+    // anchors, sides 16 and 32) keeps the fixture small.
     let mut small = toy_anchor_params();
-    small.image_size = [32, 48];
+    small.image_size = [32, 32];
+    small.anchor_scale = 2.0;
     small.strides = vec![8, 16];
     let g = generate(&small).expect("anchors");
     let (anchors, num_level) = (g.boxes, g.num_level);
-    let (gt, centres, gt_labels) = random_gt_2d(&mut rng, 3, 32.0, 48.0, 3);
+    let (gt, centres, gt_labels) = random_gt_2d(&mut rng, 5, 32.0, 32.0, 3);
     let r = assign(&ap, &anchors, &num_level, &gt, &centres, &gt_labels).expect("valid");
     let a = anchors.len();
     LossCaseData {
@@ -702,7 +703,7 @@ fn generic_loss_data(name: &str) -> LossCaseData {
 pub fn loss_generic_paper() -> CaseSpec {
     loss_case(
         "loss_generic_paper",
-        "30 toy anchors assigned to three random boxes",
+        "20 toy anchors assigned to five random boxes",
         &["generic"],
         Profile::Paper,
         generic_loss_data("loss_generic_paper"),
@@ -713,7 +714,7 @@ pub fn loss_generic_paper() -> CaseSpec {
 pub fn loss_generic_upstream() -> CaseSpec {
     loss_case(
         "loss_generic_upstream",
-        "30 toy anchors assigned to three random boxes",
+        "20 toy anchors assigned to five random boxes",
         &["generic"],
         Profile::Upstream,
         generic_loss_data("loss_generic_upstream"),

@@ -22,18 +22,18 @@ pub struct TotalLossOp;
 
 const TENSORS: &[TensorDoc] = &[
     TensorDoc::input("L_depth", "()", "L_depth (depth-loss: loss)"),
-    TensorDoc::input("L_cls", "()", "L_cls, unweighted (det-loss: L_cls)"),
+    TensorDoc::input("L_cls", "()", "L_cls, unweighted (det-loss: l_cls)"),
     TensorDoc::input(
         "L_reg_l1",
         "()",
-        "L_reg^L1, unweighted (det-loss: L_reg_l1)",
+        "L_reg^L1, unweighted (det-loss: l_reg_l1)",
     ),
     TensorDoc::input(
         "L_reg_iou",
         "()",
-        "L_reg^IoU, unweighted (det-loss: L_reg_iou)",
+        "L_reg^IoU, unweighted (det-loss: l_reg_iou)",
     ),
-    TensorDoc::input("L_dir", "()", "L_dir, unweighted (det-loss: L_dir)"),
+    TensorDoc::input("L_dir", "()", "L_dir, unweighted (det-loss: l_dir)"),
     TensorDoc::input("L_im_bev", "()", "Eq. 4, BEV pair (imitation: loss_bev)"),
     TensorDoc::input(
         "L_im_volume",

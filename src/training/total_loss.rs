@@ -113,13 +113,13 @@ impl TotalLossParams {
 pub struct Terms {
     /// `L_depth` (`depth-loss`'s `loss`; upstream log `loss_depth_0_ce`).
     pub l_depth: f64,
-    /// `L_cls` (`det-loss`'s `L_cls`, before `λ_cls`).
+    /// `L_cls` (`det-loss`'s `l_cls`, before `λ_cls`).
     pub l_cls: f64,
-    /// `L_reg^L1` (`det-loss`'s `L_reg_l1`, before `λ_reg^L1`).
+    /// `L_reg^L1` (`det-loss`'s `l_reg_l1`, before `λ_reg^L1`).
     pub l_reg_l1: f64,
-    /// `L_reg^IoU` (`det-loss`'s `L_reg_iou`, before `λ_reg^IoU`).
+    /// `L_reg^IoU` (`det-loss`'s `l_reg_iou`, before `λ_reg^IoU`).
     pub l_reg_iou: f64,
-    /// `L_dir` (`det-loss`'s `L_dir`, before `λ_dir`).
+    /// `L_dir` (`det-loss`'s `l_dir`, before `λ_dir`).
     pub l_dir: f64,
     /// The BEV pair of Eq. 4 (`imitation`'s `loss_bev`).
     pub l_im_bev: f64,

@@ -586,3 +586,47 @@ fn paper_size_anchor_levels_and_counts() {
         );
     }
 }
+
+mod properties {
+    use super::*;
+    use liga_ref::head2d::assign::{centre, inside_depth};
+    use proptest::prelude::*;
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(32))]
+
+        /// Every positive is a candidate of its box, clears that box's threshold and margin,
+        /// and has the largest IoU among the boxes it was positive for; labels follow.
+        #[test]
+        fn positives_satisfy_every_stated_condition(seed in 0u64..10_000, m in 0usize..5) {
+            let a = generate(&toy_anchor_params()).unwrap();
+            let mut rng = SeededRng::new(seed);
+            let (gt, centres, labels) = random_gt_2d(&mut rng, m, 48.0, 96.0, 3);
+            let p = AssignParams::for_profile(Profile::Upstream);
+            let r = assign(&p, &a.boxes, &a.num_level, &gt, &centres, &labels).unwrap();
+            for (i, g) in r.assigned_gt.iter().enumerate() {
+                match g {
+                    None => prop_assert_eq!(r.labels[i], 3),
+                    Some(j) => {
+                        let j = *j;
+                        prop_assert_eq!(r.labels[i], labels[j]);
+                        prop_assert!(r.candidates[j].contains(&i));
+                        let iou = iou_2d(&a.boxes[i], &gt[j], p.union_floor);
+                        prop_assert!(iou >= r.thresholds[j]);
+                        prop_assert!(inside_depth(&centre(&a.boxes[i]), &gt[j]) > p.inside_margin);
+                        for k in 0..gt.len() {
+                            if r.positives_before_resolution[k].contains(&i) {
+                                let other = iou_2d(&a.boxes[i], &gt[k], p.union_floor);
+                                prop_assert!(other < iou || (other == iou && k >= j));
+                            }
+                        }
+                    }
+                }
+            }
+            // At most k candidates per level and box.
+            for cand in &r.candidates {
+                prop_assert_eq!(cand.len(), 9 + 9 + 6);
+            }
+        }
+    }
+}

@@ -1,3 +1,4 @@
+#![allow(clippy::needless_range_loop)]
 //! Conformance tests for the auxiliary 2D head (Sec. 3.3): targets, anchors, the ATSS
 //! assignment with 3D centres and L_2d — gradient and adjoint checks, the stated tie and
 //! kink rules, hand-computed cases, errors, and the fixtures' flags.

@@ -29,6 +29,10 @@
 //! | `boxes/` | [`box_coder`] | supp. Eq. S1, box encoding against anchors | `spec/box_coder.md` |
 //! | `boxes/` | [`iou3d`] | supp. Eq. S2, rotated 3D IoU with exact gradient | `spec/iou3d.md` |
 //! | `boxes/` | [`iou_loss`] | supp. Eq. S2, the IoU loss | `spec/iou3d.md` |
+//! | `eval/` | [`eval::decode`] | supp. Sec. 1 inference: Eq. S1 decoding, direction fix, sigmoid scores | `spec/evaluation.md` |
+//! | `eval/` | [`eval::nms`] | supp. Sec. 1 inference: per-class rotated BEV NMS | `spec/evaluation.md` |
+//! | `eval/` | [`eval::kitti_label`], [`eval::overlap`] | KITTI label/calibration files; 2D, BEV, 3D overlaps | `spec/evaluation.md` |
+//! | `eval/` | [`eval::kitti_eval`] | Sec. 4 "Evaluation Metric": KITTI AP R11/R40 (2D, BEV, 3D), AOS | `spec/evaluation.md` |
 //!
 //! Every module is reachable at the crate root (`liga_ref::plane_sweep::forward`, …)
 //! whatever folder it lives in.
@@ -52,6 +56,7 @@ pub mod suite;
 
 pub mod boxes;
 pub mod depth;
+pub mod eval;
 pub mod imitation;
 pub mod stereo;
 pub mod volume;

@@ -1,5 +1,5 @@
 //! `liga-ref`: generate the golden fixtures, judge another implementation, run the
-//! oracle on `.npz` tensors. Exit status: 0 success, 1 a candidate failed (or the
+//! oracle on `.npz` tensors, evaluate KITTI detections (`eval`). Exit status: 0 success, 1 a candidate failed (or the
 //! fixtures drifted), 2 bad input or usage, 3 an internal error (a bug: please report).
 
 use std::path::{Path, PathBuf};
@@ -11,6 +11,7 @@ use liga_ref::gradcheck::Tolerance;
 use liga_ref::profile::Profile;
 use liga_ref::registry::{self, ExampleSize, Op, Role};
 use liga_ref::verify::{compare_tensor, render_reports, verify, VerifyOptions};
+use liga_ref::eval::{kitti_eval, report};
 use liga_ref::{cases, fixtures, npz, Error};
 
 #[derive(Parser)]
@@ -43,6 +44,12 @@ impl From<ProfileArg> for Profile {
 enum SizeArg {
     Toy,
     Paper,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum AverageArg {
+    R40,
+    R11,
 }
 
 #[derive(Subcommand)]
@@ -151,6 +158,22 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// KITTI evaluation (AP for 2D, BEV and 3D boxes, and AOS) of a detection directory
+    /// against a ground-truth directory of KITTI label files (spec/evaluation.md).
+    Eval {
+        /// Ground-truth labels, one `<frame>.txt` per frame (15 fields per line).
+        #[arg(long)]
+        gt: PathBuf,
+        /// Detections, one `<frame>.txt` per frame (16 fields: the label + score).
+        #[arg(long)]
+        det: PathBuf,
+        /// Which average to report: 40 recall positions (the paper's tables) or 11.
+        #[arg(long, value_enum, default_value = "r40")]
+        metric: AverageArg,
+        /// Print JSON instead of the devkit's table.
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 /// What a command concluded, when it did not fail with an error.
@@ -258,6 +281,32 @@ fn run_command(cli: Cli) -> liga_ref::Result<Verdict> {
             let expected = op.run(&params, &tensors, &inputs.display().to_string())?;
             let got = npz::read_npz(&candidate)?;
             compare_results(op, &expected, &got, &candidate, atol, rtol, forward_only)
+        }
+        Command::Eval {
+            gt,
+            det,
+            metric,
+            json,
+        } => {
+            let loaded = report::read_dirs(&gt, &det)?;
+            let params = kitti_eval::EvalParams::for_profile(Profile::Upstream);
+            let result = kitti_eval::evaluate(&params, &loaded.frames)?;
+            let avg = match metric {
+                AverageArg::R40 => report::Average::R40,
+                AverageArg::R11 => report::Average::R11,
+            };
+            if json {
+                print!("{}", report::render_json(&result, avg, Some(&loaded)));
+            } else {
+                println!(
+                    "{} frames ({} without ground truth: their detections are false positives; {} without detections)",
+                    loaded.frames.len(),
+                    loaded.without_gt.len(),
+                    loaded.without_det.len()
+                );
+                print!("{}", report::render_text(&result, avg));
+            }
+            Ok(Verdict::Ok)
         }
         Command::List => {
             print_list();

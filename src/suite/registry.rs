@@ -22,7 +22,7 @@ use crate::gradcheck::Tolerance;
 use crate::profile::Profile;
 use crate::tensor::TensorMap;
 use crate::{
-    bev, box_coder, depth_estimate, depth_loss, depth_metrics, imitation, iou3d, iou_loss,
+    bev, box_coder, depth_estimate, depth_loss, depth_metrics, eval, imitation, iou3d, iou_loss,
     plane_sweep, prob_volume, voxel_resample,
 };
 use crate::{Error, Result};
@@ -271,6 +271,18 @@ pub static REGISTRY: &[Entry] = &[
     Entry {
         op: &iou_loss::op::IouLossOp,
         fixture: iou_loss::cases::fixture,
+    },
+    Entry {
+        op: &eval::decode::op::DecodeDetectionsOp,
+        fixture: eval::decode::cases::fixture,
+    },
+    Entry {
+        op: &eval::nms::op::NmsBevOp,
+        fixture: eval::nms::cases::fixture,
+    },
+    Entry {
+        op: &eval::kitti_eval::op::KittiEvalOp,
+        fixture: eval::kitti_eval::cases::fixture,
     },
 ];
 

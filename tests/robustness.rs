@@ -25,6 +25,9 @@ const FREE_EXTENTS: &[(&str, &str)] = &[
     ("voxel-resample", "stereo_volume"),
     ("voxel-resample", "semantic_feature"),
     ("voxel-resample", "depth_probability"),
+    // Any number of classes is legal.
+    ("decode-detections", "cls_logits"),
+    ("nms-bev", "scores"),
 ];
 
 fn inputs_for(op: &dyn Op, profile: Profile) -> (serde_json::Value, TensorMap) {

@@ -7,11 +7,11 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand, ValueEnum};
 
+use liga_ref::eval::{kitti_eval, report};
 use liga_ref::gradcheck::Tolerance;
 use liga_ref::profile::Profile;
 use liga_ref::registry::{self, ExampleSize, Op, Role};
 use liga_ref::verify::{compare_tensor, render_reports, verify, VerifyOptions};
-use liga_ref::eval::{kitti_eval, report};
 use liga_ref::{cases, fixtures, npz, Error};
 
 #[derive(Parser)]

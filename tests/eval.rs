@@ -103,7 +103,10 @@ fn perfect_detections_compressed_and_full_curves() {
         let c = r.get(0, 1, 2, 0);
         if n < 40 {
             assert_eq!(c.num_thresholds, n);
-            assert!((c.ap_r40 - (n as f64 - 1.0) / 40.0 * 100.0).abs() < 1e-12, "{n}");
+            assert!(
+                (c.ap_r40 - (n as f64 - 1.0) / 40.0 * 100.0).abs() < 1e-12,
+                "{n}"
+            );
             assert!((c.ap_r11 - 100.0 / 11.0).abs() < 1e-12, "{n}");
         } else {
             assert_eq!(c.num_thresholds, 41);
@@ -168,19 +171,44 @@ fn sample_gt() -> Vec<Vec<GtSpec>> {
             ("Car", 0.2, 1, [1.58, 1.7, 4.3, -8.5, 1.8, 31.0, 0.05]),
             ("Van", 0.0, 0, [2.1, 1.95, 5.0, 6.4, 1.75, 35.0, -1.58]),
             ("Pedestrian", 0.0, 0, [1.76, 0.62, 0.85, 1.3, 1.7, 9.8, 0.2]),
-            ("DontCare", -1.0, -1, [880.0, 160.0, 960.0, 190.0, 0.0, 0.0, 0.0]),
+            (
+                "DontCare",
+                -1.0,
+                -1,
+                [880.0, 160.0, 960.0, 190.0, 0.0, 0.0, 0.0],
+            ),
         ],
         vec![
-            ("Pedestrian", 0.0, 1, [1.7, 0.6, 0.8, -1.8, 1.66, 12.1, -0.6]),
-            ("Pedestrian", 0.0, 0, [1.82, 0.66, 0.9, 4.5, 1.71, 18.4, 2.9]),
+            (
+                "Pedestrian",
+                0.0,
+                1,
+                [1.7, 0.6, 0.8, -1.8, 1.66, 12.1, -0.6],
+            ),
+            (
+                "Pedestrian",
+                0.0,
+                0,
+                [1.82, 0.66, 0.9, 4.5, 1.71, 18.4, 2.9],
+            ),
             ("Cyclist", 0.0, 0, [1.75, 0.58, 1.78, -4.0, 1.6, 15.2, 1.4]),
-            ("Person_sitting", 0.0, 0, [1.25, 0.6, 0.9, 3.1, 1.7, 8.6, -1.2]),
+            (
+                "Person_sitting",
+                0.0,
+                0,
+                [1.25, 0.6, 0.9, 3.1, 1.7, 8.6, -1.2],
+            ),
             ("Car", 0.0, 2, [1.5, 1.62, 3.95, -9.0, 1.85, 40.0, 1.57]),
         ],
         vec![
             ("Car", 0.4, 1, [1.47, 1.58, 3.7, -6.0, 1.7, 7.5, 1.8]),
             ("Cyclist", 0.0, 1, [1.72, 0.55, 1.7, 2.2, 1.62, 20.5, -1.5]),
-            ("DontCare", -1.0, -1, [300.0, 170.0, 340.0, 185.0, 0.0, 0.0, 0.0]),
+            (
+                "DontCare",
+                -1.0,
+                -1,
+                [300.0, 170.0, 340.0, 185.0, 0.0, 0.0, 0.0],
+            ),
         ],
         vec![],
     ]
@@ -276,9 +304,8 @@ fn sample_det(frame: usize, gts: &[GtSpec], rng: &mut SeededRng) -> Vec<KittiObj
 fn sample_files() -> Vec<(String, String)> {
     let mut files = Vec::new();
     let mut rng = SeededRng::new(20211011);
-    let text = |objs: &[KittiObject]| -> String {
-        objs.iter().map(|o| format_line(o) + "\n").collect()
-    };
+    let text =
+        |objs: &[KittiObject]| -> String { objs.iter().map(|o| format_line(o) + "\n").collect() };
     for (f, gts) in sample_gt().iter().enumerate() {
         let name = format!("{f:06}.txt");
         let gt: Vec<KittiObject> = gts.iter().map(gt_object).collect();
@@ -287,7 +314,12 @@ fn sample_files() -> Vec<(String, String)> {
         files.push((format!("det/{name}"), text(&sample_det(f, gts, &mut rng))));
     }
     // The worked example: one frame, three Cars, detections 0.9 / 0.8 / 0.7.
-    let car = |x: f64, x1: f64| format!("Car 0 0 0 {x1} 150 {} 200 1.5 2 4 {x} 1.65 20 0", x1 + 100.0);
+    let car = |x: f64, x1: f64| {
+        format!(
+            "Car 0 0 0 {x1} 150 {} 200 1.5 2 4 {x} 1.65 20 0",
+            x1 + 100.0
+        )
+    };
     let hand_gt = [car(-6.0, 300.0), car(0.0, 500.0), car(6.0, 700.0)].join("\n") + "\n";
     let hand_det = [
         "Car -1 -1 0 300 150 400 200 1.5 2 4 -6 1.65 20 0 0.9",
@@ -326,10 +358,17 @@ fn sample_calibration_reads_and_projects() {
     // A point on the optical axis projects to the principal point shifted by P2's
     // translation: u = (610 z + 45) / (z + 0.003).
     let (u, v, d) = c.project([0.0, 0.0, 10.0]);
-    assert!((u - (6100.0 + 45.0) / 10.003).abs() < 1e-12 && (v - (1730.0 + 0.2) / 10.003).abs() < 1e-12);
+    assert!(
+        (u - (6100.0 + 45.0) / 10.003).abs() < 1e-12 && (v - (1730.0 + 0.2) / 10.003).abs() < 1e-12
+    );
     assert_eq!(d, 10.003);
-    let e = parse_calib_text(Path::new("bad.txt"), "P2: 1 2 3\n").unwrap_err().to_string();
-    assert!(e.contains("bad.txt") && e.contains("line 1") && e.contains("12 numbers"), "{e}");
+    let e = parse_calib_text(Path::new("bad.txt"), "P2: 1 2 3\n")
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("bad.txt") && e.contains("line 1") && e.contains("12 numbers"),
+        "{e}"
+    );
     assert!(parse_calib_text(Path::new("x"), "P0: 1 0 0 0 0 1 0 0 0 0 1 0\n").is_err());
 }
 
@@ -346,7 +385,10 @@ fn sample_evaluates_with_every_class_present() {
     for c in &r.curves {
         assert!((0.0..=100.0).contains(&c.ap_r11) && (0.0..=100.0).contains(&c.ap_r40));
     }
-    assert!(r.get(0, 1, 0, 0).ap_r40 > 0.0, "Car bbox moderate must find the cars");
+    assert!(
+        r.get(0, 1, 0, 0).ap_r40 > 0.0,
+        "Car bbox moderate must find the cars"
+    );
 }
 
 // ---------------------------------------------------------------- the command line
@@ -364,12 +406,27 @@ fn run(args: &[&str]) -> (i32, String, String) {
 fn eval_command_on_the_sample_prints_the_devkit_table_and_json() {
     let root = sample_dir();
     let (gt, det) = (root.join("label_2"), root.join("det"));
-    let (code, out, err) = run(&["eval", "--gt", gt.to_str().unwrap(), "--det", det.to_str().unwrap()]);
+    let (code, out, err) = run(&[
+        "eval",
+        "--gt",
+        gt.to_str().unwrap(),
+        "--det",
+        det.to_str().unwrap(),
+    ]);
     assert_eq!(code, 0, "{err}");
     assert!(out.contains("Car AP_R40@0.70, 0.70, 0.70:"), "{out}");
     assert!(out.contains("Pedestrian AP_R40@0.50, 0.25, 0.25:"), "{out}");
     assert!(out.contains("aos  AP:"), "{out}");
-    let (code, out, _) = run(&["eval", "--gt", gt.to_str().unwrap(), "--det", det.to_str().unwrap(), "--metric", "r11", "--json"]);
+    let (code, out, _) = run(&[
+        "eval",
+        "--gt",
+        gt.to_str().unwrap(),
+        "--det",
+        det.to_str().unwrap(),
+        "--metric",
+        "r11",
+        "--json",
+    ]);
     assert_eq!(code, 0);
     let v: serde_json::Value = serde_json::from_str(&out).unwrap();
     assert_eq!(v["schema"], "liga-ref-eval");
@@ -391,7 +448,8 @@ fn temp_dir(tag: &str) -> PathBuf {
     d
 }
 
-const GT_LINE: &str = "Car 0.00 0 -1.58 587.01 173.33 654.12 220.12 1.65 1.67 3.64 -0.65 1.71 46.70 -1.59";
+const GT_LINE: &str =
+    "Car 0.00 0 -1.58 587.01 173.33 654.12 220.12 1.65 1.67 3.64 -0.65 1.71 46.70 -1.59";
 
 #[test]
 fn bad_input_is_exit_2_naming_file_and_line() {
@@ -404,27 +462,55 @@ fn bad_input_is_exit_2_naming_file_and_line() {
         ("nan", &GT_LINE.replace("1.65", "nan"), "not finite"),
         ("negative", &GT_LINE.replace("1.67", "-1.67"), "must be > 0"),
         ("score", &format!("{GT_LINE} 0.5"), "but line 1 has 15"),
-        ("occluded", &GT_LINE.replace(" 0 -1.58", " x -1.58"), "occluded"),
+        (
+            "occluded",
+            &GT_LINE.replace(" 0 -1.58", " x -1.58"),
+            "occluded",
+        ),
     ];
     for (tag, line, want) in cases {
         let d = temp_dir(tag);
         std::fs::write(d.join("gt/000000.txt"), format!("{GT_LINE}\n{line}\n")).unwrap();
         std::fs::write(d.join("det/000000.txt"), format!("{GT_LINE} 0.9\n")).unwrap();
-        let (code, _, err) = run(&["eval", "--gt", d.join("gt").to_str().unwrap(), "--det", d.join("det").to_str().unwrap()]);
+        let (code, _, err) = run(&[
+            "eval",
+            "--gt",
+            d.join("gt").to_str().unwrap(),
+            "--det",
+            d.join("det").to_str().unwrap(),
+        ]);
         assert_eq!(code, 2, "{tag}: {err}");
-        assert!(err.contains("000000.txt") && err.contains("line 2") && err.contains(want), "{tag}: {err}");
+        assert!(
+            err.contains("000000.txt") && err.contains("line 2") && err.contains(want),
+            "{tag}: {err}"
+        );
         let _ = std::fs::remove_dir_all(&d);
     }
     // A detection line without a score.
     let d = temp_dir("noscore");
     std::fs::write(d.join("gt/000000.txt"), format!("{GT_LINE}\n")).unwrap();
     std::fs::write(d.join("det/000000.txt"), format!("{GT_LINE}\n")).unwrap();
-    let (code, _, err) = run(&["eval", "--gt", d.join("gt").to_str().unwrap(), "--det", d.join("det").to_str().unwrap()]);
+    let (code, _, err) = run(&[
+        "eval",
+        "--gt",
+        d.join("gt").to_str().unwrap(),
+        "--det",
+        d.join("det").to_str().unwrap(),
+    ]);
     assert_eq!(code, 2);
-    assert!(err.contains("det") && err.contains("line 1") && err.contains("16 fields"), "{err}");
+    assert!(
+        err.contains("det") && err.contains("line 1") && err.contains("16 fields"),
+        "{err}"
+    );
     // An empty ground-truth directory.
     std::fs::remove_file(d.join("gt/000000.txt")).unwrap();
-    let (code, _, err) = run(&["eval", "--gt", d.join("gt").to_str().unwrap(), "--det", d.join("det").to_str().unwrap()]);
+    let (code, _, err) = run(&[
+        "eval",
+        "--gt",
+        d.join("gt").to_str().unwrap(),
+        "--det",
+        d.join("det").to_str().unwrap(),
+    ]);
     assert_eq!(code, 2);
     assert!(err.contains("no ground-truth label files"), "{err}");
     let _ = std::fs::remove_dir_all(&d);
@@ -437,7 +523,11 @@ fn detections_without_ground_truth_are_false_positives() {
     let d = temp_dir("nogt");
     std::fs::write(d.join("gt/000000.txt"), format!("{GT_LINE}\n")).unwrap();
     std::fs::write(d.join("det/000000.txt"), format!("{GT_LINE} 0.5\n")).unwrap();
-    std::fs::write(d.join("det/000001.txt"), format!("{GT_LINE} 0.9\n{GT_LINE} 0.8\n")).unwrap();
+    std::fs::write(
+        d.join("det/000001.txt"),
+        format!("{GT_LINE} 0.9\n{GT_LINE} 0.8\n"),
+    )
+    .unwrap();
     std::fs::write(d.join("gt/000002.txt"), format!("{GT_LINE}\n")).unwrap();
     let loaded = read_dirs(&d.join("gt"), &d.join("det")).unwrap();
     assert_eq!(loaded.names, vec!["000000", "000001", "000002"]);
@@ -462,8 +552,24 @@ fn decode_inverts_encode_with_the_direction_bin() {
     for profile in Profile::ALL {
         let p = DecodeParams::for_profile(profile);
         for _ in 0..200 {
-            let a = Box3d::from_array([rng.uniform(2.0, 50.0), rng.uniform(-20.0, 20.0), -1.0, 3.9, 1.6, 1.56, if rng.uniform01() < 0.5 { 0.0 } else { 1.57 }]);
-            let g = Box3d::from_array([a.x + rng.uniform(-1.0, 1.0), a.y + rng.uniform(-1.0, 1.0), -0.8, 4.1, 1.7, 1.5, rng.uniform(-3.1, 3.1)]);
+            let a = Box3d::from_array([
+                rng.uniform(2.0, 50.0),
+                rng.uniform(-20.0, 20.0),
+                -1.0,
+                3.9,
+                1.6,
+                1.56,
+                if rng.uniform01() < 0.5 { 0.0 } else { 1.57 },
+            ]);
+            let g = Box3d::from_array([
+                a.x + rng.uniform(-1.0, 1.0),
+                a.y + rng.uniform(-1.0, 1.0),
+                -0.8,
+                4.1,
+                1.7,
+                1.5,
+                rng.uniform(-3.1, 3.1),
+            ]);
             let codes = encode(&BoxCoderParams::for_profile(profile), &[g], &[a]).unwrap();
             let v = limit_period(g.heading - p.dir_offset, 0.0, 2.0 * std::f64::consts::PI);
             let bin = ((v / std::f64::consts::PI).floor() as usize).min(1);
@@ -474,8 +580,14 @@ fn decode_inverts_encode_with_the_direction_bin() {
             assert!(diff.abs() < 1e-9, "{profile}: {h} vs {}", g.heading);
             assert!((d.boxes[0].x - g.x).abs() < 1e-9);
             match profile {
-                Profile::Upstream => assert!(h >= p.dir_offset && h < p.dir_offset + 2.0 * std::f64::consts::PI, "{h}"),
-                Profile::Paper => assert!((-std::f64::consts::PI..std::f64::consts::PI).contains(&h), "{h}"),
+                Profile::Upstream => assert!(
+                    h >= p.dir_offset && h < p.dir_offset + 2.0 * std::f64::consts::PI,
+                    "{h}"
+                ),
+                Profile::Paper => assert!(
+                    (-std::f64::consts::PI..std::f64::consts::PI).contains(&h),
+                    "{h}"
+                ),
             }
         }
     }
@@ -488,11 +600,16 @@ fn decode_inverts_encode_with_the_direction_bin() {
 fn nms_keeps_a_maximal_non_overlapping_prefix() {
     let p = NmsParams::for_profile(Profile::Upstream);
     for seed in 0..6 {
-        let (boxes, scores) = liga_ref::eval::nms::op::clustered_boxes(&mut SeededRng::new(seed), 96, 2);
+        let (boxes, scores) =
+            liga_ref::eval::nms::op::clustered_boxes(&mut SeededRng::new(seed), 96, 2);
         let kept = nms_bev(&p, &boxes, &scores, 2).unwrap();
         for k in 0..2 {
             let col: Vec<f64> = (0..boxes.len()).map(|i| scores[i * 2 + k]).collect();
-            let ours: Vec<usize> = kept.iter().filter(|x| x.label == k + 1).map(|x| x.index).collect();
+            let ours: Vec<usize> = kept
+                .iter()
+                .filter(|x| x.label == k + 1)
+                .map(|x| x.index)
+                .collect();
             for w in ours.windows(2) {
                 assert!(col[w[0]] >= col[w[1]]);
             }
@@ -506,7 +623,8 @@ fn nms_keeps_a_maximal_non_overlapping_prefix() {
                 if !ours.contains(&c) {
                     let rank = order.iter().position(|&x| x == c).unwrap();
                     assert!(
-                        order[..rank].iter().any(|&e| ours.contains(&e) && nms_iou(&p, &boxes[e], &boxes[c]) > p.iou_thresh),
+                        order[..rank].iter().any(|&e| ours.contains(&e)
+                            && nms_iou(&p, &boxes[e], &boxes[c]) > p.iou_thresh),
                         "box {c} dropped without a suppressor"
                     );
                 }

@@ -421,7 +421,8 @@ pub fn match_frame(
     if threshold.is_none() {
         return out;
     }
-    let free = |j: usize, taken: &[bool]| roles.det[j] == DetRole::Counted && !taken[j] && !dropped[j];
+    let free =
+        |j: usize, taken: &[bool]| roles.det[j] == DetRole::Counted && !taken[j] && !dropped[j];
     out.fp = (0..nd).filter(|&j| free(j, &taken)).count() as u64;
     if metric == Metric::Bbox {
         for region in &roles.dont_care {
@@ -433,7 +434,11 @@ pub fn match_frame(
             }
         }
     }
-    out.similarity = if out.tp > 0 || out.fp > 0 { Some(sim) } else { None };
+    out.similarity = if out.tp > 0 || out.fp > 0 {
+        Some(sim)
+    } else {
+        None
+    };
     out
 }
 
@@ -451,7 +456,11 @@ pub fn thresholds(mut scores: Vec<f64>, num_gt: usize) -> Vec<f64> {
     for (i, &s) in scores.iter().enumerate() {
         let last = i + 1 == n;
         let l = (i + 1) as f64 / num_gt as f64;
-        let r = if last { l } else { (i + 2) as f64 / num_gt as f64 };
+        let r = if last {
+            l
+        } else {
+            (i + 2) as f64 / num_gt as f64
+        };
         if (r - current) < (current - l) && !last {
             continue;
         }
@@ -526,7 +535,15 @@ pub fn curve(
     let mut scores = Vec::new();
     let mut num_gt = 0;
     for (f, frame) in frames.iter().enumerate() {
-        let c = match_frame(frame, &roles[f], &overlaps[f], metric, min_overlap, None, false);
+        let c = match_frame(
+            frame,
+            &roles[f],
+            &overlaps[f],
+            metric,
+            min_overlap,
+            None,
+            false,
+        );
         scores.extend(c.tp_scores);
         num_gt += roles[f].num_counted;
     }
@@ -535,7 +552,15 @@ pub fn curve(
     let mut sims = vec![0.0; tau.len()];
     for (f, frame) in frames.iter().enumerate() {
         for (t, &thr) in tau.iter().enumerate() {
-            let c = match_frame(frame, &roles[f], &overlaps[f], metric, min_overlap, Some(thr), aos);
+            let c = match_frame(
+                frame,
+                &roles[f],
+                &overlaps[f],
+                metric,
+                min_overlap,
+                Some(thr),
+                aos,
+            );
             counts[t][0] += c.tp;
             counts[t][1] += c.fp;
             counts[t][2] += c.fn_;
@@ -559,7 +584,11 @@ pub fn curve(
     interpolate(&mut precision);
     interpolate(&mut aos_p);
     let (aos_vec, aos_r11, aos_r40) = if aos {
-        (Some(aos_p.clone()), Some(average_r11(&aos_p)), Some(average_r40(&aos_p)))
+        (
+            Some(aos_p.clone()),
+            Some(average_r11(&aos_p)),
+            Some(average_r40(&aos_p)),
+        )
     } else {
         (None, None, None)
     };
@@ -618,8 +647,19 @@ pub fn validate_frames(frames: &[Frame]) -> Result<()> {
                 let what = format!("frame {f} {kind}[{i}]");
                 let k = &o.label;
                 let nums = [
-                    o.truncated, o.alpha, o.bbox[0], o.bbox[1], o.bbox[2], o.bbox[3], k.h, k.w,
-                    k.l, k.x, k.y, k.z, k.ry,
+                    o.truncated,
+                    o.alpha,
+                    o.bbox[0],
+                    o.bbox[1],
+                    o.bbox[2],
+                    o.bbox[3],
+                    k.h,
+                    k.w,
+                    k.l,
+                    k.x,
+                    k.y,
+                    k.z,
+                    k.ry,
                 ];
                 if nums.iter().any(|v| !v.is_finite()) {
                     return Err(Error::param(what, "every field must be finite"));
@@ -672,7 +712,10 @@ pub fn evaluate(params: &EvalParams, frames: &[Frame]) -> Result<EvalResult> {
     let mut curves = Vec::new();
     for &class in &params.classes {
         for level in 0..3 {
-            let roles: Vec<Roles> = frames.iter().map(|f| assign_roles(f, class, level)).collect();
+            let roles: Vec<Roles> = frames
+                .iter()
+                .map(|f| assign_roles(f, class, level))
+                .collect();
             for (mi, &metric) in params.metrics.iter().enumerate() {
                 for &set in &params.overlap_sets {
                     let o = set.min_overlaps(class)[metric.index()];

@@ -20,8 +20,8 @@
 //! * every line has exactly 15 or 16 fields; blank lines are errors (the authors'
 //!   reader fails on them too); a file's lines must all have the same count;
 //! * every number parses as a finite f64 (`occluded` as an integer);
-//! * `h, w, l > 0`... sizes must be positive except for `DontCare` lines, whose box
-//!   columns KITTI fills with `-1` / `-1000` / `-10` and which only use the 2D box;
+//! * the sizes `h, w, l` are `> 0`, except on `DontCare` lines, whose box columns KITTI
+//!   fills with `-1` / `-1000` / `-10` and which only use the 2D box;
 //! * the 2D box has `x1 <= x2` and `y1 <= y2`.
 //!
 //! Writing uses Rust's shortest round-trip formatting of each f64, so
@@ -76,7 +76,11 @@ pub fn parse_line(line: &str) -> std::result::Result<KittiObject, String> {
             .parse()
             .map_err(|_| format!("field {} ({what}) is not a number: `{}`", i + 1, f[i]))?;
         if !v.is_finite() {
-            return Err(format!("field {} ({what}) is not finite: `{}`", i + 1, f[i]));
+            return Err(format!(
+                "field {} ({what}) is not finite: `{}`",
+                i + 1,
+                f[i]
+            ));
         }
         Ok(v)
     };
@@ -156,7 +160,8 @@ pub fn format_line(o: &KittiObject) -> String {
 pub fn parse_label_text(path: &Path, text: &str) -> Result<Vec<KittiObject>> {
     let mut out: Vec<KittiObject> = Vec::new();
     for (i, line) in text.lines().enumerate() {
-        let o = parse_line(line).map_err(|e| Error::format(path, format!("line {}: {e}", i + 1)))?;
+        let o =
+            parse_line(line).map_err(|e| Error::format(path, format!("line {}: {e}", i + 1)))?;
         if let Some(first) = out.first() {
             if first.score.is_some() != o.score.is_some() {
                 return Err(Error::format(
@@ -315,7 +320,12 @@ pub fn image_box(
     image_size: Option<[f64; 2]>,
     what: &str,
 ) -> Result<[f64; 4]> {
-    let mut b = [f64::INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::NEG_INFINITY];
+    let mut b = [
+        f64::INFINITY,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::NEG_INFINITY,
+    ];
     for (i, p) in camera_corners(k).iter().enumerate() {
         if !(p[2] >= MIN_CORNER_DEPTH) {
             return Err(Error::param(
@@ -375,7 +385,8 @@ pub fn detection_from_box(
 mod tests {
     use super::*;
 
-    const CAR: &str = "Car 0.00 0 -1.58 587.01 173.33 614.12 200.12 1.65 1.67 3.64 -0.65 1.71 46.70 -1.59";
+    const CAR: &str =
+        "Car 0.00 0 -1.58 587.01 173.33 614.12 200.12 1.65 1.67 3.64 -0.65 1.71 46.70 -1.59";
 
     #[test]
     fn parses_and_round_trips() {
@@ -395,14 +406,25 @@ mod tests {
         let p = Path::new("000007.txt");
         let text = format!("{CAR}\nCar 0 0 0 1 2 3\n");
         let e = parse_label_text(p, &text).unwrap_err().to_string();
-        assert!(e.contains("000007.txt") && e.contains("line 2") && e.contains("got 7"), "{e}");
-        let e = parse_label_text(p, &CAR.replace("1.65", "nan")).unwrap_err().to_string();
+        assert!(
+            e.contains("000007.txt") && e.contains("line 2") && e.contains("got 7"),
+            "{e}"
+        );
+        let e = parse_label_text(p, &CAR.replace("1.65", "nan"))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("line 1") && e.contains("field 9 (h)"), "{e}");
-        let e = parse_label_text(p, &CAR.replace("1.65", "-1.65")).unwrap_err().to_string();
+        let e = parse_label_text(p, &CAR.replace("1.65", "-1.65"))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("must be > 0"), "{e}");
-        let e = parse_label_text(p, &format!("{CAR}\n\n")).unwrap_err().to_string();
+        let e = parse_label_text(p, &format!("{CAR}\n\n"))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("line 2"), "{e}");
-        let e = parse_label_text(p, &format!("{CAR}\n{CAR} 0.5\n")).unwrap_err().to_string();
+        let e = parse_label_text(p, &format!("{CAR}\n{CAR} 0.5\n"))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("line 2") && e.contains("line 1 has 15"), "{e}");
         let e = parse_line(&CAR.replace(" 0 -1.58", " 0.5 -1.58")).unwrap_err();
         assert!(e.contains("occluded"), "{e}");

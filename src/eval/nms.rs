@@ -186,7 +186,9 @@ pub fn nms_bev(
     }
     let mut out = Vec::new();
     for k in 0..num_classes {
-        let col: Vec<f64> = (0..boxes.len()).map(|i| scores[i * num_classes + k]).collect();
+        let col: Vec<f64> = (0..boxes.len())
+            .map(|i| scores[i * num_classes + k])
+            .collect();
         let order = candidate_order(params, &col);
         for i in greedy(params, boxes, &order) {
             out.push(Kept {

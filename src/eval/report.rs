@@ -79,7 +79,10 @@ pub fn read_dirs(gt_dir: &Path, det_dir: &Path) -> Result<Loaded> {
         if g.binary_search(name).is_ok() {
             frame.gt = read_label_file(&gp)?;
             if let Some(i) = frame.gt.iter().position(|o| o.score.is_some()) {
-                return Err(Error::format(&gp, format!("line {}: a ground-truth line has 15 fields, got 16", i + 1)));
+                return Err(Error::format(
+                    &gp,
+                    format!("line {}: a ground-truth line has 15 fields, got 16", i + 1),
+                ));
             }
         } else {
             loaded.without_gt.push(name.clone());
@@ -88,7 +91,13 @@ pub fn read_dirs(gt_dir: &Path, det_dir: &Path) -> Result<Loaded> {
         if d.binary_search(name).is_ok() {
             frame.det = read_label_file(&dp)?;
             if let Some(i) = frame.det.iter().position(|o| o.score.is_none()) {
-                return Err(Error::format(&dp, format!("line {}: a detection line needs 16 fields (the score), got 15", i + 1)));
+                return Err(Error::format(
+                    &dp,
+                    format!(
+                        "line {}: a detection line needs 16 fields (the score), got 15",
+                        i + 1
+                    ),
+                ));
             }
         } else {
             loaded.without_det.push(name.clone());
@@ -132,9 +141,17 @@ pub fn render_text(r: &EvalResult, avg: Average) -> String {
     for (c, class) in r.params.classes.iter().enumerate() {
         for (k, set) in r.params.overlap_sets.iter().enumerate() {
             let o = set.min_overlaps(*class);
-            s.push_str(&format!("{} {tag}@{:.2}, {:.2}, {:.2}:\n", class.name(), o[0], o[1], o[2]));
+            s.push_str(&format!(
+                "{} {tag}@{:.2}, {:.2}, {:.2}:\n",
+                class.name(),
+                o[0],
+                o[1],
+                o[2]
+            ));
             for (m, metric) in r.params.metrics.iter().enumerate() {
-                let v: Vec<String> = (0..3).map(|l| format!("{:.4}", pick(r, c, l, m, k, avg))).collect();
+                let v: Vec<String> = (0..3)
+                    .map(|l| format!("{:.4}", pick(r, c, l, m, k, avg)))
+                    .collect();
                 s.push_str(&format!("{:<4} AP:{}\n", metric.name(), v.join(", ")));
             }
             if let Some(m) = r.params.metrics.iter().position(|&m| m == Metric::Bbox) {
@@ -165,12 +182,17 @@ pub fn render_json(r: &EvalResult, avg: Average, loaded: Option<&Loaded>) -> Str
                 }
                 .into(),
             );
-            entry.insert("min_overlaps".into(), serde_json::json!(set.min_overlaps(*class)));
+            entry.insert(
+                "min_overlaps".into(),
+                serde_json::json!(set.min_overlaps(*class)),
+            );
             for (m, metric) in r.params.metrics.iter().enumerate() {
                 let v: Vec<f64> = (0..3).map(|l| pick(r, c, l, m, k, avg)).collect();
                 entry.insert(metric.name().into(), serde_json::json!(v));
                 if *metric == Metric::Bbox && r.aos {
-                    let a: Vec<f64> = (0..3).map(|l| pick_aos(r, c, l, m, k, avg).unwrap_or(0.0)).collect();
+                    let a: Vec<f64> = (0..3)
+                        .map(|l| pick_aos(r, c, l, m, k, avg).unwrap_or(0.0))
+                        .collect();
                     entry.insert("aos".into(), serde_json::json!(a));
                 }
             }
@@ -192,7 +214,10 @@ pub fn render_json(r: &EvalResult, avg: Average, loaded: Option<&Loaded>) -> Str
     top.insert("frames".into(), r.num_frames.into());
     if let Some(l) = loaded {
         top.insert("frames_without_gt".into(), serde_json::json!(l.without_gt));
-        top.insert("frames_without_det".into(), serde_json::json!(l.without_det));
+        top.insert(
+            "frames_without_det".into(),
+            serde_json::json!(l.without_det),
+        );
     }
     top.insert("aos_computed".into(), r.aos.into());
     top.insert("results".into(), serde_json::Value::Array(results));

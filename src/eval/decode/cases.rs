@@ -30,7 +30,13 @@ fn profile_flag(p: Profile) -> &'static str {
     }
 }
 
-fn spec(name: &'static str, comment: &str, flags: &[&'static str], profile: Profile, inputs: TensorMap) -> CaseSpec {
+fn spec(
+    name: &'static str,
+    comment: &str,
+    flags: &[&'static str],
+    profile: Profile,
+    inputs: TensorMap,
+) -> CaseSpec {
     let mut all = vec![profile_flag(profile)];
     all.extend_from_slice(flags);
     CaseSpec {
@@ -51,12 +57,24 @@ pub fn generic_upstream() -> CaseSpec {
 
 /// Random inputs, paper profile.
 pub fn generic_paper() -> CaseSpec {
-    spec("generic_paper", "Six random anchors, camera-frame codes, wrapped headings", &["generic"], Profile::Paper, random_inputs(&mut case_rng("generic_paper"), 6, 3))
+    spec(
+        "generic_paper",
+        "Six random anchors, camera-frame codes, wrapped headings",
+        &["generic"],
+        Profile::Paper,
+        random_inputs(&mut case_rng("generic_paper"), 6, 3),
+    )
 }
 
 /// Zero codes on anchors whose heading is on a bin boundary, with both bins and a tie.
 fn boundary_inputs(offset: f64) -> TensorMap {
-    let headings = [offset, offset + PI, offset - 1e-12, offset + 2.0 * PI, -offset];
+    let headings = [
+        offset,
+        offset + PI,
+        offset - 1e-12,
+        offset + 2.0 * PI,
+        -offset,
+    ];
     let anchors: Vec<Box3d> = headings
         .iter()
         .map(|&h| Box3d::from_array([10.0, 0.0, -1.0, 3.9, 1.6, 1.56, h]))
@@ -65,9 +83,17 @@ fn boundary_inputs(offset: f64) -> TensorMap {
     let mut map = TensorMap::new();
     map.insert("anchors".into(), to_dyn(boxes_to_rows(&anchors)));
     map.insert("box_codes".into(), to_dyn(Array2::<f64>::zeros((n, 7))));
-    let dir: Vec<f64> = (0..n).flat_map(|i| if i % 2 == 0 { [2.0, -1.0] } else { [-1.0, 2.0] }).collect();
-    map.insert("dir_logits".into(), to_dyn(Array2::from_shape_vec((n, 2), dir).expect("shape")));
-    map.insert("cls_logits".into(), to_dyn(Array2::from_shape_vec((n, 1), vec![0.0; n]).expect("shape")));
+    let dir: Vec<f64> = (0..n)
+        .flat_map(|i| if i % 2 == 0 { [2.0, -1.0] } else { [-1.0, 2.0] })
+        .collect();
+    map.insert(
+        "dir_logits".into(),
+        to_dyn(Array2::from_shape_vec((n, 2), dir).expect("shape")),
+    );
+    map.insert(
+        "cls_logits".into(),
+        to_dyn(Array2::from_shape_vec((n, 1), vec![0.0; n]).expect("shape")),
+    );
     map
 }
 
@@ -85,10 +111,21 @@ pub fn bin_boundary_paper() -> CaseSpec {
 /// Equal direction logits and extreme class logits.
 pub fn ties_and_extreme_logits() -> CaseSpec {
     let mut map = random_inputs(&mut case_rng("ties_and_extreme_logits"), 3, 3);
-    map.insert("dir_logits".into(), to_dyn(Array2::from_shape_vec((3, 2), vec![0.5, 0.5, -3.0, -3.0, 1.0, 1.0]).expect("shape")));
+    map.insert(
+        "dir_logits".into(),
+        to_dyn(
+            Array2::from_shape_vec((3, 2), vec![0.5, 0.5, -3.0, -3.0, 1.0, 1.0]).expect("shape"),
+        ),
+    );
     map.insert(
         "cls_logits".into(),
-        to_dyn(Array2::from_shape_vec((3, 3), vec![800.0, -800.0, 0.0, 40.0, -40.0, 1e-300, -0.0, 36.7, -745.0]).expect("shape")),
+        to_dyn(
+            Array2::from_shape_vec(
+                (3, 3),
+                vec![800.0, -800.0, 0.0, 40.0, -40.0, 1e-300, -0.0, 36.7, -745.0],
+            )
+            .expect("shape"),
+        ),
     );
     spec("ties_and_extreme_logits", "Direction logits tied in every row (bin 0 wins); class logits +-800, +-40, 0, -0, 1e-300, -745", &["dir_tie", "extreme_logits"], Profile::Upstream, map)
 }
@@ -100,6 +137,12 @@ pub fn fixture() -> Result<FixtureFile> {
         NOTES,
         TOLERANCE,
         TOLERANCE,
-        vec![generic_upstream(), generic_paper(), bin_boundary_upstream(), bin_boundary_paper(), ties_and_extreme_logits()],
+        vec![
+            generic_upstream(),
+            generic_paper(),
+            bin_boundary_upstream(),
+            bin_boundary_paper(),
+            ties_and_extreme_logits(),
+        ],
     )
 }

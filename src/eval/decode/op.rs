@@ -6,8 +6,8 @@ use crate::boxes::{boxes_from_rows, boxes_to_rows, Box3d};
 use crate::eval::decode::{decode_detections, DecodeParams};
 use crate::gradcheck::Tolerance;
 use crate::profile::Profile;
-use crate::rng::SeededRng;
 use crate::registry::{parse_params, reject_unknown_inputs, ExampleSize, Op, OpInfo, TensorDoc};
+use crate::rng::SeededRng;
 use crate::tensor::{ensure_finite, take, to_dyn, TensorMap};
 use crate::Result;
 
@@ -19,8 +19,16 @@ pub const TOLERANCE: Tolerance = Tolerance::new(1e-13, 1e-13);
 pub struct DecodeDetectionsOp;
 
 const TENSORS: &[TensorDoc] = &[
-    TensorDoc::fixed_input("anchors", "(N, 7) [x, y, z, dx, dy, dz, heading]", "anchor boxes (canonical form)"),
-    TensorDoc::fixed_input("box_codes", "(N, 7)", "regression output t (Eq. S1 codes, the profile's frame)"),
+    TensorDoc::fixed_input(
+        "anchors",
+        "(N, 7) [x, y, z, dx, dy, dz, heading]",
+        "anchor boxes (canonical form)",
+    ),
+    TensorDoc::fixed_input(
+        "box_codes",
+        "(N, 7)",
+        "regression output t (Eq. S1 codes, the profile's frame)",
+    ),
     TensorDoc::fixed_input("dir_logits", "(N, n_bins)", "direction classifier logits"),
     TensorDoc::fixed_input("cls_logits", "(N, C)", "class logits"),
     TensorDoc::output("boxes", "(N, 7)", "decoded boxes, direction-fixed heading"),
@@ -80,19 +88,33 @@ impl Op for DecodeDetectionsOp {
     fn default_tolerance(&self) -> (Tolerance, Tolerance) {
         (TOLERANCE, TOLERANCE)
     }
-    fn run(&self, params: &serde_json::Value, inputs: &TensorMap, source: &str) -> Result<TensorMap> {
+    fn run(
+        &self,
+        params: &serde_json::Value,
+        inputs: &TensorMap,
+        source: &str,
+    ) -> Result<TensorMap> {
         let p = params_of(params, source)?;
         reject_unknown_inputs(self, inputs, source)?;
         let anchors = take::<Ix2>(inputs, "anchors", "(N, 7)", source)?;
         let codes = take::<Ix2>(inputs, "box_codes", "(N, 7)", source)?;
         let dir = take::<Ix2>(inputs, "dir_logits", "(N, n_bins)", source)?;
         let cls = take::<Ix2>(inputs, "cls_logits", "(N, C)", source)?;
-        for (name, t) in [("anchors", &anchors), ("box_codes", &codes), ("dir_logits", &dir), ("cls_logits", &cls)] {
+        for (name, t) in [
+            ("anchors", &anchors),
+            ("box_codes", &codes),
+            ("dir_logits", &dir),
+            ("cls_logits", &cls),
+        ] {
             ensure_finite(name, t)?;
         }
         let n = anchors.nrows();
         if codes.shape() != [n, 7] {
-            return Err(crate::Error::shape("box_codes", format!("(N, 7) with N = {n}"), codes.shape()));
+            return Err(crate::Error::shape(
+                "box_codes",
+                format!("(N, 7) with N = {n}"),
+                codes.shape(),
+            ));
         }
         if dir.shape() != [n, p.num_dir_bins] {
             return Err(crate::Error::shape(
@@ -102,7 +124,11 @@ impl Op for DecodeDetectionsOp {
             ));
         }
         if cls.nrows() != n || cls.ncols() == 0 {
-            return Err(crate::Error::shape("cls_logits", format!("(N, C) with N = {n}, C >= 1"), cls.shape()));
+            return Err(crate::Error::shape(
+                "cls_logits",
+                format!("(N, C) with N = {n}, C >= 1"),
+                cls.shape(),
+            ));
         }
         let a = boxes_from_rows("anchors", anchors.view())?;
         let dir_flat: Vec<f64> = dir.iter().copied().collect();

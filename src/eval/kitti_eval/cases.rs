@@ -4,12 +4,12 @@
 
 use super::op::{frames_to_rows, synthetic_frames, KittiEvalOp, TOLERANCE};
 use crate::boxes::KittiLabel;
+use crate::cases::{build_fixture, case_rng, CaseSpec};
 use crate::eval::kitti_eval::{evaluate, EvalClass, EvalParams, Frame, OverlapSet};
 use crate::eval::kitti_label::KittiObject;
 use crate::eval::overlap::Metric;
-use crate::profile::Profile;
-use crate::cases::{build_fixture, case_rng, CaseSpec};
 use crate::fixtures::FixtureFile;
+use crate::profile::Profile;
 use crate::tensor::{to_dyn, TensorMap};
 use crate::Result;
 
@@ -34,7 +34,15 @@ pub const NOTES: &[(&str, &str)] = &[
 ];
 
 /// A label with the camera box `[h, w, l, x, y, z, ry]`.
-fn obj(name: &str, trunc: f64, occ: i64, alpha: f64, bbox: [f64; 4], b: [f64; 7], score: Option<f64>) -> KittiObject {
+fn obj(
+    name: &str,
+    trunc: f64,
+    occ: i64,
+    alpha: f64,
+    bbox: [f64; 4],
+    b: [f64; 7],
+    score: Option<f64>,
+) -> KittiObject {
     KittiObject {
         name: name.to_string(),
         truncated: trunc,
@@ -75,7 +83,13 @@ fn params(classes: &[EvalClass], metrics: &[Metric], sets: &[OverlapSet]) -> Eva
     }
 }
 
-fn case(name: &'static str, comment: &str, flags: &[&'static str], p: EvalParams, frames: Vec<Frame>) -> CaseSpec {
+fn case(
+    name: &'static str,
+    comment: &str,
+    flags: &[&'static str],
+    p: EvalParams,
+    frames: Vec<Frame>,
+) -> CaseSpec {
     let _ = case_rng(name);
     let mut all = flags.to_vec();
     if let Ok(r) = evaluate(&p, &frames) {
@@ -91,8 +105,16 @@ fn case(name: &'static str, comment: &str, flags: &[&'static str], p: EvalParams
     let group = Box::leak(
         format!(
             "{}-{}-{}",
-            p.classes.iter().map(|c| c.name()).collect::<Vec<_>>().join("+"),
-            p.metrics.iter().map(|m| m.name()).collect::<Vec<_>>().join("+"),
+            p.classes
+                .iter()
+                .map(|c| c.name())
+                .collect::<Vec<_>>()
+                .join("+"),
+            p.metrics
+                .iter()
+                .map(|m| m.name())
+                .collect::<Vec<_>>()
+                .join("+"),
             p.overlap_sets.len()
         )
         .into_boxed_str(),
@@ -120,10 +142,21 @@ pub fn hand_frames() -> Vec<Frame> {
     let g2 = gt("Car", [500.0, 150.0, 600.0, 200.0], car_at(0.0));
     let g3 = gt("Car", [700.0, 150.0, 800.0, 200.0], car_at(6.0));
     let d1 = det_of(&g1, "Car", 0.9);
-    let d2 = obj("Car", -1.0, -1, 0.0, [1000.0, 150.0, 1100.0, 200.0], car_at(20.0), Some(0.8));
+    let d2 = obj(
+        "Car",
+        -1.0,
+        -1,
+        0.0,
+        [1000.0, 150.0, 1100.0, 200.0],
+        car_at(20.0),
+        Some(0.8),
+    );
     let mut d3 = det_of(&g2, "Car", 0.7);
     d3.alpha = FRAC_PI_2;
-    vec![Frame { gt: vec![g1, g2, g3], det: vec![d1, d2, d3] }]
+    vec![Frame {
+        gt: vec![g1, g2, g3],
+        det: vec![d1, d2, d3],
+    }]
 }
 
 /// The spec's worked example (one class, three objects, known precision steps).
@@ -142,9 +175,24 @@ pub fn three_perfect_detections() -> CaseSpec {
     let gts: Vec<KittiObject> = [-6.0, 0.0, 6.0]
         .iter()
         .enumerate()
-        .map(|(i, &x)| gt("Car", [300.0 + 200.0 * i as f64, 150.0, 400.0 + 200.0 * i as f64, 200.0], car_at(x)))
+        .map(|(i, &x)| {
+            gt(
+                "Car",
+                [
+                    300.0 + 200.0 * i as f64,
+                    150.0,
+                    400.0 + 200.0 * i as f64,
+                    200.0,
+                ],
+                car_at(x),
+            )
+        })
         .collect();
-    let dets = gts.iter().zip([0.9, 0.8, 0.7]).map(|(g, s)| det_of(g, "Car", s)).collect();
+    let dets = gts
+        .iter()
+        .zip([0.9, 0.8, 0.7])
+        .map(|(g, s)| det_of(g, "Car", s))
+        .collect();
     case(
         "three_perfect_detections",
         "Three Cars found exactly (scores 0.9, 0.8, 0.7): three thresholds, precision 1 in slots 0-2: R11 = 100/11, R40 = 5",
@@ -161,13 +209,37 @@ pub fn overlap_at_minimum() -> CaseSpec {
     let car_07 = [2.0, 2.0, 3.5, 0.0, 1.65, 20.0, 0.0];
     let car_above = [2.0, 2.0, 3.5 + 1.0 / 1048576.0, 0.0, 1.65, 20.0, 0.0];
     let g0 = gt("Car", [100.0, 100.0, 200.0, 200.0], car_gt);
-    let d0 = obj("Car", -1.0, -1, 0.0, [100.0, 100.0, 200.0, 170.0], car_07, Some(0.9));
+    let d0 = obj(
+        "Car",
+        -1.0,
+        -1,
+        0.0,
+        [100.0, 100.0, 200.0, 170.0],
+        car_07,
+        Some(0.9),
+    );
     let g1 = g0.clone();
-    let d1 = obj("Car", -1.0, -1, 0.0, [100.0, 100.0, 200.0, 170.0001], car_above, Some(0.8));
+    let d1 = obj(
+        "Car",
+        -1.0,
+        -1,
+        0.0,
+        [100.0, 100.0, 200.0, 170.0001],
+        car_above,
+        Some(0.8),
+    );
     let ped_gt = [2.0, 1.0, 1.0, 3.0, 1.65, 20.0, 0.0];
     let ped_05 = [2.0, 1.0, 0.5, 3.0, 1.65, 20.0, 0.0];
     let g2 = gt("Pedestrian", [300.0, 100.0, 350.0, 200.0], ped_gt);
-    let d2 = obj("Pedestrian", -1.0, -1, 0.0, [300.0, 100.0, 350.0, 150.0], ped_05, Some(0.7));
+    let d2 = obj(
+        "Pedestrian",
+        -1.0,
+        -1,
+        0.0,
+        [300.0, 100.0, 350.0, 150.0],
+        ped_05,
+        Some(0.7),
+    );
     case(
         "overlap_at_minimum",
         "Frame 0: a Car detection with IoU exactly 0.7 in 2D, BEV and 3D (7000/10000, 7/10, 14/20): no match; frame 1: the same +2^-20 m: a match; frame 2: a Pedestrian at exactly 0.5: no match",
@@ -183,18 +255,66 @@ pub fn overlap_at_minimum() -> CaseSpec {
 
 /// GTs exactly at the difficulty limits and a detection of height exactly 25 px.
 pub fn difficulty_boundaries() -> CaseSpec {
-    let a = obj("Car", 0.0, 0, 0.0, [100.0, 100.0, 200.0, 140.0], car_at(-12.0), None);
-    let b = obj("Car", 0.15, 0, 0.0, [300.0, 100.0, 400.0, 150.0], car_at(-6.0), None);
-    let c = obj("Car", 0.0, 1, 0.0, [500.0, 100.0, 600.0, 150.0], car_at(0.0), None);
-    let d = obj("Car", 0.3, 2, 0.0, [700.0, 100.0, 800.0, 150.0], car_at(6.0), None);
-    let e = obj("Car", 0.5, 0, 0.0, [1000.0, 100.0, 1100.0, 126.0], car_at(18.0), None);
+    let a = obj(
+        "Car",
+        0.0,
+        0,
+        0.0,
+        [100.0, 100.0, 200.0, 140.0],
+        car_at(-12.0),
+        None,
+    );
+    let b = obj(
+        "Car",
+        0.15,
+        0,
+        0.0,
+        [300.0, 100.0, 400.0, 150.0],
+        car_at(-6.0),
+        None,
+    );
+    let c = obj(
+        "Car",
+        0.0,
+        1,
+        0.0,
+        [500.0, 100.0, 600.0, 150.0],
+        car_at(0.0),
+        None,
+    );
+    let d = obj(
+        "Car",
+        0.3,
+        2,
+        0.0,
+        [700.0, 100.0, 800.0, 150.0],
+        car_at(6.0),
+        None,
+    );
+    let e = obj(
+        "Car",
+        0.5,
+        0,
+        0.0,
+        [1000.0, 100.0, 1100.0, 126.0],
+        car_at(18.0),
+        None,
+    );
     let dets = vec![
         det_of(&a, "Car", 0.9),
         det_of(&b, "Car", 0.8),
         det_of(&c, "Car", 0.7),
         det_of(&d, "Car", 0.6),
         det_of(&e, "Car", 0.5),
-        obj("Car", -1.0, -1, 0.0, [850.0, 100.0, 950.0, 125.0], car_at(12.0), Some(0.95)),
+        obj(
+            "Car",
+            -1.0,
+            -1,
+            0.0,
+            [850.0, 100.0, 950.0, 125.0],
+            car_at(12.0),
+            Some(0.95),
+        ),
     ];
     case(
         "difficulty_boundaries",
@@ -234,9 +354,33 @@ pub fn neighbour_classes() -> CaseSpec {
 /// False positives inside and half inside a DontCare region.
 pub fn dont_care_region() -> CaseSpec {
     let car = gt("Car", [100.0, 100.0, 200.0, 150.0], car_at(-8.0));
-    let dc = obj("DontCare", -1.0, -1, -10.0, [600.0, 80.0, 800.0, 180.0], [-1.0, -1.0, -1.0, -1000.0, -1000.0, -1000.0, -10.0], None);
-    let inside = obj("Car", -1.0, -1, 0.0, [620.0, 100.0, 720.0, 150.0], car_at(4.0), Some(0.8));
-    let half = obj("Car", -1.0, -1, 0.0, [750.0, 100.0, 850.0, 150.0], car_at(8.0), Some(0.7));
+    let dc = obj(
+        "DontCare",
+        -1.0,
+        -1,
+        -10.0,
+        [600.0, 80.0, 800.0, 180.0],
+        [-1.0, -1.0, -1.0, -1000.0, -1000.0, -1000.0, -10.0],
+        None,
+    );
+    let inside = obj(
+        "Car",
+        -1.0,
+        -1,
+        0.0,
+        [620.0, 100.0, 720.0, 150.0],
+        car_at(4.0),
+        Some(0.8),
+    );
+    let half = obj(
+        "Car",
+        -1.0,
+        -1,
+        0.0,
+        [750.0, 100.0, 850.0, 150.0],
+        car_at(8.0),
+        Some(0.7),
+    );
     case(
         "dont_care_region",
         "One TP (0.5); an FP (0.8) fully inside a DontCare region (removed for bbox: precision 1/2; not for BEV/3D: 1/3) and one (0.7) half inside (coverage 0.5 < 0.7: stays)",
@@ -263,8 +407,24 @@ pub fn small_detection_absorbs() -> CaseSpec {
 /// A frame with detections and no ground truth.
 pub fn frame_without_ground_truth() -> CaseSpec {
     let car = gt("Car", [100.0, 100.0, 200.0, 150.0], car_at(-8.0));
-    let fp1 = obj("Car", -1.0, -1, 0.0, [300.0, 100.0, 400.0, 150.0], car_at(-2.0), Some(0.9));
-    let fp2 = obj("Car", -1.0, -1, 0.0, [500.0, 100.0, 600.0, 150.0], car_at(3.0), Some(0.6));
+    let fp1 = obj(
+        "Car",
+        -1.0,
+        -1,
+        0.0,
+        [300.0, 100.0, 400.0, 150.0],
+        car_at(-2.0),
+        Some(0.9),
+    );
+    let fp2 = obj(
+        "Car",
+        -1.0,
+        -1,
+        0.0,
+        [500.0, 100.0, 600.0, 150.0],
+        car_at(3.0),
+        Some(0.6),
+    );
     case(
         "frame_without_ground_truth",
         "Frame 0: one TP (0.5); frame 1: no GT, two Car detections (0.9, 0.6): precision 1/3 at the one threshold",
@@ -287,7 +447,15 @@ pub fn equal_scores() -> CaseSpec {
     let mut db = det_of(&g1, "Car", 0.8);
     db.bbox = [100.0, 100.0, 200.0, 190.0];
     let d2 = det_of(&g2, "Car", 0.6);
-    let fp = obj("Car", -1.0, -1, 0.0, [700.0, 100.0, 800.0, 200.0], car_at(8.0), Some(0.6));
+    let fp = obj(
+        "Car",
+        -1.0,
+        -1,
+        0.0,
+        [700.0, 100.0, 800.0, 200.0],
+        car_at(8.0),
+        Some(0.6),
+    );
     case(
         "equal_scores",
         "Two 0.8 detections on one GT (2D IoU 0.8 and 0.9): pass 1 records the first, pass 2 matches the second (higher overlap) and counts the first as FP; an FP scoring exactly the threshold 0.6 counts at 0.6",

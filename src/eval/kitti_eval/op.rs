@@ -11,8 +11,8 @@ use crate::eval::kitti_label::{alpha_of, image_box, Calib, KittiObject};
 use crate::eval::overlap::Metric;
 use crate::gradcheck::Tolerance;
 use crate::profile::Profile;
-use crate::rng::SeededRng;
 use crate::registry::{parse_params, reject_unknown_inputs, ExampleSize, Op, OpInfo, TensorDoc};
+use crate::rng::SeededRng;
 use crate::tensor::{take, to_dyn, TensorMap};
 use crate::Result;
 
@@ -21,7 +21,15 @@ use crate::Result;
 pub const TOLERANCE: Tolerance = Tolerance::new(1e-12, 1e-12);
 
 /// The class codes of the row form, in code order (6 = any other class).
-pub const CLASS_CODES: [&str; 7] = ["Car", "Pedestrian", "Cyclist", "Van", "Person_sitting", "DontCare", "Misc"];
+pub const CLASS_CODES: [&str; 7] = [
+    "Car",
+    "Pedestrian",
+    "Cyclist",
+    "Van",
+    "Person_sitting",
+    "DontCare",
+    "Misc",
+];
 
 /// Columns of a GT row: `[frame, class, truncated, occluded, alpha, x1, y1, x2, y2, h, w, l, x, y, z, ry]`.
 pub const GT_COLUMNS: usize = 16;
@@ -32,21 +40,52 @@ pub const DET_COLUMNS: usize = 17;
 pub struct KittiEvalOp;
 
 const TENSORS: &[TensorDoc] = &[
-    TensorDoc::fixed_input("gt", "(G, 16) [frame, class, trunc, occ, alpha, x1, y1, x2, y2, h, w, l, x, y, z, ry]", "ground-truth objects (class codes in spec/evaluation.md)"),
+    TensorDoc::fixed_input(
+        "gt",
+        "(G, 16) [frame, class, trunc, occ, alpha, x1, y1, x2, y2, h, w, l, x, y, z, ry]",
+        "ground-truth objects (class codes in spec/evaluation.md)",
+    ),
     TensorDoc::fixed_input("det", "(D, 17) the gt columns + score", "detections"),
-    TensorDoc::output("ap_r11", "(C, 3, M, K)", "AP R11 per class, difficulty, metric, overlap set, percent"),
+    TensorDoc::output(
+        "ap_r11",
+        "(C, 3, M, K)",
+        "AP R11 per class, difficulty, metric, overlap set, percent",
+    ),
     TensorDoc::output("ap_r40", "(C, 3, M, K)", "AP R40, percent"),
-    TensorDoc::output("num_thresholds", "(C, 3, M, K)", "number of score thresholds (<= 41)"),
-    TensorDoc::output("precision", "(C, 3, M, K, 41)", "interpolated precision per slot"),
-    TensorDoc::output("aos_r11", "(C, 3, K)", "AOS R11 (bbox), percent; 0 unless computed"),
-    TensorDoc::output("aos_r40", "(C, 3, K)", "AOS R40 (bbox), percent; 0 unless computed"),
+    TensorDoc::output(
+        "num_thresholds",
+        "(C, 3, M, K)",
+        "number of score thresholds (<= 41)",
+    ),
+    TensorDoc::output(
+        "precision",
+        "(C, 3, M, K, 41)",
+        "interpolated precision per slot",
+    ),
+    TensorDoc::output(
+        "aos_r11",
+        "(C, 3, K)",
+        "AOS R11 (bbox), percent; 0 unless computed",
+    ),
+    TensorDoc::output(
+        "aos_r40",
+        "(C, 3, K)",
+        "AOS R40 (bbox), percent; 0 unless computed",
+    ),
     TensorDoc::output("aos", "(C, 3, K, 41)", "interpolated AOS per slot"),
-    TensorDoc::output("aos_computed", "(1)", "1 if AOS was computed (alpha != -10 and bbox listed)"),
+    TensorDoc::output(
+        "aos_computed",
+        "(1)",
+        "1 if AOS was computed (alpha != -10 and bbox listed)",
+    ),
 ];
 
 /// The class code of a name (6 for any name outside the list).
 pub fn class_code(name: &str) -> usize {
-    CLASS_CODES[..6].iter().position(|&c| c == name).unwrap_or(6)
+    CLASS_CODES[..6]
+        .iter()
+        .position(|&c| c == name)
+        .unwrap_or(6)
 }
 
 /// One object as a row (`det` adds the score).
@@ -108,7 +147,10 @@ fn row_object(name: &str, r: &[f64], what: &str) -> Result<(usize, KittiObject)>
     }
     let int = |v: f64, field: &str, max: f64| -> Result<i64> {
         if v.fract() != 0.0 || v < -1.0 || v > max {
-            return Err(Error::param(format!("{what}.{field}"), format!("must be an integer in [-1, {max}], got {v}")));
+            return Err(Error::param(
+                format!("{what}.{field}"),
+                format!("must be an integer in [-1, {max}], got {v}"),
+            ));
         }
         Ok(v as i64)
     };
@@ -134,7 +176,10 @@ fn row_object(name: &str, r: &[f64], what: &str) -> Result<(usize, KittiObject)>
 
 /// Frames from the row tensors: rows group by `frame` in ascending frame order, keeping
 /// their order within a frame; frame numbers without rows are skipped.
-pub fn frames_from_rows(gt: ndarray::ArrayView2<f64>, det: ndarray::ArrayView2<f64>) -> Result<Vec<Frame>> {
+pub fn frames_from_rows(
+    gt: ndarray::ArrayView2<f64>,
+    det: ndarray::ArrayView2<f64>,
+) -> Result<Vec<Frame>> {
     if gt.ncols() != GT_COLUMNS {
         return Err(Error::shape("gt", "(G, 16)", gt.shape()));
     }
@@ -177,7 +222,11 @@ fn params_of(params: &serde_json::Value, source: &str) -> Result<EvalParams> {
 
 /// The op's outputs for a result.
 pub fn result_tensors(r: &EvalResult) -> Result<TensorMap> {
-    let (c, m, k) = (r.params.classes.len(), r.params.metrics.len(), r.params.overlap_sets.len());
+    let (c, m, k) = (
+        r.params.classes.len(),
+        r.params.metrics.len(),
+        r.params.overlap_sets.len(),
+    );
     let bbox = r.params.metrics.iter().position(|&x| x == Metric::Bbox);
     let with_aos = r.aos && bbox.is_some();
     let mut ap11 = Vec::new();
@@ -215,7 +264,9 @@ pub fn result_tensors(r: &EvalResult) -> Result<TensorMap> {
             }
         }
     }
-    let t = |shape: &[usize], v: Vec<f64>| -> Result<ArrayD<f64>> { crate::tensor::from_flat(shape, v) };
+    let t = |shape: &[usize], v: Vec<f64>| -> Result<ArrayD<f64>> {
+        crate::tensor::from_flat(shape, v)
+    };
     let mut out = TensorMap::new();
     out.insert("ap_r11".into(), t(&[c, 3, m, k], ap11)?);
     out.insert("ap_r40".into(), t(&[c, 3, m, k], ap40)?);
@@ -254,7 +305,12 @@ pub const KITTI_IMAGE_SIZE: [f64; 2] = [1242.0, 375.0];
 /// front of the camera, 2D boxes from the projection; detections: each non-DontCare GT
 /// found with probability 0.8 (perturbed, score in [0.3, 1)), plus false positives
 /// (score in [0, 0.7)) up to `det_per_frame` on average.
-pub fn synthetic_frames(rng: &mut SeededRng, frames: usize, gt_per_frame: f64, det_per_frame: f64) -> Vec<Frame> {
+pub fn synthetic_frames(
+    rng: &mut SeededRng,
+    frames: usize,
+    gt_per_frame: f64,
+    det_per_frame: f64,
+) -> Vec<Frame> {
     let calib = kitti_like_calib();
     let mut out = Vec::with_capacity(frames);
     let classes: [(&str, f64, [f64; 3]); 6] = [
@@ -266,45 +322,50 @@ pub fn synthetic_frames(rng: &mut SeededRng, frames: usize, gt_per_frame: f64, d
         ("DontCare", 1.0, [1.0, 1.0, 1.0]),
     ];
     let pick = |u: f64| classes.iter().position(|c| u < c.1).unwrap_or(0);
-    let make = |rng: &mut SeededRng, class: usize, jitter: Option<&KittiLabel>| -> Option<KittiObject> {
-        let dims = classes[class].2;
-        let label = match jitter {
-            None => {
-                let z = rng.uniform(4.0, 60.0);
-                KittiLabel {
-                    h: dims[0] * rng.uniform(0.9, 1.1),
-                    w: dims[1] * rng.uniform(0.9, 1.1),
-                    l: dims[2] * rng.uniform(0.9, 1.1),
-                    x: rng.uniform(-0.55, 0.55) * z,
-                    y: 1.65 + rng.uniform(-0.15, 0.15),
-                    z,
-                    ry: rng.uniform(-3.14159, 3.14159),
+    let make =
+        |rng: &mut SeededRng, class: usize, jitter: Option<&KittiLabel>| -> Option<KittiObject> {
+            let dims = classes[class].2;
+            let label = match jitter {
+                None => {
+                    let z = rng.uniform(4.0, 60.0);
+                    KittiLabel {
+                        h: dims[0] * rng.uniform(0.9, 1.1),
+                        w: dims[1] * rng.uniform(0.9, 1.1),
+                        l: dims[2] * rng.uniform(0.9, 1.1),
+                        x: rng.uniform(-0.55, 0.55) * z,
+                        y: 1.65 + rng.uniform(-0.15, 0.15),
+                        z,
+                        ry: rng.uniform(-3.14159, 3.14159),
+                    }
                 }
+                Some(g) => KittiLabel {
+                    h: g.h * rng.uniform(0.95, 1.05),
+                    w: g.w * rng.uniform(0.95, 1.05),
+                    l: g.l * rng.uniform(0.95, 1.05),
+                    x: g.x + rng.uniform(-0.3, 0.3),
+                    y: g.y + rng.uniform(-0.1, 0.1),
+                    z: g.z + rng.uniform(-0.6, 0.6),
+                    ry: g.ry + rng.uniform(-0.2, 0.2),
+                },
+            };
+            let bbox = image_box(&calib, &label, Some(KITTI_IMAGE_SIZE), "synthetic").ok()?;
+            if bbox[2] - bbox[0] < 1.0 || bbox[3] - bbox[1] < 1.0 {
+                return None;
             }
-            Some(g) => KittiLabel {
-                h: g.h * rng.uniform(0.95, 1.05),
-                w: g.w * rng.uniform(0.95, 1.05),
-                l: g.l * rng.uniform(0.95, 1.05),
-                x: g.x + rng.uniform(-0.3, 0.3),
-                y: g.y + rng.uniform(-0.1, 0.1),
-                z: g.z + rng.uniform(-0.6, 0.6),
-                ry: g.ry + rng.uniform(-0.2, 0.2),
-            },
+            Some(KittiObject {
+                name: classes[class].0.to_string(),
+                truncated: if rng.uniform01() < 0.8 {
+                    0.0
+                } else {
+                    rng.uniform(0.0, 0.6)
+                },
+                occluded: rng.below(3) as i64,
+                alpha: alpha_of(&label),
+                bbox,
+                label,
+                score: None,
+            })
         };
-        let bbox = image_box(&calib, &label, Some(KITTI_IMAGE_SIZE), "synthetic").ok()?;
-        if bbox[2] - bbox[0] < 1.0 || bbox[3] - bbox[1] < 1.0 {
-            return None;
-        }
-        Some(KittiObject {
-            name: classes[class].0.to_string(),
-            truncated: if rng.uniform01() < 0.8 { 0.0 } else { rng.uniform(0.0, 0.6) },
-            occluded: rng.below(3) as i64,
-            alpha: alpha_of(&label),
-            bbox,
-            label,
-            score: None,
-        })
-    };
     for _ in 0..frames {
         let mut fr = Frame::default();
         let n_gt = rng.below((2.0 * gt_per_frame) as u64 + 1) as usize;
@@ -332,7 +393,8 @@ pub fn synthetic_frames(rng: &mut SeededRng, frames: usize, gt_per_frame: f64, d
                 fr.det.push(d);
             }
         }
-        let n_fp = rng.below((2.0 * (det_per_frame - 0.8 * gt_per_frame).max(0.0)) as u64 + 1) as usize;
+        let n_fp =
+            rng.below((2.0 * (det_per_frame - 0.8 * gt_per_frame).max(0.0)) as u64 + 1) as usize;
         for _ in 0..n_fp {
             let class = pick(rng.uniform01() * 0.87);
             if let Some(mut d) = make(rng, class, None) {
@@ -363,7 +425,12 @@ impl Op for KittiEvalOp {
     fn default_tolerance(&self) -> (Tolerance, Tolerance) {
         (TOLERANCE, TOLERANCE)
     }
-    fn run(&self, params: &serde_json::Value, inputs: &TensorMap, source: &str) -> Result<TensorMap> {
+    fn run(
+        &self,
+        params: &serde_json::Value,
+        inputs: &TensorMap,
+        source: &str,
+    ) -> Result<TensorMap> {
         let p = params_of(params, source)?;
         reject_unknown_inputs(self, inputs, source)?;
         let gt = take::<Ix2>(inputs, "gt", "(G, 16)", source)?;

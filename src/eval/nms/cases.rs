@@ -40,17 +40,30 @@ fn b(a: [f64; 7]) -> Box3d {
     Box3d::from_array(a)
 }
 
-fn case(name: &'static str, comment: &str, flags: &[&'static str], params: NmsParams, group: &'static str, boxes: Vec<Box3d>, scores: Vec<f64>, classes: usize) -> CaseSpec {
+fn case(
+    name: &'static str,
+    comment: &str,
+    flags: &[&'static str],
+    params: NmsParams,
+    group: &'static str,
+    boxes: Vec<Box3d>,
+    scores: Vec<f64>,
+    classes: usize,
+) -> CaseSpec {
     let mut all = vec![profile_flag(params.profile)];
     all.extend_from_slice(flags);
-    let margin = (0..boxes.len()).any(|i| (i + 1..boxes.len()).any(|j| upstream_margin_affects(&boxes[i], &boxes[j])));
+    let margin = (0..boxes.len())
+        .any(|i| (i + 1..boxes.len()).any(|j| upstream_margin_affects(&boxes[i], &boxes[j])));
     if margin && !all.contains(&"upstream_margin") {
         all.push("upstream_margin");
     }
     let n = boxes.len();
     let mut inputs = TensorMap::new();
     inputs.insert("boxes".into(), to_dyn(boxes_to_rows(&boxes)));
-    inputs.insert("scores".into(), to_dyn(Array2::from_shape_vec((n, classes), scores).expect("shape")));
+    inputs.insert(
+        "scores".into(),
+        to_dyn(Array2::from_shape_vec((n, classes), scores).expect("shape")),
+    );
     CaseSpec {
         name,
         comment: comment.to_string(),
@@ -77,8 +90,19 @@ pub fn iou_at_threshold() -> CaseSpec {
 
 /// Scores at the threshold.
 pub fn score_at_threshold() -> CaseSpec {
-    let boxes = (0..3).map(|i| b([5.0 + 10.0 * i as f64, 0.0, -1.0, 3.9, 1.6, 1.56, 0.0])).collect();
-    case("score_at_threshold", "Three disjoint boxes scoring 0.1 (kept), 0.0999999 (dropped) and 0.5", &["score_at_threshold"], upstream(), "upstream", boxes, vec![0.1, 0.0999999, 0.5], 1)
+    let boxes = (0..3)
+        .map(|i| b([5.0 + 10.0 * i as f64, 0.0, -1.0, 3.9, 1.6, 1.56, 0.0]))
+        .collect();
+    case(
+        "score_at_threshold",
+        "Three disjoint boxes scoring 0.1 (kept), 0.0999999 (dropped) and 0.5",
+        &["score_at_threshold"],
+        upstream(),
+        "upstream",
+        boxes,
+        vec![0.1, 0.0999999, 0.5],
+        1,
+    )
 }
 
 /// Equal scores: the lower index wins, in both orders of overlap.
@@ -102,20 +126,40 @@ pub fn small_limits() -> CaseSpec {
     let mut p = upstream();
     p.pre_max_size = 3;
     p.post_max_size = 2;
-    let boxes = (0..5).map(|i| b([5.0 + 10.0 * i as f64, 0.0, -1.0, 3.9, 1.6, 1.56, 0.0])).collect();
+    let boxes = (0..5)
+        .map(|i| b([5.0 + 10.0 * i as f64, 0.0, -1.0, 3.9, 1.6, 1.56, 0.0]))
+        .collect();
     case("small_limits", "Five disjoint boxes, pre_max_size 3 (the two lowest scores never enter), post_max_size 2 (the third kept box is cut)", &["small_limits"], p, "small_limits", boxes, vec![0.5, 0.9, 0.3, 0.7, 0.8], 1)
 }
 
 /// Random clustered boxes, three classes, both profiles.
 pub fn generic_multi_class() -> CaseSpec {
     let (boxes, scores) = clustered_boxes(&mut case_rng("generic_multi_class"), 24, 3);
-    case("generic_multi_class", "24 clustered random car-sized boxes (clusters of 8), 3 classes with random scores", &["generic", "multi_class", "rotated"], upstream(), "upstream", boxes, scores, 3)
+    case(
+        "generic_multi_class",
+        "24 clustered random car-sized boxes (clusters of 8), 3 classes with random scores",
+        &["generic", "multi_class", "rotated"],
+        upstream(),
+        "upstream",
+        boxes,
+        scores,
+        3,
+    )
 }
 
 /// The same boxes in the paper profile.
 pub fn generic_paper() -> CaseSpec {
     let (boxes, scores) = clustered_boxes(&mut case_rng("generic_paper"), 16, 2);
-    case("generic_paper", "16 clustered random boxes, 2 classes, paper profile (no union floor)", &["generic", "multi_class", "rotated"], NmsParams::for_profile(Profile::Paper), "paper", boxes, scores, 2)
+    case(
+        "generic_paper",
+        "16 clustered random boxes, 2 classes, paper profile (no union floor)",
+        &["generic", "multi_class", "rotated"],
+        NmsParams::for_profile(Profile::Paper),
+        "paper",
+        boxes,
+        scores,
+        2,
+    )
 }
 
 /// The fixture file.
@@ -125,6 +169,14 @@ pub fn fixture() -> Result<FixtureFile> {
         NOTES,
         TOLERANCE,
         TOLERANCE,
-        vec![iou_at_threshold(), score_at_threshold(), equal_scores(), upstream_margin_flips(), small_limits(), generic_multi_class(), generic_paper()],
+        vec![
+            iou_at_threshold(),
+            score_at_threshold(),
+            equal_scores(),
+            upstream_margin_flips(),
+            small_limits(),
+            generic_multi_class(),
+            generic_paper(),
+        ],
     )
 }

@@ -6,8 +6,8 @@ use crate::boxes::{boxes_from_rows, boxes_to_rows, Box3d};
 use crate::eval::nms::{nms_bev, NmsParams};
 use crate::gradcheck::Tolerance;
 use crate::profile::Profile;
-use crate::rng::SeededRng;
 use crate::registry::{parse_params, reject_unknown_inputs, ExampleSize, Op, OpInfo, TensorDoc};
+use crate::rng::SeededRng;
 use crate::tensor::{ensure_finite, take, to_dyn, TensorMap};
 use crate::Result;
 
@@ -18,9 +18,17 @@ pub const TOLERANCE: Tolerance = Tolerance::new(0.0, 0.0);
 pub struct NmsBevOp;
 
 const TENSORS: &[TensorDoc] = &[
-    TensorDoc::fixed_input("boxes", "(N, 7) [x, y, z, dx, dy, dz, heading]", "candidate boxes (canonical form)"),
+    TensorDoc::fixed_input(
+        "boxes",
+        "(N, 7) [x, y, z, dx, dy, dz, heading]",
+        "candidate boxes (canonical form)",
+    ),
     TensorDoc::fixed_input("scores", "(N, C)", "class scores"),
-    TensorDoc::output("kept_index", "(K)", "input index of each kept box, in output order"),
+    TensorDoc::output(
+        "kept_index",
+        "(K)",
+        "input index of each kept box, in output order",
+    ),
     TensorDoc::output("kept_label", "(K)", "its class label 1..C"),
     TensorDoc::output("kept_score", "(K)", "its score for that class"),
 ];
@@ -72,7 +80,12 @@ impl Op for NmsBevOp {
     fn default_tolerance(&self) -> (Tolerance, Tolerance) {
         (TOLERANCE, TOLERANCE)
     }
-    fn run(&self, params: &serde_json::Value, inputs: &TensorMap, source: &str) -> Result<TensorMap> {
+    fn run(
+        &self,
+        params: &serde_json::Value,
+        inputs: &TensorMap,
+        source: &str,
+    ) -> Result<TensorMap> {
         let p = params_of(params, source)?;
         reject_unknown_inputs(self, inputs, source)?;
         let rows = take::<Ix2>(inputs, "boxes", "(N, 7)", source)?;
@@ -90,9 +103,18 @@ impl Op for NmsBevOp {
         let flat: Vec<f64> = scores.iter().copied().collect();
         let kept = nms_bev(&p, &boxes, &flat, scores.ncols())?;
         let mut out = TensorMap::new();
-        out.insert("kept_index".into(), to_dyn(Array1::from_iter(kept.iter().map(|k| k.index as f64))));
-        out.insert("kept_label".into(), to_dyn(Array1::from_iter(kept.iter().map(|k| k.label as f64))));
-        out.insert("kept_score".into(), to_dyn(Array1::from_iter(kept.iter().map(|k| k.score))));
+        out.insert(
+            "kept_index".into(),
+            to_dyn(Array1::from_iter(kept.iter().map(|k| k.index as f64))),
+        );
+        out.insert(
+            "kept_label".into(),
+            to_dyn(Array1::from_iter(kept.iter().map(|k| k.label as f64))),
+        );
+        out.insert(
+            "kept_score".into(),
+            to_dyn(Array1::from_iter(kept.iter().map(|k| k.score))),
+        );
         Ok(out)
     }
     fn example_inputs(

@@ -30,6 +30,8 @@ use crate::profile::Profile;
 use crate::{Error, Result};
 
 /// Upstream's direction offset `DIR_OFFSET: 0.78539` (configs/stereo/kitti_models/liga.3d-and-bev.yaml).
+// Upstream's literal, deliberately not `FRAC_PI_4` (it differs from π/4 by 1.6e-6).
+#[allow(clippy::approx_constant)]
 pub const UPSTREAM_DIR_OFFSET: f64 = 0.78539;
 /// Upstream's `DIR_LIMIT_OFFSET: 0.0`.
 pub const UPSTREAM_DIR_LIMIT_OFFSET: f64 = 0.0;

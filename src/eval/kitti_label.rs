@@ -327,7 +327,7 @@ pub fn image_box(
         f64::NEG_INFINITY,
     ];
     for (i, p) in camera_corners(k).iter().enumerate() {
-        if !(p[2] >= MIN_CORNER_DEPTH) {
+        if p[2].is_nan() || p[2] < MIN_CORNER_DEPTH {
             return Err(Error::param(
                 what,
                 format!(

@@ -335,7 +335,7 @@ pub fn synthetic_frames(
                         x: rng.uniform(-0.55, 0.55) * z,
                         y: 1.65 + rng.uniform(-0.15, 0.15),
                         z,
-                        ry: rng.uniform(-3.14159, 3.14159),
+                        ry: rng.uniform(-core::f64::consts::PI, core::f64::consts::PI),
                     }
                 }
                 Some(g) => KittiLabel {

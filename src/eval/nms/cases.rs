@@ -40,6 +40,7 @@ fn b(a: [f64; 7]) -> Box3d {
     Box3d::from_array(a)
 }
 
+#[allow(clippy::too_many_arguments)]
 fn case(
     name: &'static str,
     comment: &str,

@@ -55,7 +55,7 @@ pub fn clustered_boxes(rng: &mut SeededRng, n: usize, classes: usize) -> (Vec<Bo
             rng.uniform(3.4, 4.4),
             rng.uniform(1.5, 1.8),
             rng.uniform(1.4, 1.7),
-            rng.uniform(-3.14, 3.14),
+            rng.uniform(-core::f64::consts::PI, core::f64::consts::PI),
         ]));
     }
     let scores = rng.uniform_vec(n * classes, 0.0, 1.0);

@@ -7,7 +7,7 @@ use std::process::Command;
 
 use liga_ref::box_coder::{encode, limit_period, BoxCoderParams};
 use liga_ref::boxes::{Box3d, KittiLabel};
-use liga_ref::eval::decode::{decode_detections, DecodeParams};
+use liga_ref::eval::decode::{decode_detections, decode_detections_backward, DecodeParams};
 use liga_ref::eval::kitti_eval::op::kitti_like_calib;
 use liga_ref::eval::kitti_eval::{evaluate, EvalClass, EvalParams, Frame, OverlapSet};
 use liga_ref::eval::kitti_label::{
@@ -16,6 +16,9 @@ use liga_ref::eval::kitti_label::{
 use liga_ref::eval::nms::{candidate_order, nms_bev, nms_iou, NmsParams};
 use liga_ref::eval::overlap::{bev_iou, eval_frame_box, Metric};
 use liga_ref::eval::report::{read_dirs, Average};
+use liga_ref::gradcheck::{
+    check_adjoint, check_gradient, jvp_by_central_difference, Blocks, FiniteDifference, Tolerance,
+};
 use liga_ref::iou3d::bev_overlap;
 use liga_ref::profile::Profile;
 use liga_ref::rng::SeededRng;
@@ -630,5 +633,103 @@ fn nms_keeps_a_maximal_non_overlapping_prefix() {
                 }
             }
         }
+    }
+}
+
+/// The decoding's backward against central differences and the adjoint identity, both
+/// profiles, on inputs away from the direction fix's jumps.
+#[test]
+fn decode_backward_matches_central_differences_and_adjoint() {
+    let mut rng = SeededRng::new(21);
+    for profile in Profile::ALL {
+        let p = DecodeParams::for_profile(profile);
+        let n = 5;
+        let c = 3;
+        let anchors: Vec<Box3d> = (0..n)
+            .map(|i| {
+                Box3d::from_array([
+                    rng.uniform(5.0, 40.0),
+                    rng.uniform(-10.0, 10.0),
+                    -1.0,
+                    3.9,
+                    1.6,
+                    1.56,
+                    if i % 2 == 0 { 0.2 } else { 1.8 },
+                ])
+            })
+            .collect();
+        let codes: Vec<f64> = (0..n * 7)
+            .map(|k| {
+                if k % 7 == 6 {
+                    rng.uniform(-0.3, 0.3)
+                } else {
+                    rng.uniform(-0.4, 0.4)
+                }
+            })
+            .collect();
+        let dir: Vec<f64> = rng.uniform_vec(n * 2, -2.0, 2.0);
+        let x_cls = rng.uniform_vec(n * c, -3.0, 3.0);
+        let d_boxes = rng.uniform_vec(n * 7, -1.0, 1.0);
+        let d_scores = rng.uniform_vec(n * c, -1.0, 1.0);
+        let fwd = |codes: &[f64], cls: &[f64]| {
+            let m = ndarray::Array2::from_shape_vec((n, 7), codes.to_vec()).unwrap();
+            decode_detections(&p, m.view(), &anchors, &dir, cls).unwrap()
+        };
+        let base = fwd(&codes, &x_cls);
+        let cm = ndarray::Array2::from_shape_vec((n, 7), codes.clone()).unwrap();
+        let dbm = ndarray::Array2::from_shape_vec((n, 7), d_boxes.clone()).unwrap();
+        let (d_codes, d_cls) = decode_detections_backward(
+            &p,
+            cm.view(),
+            &anchors,
+            &base.scores,
+            dbm.view(),
+            &d_scores,
+        )
+        .unwrap();
+        let loss = |x: &[f64]| {
+            let d = fwd(&x[..n * 7], &x[n * 7..]);
+            let b: f64 = d
+                .boxes
+                .iter()
+                .flat_map(|b| b.to_array())
+                .zip(&d_boxes)
+                .map(|(a, g)| a * g)
+                .sum();
+            let s: f64 = d.scores.iter().zip(&d_scores).map(|(a, g)| a * g).sum();
+            b + s
+        };
+        let x: Vec<f64> = codes.iter().chain(&x_cls).copied().collect();
+        let analytic: Vec<f64> = d_codes.iter().chain(&d_cls).copied().collect();
+        let blocks = Blocks::new(&[("box_codes", &[n, 7]), ("cls_logits", &[n, c])]);
+        check_gradient(
+            &format!("decode {profile}"),
+            loss,
+            &x,
+            &analytic,
+            &blocks,
+            &FiniteDifference::default(),
+        )
+        .unwrap();
+        let u = rng.uniform_vec(x.len(), -1.0, 1.0);
+        let flat_out = |x: &[f64]| -> Vec<f64> {
+            let d = fwd(&x[..n * 7], &x[n * 7..]);
+            d.boxes
+                .iter()
+                .flat_map(|b| b.to_array())
+                .chain(d.scores.iter().copied())
+                .collect()
+        };
+        let j_u = jvp_by_central_difference(flat_out, &x, &u, 1e-6);
+        let v: Vec<f64> = d_boxes.iter().chain(&d_scores).copied().collect();
+        check_adjoint(
+            &format!("decode {profile}"),
+            &j_u,
+            &v,
+            &u,
+            &analytic,
+            Tolerance::new(1e-9, 1e-8),
+        )
+        .unwrap();
     }
 }

@@ -15,9 +15,19 @@
 //! `θ_0` is the direction offset (upstream `DIR_OFFSET: 0.78539`, the paper profile
 //! `π/4` exactly), `ρ` the limit offset (`DIR_LIMIT_OFFSET: 0.0`). Upstream writes the
 //! result unwrapped (`liga/models/dense_heads/anchor_head_template.py`,
-//! `generate_predicted_boxes`); the paper profile wraps it. Inference only: no gradient
-//! (argmax and the wrap are piecewise constant / discontinuous; upstream decodes under
-//! `torch.no_grad`).
+//! `generate_predicted_boxes`); the paper profile wraps it. Upstream decodes under
+//! `torch.no_grad`, but the op is differentiable almost everywhere and has a backward
+//! ([`decode_detections_backward`]):
+//!
+//! ```text
+//! d_box_codes  = (∂b/∂t)ᵀ d_boxes      Eq. S1's decode backward (crate::box_coder::decode_backward);
+//!                                       the direction fix adds a piecewise-constant multiple
+//!                                       of π (and 2π), so ∂θ''/∂θ = 1 on every piece
+//! d_cls_logits = d_scores · s · (1 − s)
+//! ```
+//!
+//! At a jump of the direction fix (a heading exactly at `θ_0 + kπ`, or the paper wrap at
+//! `±π`) the heading is discontinuous; both one-sided derivatives are 1 and 1 is returned.
 
 pub mod cases;
 pub mod op;
@@ -123,6 +133,34 @@ pub struct Decoded {
     pub dir_bins: Vec<usize>,
     /// Class scores `(N, C)` row-major.
     pub scores: Vec<f64>,
+}
+
+/// Backward of [`decode_detections`]: from `d_boxes (N, 7)` and `d_scores (N, C)` (row
+/// major) and the forward's `scores`, returns `(d_codes (N, 7), d_cls_logits (N, C))`.
+/// `dir_logits` and `anchors` get no gradient.
+pub fn decode_detections_backward(
+    params: &DecodeParams,
+    codes: ndarray::ArrayView2<f64>,
+    anchors: &[Box3d],
+    scores: &[f64],
+    d_boxes: ndarray::ArrayView2<f64>,
+    d_scores: &[f64],
+) -> Result<(ndarray::Array2<f64>, Vec<f64>)> {
+    params.validate()?;
+    if d_scores.len() != scores.len() {
+        return Err(Error::shape(
+            "d_scores",
+            format!("(N, C) like scores ({} values)", scores.len()),
+            &[d_scores.len()],
+        ));
+    }
+    let d_codes = crate::box_coder::decode_backward(&params.coder, codes, anchors, d_boxes)?;
+    let d_cls = scores
+        .iter()
+        .zip(d_scores)
+        .map(|(&s, &d)| d * s * (1.0 - s))
+        .collect();
+    Ok((d_codes, d_cls))
 }
 
 /// Decodes `codes (N, 7)` against `anchors (N)` with `dir_logits (N, n_bins)` and

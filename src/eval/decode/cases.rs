@@ -2,7 +2,7 @@
 
 use ndarray::Array2;
 
-use super::op::{random_inputs, DecodeDetectionsOp, TOLERANCE};
+use super::op::{add_cotangents, random_inputs, DecodeDetectionsOp, GRADIENT_TOLERANCE, TOLERANCE};
 use crate::boxes::{boxes_to_rows, Box3d};
 use crate::cases::{build_fixture, case_rng, CaseSpec};
 use crate::eval::decode::{DecodeParams, UPSTREAM_DIR_OFFSET};
@@ -19,6 +19,7 @@ pub const NOTES: &[(&str, &str)] = &[
     ("upstream_profile", "Upstream profile: LiDAR-frame Eq. S1, offset 0.78539, heading left in [0.78539, 0.78539 + 2 pi)."),
     ("generic", "Random anchors, codes and logits."),
     ("bin_boundary", "Decoded headings exactly at theta_0 + k pi (limit_period puts them at r = 0, the lower end) or 1e-12 below."),
+    ("nondifferentiable", "A heading sits on a jump of the direction fix: the heading is discontinuous there; both one-sided derivatives are 1, and 1 is returned (spec/evaluation.md)."),
     ("dir_tie", "Equal direction logits: the lowest bin is taken (upstream's CUDA argmax leaves ties unspecified)."),
     ("extreme_logits", "Class logits of +-800 and 0: sigmoid exactly 1, 0 and 0.5."),
 ];
@@ -35,8 +36,11 @@ fn spec(
     comment: &str,
     flags: &[&'static str],
     profile: Profile,
-    inputs: TensorMap,
+    mut inputs: TensorMap,
 ) -> CaseSpec {
+    let n = inputs["anchors"].shape()[0];
+    let c = inputs["cls_logits"].shape()[1];
+    add_cotangents(&mut case_rng(name), &mut inputs, n, c);
     let mut all = vec![profile_flag(profile)];
     all.extend_from_slice(flags);
     CaseSpec {
@@ -100,12 +104,12 @@ fn boundary_inputs(offset: f64) -> TensorMap {
 /// Headings on the bin boundaries, upstream profile (zero codes keep the anchor heading
 /// exactly in the LiDAR frame).
 pub fn bin_boundary_upstream() -> CaseSpec {
-    spec("bin_boundary_upstream", "Anchor headings 0.78539, 0.78539 + pi, 0.78539 - 1e-12, 0.78539 + 2 pi, -0.78539 with zero codes; bins alternate 0, 1", &["bin_boundary"], Profile::Upstream, boundary_inputs(UPSTREAM_DIR_OFFSET))
+    spec("bin_boundary_upstream", "Anchor headings 0.78539, 0.78539 + pi, 0.78539 - 1e-12, 0.78539 + 2 pi, -0.78539 with zero codes; bins alternate 0, 1", &["bin_boundary", "nondifferentiable"], Profile::Upstream, boundary_inputs(UPSTREAM_DIR_OFFSET))
 }
 
 /// Headings on the bin boundaries, paper profile.
 pub fn bin_boundary_paper() -> CaseSpec {
-    spec("bin_boundary_paper", "Anchor headings pi/4 + k pi and pi/4 - 1e-12 (camera-frame coder: the heading passes through ry and back)", &["bin_boundary"], Profile::Paper, boundary_inputs(FRAC_PI_4))
+    spec("bin_boundary_paper", "Anchor headings pi/4 + k pi and pi/4 - 1e-12 (camera-frame coder: the heading passes through ry and back)", &["bin_boundary", "nondifferentiable"], Profile::Paper, boundary_inputs(FRAC_PI_4))
 }
 
 /// Equal direction logits and extreme class logits.
@@ -136,7 +140,7 @@ pub fn fixture() -> Result<FixtureFile> {
         &DecodeDetectionsOp,
         NOTES,
         TOLERANCE,
-        TOLERANCE,
+        GRADIENT_TOLERANCE,
         vec![
             generic_upstream(),
             generic_paper(),

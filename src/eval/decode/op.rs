@@ -3,7 +3,7 @@
 use ndarray::{Array1, Array2, Ix2};
 
 use crate::boxes::{boxes_from_rows, boxes_to_rows, Box3d};
-use crate::eval::decode::{decode_detections, DecodeParams};
+use crate::eval::decode::{decode_detections, decode_detections_backward, DecodeParams};
 use crate::gradcheck::Tolerance;
 use crate::profile::Profile;
 use crate::registry::{parse_params, reject_unknown_inputs, ExampleSize, Op, OpInfo, TensorDoc};
@@ -15,6 +15,10 @@ use crate::Result;
 /// `limit_period`; bins are exact.
 pub const TOLERANCE: Tolerance = Tolerance::new(1e-13, 1e-13);
 
+/// Gradient tolerance: Eq. S1's decode backward (products with `exp` of the codes) and
+/// `s (1 − s)`.
+pub const GRADIENT_TOLERANCE: Tolerance = Tolerance::new(1e-12, 1e-12);
+
 /// The decoding in the registry.
 pub struct DecodeDetectionsOp;
 
@@ -24,16 +28,28 @@ const TENSORS: &[TensorDoc] = &[
         "(N, 7) [x, y, z, dx, dy, dz, heading]",
         "anchor boxes (canonical form)",
     ),
-    TensorDoc::fixed_input(
+    TensorDoc::input(
         "box_codes",
         "(N, 7)",
         "regression output t (Eq. S1 codes, the profile's frame)",
     ),
     TensorDoc::fixed_input("dir_logits", "(N, n_bins)", "direction classifier logits"),
-    TensorDoc::fixed_input("cls_logits", "(N, C)", "class logits"),
+    TensorDoc::input("cls_logits", "(N, C)", "class logits"),
+    TensorDoc::cotangent("d_boxes", "(N, 7)", "seed gradient of boxes"),
+    TensorDoc::cotangent("d_scores", "(N, C)", "seed gradient of scores"),
     TensorDoc::output("boxes", "(N, 7)", "decoded boxes, direction-fixed heading"),
     TensorDoc::output("dir_bins", "(N)", "argmax direction bin (ties: lowest)"),
     TensorDoc::output("scores", "(N, C)", "sigmoid class scores"),
+    TensorDoc::gradient(
+        "d_box_codes",
+        "(N, 7)",
+        "dL/dbox_codes (Eq. S1 decode backward)",
+    ),
+    TensorDoc::gradient(
+        "d_cls_logits",
+        "(N, C)",
+        "dL/dcls_logits = d_scores s (1 - s)",
+    ),
 ];
 
 fn params_of(params: &serde_json::Value, source: &str) -> Result<DecodeParams> {
@@ -70,6 +86,15 @@ pub fn random_inputs(rng: &mut SeededRng, n: usize, classes: usize) -> TensorMap
     map
 }
 
+/// Random seed gradients `d_boxes (N, 7)` and `d_scores (N, C)` in [-1, 1].
+pub fn add_cotangents(rng: &mut SeededRng, map: &mut TensorMap, n: usize, classes: usize) {
+    let db = Array2::from_shape_vec((n, 7), rng.uniform_vec(n * 7, -1.0, 1.0)).expect("shape");
+    let ds = Array2::from_shape_vec((n, classes), rng.uniform_vec(n * classes, -1.0, 1.0))
+        .expect("shape");
+    map.insert("d_boxes".into(), to_dyn(db));
+    map.insert("d_scores".into(), to_dyn(ds));
+}
+
 impl Op for DecodeDetectionsOp {
     fn info(&self) -> OpInfo {
         OpInfo {
@@ -86,7 +111,7 @@ impl Op for DecodeDetectionsOp {
         serde_json::to_value(DecodeParams::for_profile(profile)).expect("params serialize")
     }
     fn default_tolerance(&self) -> (Tolerance, Tolerance) {
-        (TOLERANCE, TOLERANCE)
+        (TOLERANCE, GRADIENT_TOLERANCE)
     }
     fn run(
         &self,
@@ -140,6 +165,34 @@ impl Op for DecodeDetectionsOp {
             "dir_bins".into(),
             to_dyn(Array1::from_iter(d.dir_bins.iter().map(|&b| b as f64))),
         );
+        if inputs.contains_key("d_boxes") || inputs.contains_key("d_scores") {
+            let db = take::<Ix2>(inputs, "d_boxes", "(N, 7)", source)?;
+            let ds = take::<Ix2>(inputs, "d_scores", "(N, C)", source)?;
+            ensure_finite("d_boxes", &db)?;
+            ensure_finite("d_scores", &ds)?;
+            if db.shape() != [n, 7] {
+                return Err(crate::Error::shape(
+                    "d_boxes",
+                    format!("(N, 7) with N = {n}"),
+                    db.shape(),
+                ));
+            }
+            if ds.shape() != cls.shape() {
+                return Err(crate::Error::shape(
+                    "d_scores",
+                    format!("(N, C) = {:?}, like cls_logits", cls.shape()),
+                    ds.shape(),
+                ));
+            }
+            let ds_flat: Vec<f64> = ds.iter().copied().collect();
+            let (d_codes, d_cls) =
+                decode_detections_backward(&p, codes.view(), &a, &d.scores, db.view(), &ds_flat)?;
+            out.insert("d_box_codes".into(), to_dyn(d_codes));
+            out.insert(
+                "d_cls_logits".into(),
+                to_dyn(Array2::from_shape_vec(cls.raw_dim(), d_cls).expect("shape")),
+            );
+        }
         out.insert(
             "scores".into(),
             to_dyn(Array2::from_shape_vec(cls.raw_dim(), d.scores).expect("shape")),
@@ -151,7 +204,7 @@ impl Op for DecodeDetectionsOp {
         params: &serde_json::Value,
         size: ExampleSize,
         seed: u64,
-        _with_cotangents: bool,
+        with_cotangents: bool,
     ) -> Result<TensorMap> {
         params_of(params, "params")?;
         // Paper size: the 3D head's anchors, 2 rotations x 3 classes on a 200 x 176 BEV
@@ -160,6 +213,11 @@ impl Op for DecodeDetectionsOp {
             ExampleSize::Toy => 4,
             ExampleSize::Paper => 200 * 176 * 6,
         };
-        Ok(random_inputs(&mut SeededRng::new(seed), n, 3))
+        let mut rng = SeededRng::new(seed);
+        let mut map = random_inputs(&mut rng, n, 3);
+        if with_cotangents {
+            add_cotangents(&mut rng, &mut map, n, 3);
+        }
+        Ok(map)
     }
 }

@@ -32,6 +32,10 @@
 //! | `head3d/` | [`anchors`], [`target_assign`], [`det_loss`] | supp. Sec. 1 and Eq. 5's `L_det`: anchors, target assignment, detection loss | `spec/detection_head.md` |
 //! | `head2d/` | [`head2d::targets`], [`head2d::anchors`], [`head2d::assign`], [`head2d::loss`] | Sec. 3.3, the auxiliary 2D head: targets, anchors, ATSS with 3D centres, `L_2d` | `spec/head2d.md` |
 //! | `training/` | [`training::total_loss`] | Eq. 5, the total loss | `spec/total_loss.md` |
+//! | `eval/` | [`eval::decode`] | supp. Sec. 1 inference: Eq. S1 decoding, direction fix, sigmoid scores | `spec/evaluation.md` |
+//! | `eval/` | [`eval::nms`] | supp. Sec. 1 inference: per-class rotated BEV NMS | `spec/evaluation.md` |
+//! | `eval/` | [`eval::kitti_label`], [`eval::overlap`] | KITTI label/calibration files; 2D, BEV, 3D overlaps | `spec/evaluation.md` |
+//! | `eval/` | [`eval::kitti_eval`] | Sec. 4 "Evaluation Metric": KITTI AP R11/R40 (2D, BEV, 3D), AOS | `spec/evaluation.md` |
 //!
 //! Every module is reachable at the crate root (`liga_ref::plane_sweep::forward`, …)
 //! whatever folder it lives in.
@@ -55,6 +59,7 @@ pub mod suite;
 
 pub mod boxes;
 pub mod depth;
+pub mod eval;
 pub mod head2d;
 pub mod head3d;
 pub mod imitation;

@@ -22,8 +22,8 @@ use crate::gradcheck::Tolerance;
 use crate::profile::Profile;
 use crate::tensor::TensorMap;
 use crate::{
-    anchors, bev, box_coder, depth_estimate, depth_loss, depth_metrics, det_loss, imitation, iou3d,
-    iou_loss, plane_sweep, prob_volume, target_assign, voxel_resample,
+    anchors, bev, box_coder, depth_estimate, depth_loss, depth_metrics, det_loss, eval, imitation,
+    iou3d, iou_loss, plane_sweep, prob_volume, target_assign, voxel_resample,
 };
 use crate::{head2d, training};
 use crate::{Error, Result};
@@ -304,6 +304,18 @@ pub static REGISTRY: &[Entry] = &[
     Entry {
         op: &training::op::TotalLossOp,
         fixture: training::cases::fixture,
+    },
+    Entry {
+        op: &eval::decode::op::DecodeDetectionsOp,
+        fixture: eval::decode::cases::fixture,
+    },
+    Entry {
+        op: &eval::nms::op::NmsBevOp,
+        fixture: eval::nms::cases::fixture,
+    },
+    Entry {
+        op: &eval::kitti_eval::op::KittiEvalOp,
+        fixture: eval::kitti_eval::cases::fixture,
     },
 ];
 

@@ -57,7 +57,7 @@ pub mod stereo;
 pub mod volume;
 
 pub use common::{error, gradcheck, profile, rng, tensor};
-pub use suite::{cases, fixtures, npz, registry, verify};
+pub use suite::{cases, fixtures, float32, npz, registry, verify};
 
 pub use boxes::{box_coder, iou3d, iou_loss};
 pub use depth::{depth_estimate, depth_loss, depth_metrics};

@@ -10,7 +10,9 @@ use clap::{Parser, Subcommand, ValueEnum};
 use liga_ref::gradcheck::Tolerance;
 use liga_ref::profile::Profile;
 use liga_ref::registry::{self, ExampleSize, Op, Role};
-use liga_ref::verify::{compare_tensor, render_reports, verify, VerifyOptions};
+use liga_ref::verify::{
+    compare_tensor, compare_tensor_f32, render_reports, verify, Precision, VerifyOptions,
+};
 use liga_ref::{cases, fixtures, npz, Error};
 
 #[derive(Parser)]
@@ -35,6 +37,25 @@ impl From<ProfileArg> for Profile {
         match p {
             ProfileArg::Paper => Profile::Paper,
             ProfileArg::Upstream => Profile::Upstream,
+        }
+    }
+}
+
+/// The precision the candidate computes in.
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum PrecisionArg {
+    /// f64: the op's f64 tolerances (scaled by --tolerance-scale in `verify`).
+    F64,
+    /// float32: each case's tolerances from the op's float32 error model; elements
+    /// float32 can flip are exempt and counted.
+    F32,
+}
+
+impl From<PrecisionArg> for Precision {
+    fn from(p: PrecisionArg) -> Self {
+        match p {
+            PrecisionArg::F64 => Precision::F64,
+            PrecisionArg::F32 => Precision::F32,
         }
     }
 }
@@ -70,9 +91,14 @@ enum Command {
         /// Compare outputs only.
         #[arg(long)]
         forward_only: bool,
-        /// Multiply every tolerance by this factor (e.g. 1e4 for a float32 candidate).
+        /// Multiply every f64 tolerance by this factor (f64 precision only; for a
+        /// float32 candidate use --precision f32).
         #[arg(long, default_value_t = 1.0)]
         tolerance_scale: f64,
+        /// The candidate's precision: f32 judges each case with the tolerances the op's
+        /// float32 error model derived from it, and exempts elements float32 can flip.
+        #[arg(long, value_enum, default_value = "f64")]
+        precision: PrecisionArg,
     },
     /// Run an op on the tensors of an .npz file and write its outputs (and gradients,
     /// when the inputs carry the cotangents) to another .npz file.
@@ -117,6 +143,10 @@ enum Command {
         /// Compare outputs only.
         #[arg(long)]
         forward_only: bool,
+        /// The candidate's precision: f32 derives each element's tolerance from these
+        /// inputs with the op's float32 error model (not with --atol/--rtol).
+        #[arg(long, value_enum, default_value = "f64", conflicts_with_all = ["atol", "rtol"])]
+        precision: PrecisionArg,
     },
     /// List the ops with their equations, spec pages, tensors and parameters.
     List,
@@ -212,11 +242,13 @@ fn run_command(cli: Cli) -> liga_ref::Result<Verdict> {
             ops,
             forward_only,
             tolerance_scale,
+            precision,
         } => {
             let options = VerifyOptions {
                 ops,
                 forward_only,
                 tolerance_scale,
+                precision: precision.into(),
             };
             let reports = verify(&fixtures, &candidate, &options)?;
             print!("{}", render_reports(&reports));
@@ -251,12 +283,22 @@ fn run_command(cli: Cli) -> liga_ref::Result<Verdict> {
             atol,
             rtol,
             forward_only,
+            precision,
         } => {
             let op = registry::by_name(&op)?;
             let (params, _) = load_params(op, &params, profile)?;
             let tensors = npz::read_npz(&inputs)?;
             let expected = op.run(&params, &tensors, &inputs.display().to_string())?;
             let got = npz::read_npz(&candidate)?;
+            if precision == PrecisionArg::F32 {
+                let judgement = op
+                    .f32_model(&params, &tensors, &expected)?
+                    .ok_or_else(|| {
+                        Error::param("precision", liga_ref::float32::no_model_message(op.id()))
+                    })?;
+                judgement.check_covers(op.id(), &expected)?;
+                return compare_results_f32(op, &expected, &got, &candidate, &judgement, forward_only);
+            }
             compare_results(op, &expected, &got, &candidate, atol, rtol, forward_only)
         }
         Command::List => {
@@ -363,6 +405,73 @@ fn compare_results(
         pick(out_tol).rtol,
         pick(grad_tol).atol,
         pick(grad_tol).rtol
+    );
+    Ok(if all { Verdict::Ok } else { Verdict::Failed })
+}
+
+/// `compare --precision f32`: each element against the allowance the op's float32 error
+/// model derived from these inputs; unstable elements exempt and counted.
+fn compare_results_f32(
+    op: &dyn Op,
+    expected: &liga_ref::tensor::TensorMap,
+    got: &liga_ref::tensor::TensorMap,
+    candidate: &Path,
+    judgement: &liga_ref::float32::F32Judgement,
+    forward_only: bool,
+) -> liga_ref::Result<Verdict> {
+    let docs = op.tensors();
+    println!(
+        "{:<18} {:<24} {:>12} {:>12} {:>6} {:>8}  worst element (allowed)",
+        "tensor", "shape", "max |err|", "max rel err", "pass", "exempt"
+    );
+    let mut all = true;
+    let mut exempt_total = 0usize;
+    for (name, e) in expected {
+        let is_gradient = docs
+            .iter()
+            .any(|d| d.name == name && d.role == Role::Gradient);
+        if is_gradient && forward_only {
+            continue;
+        }
+        let Some(j) = judgement.tensors.get(name) else {
+            return Err(Error::param(
+                format!("float32 model of `{}`", op.id()),
+                format!("no allowance for `{name}`"),
+            ));
+        };
+        let (cmp, exempt) = match got.get(name) {
+            Some(g) => compare_tensor_f32(name, e, g, &j.allowed, &j.unstable),
+            None => {
+                all = false;
+                println!("{name:<18} missing from {}", candidate.display());
+                continue;
+            }
+        };
+        exempt_total += exempt;
+        all &= cmp.passed;
+        let worst = match (&cmp.problem, &cmp.worst) {
+            (Some(p), _) => p.clone(),
+            (None, Some(w)) => format!(
+                "{:?}: expected {:e}, got {:e} ({:e})",
+                w.index, w.expected, w.got, w.allowed
+            ),
+            (None, None) => "-".into(),
+        };
+        println!(
+            "{:<18} {:<24} {:>12.3e} {:>12.3e} {:>6} {:>8}  {}",
+            name,
+            format!("{:?}", e.shape()),
+            cmp.max_abs,
+            cmp.max_rel,
+            if cmp.passed { "yes" } else { "NO" },
+            exempt,
+            worst
+        );
+    }
+    println!(
+        "tolerance: float32 error model of `{}` (spec: {}); {exempt_total} element(s) exempt as float32-unstable",
+        op.id(),
+        op.spec_page()
     );
     Ok(if all { Verdict::Ok } else { Verdict::Failed })
 }

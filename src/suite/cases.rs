@@ -13,7 +13,8 @@
 use std::collections::BTreeMap;
 
 use crate::fixtures::{
-    tensors_to_json, Case, FixtureFile, FlagNote, Generator, TestGroup, SCHEMA, SCHEMA_VERSION,
+    tensors_to_json, Case, FixtureFile, FlagNote, Generator, TestGroup, FIXTURE_SCHEMA_VERSION,
+    SCHEMA,
 };
 use crate::gradcheck::Tolerance;
 use crate::profile::Profile;
@@ -109,6 +110,18 @@ pub fn build_fixture(
                 _ => inputs.insert(name.clone(), t.clone()),
             };
         }
+        // The op's float32 judgement of this case (None: the op has no model yet).
+        let f32_judgement = op.f32_model(&spec.params, &spec.inputs, &results)?;
+        if let Some(j) = &f32_judgement {
+            j.check_covers(op.id(), &results)?;
+        }
+        let (f32_tolerance, f32_unstable) = match &f32_judgement {
+            Some(j) => {
+                let (tol, unstable) = j.to_json(&results);
+                (Some(tol), unstable)
+            }
+            None => (None, BTreeMap::new()),
+        };
         let mut outputs = TensorMap::new();
         let mut gradients = TensorMap::new();
         for (name, t) in results {
@@ -127,6 +140,8 @@ pub fn build_fixture(
             outputs: tensors_to_json(&outputs),
             cotangents: tensors_to_json(&cotangents),
             gradients: tensors_to_json(&gradients),
+            f32_tolerance,
+            f32_unstable,
         };
         match groups.iter_mut().find(|g| g.name == spec.group) {
             Some(g) => {
@@ -158,7 +173,7 @@ pub fn build_fixture(
     }
     Ok(FixtureFile {
         schema: SCHEMA.to_string(),
-        schema_version: SCHEMA_VERSION,
+        schema_version: FIXTURE_SCHEMA_VERSION,
         generator: Generator::this(),
         op: op.id().to_string(),
         equation: op.equation().to_string(),

@@ -4,6 +4,7 @@
 
 pub mod cases;
 pub mod fixtures;
+pub mod float32;
 pub mod npz;
 pub mod registry;
 pub mod verify;

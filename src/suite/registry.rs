@@ -18,6 +18,7 @@
 use serde::de::DeserializeOwned;
 
 use crate::fixtures::FixtureFile;
+use crate::float32::F32Judgement;
 use crate::gradcheck::Tolerance;
 use crate::profile::Profile;
 use crate::tensor::TensorMap;
@@ -196,6 +197,21 @@ pub trait Op: Sync {
         seed: u64,
         with_cotangents: bool,
     ) -> Result<TensorMap>;
+    /// The op's float32 error model ([`crate::float32`]): from the case's parameters,
+    /// its inputs (with the cotangents, if given) and the oracle's `results` of
+    /// [`Op::run`], the absolute error a float32 implementation may make in every output
+    /// and gradient element, and the elements whose value float32 can flip (exempt).
+    /// `Ok(None)`, the default, means the op has no model yet: `--precision f32` then
+    /// fails with "op X has no float32 error model yet" instead of passing silently.
+    fn f32_model(
+        &self,
+        params: &serde_json::Value,
+        inputs: &TensorMap,
+        results: &TensorMap,
+    ) -> Result<Option<F32Judgement>> {
+        let _ = (params, inputs, results);
+        Ok(None)
+    }
 }
 
 /// An op and the function that builds its golden fixture file from its named cases.

@@ -16,6 +16,12 @@
 //! `|got − expected| <= atol + rtol · |expected|`; a non-finite expected value must be
 //! matched exactly (NaN by NaN). A missing file, case or tensor, a shape mismatch, or
 //! an unknown case id fails.
+//!
+//! With [`Precision::F32`] each element is instead judged by the case's own float32
+//! allowance (`f32_tolerance`, written by the op's float32 error model,
+//! [`crate::float32`]): `|got − expected| <= allowed[i]`, and the elements listed in
+//! `f32_unstable` are exempt (and counted in the report). An op without a model, or a
+//! fixture file of schema version 1, fails loudly rather than passing.
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
@@ -29,6 +35,7 @@ use crate::fixtures::{
     read_fixture_file, read_json_with_schema, sha256_hex, tensors_from_json, FixtureFile, Manifest,
     TensorsJson, CANDIDATE_SCHEMA, MANIFEST_FILE, MANIFEST_SCHEMA,
 };
+use crate::float32::{no_model_message, Allowance, F32Judgement};
 use crate::gradcheck::{unravel, Tolerance};
 use crate::{Error, Result};
 
@@ -138,6 +145,54 @@ pub fn compare_tensor(
     got: &ArrayD<f64>,
     tol: Tolerance,
 ) -> TensorComparison {
+    compare_tensor_by(name, expected, got, |_, e| (tol.allowed(e), false))
+}
+
+/// Compares `got` with `expected` elementwise under a float32 allowance, skipping the
+/// `unstable` positions; returns the comparison and the number of exempt elements.
+pub fn compare_tensor_f32(
+    name: &str,
+    expected: &ArrayD<f64>,
+    got: &ArrayD<f64>,
+    allowed: &Allowance,
+    unstable: &std::collections::BTreeSet<usize>,
+) -> (TensorComparison, usize) {
+    if let Allowance::PerElement(a) = allowed {
+        if a.shape() != expected.shape() {
+            let cmp = TensorComparison::problem(
+                name,
+                format!(
+                    "the float32 allowance has shape {:?}, the tensor {:?}",
+                    a.shape(),
+                    expected.shape()
+                ),
+            );
+            return (cmp, 0);
+        }
+    }
+    let allowed = match allowed {
+        Allowance::PerElement(a) => Allowance::PerElement(a.as_standard_layout().into_owned()),
+        other => other.clone(),
+    };
+    let cmp = compare_tensor_by(name, expected, got, |flat, _| {
+        (allowed.at(flat), unstable.contains(&flat))
+    });
+    let exempt = if cmp.problem.is_none() {
+        unstable.len()
+    } else {
+        0
+    };
+    (cmp, exempt)
+}
+
+/// The comparison loop: `rule(flat, expected)` gives the allowance at a row-major
+/// position and whether the position is exempt.
+fn compare_tensor_by(
+    name: &str,
+    expected: &ArrayD<f64>,
+    got: &ArrayD<f64>,
+    rule: impl Fn(usize, f64) -> (f64, bool),
+) -> TensorComparison {
     if expected.shape() != got.shape() {
         return TensorComparison::problem(
             name,
@@ -159,9 +214,12 @@ pub fn compare_tensor(
     };
     let mut worst_ratio = -1.0f64;
     for (flat, (&e, &g)) in expected.iter().zip(got.iter()).enumerate() {
+        let (allowed, exempt) = rule(flat, e);
+        if exempt {
+            continue;
+        }
         let (ok, err, allowed) = if e.is_finite() {
             let err = (g - e).abs();
-            let allowed = tol.allowed(e);
             (err <= allowed, err, allowed)
         } else {
             let ok = same_non_finite(e, g);
@@ -240,6 +298,10 @@ pub struct OpReport {
     pub worst: Option<String>,
     /// Every failed case.
     pub failures: Vec<CaseFailure>,
+    /// `--precision f32`: elements exempt as float32-unstable (`f32_unstable`).
+    pub exempt_elements: usize,
+    /// `--precision f32`: cases with at least one exempt element.
+    pub exempt_cases: usize,
 }
 
 impl OpReport {
@@ -249,6 +311,17 @@ impl OpReport {
     }
 }
 
+/// The precision a candidate computes in, which decides how it is judged.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum Precision {
+    /// Each group's f64 tolerance (times `tolerance_scale`).
+    #[default]
+    F64,
+    /// Each case's float32 allowances from the op's error model; unstable elements
+    /// exempt.
+    F32,
+}
+
 /// Options of `liga-ref verify`.
 #[derive(Clone, Debug, PartialEq)]
 pub struct VerifyOptions {
@@ -256,8 +329,10 @@ pub struct VerifyOptions {
     pub ops: Vec<String>,
     /// Do not require or compare gradients.
     pub forward_only: bool,
-    /// Multiplies every group's atol and rtol (e.g. for a float32 candidate).
+    /// Multiplies every group's atol and rtol (f64 precision only).
     pub tolerance_scale: f64,
+    /// How the candidate is judged.
+    pub precision: Precision,
 }
 
 impl Default for VerifyOptions {
@@ -266,6 +341,7 @@ impl Default for VerifyOptions {
             ops: Vec::new(),
             forward_only: false,
             tolerance_scale: 1.0,
+            precision: Precision::F64,
         }
     }
 }
@@ -302,6 +378,12 @@ fn scaled(t: Tolerance, s: f64) -> Tolerance {
 pub fn verify(fixtures: &Path, candidate: &Path, options: &VerifyOptions) -> Result<Vec<OpReport>> {
     if !(options.tolerance_scale.is_finite() && options.tolerance_scale > 0.0) {
         return Err(Error::param("tolerance-scale", "must be finite and > 0"));
+    }
+    if options.precision == Precision::F32 && options.tolerance_scale != 1.0 {
+        return Err(Error::param(
+            "tolerance-scale",
+            "applies to the f64 tolerances only; --precision f32 derives each case's tolerance",
+        ));
     }
     if !candidate.is_dir() {
         return Err(Error::io(
@@ -347,6 +429,8 @@ fn verify_op(
         max_rel: 0.0,
         worst: None,
         failures: Vec::new(),
+        exempt_elements: 0,
+        exempt_cases: 0,
     };
     let path = candidate_dir.join(fixture.file_name());
     if !path.exists() {
@@ -369,6 +453,29 @@ fn verify_op(
         ));
     }
     report.implementation = Some(cand.implementation.clone());
+    if options.precision == Precision::F32 {
+        let problem = if fixture.schema_version < 2 {
+            Some(format!(
+                "fixture file {} is schema version {}, which has no float32 tolerances: \
+                 regenerate the fixtures with this liga-ref (`liga-ref generate`)",
+                fixture.file_name(),
+                fixture.schema_version
+            ))
+        } else if fixture.cases().any(|(_, c)| c.f32_tolerance.is_none()) {
+            Some(no_model_message(&fixture.op))
+        } else {
+            None
+        };
+        if let Some(reason) = problem {
+            report.failures.push(CaseFailure {
+                id: 0,
+                name: String::new(),
+                flags: Vec::new(),
+                reasons: vec![reason],
+            });
+            return Ok(report);
+        }
+    }
     let mut by_id: BTreeMap<u32, &CandidateResult> = BTreeMap::new();
     for r in &cand.results {
         if by_id.insert(r.id, r).is_some() {
@@ -381,6 +488,24 @@ fn verify_op(
     let mut worst_ratio = -1.0f64;
     for (group, case) in fixture.cases() {
         let mut reasons = Vec::new();
+        let f32_judgement = match (&options.precision, &case.f32_tolerance) {
+            (Precision::F32, Some(tol)) => {
+                let shapes: BTreeMap<String, Vec<usize>> = case
+                    .outputs
+                    .iter()
+                    .chain(case.gradients.iter())
+                    .map(|(k, t)| (k.clone(), t.shape.clone()))
+                    .collect();
+                Some(F32Judgement::from_json(
+                    tol,
+                    &case.f32_unstable,
+                    &shapes,
+                    &format!("{} case {}", fixture.file_name(), case.id),
+                )?)
+            }
+            _ => None,
+        };
+        let mut case_exempt = 0usize;
         match by_id.remove(&case.id) {
             None => reasons.push("no result for this case".to_string()),
             Some(result) => {
@@ -410,7 +535,26 @@ fn verify_op(
                                 path.display(),
                                 case.id
                             )) {
-                                Ok(g) => compare_tensor(name, e, &g, tol),
+                                Ok(g) => match &f32_judgement {
+                                    None => compare_tensor(name, e, &g, tol),
+                                    Some(j) => match j.tensors.get(name) {
+                                        None => TensorComparison::problem(
+                                            name,
+                                            "no float32 tolerance in the fixture".into(),
+                                        ),
+                                        Some(t) => {
+                                            let (cmp, exempt) = compare_tensor_f32(
+                                                name,
+                                                e,
+                                                &g,
+                                                &t.allowed,
+                                                &t.unstable,
+                                            );
+                                            case_exempt += exempt;
+                                            cmp
+                                        }
+                                    },
+                                },
                                 Err(err) => TensorComparison::problem(name, err.to_string()),
                             },
                         };
@@ -439,6 +583,10 @@ fn verify_op(
                     }
                 }
             }
+        }
+        if case_exempt > 0 {
+            report.exempt_elements += case_exempt;
+            report.exempt_cases += 1;
         }
         if reasons.is_empty() {
             report.passed += 1;
@@ -500,6 +648,13 @@ pub fn render_reports(reports: &[OpReport]) -> String {
                 }
             }
         }
+    }
+    for r in reports.iter().filter(|r| r.exempt_elements > 0) {
+        let _ = writeln!(
+            out,
+            "float32: {} exempt {} element(s) in {} case(s) (f32_unstable: float32 can flip a decision there)",
+            r.op, r.exempt_elements, r.exempt_cases
+        );
     }
     let total: usize = reports.iter().map(|r| r.cases).sum();
     let passed: usize = reports.iter().map(|r| r.passed).sum();

@@ -1,0 +1,310 @@
+//! Judging float32 implementations (`verify --precision f32`, `compare --precision f32`):
+//! tolerances derived from each computation, and the decisions float32 can flip.
+//!
+//! An op's float32 error model ([`crate::registry::Op::f32_model`]) reads the case's own
+//! inputs, parameters and the oracle's results and returns an [`F32Judgement`]: for every
+//! output and gradient tensor, the absolute error an implementation computing the same
+//! formula in float32 may make at each element ([`Allowance`]), and the elements whose
+//! value depends on a decision whose margin is smaller than the float32 error of its
+//! inputs (`unstable`: a tap entering at a border, a validity test at its limit, a
+//! threshold, a tie). Unstable elements are exempt in float32 mode and counted.
+//!
+//! The models are first-order running-error bounds in the unit roundoff
+//! [`UNIT_ROUNDOFF`] `u = 2⁻²⁴`, written as if the candidate rounds every input to
+//! float32 and then evaluates the op's formula with one rounding per operation; they
+//! are multiplied by [`SAFETY`]. `spec/fixtures.md` ("float32") states the rules and
+//! each op's spec page its model.
+
+use std::collections::{BTreeMap, BTreeSet};
+
+use ndarray::ArrayD;
+
+use crate::fixtures::{F32ToleranceJson, JsonF64, TensorJson};
+use crate::gradcheck::unravel;
+use crate::tensor::TensorMap;
+use crate::{Error, Result};
+
+/// The unit roundoff of float32 (round to nearest): `2⁻²⁴ ≈ 5.96e-8`, half of
+/// `f32::EPSILON`.
+pub const UNIT_ROUNDOFF: f64 = 1.0 / 16_777_216.0;
+
+/// The factor every first-order bound is multiplied by, and the factor a decision's
+/// margin must exceed its inputs' error by to count as stable. Why 4: the bounds drop
+/// second-order terms and count one rounding per operation of the oracle's evaluation
+/// order; an equivalent float32 formula (`a + λ(b − a)` for `(1 − λ)a + λb`, fused
+/// multiply-adds, a depth computed as `z_min + w·v_d` or from a float32 `linspace`)
+/// changes the operation count by at most a factor of about 2 to 3.
+pub const SAFETY: f64 = 4.0;
+
+/// How much error a float32 candidate may make in one tensor.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Allowance {
+    /// The same absolute allowance for every element.
+    Uniform(f64),
+    /// One absolute allowance per element (same shape as the tensor).
+    PerElement(ArrayD<f64>),
+}
+
+impl Allowance {
+    /// The allowance at row-major position `flat`.
+    pub fn at(&self, flat: usize) -> f64 {
+        match self {
+            Allowance::Uniform(a) => *a,
+            Allowance::PerElement(a) => a.as_slice_memory_order().map_or_else(
+                || a.iter().nth(flat).copied().unwrap_or(0.0),
+                |s| s.get(flat).copied().unwrap_or(0.0),
+            ),
+        }
+    }
+}
+
+/// One tensor's float32 judgement.
+#[derive(Clone, Debug, PartialEq)]
+pub struct F32Tensor {
+    /// The absolute error allowed (the safety factor already applied).
+    pub allowed: Allowance,
+    /// Row-major positions whose value float32 may flip: exempt from comparison.
+    pub unstable: BTreeSet<usize>,
+}
+
+/// An op's float32 judgement of one case: every output and gradient tensor.
+#[derive(Clone, Debug, PartialEq, Default)]
+pub struct F32Judgement {
+    /// By tensor name.
+    pub tensors: BTreeMap<String, F32Tensor>,
+}
+
+impl F32Judgement {
+    /// An empty judgement.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Records a first-order bound per element for `name`; stores `SAFETY · bound`.
+    pub fn bound(&mut self, name: &str, bound: ArrayD<f64>) {
+        let allowed = bound.mapv(|b| SAFETY * b);
+        self.entry(name).allowed = Allowance::PerElement(allowed);
+    }
+
+    /// Records one first-order bound for every element of `name`; stores `SAFETY · bound`.
+    pub fn bound_uniform(&mut self, name: &str, bound: f64) {
+        self.entry(name).allowed = Allowance::Uniform(SAFETY * bound);
+    }
+
+    /// Exempts row-major position `flat` of `name`.
+    pub fn unstable(&mut self, name: &str, flat: usize) {
+        self.entry(name).unstable.insert(flat);
+    }
+
+    /// Exempts every element of `name` (of `len` elements).
+    pub fn unstable_all(&mut self, name: &str, len: usize) {
+        let t = self.entry(name);
+        t.unstable.extend(0..len);
+    }
+
+    /// The number of exempt elements over all tensors.
+    pub fn unstable_count(&self) -> usize {
+        self.tensors.values().map(|t| t.unstable.len()).sum()
+    }
+
+    fn entry(&mut self, name: &str) -> &mut F32Tensor {
+        self.tensors
+            .entry(name.to_string())
+            .or_insert_with(|| F32Tensor {
+                allowed: Allowance::Uniform(0.0),
+                unstable: BTreeSet::new(),
+            })
+    }
+
+    /// Checks that the judgement names exactly the tensors of `results`, with
+    /// matching shapes and finite, non-negative allowances (a model bug otherwise).
+    pub fn check_covers(&self, op: &str, results: &TensorMap) -> Result<()> {
+        let bad = |what: String| Error::param(format!("float32 model of `{op}`"), what);
+        for (name, t) in results {
+            let j = self
+                .tensors
+                .get(name)
+                .ok_or_else(|| bad(format!("no allowance for tensor `{name}`")))?;
+            if let Allowance::PerElement(a) = &j.allowed {
+                if a.shape() != t.shape() {
+                    return Err(bad(format!(
+                        "allowance for `{name}` has shape {:?}, the tensor {:?}",
+                        a.shape(),
+                        t.shape()
+                    )));
+                }
+            }
+            let ok = match &j.allowed {
+                Allowance::Uniform(a) => a.is_finite() && *a >= 0.0,
+                Allowance::PerElement(a) => a.iter().all(|v| v.is_finite() && *v >= 0.0),
+            };
+            if !ok {
+                return Err(bad(format!(
+                    "allowance for `{name}` is negative or not finite"
+                )));
+            }
+            if let Some(&last) = j.unstable.iter().next_back() {
+                if last >= t.len() {
+                    return Err(bad(format!("unstable position {last} outside `{name}`")));
+                }
+            }
+        }
+        if let Some(name) = self.tensors.keys().find(|k| !results.contains_key(*k)) {
+            return Err(bad(format!("allowance for `{name}`, which is not a result")));
+        }
+        Ok(())
+    }
+
+    /// The fixture fields `f32_tolerance` and `f32_unstable`. Per-element allowances are
+    /// rounded up to two significant digits (short to write, never smaller).
+    pub fn to_json(
+        &self,
+        results: &TensorMap,
+    ) -> (
+        BTreeMap<String, F32ToleranceJson>,
+        BTreeMap<String, Vec<Vec<usize>>>,
+    ) {
+        let mut tol = BTreeMap::new();
+        let mut unstable = BTreeMap::new();
+        for (name, t) in &self.tensors {
+            let entry = match &t.allowed {
+                Allowance::Uniform(a) => F32ToleranceJson {
+                    atol: Some(JsonF64(round_up_2_digits(*a))),
+                    allowed: None,
+                },
+                Allowance::PerElement(a) => F32ToleranceJson {
+                    atol: None,
+                    allowed: Some(TensorJson::from_array(&a.mapv(round_up_2_digits))),
+                },
+            };
+            tol.insert(name.clone(), entry);
+            if !t.unstable.is_empty() {
+                let shape = results.get(name).map(|r| r.shape().to_vec());
+                let shape = shape.unwrap_or_default();
+                unstable.insert(
+                    name.clone(),
+                    t.unstable.iter().map(|&f| unravel(f, &shape)).collect(),
+                );
+            }
+        }
+        (tol, unstable)
+    }
+
+    /// Reads the fixture fields back, for the tensors of shape `shapes`; `what` names the
+    /// case in errors.
+    pub fn from_json(
+        tol: &BTreeMap<String, F32ToleranceJson>,
+        unstable: &BTreeMap<String, Vec<Vec<usize>>>,
+        shapes: &BTreeMap<String, Vec<usize>>,
+        what: &str,
+    ) -> Result<Self> {
+        let mut j = F32Judgement::new();
+        for (name, t) in tol {
+            let allowed = match (&t.atol, &t.allowed) {
+                (Some(a), None) => Allowance::Uniform(a.0),
+                (None, Some(a)) => {
+                    Allowance::PerElement(a.to_array(&format!("{what} f32_tolerance.{name}"))?)
+                }
+                _ => {
+                    return Err(Error::format(
+                        what,
+                        format!("f32_tolerance.{name} must hold exactly one of `atol`, `allowed`"),
+                    ))
+                }
+            };
+            j.entry(name).allowed = allowed;
+        }
+        for (name, list) in unstable {
+            let shape = shapes.get(name).ok_or_else(|| {
+                Error::format(what, format!("f32_unstable names unknown tensor `{name}`"))
+            })?;
+            for index in list {
+                let flat = ravel(index, shape).ok_or_else(|| {
+                    Error::format(
+                        what,
+                        format!("f32_unstable.{name}: index {index:?} outside shape {shape:?}"),
+                    )
+                })?;
+                j.unstable(name, flat);
+            }
+        }
+        Ok(j)
+    }
+}
+
+/// Row-major position of `index` in `shape`, if inside.
+pub fn ravel(index: &[usize], shape: &[usize]) -> Option<usize> {
+    if index.len() != shape.len() {
+        return None;
+    }
+    let mut flat = 0usize;
+    for (&i, &n) in index.iter().zip(shape) {
+        if i >= n {
+            return None;
+        }
+        flat = flat * n + i;
+    }
+    Some(flat)
+}
+
+/// `v` rounded up to two significant decimal digits (0 stays 0).
+pub fn round_up_2_digits(v: f64) -> f64 {
+    if !(v.is_finite() && v > 0.0) {
+        return v;
+    }
+    let e = libm::floor(libm::log10(v)) as i32 - 1;
+    let mut m = libm::ceil(v / libm::pow(10.0, e as f64));
+    loop {
+        let r: f64 = format!("{m}e{e}").parse().expect("a decimal literal parses");
+        if r >= v {
+            return r;
+        }
+        m += 1.0;
+    }
+}
+
+/// Float32 error of rounding an input value: `u · |x|`.
+pub fn rounding(x: f64) -> f64 {
+    UNIT_ROUNDOFF * x.abs()
+}
+
+/// Float32 error of a sum of `n` terms whose absolute values sum to `sum_abs`, in any
+/// order: `(n − 1) · u · Σ|term|` (the worst-case bound for recursive or pairwise sums;
+/// at least one rounding of the result, `u · Σ|term|`).
+pub fn sum_error(n: usize, sum_abs: f64) -> f64 {
+    (n.max(2) - 1) as f64 * UNIT_ROUNDOFF * sum_abs
+}
+
+/// A message for ops without a model.
+pub fn no_model_message(op: &str) -> String {
+    format!(
+        "op `{op}` has no float32 error model yet: --precision f32 cannot judge it \
+         (compare it with --precision f64 and an explicit --tolerance-scale, at your own risk)"
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rounding_up_never_lowers_and_keeps_two_digits() {
+        for v in [1.0, 1.01e-7, 9.99e-7, 3.3333e-12, 0.12345, 7.0e-300] {
+            let r = round_up_2_digits(v);
+            assert!(r >= v && r <= v * 1.1 + 1e-300, "{v} -> {r}");
+            assert!(format!("{r:e}").len() <= 8, "{v} -> {r:e}");
+        }
+        assert_eq!(round_up_2_digits(0.0), 0.0);
+        assert_eq!(round_up_2_digits(1.2e-6), 1.2e-6);
+    }
+
+    #[test]
+    fn ravel_inverts_unravel() {
+        let shape = [2, 3, 4];
+        for flat in 0..24 {
+            assert_eq!(ravel(&unravel(flat, &shape), &shape), Some(flat));
+        }
+        assert_eq!(ravel(&[2, 0, 0], &shape), None);
+        assert_eq!(ravel(&[0, 0], &shape), None);
+    }
+}

@@ -1,9 +1,15 @@
 """Read liga-ref golden fixtures into NumPy arrays and write candidate directories.
 
 Standard library plus NumPy only. The format is documented in spec/fixtures.md:
-fixture files have schema "liga-ref-fixtures" version 1, candidate files schema
-"liga-ref-candidate" version 1, and MANIFEST.json lists every fixture file with its
-SHA-256.
+fixture files have schema "liga-ref-fixtures" version 2 (version 1, without the float32
+fields, is still read), candidate files schema "liga-ref-candidate" version 1, and
+MANIFEST.json lists every fixture file with its SHA-256.
+
+Version 2 cases carry the float32 judgement of the op's error model: `case.f32_tolerance`
+maps each output and gradient name to an array of per-element allowances (or a float
+for the whole tensor), and `case.f32_unstable` maps tensor names to the multi-indices
+float32 may flip; `case.f32_tolerance` is None for ops without a model (and in version 1).
+`within_f32_tolerance(case, name, got)` applies them the way `verify --precision f32` does.
 
 Typical use::
 
@@ -26,14 +32,15 @@ import os
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Dict, Iterator, List, Tuple
+from typing import Any, Dict, Iterator, List, Optional, Tuple
 
 import numpy as np
 
 FIXTURE_SCHEMA = "liga-ref-fixtures"
 CANDIDATE_SCHEMA = "liga-ref-candidate"
 MANIFEST_SCHEMA = "liga-ref-manifest"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 1  # candidates and the manifest
+FIXTURE_SCHEMA_VERSIONS = (1, 2)  # fixture files this loader reads
 
 _TAGGED = {"NaN": math.nan, "Infinity": math.inf, "-Infinity": -math.inf}
 
@@ -98,6 +105,8 @@ class Case:
     outputs: Dict[str, np.ndarray]
     cotangents: Dict[str, np.ndarray]
     gradients: Dict[str, np.ndarray]
+    f32_tolerance: Optional[Dict[str, Any]] = None
+    f32_unstable: Dict[str, List[Tuple[int, ...]]] = field(default_factory=dict)
 
 
 @dataclass
@@ -134,18 +143,44 @@ def _load_json(path: Path) -> Dict[str, Any]:
         raise FixtureError(f"{path}: not valid JSON ({e})") from None
 
 
-def _check_schema(doc: Dict[str, Any], schema: str, path: Path) -> None:
-    if doc.get("schema") != schema or doc.get("schema_version") != SCHEMA_VERSION:
+def _check_schema(doc: Dict[str, Any], schema: str, path: Path, versions=(SCHEMA_VERSION,)) -> None:
+    if doc.get("schema") != schema or doc.get("schema_version") not in versions:
         raise FixtureError(
             f"{path}: unsupported schema {doc.get('schema')!r} version {doc.get('schema_version')!r}"
-            f" (this loader reads {schema!r} version {SCHEMA_VERSION})"
+            f" (this loader reads {schema!r} version {' or '.join(str(v) for v in versions)})"
         )
+
+
+def _f32_tolerance(obj: Dict[str, Any], where: str) -> Dict[str, Any]:
+    out = {}
+    for name, t in obj.items():
+        if set(t) == {"atol"}:
+            out[name] = float(t["atol"])
+        elif set(t) == {"allowed"}:
+            out[name] = tensor_from_json(t["allowed"], f"{where} f32_tolerance.{name}")
+        else:
+            raise FixtureError(f"{where}: f32_tolerance.{name} must hold exactly one of 'atol', 'allowed'")
+    return out
+
+
+def within_f32_tolerance(case: "Case", name: str, got: np.ndarray) -> np.ndarray:
+    """Elementwise verdict of `verify --precision f32` for tensor `name` of `case`:
+    |got - expected| <= allowed, exempt (True) where float32 may flip a decision."""
+    if case.f32_tolerance is None:
+        raise FixtureError(f"case {case.id}: the op has no float32 error model (no f32_tolerance)")
+    expected = case.outputs[name] if name in case.outputs else case.gradients[name]
+    allowed = np.broadcast_to(np.asarray(case.f32_tolerance[name], dtype=np.float64), expected.shape)
+    ok = np.abs(np.asarray(got, dtype=np.float64) - expected) <= allowed
+    ok |= ~np.isfinite(expected) & ((np.isnan(expected) & np.isnan(got)) | (expected == got))
+    for index in case.f32_unstable.get(name, []):
+        ok[tuple(index)] = True
+    return ok
 
 
 def load_fixture(path: os.PathLike) -> Fixture:
     path = Path(path)
     doc = _load_json(path)
-    _check_schema(doc, FIXTURE_SCHEMA, path)
+    _check_schema(doc, FIXTURE_SCHEMA, path, FIXTURE_SCHEMA_VERSIONS)
     groups = []
     for g in doc["test_groups"]:
         cases = []
@@ -155,7 +190,16 @@ def load_fixture(path: os.PathLike) -> Fixture:
                 part: {k: tensor_from_json(v, f"{where} {part}.{k}") for k, v in c[part].items()}
                 for part in ("inputs", "outputs", "cotangents", "gradients")
             }
-            cases.append(Case(c["id"], c["name"], c["comment"], list(c["flags"]), c["seed"], **tensors))
+            f32_tol = c.get("f32_tolerance")
+            if doc["schema_version"] < 2 and (f32_tol is not None or "f32_unstable" in c):
+                raise FixtureError(f"{where}: float32 fields need schema version 2")
+            cases.append(
+                Case(
+                    c["id"], c["name"], c["comment"], list(c["flags"]), c["seed"], **tensors,
+                    f32_tolerance=None if f32_tol is None else _f32_tolerance(f32_tol, where),
+                    f32_unstable={k: [tuple(i) for i in v] for k, v in c.get("f32_unstable", {}).items()},
+                )
+            )
         groups.append(Group(g["name"], g["profile"], g["params"], g["tolerance"], g["gradient_tolerance"], cases))
     n = sum(len(g.cases) for g in groups)
     if n != doc["number_of_cases"]:

@@ -2,7 +2,9 @@
 Python suite checks with `liga-ref verify`.
 
 Written independently of the Rust code, from spec/plane_sweep.md: whole-array gathers
-instead of loops, and np.add.at for the transpose.
+instead of loops, and np.add.at for the transpose. It computes in the dtype of its
+inputs: float64 arrays give the f64 variant, float32 arrays a float32 one (every
+intermediate stays float32), which `verify --precision f32` judges.
 """
 
 from __future__ import annotations
@@ -13,13 +15,14 @@ import numpy as np
 
 
 def _columns(params: Dict, focal_baseline: np.ndarray, width: int) -> np.ndarray:
-    """Sample columns x[n, w, u] = k*u - fL[n] / (d(w) * s_F)."""
+    """Sample columns x[n, w, u] = k*u - fL[n] / (d(w) * s_F), in fL's dtype."""
     bins = params["depth_bins"]
     k = int(params["subsample"])
-    w = np.arange(bins["count"], dtype=np.float64)
+    dtype = focal_baseline.dtype
+    w = np.arange(bins["count"], dtype=dtype)
     depth = (w + bins["offset"]) * bins["v_d"] + bins["z_min"]
     disparity = focal_baseline[:, None] / (depth[None, :] * params["feature_stride"])
-    u = (k * np.arange(width // k)).astype(np.float64)
+    u = (k * np.arange(width // k)).astype(dtype)
     return u[None, None, :] - disparity[:, :, None]
 
 
@@ -72,8 +75,8 @@ def forward(params: Dict, feat_left: np.ndarray, feat_right: np.ndarray, focal_b
 def backward(params: Dict, feat_left: np.ndarray, feat_right: np.ndarray, focal_baseline: np.ndarray, d_volume: np.ndarray):
     n, c, h, w = feat_left.shape
     k = int(params["subsample"])
-    d_left = np.zeros_like(feat_left, dtype=np.float64)
-    d_right = np.zeros_like(feat_right, dtype=np.float64)
+    d_left = np.zeros_like(feat_left)
+    d_right = np.zeros_like(feat_right)
     g_left = d_volume[:, :c].sum(axis=2)  # (N, C, H/k, W/k)
     d_left[:, :, ::k, ::k][:, :, : h // k, : w // k] += g_left
     x = _columns(params, focal_baseline, w)

@@ -77,10 +77,10 @@ def test_verify_rejects_a_perturbed_candidate_and_names_the_case(fixtures_dir, t
 
 def test_loader_rejects_an_unknown_schema_version(fixtures_dir, tmp_path):
     doc = json.loads((fixtures_dir / "plane_sweep.json").read_text())
-    doc["schema_version"] = 2
+    doc["schema_version"] = 3
     bad = tmp_path / "plane_sweep.json"
     bad.write_text(json.dumps(doc))
-    with pytest.raises(FixtureError, match="version 2"):
+    with pytest.raises(FixtureError, match="version 3"):
         load_fixture(bad)
 
 

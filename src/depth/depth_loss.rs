@@ -40,6 +40,7 @@
 //! `exp` and `log` are `libm::exp` and `libm::log`.
 
 pub mod cases;
+pub mod f32_model;
 pub mod op;
 
 use ndarray::{Array4, ArrayView3, ArrayView4};

@@ -94,6 +94,16 @@ impl DepthBins {
         (w as f64 + self.offset) * self.v_d + self.z_min
     }
 
+    /// First-order bound on the error of `d(w)` computed in float32 from float32
+    /// parameters: `4u · (|(w + offset) · v_d| + |z_min|)` (the rounding of `v_d`,
+    /// `z_min`, `w + offset`, the product and the sum), `u = 2⁻²⁴`; a `linspace` or
+    /// `z_min + w · v_d` evaluation is of the same order. Used by the float32 error models
+    /// (`crate::float32`).
+    pub fn depth_error_f32(&self, w: usize) -> f64 {
+        let u = crate::float32::UNIT_ROUNDOFF;
+        4.0 * u * (((w as f64 + self.offset) * self.v_d).abs() + self.z_min.abs())
+    }
+
     /// All levels `d(0), …, d(D − 1)`.
     pub fn depths(&self) -> Vec<f64> {
         (0..self.count).map(|w| self.depth(w)).collect()

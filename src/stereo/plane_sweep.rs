@@ -26,6 +26,7 @@
 //! `volume` `(N, 2C, D, H/k, W/k)`. `H` and `W` must be divisible by `k`.
 
 pub mod cases;
+pub mod f32_model;
 pub mod op;
 
 use ndarray::{Array4, Array5, ArrayView1, ArrayView4, ArrayView5, ArrayViewMut5};

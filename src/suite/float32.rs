@@ -12,7 +12,7 @@
 //! The models are first-order running-error bounds in the unit roundoff
 //! [`UNIT_ROUNDOFF`] `u = 2⁻²⁴`, written as if the candidate rounds every input to
 //! float32 and then evaluates the op's formula with one rounding per operation; they
-//! are multiplied by [`SAFETY`]. `spec/fixtures.md` ("float32") states the rules and
+//! are multiplied by [`SAFETY`], and every allowance gets [`UNDERFLOW`] on top. `spec/fixtures.md` ("float32") states the rules and
 //! each op's spec page its model.
 
 use std::collections::{BTreeMap, BTreeSet};
@@ -35,6 +35,12 @@ pub const UNIT_ROUNDOFF: f64 = 1.0 / 16_777_216.0;
 /// multiply-adds, a depth computed as `z_min + w·v_d` or from a float32 `linspace`)
 /// changes the operation count by at most a factor of about 2 to 3.
 pub const SAFETY: f64 = 4.0;
+
+/// The absolute allowance every element gets on top of its bound: float32's smallest
+/// normal number `2⁻¹²⁶ ≈ 1.18e-38`. Below it float32 has no relative precision (a
+/// value under `2⁻¹⁵⁰` rounds to 0, and an `exp` of less than about −87 underflows), so
+/// a first-order relative bound cannot resolve such values.
+pub const UNDERFLOW: f64 = f32::MIN_POSITIVE as f64;
 
 /// How much error a float32 candidate may make in one tensor.
 #[derive(Clone, Debug, PartialEq)]
@@ -80,15 +86,17 @@ impl F32Judgement {
         Self::default()
     }
 
-    /// Records a first-order bound per element for `name`; stores `SAFETY · bound`.
+    /// Records a first-order bound per element for `name`; stores
+    /// `SAFETY · bound + UNDERFLOW`.
     pub fn bound(&mut self, name: &str, bound: ArrayD<f64>) {
-        let allowed = bound.mapv(|b| SAFETY * b);
+        let allowed = bound.mapv(|b| SAFETY * b + UNDERFLOW);
         self.entry(name).allowed = Allowance::PerElement(allowed);
     }
 
-    /// Records one first-order bound for every element of `name`; stores `SAFETY · bound`.
+    /// Records one first-order bound for every element of `name`; stores
+    /// `SAFETY · bound + UNDERFLOW`.
     pub fn bound_uniform(&mut self, name: &str, bound: f64) {
-        self.entry(name).allowed = Allowance::Uniform(SAFETY * bound);
+        self.entry(name).allowed = Allowance::Uniform(SAFETY * bound + UNDERFLOW);
     }
 
     /// Exempts row-major position `flat` of `name`.

@@ -2,7 +2,8 @@
 
 use ndarray::{Array0, Array3, Array4, Ix0, Ix3, Ix4};
 
-use crate::depth_loss::{backward, forward_with_intermediates, DepthLossParams};
+use crate::depth_loss::{backward, f32_model, forward_with_intermediates, DepthLossParams};
+use crate::float32::F32Judgement;
 use crate::gradcheck::Tolerance;
 use crate::profile::Profile;
 use crate::registry::{parse_params, reject_unknown_inputs, ExampleSize, Op, OpInfo, TensorDoc};
@@ -133,5 +134,29 @@ impl Op for DepthLossOp {
             map.insert("d_loss".into(), to_dyn(Array0::from_elem((), 1.0)));
         }
         Ok(map)
+    }
+    fn f32_model(
+        &self,
+        params: &serde_json::Value,
+        inputs: &TensorMap,
+        results: &TensorMap,
+    ) -> Result<Option<F32Judgement>> {
+        let source = "float32 model";
+        let p: DepthLossParams = parse_params(params, source)?;
+        let cost = take::<Ix4>(inputs, "cost", "(N, D, H, W)", source)?;
+        let gt = take::<Ix3>(inputs, "depth_gt", "(N, H, W)", source)?;
+        let d_loss = match inputs.contains_key("d_loss") {
+            true => Some(take::<Ix0>(inputs, "d_loss", "()", source)?[()]),
+            false => None,
+        };
+        let loss = take::<Ix0>(results, "loss", "()", source)?[()];
+        Ok(Some(f32_model::judge(
+            &p,
+            cost.view(),
+            gt.view(),
+            d_loss,
+            loss,
+            results.get("d_cost"),
+        )))
     }
 }

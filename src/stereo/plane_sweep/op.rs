@@ -3,8 +3,9 @@
 
 use ndarray::{Array1, Array4, Ix1, Ix4, Ix5};
 
+use crate::float32::F32Judgement;
 use crate::gradcheck::Tolerance;
-use crate::plane_sweep::{backward, forward, PlaneSweepParams};
+use crate::plane_sweep::{backward, f32_model, forward, PlaneSweepParams};
 use crate::profile::Profile;
 use crate::registry::{parse_params, reject_unknown_inputs, ExampleSize, Op, OpInfo, TensorDoc};
 use crate::rng::SeededRng;
@@ -130,5 +131,28 @@ impl Op for PlaneSweepOp {
             map.insert("d_volume".into(), crate::tensor::from_flat(&shape, data)?);
         }
         Ok(map)
+    }
+    fn f32_model(
+        &self,
+        params: &serde_json::Value,
+        inputs: &TensorMap,
+        _results: &TensorMap,
+    ) -> Result<Option<F32Judgement>> {
+        let source = "float32 model";
+        let p: PlaneSweepParams = parse_params(params, source)?;
+        let left = take::<Ix4>(inputs, "feat_left", "(N, C, H, W)", source)?;
+        let right = take::<Ix4>(inputs, "feat_right", "(N, C, H, W)", source)?;
+        let fl = take::<Ix1>(inputs, "focal_baseline", "(N)", source)?;
+        let d_volume = match inputs.contains_key("d_volume") {
+            true => Some(take::<Ix5>(inputs, "d_volume", "(N, 2C, D, H/k, W/k)", source)?),
+            false => None,
+        };
+        Ok(Some(f32_model::judge(
+            &p,
+            left.view(),
+            right.view(),
+            fl.view(),
+            d_volume.as_ref().map(|g| g.view()),
+        )))
     }
 }

@@ -1,0 +1,182 @@
+"""`verify --precision f32` (issue 15), measured: float32 versions of the independent
+NumPy variants pass every golden case, and deliberately wrong float32 variants each
+fail with the case named.
+
+Every variant runs entirely in float32: the golden inputs and cotangents are cast to
+float32, every intermediate stays float32, and the results are written to the candidate
+file as the float64 values of those float32 numbers. Besides `--precision f32`, each
+wrong variant is also judged with a global `--tolerance-scale`, at the smallest power
+of ten at which the correct float32 variant of the same op passes; the table of both
+verdicts is `spec/fixtures.md`, "Float32: discrimination, measured", and
+`test_the_discrimination_table_in_the_spec_is_what_we_measure` keeps it honest.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import re
+
+import numpy as np
+import pytest
+
+import plane_sweep_numpy as ps
+from liga_ref_fixtures import load_suite, write_candidate
+
+F32 = np.float32
+SCALES = [10.0**k for k in range(0, 13)]
+
+
+def fixture_of(fixtures_dir, op):
+    (fixture,) = [f for f in load_suite(fixtures_dir) if f.op == op]
+    return fixture
+
+
+def f32(tensors):
+    return {k: np.asarray(v, dtype=F32) for k, v in tensors.items()}
+
+
+# ---------------------------------------------------------------- Eq. 1, plane sweep
+
+
+@contextlib.contextmanager
+def shifted_columns(shift):
+    """Every sample column moved by `shift` px (computed in float32)."""
+    original = ps._columns
+
+    def moved(params, focal_baseline, width):
+        return original(params, focal_baseline, width) + F32(shift)
+
+    ps._columns = moved
+    try:
+        yield
+    finally:
+        ps._columns = original
+
+
+def other_border(params):
+    p = copy.deepcopy(params)
+    p["border"] = {"upstream_cuda": "zeros_padding", "zeros_padding": "upstream_cuda"}[p["border"]]
+    return p
+
+
+def plane_sweep_results(fixture, params_of=lambda p: p):
+    results = []
+    for group, case in fixture.cases():
+        i = f32(case.inputs)
+        g = f32(case.cotangents)["d_volume"]
+        params = params_of(group.params)
+        volume = ps.forward(params, i["feat_left"], i["feat_right"], i["focal_baseline"])
+        d_left, d_right = ps.backward(params, i["feat_left"], i["feat_right"], i["focal_baseline"], g)
+        assert volume.dtype == F32 and d_right.dtype == F32, "the variant must stay float32"
+        results.append({"id": case.id, "outputs": {"volume": volume}, "gradients": {"d_feat_left": d_left, "d_feat_right": d_right}})
+    return results
+
+
+def plane_sweep_variant(name):
+    def run(fixture):
+        if name == "half_pixel_shift":
+            with shifted_columns(0.5):
+                return plane_sweep_results(fixture)
+        if name == "shift_1e-3_px":
+            with shifted_columns(1e-3):
+                return plane_sweep_results(fixture)
+        if name == "other_border_rule":
+            return plane_sweep_results(fixture, other_border)
+        assert name == "correct", name
+        return plane_sweep_results(fixture)
+
+    return run
+
+
+# ---------------------------------------------------------------- the table
+
+# (op, variant, description); "correct" must pass, every other must fail.
+VARIANTS = [
+    ("plane_sweep", "correct", "python/plane_sweep_numpy.py in float32"),
+    ("plane_sweep", "half_pixel_shift", "sample columns + 0.5 px (pixel centres instead of corners)"),
+    ("plane_sweep", "other_border_rule", "upstream_cuda and zeros_padding swapped"),
+    ("plane_sweep", "shift_1e-3_px", "sample columns + 1e-3 px"),
+]
+
+RUNNERS = {
+    "plane_sweep": plane_sweep_variant,
+}
+
+
+def results_of(fixtures_dir, op, variant):
+    fixture = fixture_of(fixtures_dir, op)
+    return fixture, RUNNERS[op](variant)(fixture)
+
+
+def verify(run_liga_ref, directory, op, *extra):
+    return run_liga_ref("verify", "--candidate", str(directory), "--op", op, *extra)
+
+
+def failing_cases(stdout, op):
+    return sorted({int(m) for m in re.findall(rf"^FAIL {op} case (\d+) ", stdout, flags=re.M)})
+
+
+def smallest_passing_scale(run_liga_ref, directory, op):
+    for s in SCALES:
+        done = verify(run_liga_ref, directory, op, "--tolerance-scale", repr(s))
+        if done.returncode == 0:
+            return s
+    return None
+
+
+@pytest.mark.parametrize("op", sorted({op for op, _, _ in VARIANTS}))
+def test_the_float32_numpy_variant_passes_every_case(fixtures_dir, tmp_path, run_liga_ref, op):
+    fixture, results = results_of(fixtures_dir, op, "correct")
+    write_candidate(tmp_path, op, f"{op} numpy float32", results)
+    done = verify(run_liga_ref, tmp_path, op, "--precision", "f32")
+    assert done.returncode == 0, done.stdout + done.stderr
+    n = sum(1 for _ in fixture.cases())
+    assert f"{n} of {n} cases passed" in done.stdout, done.stdout
+
+
+@pytest.mark.parametrize("op, variant", [(op, v) for op, v, _ in VARIANTS if v != "correct"])
+def test_a_wrong_float32_variant_fails_naming_the_case(fixtures_dir, tmp_path, run_liga_ref, op, variant):
+    fixture, results = results_of(fixtures_dir, op, variant)
+    write_candidate(tmp_path, op, f"{op} numpy float32, {variant}", results)
+    done = verify(run_liga_ref, tmp_path, op, "--precision", "f32")
+    assert done.returncode == 1, done.stdout + done.stderr
+    failed = failing_cases(done.stdout, op)
+    assert failed, done.stdout
+    names = {c.id: c.name for _, c in fixture.cases()}
+    for case_id in failed:
+        assert f"FAIL {op} case {case_id} ({names[case_id]})" in done.stdout, done.stdout
+
+
+def measure(fixtures_dir, tmp_path, run_liga_ref):
+    """Rows (op, variant, cases failed with --precision f32, smallest passing global
+    scale of the correct variant, cases failed at that scale), one per VARIANTS entry."""
+    rows = []
+    scale = {}
+    for op, variant, _ in VARIANTS:
+        fixture, results = results_of(fixtures_dir, op, variant)
+        d = tmp_path / f"{op}-{variant}"
+        write_candidate(d, op, variant, results)
+        n = sum(1 for _ in fixture.cases())
+        f32_failed = len(failing_cases(verify(run_liga_ref, d, op, "--precision", "f32").stdout, op))
+        if variant == "correct":
+            scale[op] = smallest_passing_scale(run_liga_ref, d, op)
+        s = scale[op]
+        scaled_failed = len(failing_cases(verify(run_liga_ref, d, op, "--tolerance-scale", repr(s)).stdout, op)) if s else n
+        rows.append((op, variant, f"{f32_failed}/{n}", f"1e{int(round(np.log10(s)))}" if s else "none", f"{scaled_failed}/{n}"))
+    return rows
+
+
+def spec_table(repo):
+    text = (repo / "spec" / "fixtures.md").read_text()
+    block = text.split("<!-- discrimination table: begin -->")[1].split("<!-- discrimination table: end -->")[0]
+    rows = []
+    for line in block.strip().splitlines()[2:]:
+        cells = [c.strip().strip("`") for c in line.strip().strip("|").split("|")]
+        rows.append((cells[0], cells[1], cells[3], cells[4], cells[5]))
+    return rows
+
+
+def test_the_discrimination_table_in_the_spec_is_what_we_measure(fixtures_dir, tmp_path, run_liga_ref, repo):
+    measured = measure(fixtures_dir, tmp_path, run_liga_ref)
+    assert spec_table(repo) == measured, "\n".join(" | ".join(r) for r in measured)

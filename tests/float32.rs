@@ -1,0 +1,261 @@
+//! `--precision f32` (issue 15): each op's float32 error model holds for a float32
+//! emulation of the oracle on every golden case, catches a sample position shifted by
+//! 1e-3 px, and ops or fixture files without a model fail loudly instead of passing.
+//! (The float32 NumPy variants and the deliberately wrong ones are judged in
+//! `python/tests/test_float32.py`.)
+
+use std::collections::BTreeMap;
+use std::fs;
+use std::path::{Path, PathBuf};
+
+use liga_ref::fixtures::{render_suite, tensors_from_json, write_suite, FixtureFile};
+use liga_ref::float32::{F32Judgement, UNIT_ROUNDOFF};
+use liga_ref::registry;
+use liga_ref::tensor::TensorMap;
+use liga_ref::verify::{
+    compare_tensor_f32, read_suite, render_reports, verify, CandidateFile, CandidateResult,
+    Precision, VerifyOptions,
+};
+
+/// The ops that have a float32 error model (the issue stays open for the others).
+const MODELLED: &[&str] = &["plane_sweep", "depth_loss"];
+
+fn committed() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures")
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("liga-ref-f32-{}-{name}", std::process::id()));
+    let _ = fs::remove_dir_all(&dir);
+    fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn to_f32(map: &TensorMap) -> TensorMap {
+    map.iter()
+        .map(|(k, v)| (k.clone(), v.mapv(|x| x as f32 as f64)))
+        .collect()
+}
+
+fn judgement_of(case: &liga_ref::fixtures::Case) -> F32Judgement {
+    let shapes: BTreeMap<String, Vec<usize>> = case
+        .outputs
+        .iter()
+        .chain(case.gradients.iter())
+        .map(|(k, t)| (k.clone(), t.shape.clone()))
+        .collect();
+    F32Judgement::from_json(
+        case.f32_tolerance.as_ref().expect("a modelled op"),
+        &case.f32_unstable,
+        &shapes,
+        "case",
+    )
+    .unwrap()
+}
+
+/// Failing tensors of `got` against the case's float32 judgement.
+fn failures(case: &liga_ref::fixtures::Case, got: &TensorMap) -> Vec<String> {
+    let j = judgement_of(case);
+    let mut expected = tensors_from_json(&case.outputs, "outputs").unwrap();
+    expected.extend(tensors_from_json(&case.gradients, "gradients").unwrap());
+    let mut out = Vec::new();
+    for (name, e) in &expected {
+        let t = &j.tensors[name];
+        let (cmp, _) = compare_tensor_f32(name, e, &got[name], &t.allowed, &t.unstable);
+        if !cmp.passed {
+            out.push(cmp.describe());
+        }
+    }
+    out
+}
+
+#[test]
+fn every_case_of_a_modelled_op_carries_its_float32_tolerances() {
+    for file in read_suite(&committed()).unwrap() {
+        assert_eq!(file.schema_version, 2, "{}", file.op);
+        if !MODELLED.contains(&file.op.as_str()) {
+            continue;
+        }
+        for (_, case) in file.cases() {
+            let tol = case.f32_tolerance.as_ref().unwrap_or_else(|| {
+                panic!("{} case {} has no f32_tolerance", file.op, case.id)
+            });
+            let names: Vec<&String> = case.outputs.keys().chain(case.gradients.keys()).collect();
+            let mut covered: Vec<&String> = tol.keys().collect();
+            covered.sort();
+            let mut names = names;
+            names.sort();
+            assert_eq!(covered, names, "{} case {}", file.op, case.id);
+        }
+    }
+}
+
+/// Rounding every input and cotangent to float32, running the oracle, and rounding the
+/// results to float32 stays inside every modelled case's allowance (the input-rounding
+/// part of each model, which the python float32 variants complement with real float32
+/// arithmetic).
+#[test]
+fn a_float32_rounded_run_of_the_oracle_passes_every_modelled_case() {
+    for file in read_suite(&committed()).unwrap() {
+        if !MODELLED.contains(&file.op.as_str()) {
+            continue;
+        }
+        let op = registry::by_name(&file.op).unwrap();
+        for (group, case) in file.cases() {
+            let mut inputs = tensors_from_json(&case.inputs, "inputs").unwrap();
+            inputs.extend(tensors_from_json(&case.cotangents, "cotangents").unwrap());
+            let got = to_f32(&op.run(&group.params, &to_f32(&inputs), "f32").unwrap());
+            let bad = failures(case, &got);
+            assert!(
+                bad.is_empty(),
+                "{} case {} ({}): {}",
+                file.op,
+                case.id,
+                case.name,
+                bad.join("; ")
+            );
+        }
+    }
+}
+
+/// A plane sweep whose every sample position is off by 1e-3 px (f·L changed so that the
+/// disparity at the first level moves by 1e-3 px) fails every case that reads the right
+/// features, in float32 mode.
+#[test]
+fn plane_sweep_shifted_by_a_thousandth_of_a_pixel_fails_in_float32_mode() {
+    let file = read_suite(&committed())
+        .unwrap()
+        .into_iter()
+        .find(|f| f.op == "plane_sweep")
+        .unwrap();
+    let op = registry::by_name("plane_sweep").unwrap();
+    for (group, case) in file.cases() {
+        let mut inputs = tensors_from_json(&case.inputs, "inputs").unwrap();
+        inputs.extend(tensors_from_json(&case.cotangents, "cotangents").unwrap());
+        let bins = &group.params["depth_bins"];
+        let d0 = (bins["offset"].as_f64().unwrap()) * bins["v_d"].as_f64().unwrap()
+            + bins["z_min"].as_f64().unwrap();
+        let s_f = group.params["feature_stride"].as_f64().unwrap();
+        inputs
+            .get_mut("focal_baseline")
+            .unwrap()
+            .mapv_inplace(|fl| fl + 1e-3 * d0 * s_f);
+        let got = op.run(&group.params, &inputs, "shifted").unwrap();
+        let right_is_zero = case.flags.iter().any(|f| f == "all_outside");
+        assert_eq!(
+            failures(case, &got).is_empty(),
+            right_is_zero,
+            "{} case {} ({})",
+            file.op,
+            case.id,
+            case.name
+        );
+    }
+}
+
+fn oracle_candidate(file: &FixtureFile) -> CandidateFile {
+    CandidateFile {
+        schema: "liga-ref-candidate".into(),
+        schema_version: 1,
+        op: file.op.clone(),
+        implementation: "the oracle".into(),
+        results: file
+            .cases()
+            .map(|(_, c)| CandidateResult {
+                id: c.id,
+                outputs: c.outputs.clone(),
+                gradients: c.gradients.clone(),
+            })
+            .collect(),
+    }
+}
+
+fn write_one(dir: &Path, file: &FixtureFile) -> (PathBuf, PathBuf) {
+    let fixtures = dir.join("fixtures");
+    let candidate = dir.join("candidate");
+    fs::create_dir_all(&candidate).unwrap();
+    write_suite(&fixtures, &render_suite(std::slice::from_ref(file))).unwrap();
+    fs::write(
+        candidate.join(file.file_name()),
+        serde_json::to_string(&oracle_candidate(file)).unwrap(),
+    )
+    .unwrap();
+    (fixtures, candidate)
+}
+
+fn f32_options() -> VerifyOptions {
+    VerifyOptions {
+        precision: Precision::F32,
+        ..VerifyOptions::default()
+    }
+}
+
+#[test]
+fn verify_in_float32_mode_passes_the_oracle_and_reports_exemptions() {
+    let dir = scratch("oracle");
+    let file = read_suite(&committed())
+        .unwrap()
+        .into_iter()
+        .find(|f| f.op == "plane_sweep")
+        .unwrap();
+    let (fixtures, candidate) = write_one(&dir, &file);
+    let reports = verify(&fixtures, &candidate, &f32_options()).unwrap();
+    assert!(reports[0].all_passed(), "{}", render_reports(&reports));
+    let listed: usize = file
+        .cases()
+        .map(|(_, c)| c.f32_unstable.values().map(|v| v.len()).sum::<usize>())
+        .sum();
+    assert_eq!(reports[0].exempt_elements, listed);
+    let _ = fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn an_op_without_a_model_and_a_version_1_file_fail_loudly_in_float32_mode() {
+    let dir = scratch("nomodel");
+    let mut file = read_suite(&committed())
+        .unwrap()
+        .into_iter()
+        .find(|f| f.op == "plane_sweep")
+        .unwrap();
+    for g in &mut file.test_groups {
+        for c in &mut g.cases {
+            c.f32_tolerance = None;
+            c.f32_unstable.clear();
+        }
+    }
+    let (fixtures, candidate) = write_one(&dir, &file);
+    let reports = verify(&fixtures, &candidate, &f32_options()).unwrap();
+    let text = render_reports(&reports);
+    assert!(!reports[0].all_passed(), "{text}");
+    assert!(
+        text.contains("op `plane_sweep` has no float32 error model yet"),
+        "{text}"
+    );
+    // The same file as schema version 1 (which had no float32 fields) is still read,
+    // judged in f64 mode, and refused with a clear message in f32 mode.
+    file.schema_version = 1;
+    let _ = fs::remove_dir_all(&dir);
+    let (fixtures, candidate) = write_one(&dir, &file);
+    let f64_reports = verify(&fixtures, &candidate, &VerifyOptions::default()).unwrap();
+    assert!(f64_reports[0].all_passed(), "{}", render_reports(&f64_reports));
+    let reports = verify(&fixtures, &candidate, &f32_options()).unwrap();
+    let text = render_reports(&reports);
+    assert!(text.contains("schema version 1"), "{text}");
+    assert!(!reports[0].all_passed());
+    let _ = fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn tolerance_scale_is_refused_in_float32_mode() {
+    let options = VerifyOptions {
+        tolerance_scale: 10.0,
+        ..f32_options()
+    };
+    let err = verify(&committed(), &committed(), &options).unwrap_err();
+    assert!(err.to_string().contains("tolerance-scale"), "{err}");
+}
+
+#[test]
+fn the_unit_roundoff_is_half_the_float32_epsilon() {
+    assert_eq!(UNIT_ROUNDOFF, f32::EPSILON as f64 / 2.0);
+}

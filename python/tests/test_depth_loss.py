@@ -22,14 +22,14 @@ def fixture_of(fixtures_dir, op):
     return fixture
 
 
-def levels(bins):
-    w = np.arange(bins["count"], dtype=np.float64)
+def levels(bins, dtype=np.float64):
+    w = np.arange(bins["count"], dtype=dtype)
     return (w + bins["offset"]) * bins["v_d"] + bins["z_min"]
 
 
 def target(params, d_star):
-    """p* for a 1-D array of ground-truth depths: (P, D)."""
-    d = levels(params["depth_bins"])
+    """p* for a 1-D array of ground-truth depths: (P, D), in d_star's dtype."""
+    d = levels(params["depth_bins"], d_star.dtype)
     v_d = params["depth_bins"]["v_d"]
     t = np.abs(d[None, :] - d_star[:, None])
     spec = params["target"]
@@ -55,21 +55,22 @@ def target(params, d_star):
 
 
 def numpy_loss(params, cost, depth_gt, d_loss):
-    """(loss, num_valid, target, log_prob, d_cost) with SciPy's log_softmax."""
+    """(loss, num_valid, target, log_prob, d_cost) with SciPy's log_softmax, in the
+    dtype of `cost` (float32 inputs give a float32 variant: test_float32.py)."""
     n, d, h, w = cost.shape
     log_prob = log_softmax(cost, axis=1)
     valid = (depth_gt > params["valid_min"]) & (depth_gt < params["valid_max"])
     logits = np.moveaxis(cost, 1, -1)[valid]  # (P, D), row-major pixel order
     lp = np.moveaxis(log_prob, 1, -1)[valid]
     p = target(params, depth_gt[valid])
-    full_target = np.zeros((n, h, w, d))
+    full_target = np.zeros((n, h, w, d), dtype=cost.dtype)
     full_target[valid] = p
-    d_cost = np.zeros((n, h, w, d))
+    d_cost = np.zeros((n, h, w, d), dtype=cost.dtype)
     if valid.sum() == 0:
         loss = 0.0
     else:
         loss = float(np.mean(-(p * lp).sum(axis=1)))
-        c = d_loss / valid.sum()
+        c = d_loss / cost.dtype.type(valid.sum())
         d_cost[valid] = c * (p.sum(axis=1, keepdims=True) * softmax(logits, axis=1) - p)
     return (
         loss,

@@ -21,6 +21,7 @@ import numpy as np
 import pytest
 
 import plane_sweep_numpy as ps
+import test_depth_loss as dl
 from liga_ref_fixtures import load_suite, write_candidate
 
 F32 = np.float32
@@ -78,13 +79,88 @@ def plane_sweep_variant(name):
         if name == "half_pixel_shift":
             with shifted_columns(0.5):
                 return plane_sweep_results(fixture)
-        if name == "shift_1e-3_px":
-            with shifted_columns(1e-3):
+        if name.startswith("shift_"):
+            with shifted_columns(float(name.split("_")[1])):
                 return plane_sweep_results(fixture)
         if name == "other_border_rule":
             return plane_sweep_results(fixture, other_border)
         assert name == "correct", name
         return plane_sweep_results(fixture)
+
+    return run
+
+
+# ---------------------------------------------------------------- Eq. 6, depth loss
+
+
+@contextlib.contextmanager
+def patched(module, name, replacement):
+    original = getattr(module, name)
+    setattr(module, name, replacement(original))
+    try:
+        yield
+    finally:
+        setattr(module, name, original)
+
+
+def depth_loss_results(fixture, normaliser_all_pixels=False):
+    results = []
+    for group, case in fixture.cases():
+        i = f32(case.inputs)
+        d_loss = F32(case.cotangents["d_loss"])
+        loss, nv, tgt, lp, d_cost = dl.numpy_loss(group.params, i["cost"], i["depth_gt"], d_loss)
+        assert lp.dtype == F32 and d_cost.dtype == F32 and tgt.dtype == F32, "the variant must stay float32"
+        if normaliser_all_pixels:
+            n, _, h, w = i["cost"].shape
+            scale = F32(nv) / F32(n * h * w)
+            loss, d_cost = F32(loss) * scale, d_cost * scale
+        results.append(
+            {
+                "id": case.id,
+                "outputs": {"loss": np.array(loss, dtype=F32), "num_valid": np.array(nv), "target": tgt, "log_prob": lp},
+                "gradients": {"d_cost": d_cost},
+            }
+        )
+    return results
+
+
+def depth_loss_variant(name):
+    def run(fixture):
+        if name == "correct":
+            return depth_loss_results(fixture)
+        if name == "wrong_normaliser":
+            return depth_loss_results(fixture, normaliser_all_pixels=True)
+        if name == "half_bin_shift":
+            # d(w) at the bin centres where the profile says edges, and vice versa.
+            shift = lambda orig: lambda bins, dtype=np.float64: orig(bins, dtype) + np.dtype(dtype).type(0.5 * bins["v_d"])  # noqa: E731
+            with patched(dl, "levels", shift):
+                return depth_loss_results(fixture)
+        if name == "level_shift_1e-3":
+            shift = lambda orig: lambda bins, dtype=np.float64: orig(bins, dtype) + np.dtype(dtype).type(1e-3 * bins["v_d"])  # noqa: E731
+            with patched(dl, "levels", shift):
+                return depth_loss_results(fixture)
+        if name == "swapped_axis":
+            # log-softmax over the image columns W instead of the depth levels D.
+            swap = lambda orig: lambda x, axis=None: orig(x, axis=3)  # noqa: E731
+            with patched(dl, "log_softmax", swap):
+                return depth_loss_results(fixture)
+        if name == "missing_clamp":
+            # Upstream's max(sum, 1) dropped: divide by the plain sum.
+            def no_clamp(orig):
+                def np_maximum(a, b, *args, **kwargs):
+                    return a if np.isscalar(b) and b == 1.0 else orig(a, b, *args, **kwargs)
+
+                return np_maximum
+
+            original = np.maximum
+            np_proxy = type("np_proxy", (), {})()
+            for attr in dir(np):
+                if not attr.startswith("__"):
+                    setattr(np_proxy, attr, getattr(np, attr))
+            np_proxy.maximum = no_clamp(original)
+            with patched(dl, "np", lambda orig: np_proxy):
+                return depth_loss_results(fixture)
+        raise AssertionError(name)
 
     return run
 
@@ -97,10 +173,18 @@ VARIANTS = [
     ("plane_sweep", "half_pixel_shift", "sample columns + 0.5 px (pixel centres instead of corners)"),
     ("plane_sweep", "other_border_rule", "upstream_cuda and zeros_padding swapped"),
     ("plane_sweep", "shift_1e-3_px", "sample columns + 1e-3 px"),
+    ("plane_sweep", "shift_1e-4_px", "sample columns + 1e-4 px"),
+    ("depth_loss", "correct", "the NumPy/SciPy loss of python/tests/test_depth_loss.py in float32"),
+    ("depth_loss", "wrong_normaliser", "loss and gradient averaged over every pixel, not the N_gt valid ones"),
+    ("depth_loss", "missing_clamp", "Gaussian/Laplacian target divided by its sum instead of max(sum, 1)"),
+    ("depth_loss", "swapped_axis", "log-softmax over W instead of D"),
+    ("depth_loss", "half_bin_shift", "levels d(w) moved by half an interval"),
+    ("depth_loss", "level_shift_1e-3", "levels d(w) moved by 1e-3 of an interval"),
 ]
 
 RUNNERS = {
     "plane_sweep": plane_sweep_variant,
+    "depth_loss": depth_loss_variant,
 }
 
 

@@ -10,8 +10,9 @@
 //! err(log P_w) = u · (2|x_w| + 6M + D + 1 + |log S| + |log P_w|)        (log-softmax)
 //! err(t_w)     = err(d(w)) + u · (|d*| + t_w)                           (t = |d(w) − d*|)
 //! bilinear     : err(p_w) = err(t_w) / v_d + 2u · t_w / v_d + u
+//!                (0 where `t_w − v_d > SAFETY · (err(t_w) + 2u t_w)`: clamped to 0)
 //! Gauss/Laplace: err(a_w) = |∂a/∂t| · err(t_w) + 4u · |a_w|,
-//!                err(p_w) = p_w · (err(a_w) + 3 · max err(a) + (D + 4) u)
+//!                err(p_w) = p_w · (err(a_w) + Σ_j p_j err(a_j) + (D + 4) u)
 //! ℓ            : Σ_w (err(p_w) |log P_w| + p_w err(log P_w)) + D u Σ_w |p_w log P_w|
 //! L            : (Σ err(ℓ) + (N_gt − 1) u Σ |ℓ|) / N_gt + 2u |L|
 //! d_cost_w     : |c| · (err(p_w) + P_w Σ err(p) + P_w Σ p · (err(log P_w) + (D + 3) u)
@@ -19,10 +20,11 @@
 //! ```
 //!
 //! times [`SAFETY`]. `num_valid` and the hard targets are exact (bound 0) unless a
-//! decision is unstable. Unstable (margin `<= SAFETY · error`): a pixel's validity
-//! (`|d* − valid_min|` or `|d* − valid_max| <= SAFETY · u · (|d*| + |limit|)`) exempts
-//! `loss`, `num_valid`, every `d_cost` element (`N_gt` scales them all) and that pixel's
-//! target; a hard threshold (`|p_bilinear − 0.5|`) or a nearest-level tie
+//! decision is unstable. Unstable: a pixel's validity compares two rounded inputs, so
+//! (rounding being monotone) float32 flips it exactly when `d* > valid_min` and
+//! `f32(d*) > f32(valid_min)` differ (or the same at `valid_max`); that exempts `loss`,
+//! `num_valid`, every `d_cost` element (`N_gt` scales them all) and that pixel's
+//! target. With margin `<= SAFETY · error`: a hard threshold (`|p_bilinear − 0.5|`) or a nearest-level tie
 //! (`|t_w − t_best|`) exempts that pixel's target and `d_cost` and the `loss`.
 
 use ndarray::{ArrayD, ArrayView3, ArrayView4, IxDyn};
@@ -85,12 +87,15 @@ pub fn judge(
                     lp_bound[IxDyn(&[n, w, v, u])] = elp[w];
                 }
                 let d_star = depth_gt[[n, v, u]];
-                for limit in [params.valid_min, params.valid_max] {
-                    if (d_star - limit).abs() <= SAFETY * uu * (d_star.abs() + limit.abs()) {
-                        validity_unstable = true;
-                        for w in 0..levels {
-                            j.unstable("target", flat(n, w, v, u));
-                        }
+                // Validity compares two rounded inputs; rounding is monotone, so float32
+                // can flip it only where both round to the same float32 number.
+                let r = |v: f64| v as f32 as f64;
+                let flips = (d_star > params.valid_min) != (r(d_star) > r(params.valid_min))
+                    || (d_star < params.valid_max) != (r(d_star) < r(params.valid_max));
+                if flips {
+                    validity_unstable = true;
+                    for w in 0..levels {
+                        j.unstable("target", flat(n, w, v, u));
                     }
                 }
                 if !params.is_valid(d_star) {
@@ -109,7 +114,9 @@ pub fn judge(
                     Target::Bilinear => {
                         for w in 0..levels {
                             p[w] = bilinear(w);
-                            ep[w] = bilinear_err(w);
+                            // Beyond one interval (with margin) the clamp makes it exactly 0.
+                            let clamped = t[w] - bins.v_d > SAFETY * (et[w] + 2.0 * uu * t[w]);
+                            ep[w] = if clamped { 0.0 } else { bilinear_err(w) };
                         }
                     }
                     Target::HardAssigned {
@@ -151,10 +158,11 @@ pub fn judge(
                             };
                             ea[w] = slope * et[w] + 4.0 * uu * a.abs();
                         }
-                        let ea_max = ea.iter().fold(0.0f64, |m, &e| m.max(e));
                         target_distribution(&params.target, bins, d_star, &mut p);
+                        // δp_w = p_w (δa_w − Σ_j p_j δa_j) to first order, plus the sum.
+                        let ea_mean: f64 = (0..levels).map(|w| p[w] * ea[w]).sum();
                         for w in 0..levels {
-                            ep[w] = p[w] * (ea[w] + 3.0 * ea_max + (levels as f64 + 4.0) * uu);
+                            ep[w] = p[w] * (ea[w] + ea_mean + (levels as f64 + 4.0) * uu);
                         }
                     }
                 }

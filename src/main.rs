@@ -291,13 +291,18 @@ fn run_command(cli: Cli) -> liga_ref::Result<Verdict> {
             let expected = op.run(&params, &tensors, &inputs.display().to_string())?;
             let got = npz::read_npz(&candidate)?;
             if precision == PrecisionArg::F32 {
-                let judgement = op
-                    .f32_model(&params, &tensors, &expected)?
-                    .ok_or_else(|| {
-                        Error::param("precision", liga_ref::float32::no_model_message(op.id()))
-                    })?;
+                let judgement = op.f32_model(&params, &tensors, &expected)?.ok_or_else(|| {
+                    Error::param("precision", liga_ref::float32::no_model_message(op.id()))
+                })?;
                 judgement.check_covers(op.id(), &expected)?;
-                return compare_results_f32(op, &expected, &got, &candidate, &judgement, forward_only);
+                return compare_results_f32(
+                    op,
+                    &expected,
+                    &got,
+                    &candidate,
+                    &judgement,
+                    forward_only,
+                );
             }
             compare_results(op, &expected, &got, &candidate, atol, rtol, forward_only)
         }

@@ -18,7 +18,7 @@ use liga_ref::verify::{
 };
 
 /// The ops that have a float32 error model (the issue stays open for the others).
-const MODELLED: &[&str] = &["plane_sweep", "depth_loss"];
+const MODELLED: &[&str] = &["plane_sweep", "depth_loss", "bev"];
 
 fn committed() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures")
@@ -77,9 +77,10 @@ fn every_case_of_a_modelled_op_carries_its_float32_tolerances() {
             continue;
         }
         for (_, case) in file.cases() {
-            let tol = case.f32_tolerance.as_ref().unwrap_or_else(|| {
-                panic!("{} case {} has no f32_tolerance", file.op, case.id)
-            });
+            let tol = case
+                .f32_tolerance
+                .as_ref()
+                .unwrap_or_else(|| panic!("{} case {} has no f32_tolerance", file.op, case.id));
             let names: Vec<&String> = case.outputs.keys().chain(case.gradients.keys()).collect();
             let mut covered: Vec<&String> = tol.keys().collect();
             covered.sort();
@@ -237,7 +238,11 @@ fn an_op_without_a_model_and_a_version_1_file_fail_loudly_in_float32_mode() {
     let _ = fs::remove_dir_all(&dir);
     let (fixtures, candidate) = write_one(&dir, &file);
     let f64_reports = verify(&fixtures, &candidate, &VerifyOptions::default()).unwrap();
-    assert!(f64_reports[0].all_passed(), "{}", render_reports(&f64_reports));
+    assert!(
+        f64_reports[0].all_passed(),
+        "{}",
+        render_reports(&f64_reports)
+    );
     let reports = verify(&fixtures, &candidate, &f32_options()).unwrap();
     let text = render_reports(&reports);
     assert!(text.contains("schema version 1"), "{text}");
@@ -258,4 +263,189 @@ fn tolerance_scale_is_refused_in_float32_mode() {
 #[test]
 fn the_unit_roundoff_is_half_the_float32_epsilon() {
     assert_eq!(UNIT_ROUNDOFF, f32::EPSILON as f64 / 2.0);
+}
+
+fn cli(args: &[&str]) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_liga-ref"))
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .args(args)
+        .output()
+        .expect("the binary runs")
+}
+
+fn text(o: &std::process::Output) -> String {
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}
+
+/// `compare --precision f32` derives the allowances from the given inputs: a
+/// float32-rounded oracle run passes, a 1e-3 px shift fails, and an op without a model
+/// is an error naming it (exit 2), never a pass.
+#[test]
+fn compare_in_float32_mode_judges_by_the_model_and_refuses_ops_without_one() {
+    let dir = scratch("compare");
+    let (inp, good, bad) = (
+        dir.join("in.npz"),
+        dir.join("good.npz"),
+        dir.join("bad.npz"),
+    );
+    let s = |p: &Path| p.to_str().unwrap().to_string();
+    let o = cli(&[
+        "inputs",
+        "plane-sweep",
+        "--profile",
+        "paper",
+        "--seed",
+        "3",
+        "--out",
+        &s(&inp),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let op = registry::by_name("plane-sweep").unwrap();
+    let params = op.default_params(liga_ref::profile::Profile::Paper);
+    let inputs = liga_ref::npz::read_npz(&inp).unwrap();
+    let rounded = to_f32(&op.run(&params, &to_f32(&inputs), "f32").unwrap());
+    liga_ref::npz::write_npz(&good, &rounded).unwrap();
+    let args = |cand: &Path| {
+        vec![
+            "compare".to_string(),
+            "plane-sweep".into(),
+            "--profile".into(),
+            "paper".into(),
+            "--inputs".into(),
+            s(&inp),
+            "--candidate".into(),
+            s(cand),
+            "--precision".into(),
+            "f32".into(),
+        ]
+    };
+    let run = |a: Vec<String>| cli(&a.iter().map(|x| x.as_str()).collect::<Vec<_>>());
+    let o = run(args(&good));
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(
+        text(&o).contains("float32 error model of `plane_sweep`"),
+        "{}",
+        text(&o)
+    );
+    // The f64 default tolerance rejects the same float32 results.
+    let mut f64_args = args(&good);
+    f64_args.truncate(8);
+    assert_eq!(run(f64_args).status.code(), Some(1));
+    let mut shifted = inputs.clone();
+    let bins = &params["depth_bins"];
+    let d0 = bins["offset"].as_f64().unwrap() * bins["v_d"].as_f64().unwrap()
+        + bins["z_min"].as_f64().unwrap();
+    let s_f = params["feature_stride"].as_f64().unwrap();
+    shifted
+        .get_mut("focal_baseline")
+        .unwrap()
+        .mapv_inplace(|fl| fl + 1e-3 * d0 * s_f);
+    liga_ref::npz::write_npz(&bad, &op.run(&params, &shifted, "shifted").unwrap()).unwrap();
+    let o = run(args(&bad));
+    assert_eq!(o.status.code(), Some(1), "{}", text(&o));
+    assert!(text(&o).contains("volume"), "{}", text(&o));
+    // --atol with --precision f32 is a usage error.
+    let mut both = args(&good);
+    both.extend(["--atol".to_string(), "1".to_string()]);
+    assert_eq!(run(both).status.code(), Some(2));
+    // An op without a model: an error that names it.
+    let (inp2, out2) = (dir.join("in2.npz"), dir.join("out2.npz"));
+    let o = cli(&[
+        "inputs",
+        "box-encode",
+        "--profile",
+        "paper",
+        "--out",
+        &s(&inp2),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let o = cli(&[
+        "run",
+        "box-encode",
+        "--profile",
+        "paper",
+        "--inputs",
+        &s(&inp2),
+        "--out",
+        &s(&out2),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let o = cli(&[
+        "compare",
+        "box-encode",
+        "--profile",
+        "paper",
+        "--inputs",
+        &s(&inp2),
+        "--candidate",
+        &s(&out2),
+        "--precision",
+        "f32",
+    ]);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(
+        text(&o).contains("op `box_encode` has no float32 error model yet"),
+        "{}",
+        text(&o)
+    );
+    let _ = fs::remove_dir_all(&dir);
+}
+
+/// The trait's default model is "none".
+#[test]
+fn the_default_float32_model_is_none() {
+    struct Bare;
+    impl registry::Op for Bare {
+        fn info(&self) -> registry::OpInfo {
+            registry::OpInfo {
+                name: "bare",
+                id: "bare",
+                equation: "-",
+                title: "-",
+                spec_page: "-",
+                module: "-",
+                tensors: &[],
+            }
+        }
+        fn default_params(&self, _: liga_ref::profile::Profile) -> serde_json::Value {
+            serde_json::Value::Null
+        }
+        fn default_tolerance(
+            &self,
+        ) -> (
+            liga_ref::gradcheck::Tolerance,
+            liga_ref::gradcheck::Tolerance,
+        ) {
+            let t = liga_ref::gradcheck::Tolerance::new(0.0, 0.0);
+            (t, t)
+        }
+        fn run(
+            &self,
+            _: &serde_json::Value,
+            _: &TensorMap,
+            _: &str,
+        ) -> liga_ref::Result<TensorMap> {
+            Ok(TensorMap::new())
+        }
+        fn example_inputs(
+            &self,
+            _: &serde_json::Value,
+            _: registry::ExampleSize,
+            _: u64,
+            _: bool,
+        ) -> liga_ref::Result<TensorMap> {
+            Ok(TensorMap::new())
+        }
+    }
+    let m = registry::Op::f32_model(
+        &Bare,
+        &serde_json::Value::Null,
+        &TensorMap::new(),
+        &TensorMap::new(),
+    );
+    assert!(m.unwrap().is_none());
 }

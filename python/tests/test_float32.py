@@ -165,6 +165,47 @@ def depth_loss_variant(name):
     return run
 
 
+# ---------------------------------------------------------------- BEV (Eq. 2 section)
+
+
+def bev_numpy(params, volume, d_bev, merge="channel_major"):
+    """Written from spec/voxel_resample.md ("BEV"): pool the vertical axis by f (rows
+    beyond f * floor(H / f) dropped), merge (channel, pooled height) into channels."""
+    axis, f = params["vertical_axis"], params["factor"]
+    v = np.moveaxis(volume, axis, 2)
+    n, c, h, r1, r2 = v.shape
+    hp = h // f
+    pooled = v[:, :, : hp * f].reshape(n, c, hp, f, r1, r2).sum(axis=3) / volume.dtype.type(f)
+    if merge == "height_major":  # the wrong order: channel h' * C + c
+        pooled = np.swapaxes(pooled, 1, 2)
+    bev = pooled.reshape(n, c * hp, r1, r2)
+    g = d_bev.reshape(n, c, hp, 1, r1, r2) / d_bev.dtype.type(f)
+    dv = np.zeros_like(v)
+    dv[:, :, : hp * f] = np.broadcast_to(g, (n, c, hp, f, r1, r2)).reshape(n, c, hp * f, r1, r2)
+    return bev, np.moveaxis(dv, 2, axis)
+
+
+def bev_variant(name):
+    def run(fixture):
+        results = []
+        for group, case in fixture.cases():
+            i, g = f32(case.inputs), f32(case.cotangents)
+            params = copy.deepcopy(group.params)
+            merge = "height_major" if name == "swapped_axis" else "channel_major"
+            if name == "mean_over_all_rows":  # wrong normaliser: divide by H / H' instead of f
+                h = i["volume"].shape[params["vertical_axis"]]
+                bev, dv = bev_numpy(params, i["volume"], g["d_bev"])
+                k = F32(params["factor"]) / F32(h / (h // params["factor"]))
+                bev, dv = bev * k, dv * k
+            else:
+                bev, dv = bev_numpy(params, i["volume"], g["d_bev"], merge)
+            assert bev.dtype == F32 and dv.dtype == F32
+            results.append({"id": case.id, "outputs": {"bev": bev}, "gradients": {"d_volume": dv}})
+        return results
+
+    return run
+
+
 # ---------------------------------------------------------------- the table
 
 # (op, variant, description); "correct" must pass, every other must fail.
@@ -180,11 +221,15 @@ VARIANTS = [
     ("depth_loss", "swapped_axis", "log-softmax over W instead of D"),
     ("depth_loss", "half_bin_shift", "levels d(w) moved by half an interval"),
     ("depth_loss", "level_shift_1e-3", "levels d(w) moved by 1e-3 of an interval"),
+    ("bev", "correct", "a NumPy reshape-and-mean BEV (this file) in float32"),
+    ("bev", "swapped_axis", "channels merged height-major (h' * C + c) instead of channel-major"),
+    ("bev", "mean_over_all_rows", "divided by H / H' instead of f (differs where rows are dropped)"),
 ]
 
 RUNNERS = {
     "plane_sweep": plane_sweep_variant,
     "depth_loss": depth_loss_variant,
+    "bev": bev_variant,
 }
 
 

@@ -158,7 +158,9 @@ impl F32Judgement {
             }
         }
         if let Some(name) = self.tensors.keys().find(|k| !results.contains_key(*k)) {
-            return Err(bad(format!("allowance for `{name}`, which is not a result")));
+            return Err(bad(format!(
+                "allowance for `{name}`, which is not a result"
+            )));
         }
         Ok(())
     }
@@ -263,7 +265,9 @@ pub fn round_up_2_digits(v: f64) -> f64 {
     let e = libm::floor(libm::log10(v)) as i32 - 1;
     let mut m = libm::ceil(v / libm::pow(10.0, e as f64));
     loop {
-        let r: f64 = format!("{m}e{e}").parse().expect("a decimal literal parses");
+        let r: f64 = format!("{m}e{e}")
+            .parse()
+            .expect("a decimal literal parses");
         if r >= v {
             return r;
         }

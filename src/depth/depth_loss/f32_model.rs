@@ -123,7 +123,11 @@ pub fn judge(
                         rule: HardRule::Threshold,
                     } => {
                         for w in 0..levels {
-                            p[w] = if bilinear(w) >= HARD_THRESHOLD { 1.0 } else { 0.0 };
+                            p[w] = if bilinear(w) >= HARD_THRESHOLD {
+                                1.0
+                            } else {
+                                0.0
+                            };
                             ep[w] = 0.0;
                             if (bilinear(w) - HARD_THRESHOLD).abs() <= SAFETY * bilinear_err(w) {
                                 pixel_unstable = true;
@@ -152,7 +156,10 @@ pub fn judge(
                         let mut ea = vec![0.0; levels];
                         for w in 0..levels {
                             let (a, slope) = if gaussian {
-                                ((-0.5 * (t[w] * t[w])) / (sigma * sigma), t[w] / (sigma * sigma))
+                                (
+                                    (-0.5 * (t[w] * t[w])) / (sigma * sigma),
+                                    t[w] / (sigma * sigma),
+                                )
                             } else {
                                 ((-t[w]) / sigma, 1.0 / sigma)
                             };

@@ -44,13 +44,19 @@ struct Sample {
     empty: bool,
 }
 
-fn sample(params: &PlaneSweepParams, focal_baseline: f64, level: usize, u: usize, width: usize) -> Sample {
+fn sample(
+    params: &PlaneSweepParams,
+    focal_baseline: f64,
+    level: usize,
+    u: usize,
+    width: usize,
+) -> Sample {
     let uu = UNIT_ROUNDOFF;
     let d = params.depth_bins.depth(level);
     let disp = params.disparity(focal_baseline, level);
     let x = params.sample_column(focal_baseline, level, u);
-    let err = disp.abs() * (params.depth_bins.depth_error_f32(level) / d.abs() + 4.0 * uu)
-        + uu * x.abs();
+    let err =
+        disp.abs() * (params.depth_bins.depth_error_f32(level) / d.abs() + 4.0 * uu) + uu * x.abs();
     let reach = SAFETY * err;
     let last = width as f64 - 1.0;
     let (unstable, empty) = match params.border {
@@ -110,7 +116,7 @@ pub fn judge(
         }
     };
     let vol_index = |n: usize, ch: usize, w: usize, v: usize, u: usize| {
-    (((n * 2 * channels + ch) * levels + w) * h_out + v) * w_out + u
+        (((n * 2 * channels + ch) * levels + w) * h_out + v) * w_out + u
     };
     let samples: Vec<Vec<Sample>> = (0..n_batch)
         .map(|n| {
@@ -182,10 +188,11 @@ pub fn judge(
                             let idx = [n, c, k * v, col as usize];
                             first[idx] += gv * (s.err + 3.0 * uu * wt);
                             sum_abs[idx] += gv * wt;
-                            count[((n * channels + c) * height + k * v) * width + col as usize] += 1;
+                            count[((n * channels + c) * height + k * v) * width + col as usize] +=
+                                1;
                             if s.unstable {
-                                let flat = ((n * channels + c) * height + k * v) * width
-                                    + col as usize;
+                                let flat =
+                                    ((n * channels + c) * height + k * v) * width + col as usize;
                                 j.unstable("d_feat_right", flat);
                             }
                         }

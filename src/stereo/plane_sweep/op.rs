@@ -144,7 +144,12 @@ impl Op for PlaneSweepOp {
         let right = take::<Ix4>(inputs, "feat_right", "(N, C, H, W)", source)?;
         let fl = take::<Ix1>(inputs, "focal_baseline", "(N)", source)?;
         let d_volume = match inputs.contains_key("d_volume") {
-            true => Some(take::<Ix5>(inputs, "d_volume", "(N, 2C, D, H/k, W/k)", source)?),
+            true => Some(take::<Ix5>(
+                inputs,
+                "d_volume",
+                "(N, 2C, D, H/k, W/k)",
+                source,
+            )?),
             false => None,
         };
         Ok(Some(f32_model::judge(

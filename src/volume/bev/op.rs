@@ -3,6 +3,7 @@
 use ndarray::{Ix4, Ix5};
 
 use crate::bev::{backward, forward, BevParams};
+use crate::float32::{F32Judgement, UNIT_ROUNDOFF};
 use crate::gradcheck::Tolerance;
 use crate::profile::Profile;
 use crate::registry::{parse_params, reject_unknown_inputs, ExampleSize, Op, OpInfo, TensorDoc};
@@ -104,5 +105,32 @@ impl Op for BevOp {
             );
         }
         Ok(map)
+    }
+    /// The float32 model (`spec/voxel_resample.md`, "Float32 error model"): `bev` is a
+    /// mean of `f` rounded inputs, so it errs by `u · Σ|V| + u · |bev|` (the inputs'
+    /// rounding and a sum of `f` terms, `f · u · mean|V|`, then the division);
+    /// `d_volume = d_bev / f` by `2u · |d_volume|`. No decisions.
+    fn f32_model(
+        &self,
+        params: &serde_json::Value,
+        inputs: &TensorMap,
+        results: &TensorMap,
+    ) -> Result<Option<F32Judgement>> {
+        let source = "float32 model";
+        let p: BevParams = parse_params(params, source)?;
+        let volume = take::<Ix5>(inputs, "volume", "(N, C, A2, A3, A4)", source)?;
+        let mean_abs = forward(volume.mapv(f64::abs).view(), &p)?;
+        let bev = take::<Ix4>(results, "bev", "(N, C*H', R1, R2)", source)?;
+        let f = p.factor as f64;
+        let u = UNIT_ROUNDOFF;
+        let mut j = F32Judgement::new();
+        let bound = ndarray::Zip::from(&mean_abs)
+            .and(&bev)
+            .map_collect(|&m, &b| f * u * m + u * b.abs());
+        j.bound("bev", to_dyn(bound));
+        if let Some(d) = results.get("d_volume") {
+            j.bound("d_volume", d.mapv(|g| 2.0 * u * g.abs()));
+        }
+        Ok(Some(j))
     }
 }

@@ -18,7 +18,7 @@ use liga_ref::verify::{
 };
 
 /// The ops that have a float32 error model (the issue stays open for the others).
-const MODELLED: &[&str] = &["plane_sweep", "depth_loss", "bev"];
+const MODELLED: &[&str] = &["plane_sweep", "depth_loss", "bev", "imitation_adapter"];
 
 fn committed() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures")

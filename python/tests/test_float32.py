@@ -20,6 +20,7 @@ import re
 import numpy as np
 import pytest
 
+import imitation_numpy as im
 import plane_sweep_numpy as ps
 import test_depth_loss as dl
 from liga_ref_fixtures import load_suite, write_candidate
@@ -206,6 +207,29 @@ def bev_variant(name):
     return run
 
 
+# ---------------------------------------------------------------- Eq. 4, the adapter
+
+
+def adapter_variant(name):
+    def run(fixture):
+        results = []
+        for group, case in fixture.cases():
+            i, g = f32(case.inputs), f32(case.cotangents)
+            relu = group.params["relu"] and name != "missing_relu"
+            square = i["weight"].shape[0] == i["weight"].shape[1]
+            swap = name == "swapped_axis" and square  # (a non-square W.T fails on shape)
+            w = i["weight"].T.copy() if swap else i["weight"]
+            out, _ = im.adapter_forward(relu, i["feature"], w, i["bias"])
+            d_f, d_w, d_b = im.adapter_backward(relu, i["feature"], w, i["bias"], g["d_adapted"])
+            if swap:
+                d_w = d_w.T
+            assert out.dtype == F32 and d_f.dtype == F32 and d_w.dtype == F32
+            results.append({"id": case.id, "outputs": {"adapted": out}, "gradients": {"d_feature": d_f, "d_weight": d_w, "d_bias": d_b}})
+        return results
+
+    return run
+
+
 # ---------------------------------------------------------------- the table
 
 # (op, variant, description); "correct" must pass, every other must fail.
@@ -221,6 +245,9 @@ VARIANTS = [
     ("depth_loss", "swapped_axis", "log-softmax over W instead of D"),
     ("depth_loss", "half_bin_shift", "levels d(w) moved by half an interval"),
     ("depth_loss", "level_shift_1e-3", "levels d(w) moved by 1e-3 of an interval"),
+    ("imitation_adapter", "correct", "python/imitation_numpy.py adapter in float32"),
+    ("imitation_adapter", "swapped_axis", "1x1 convolution with W transposed (C_in and C_out swapped; square W only)"),
+    ("imitation_adapter", "missing_relu", "the ReLU left out where the parameters ask for it"),
     ("bev", "correct", "a NumPy reshape-and-mean BEV (this file) in float32"),
     ("bev", "swapped_axis", "channels merged height-major (h' * C + c) instead of channel-major"),
     ("bev", "mean_over_all_rows", "divided by H / H' instead of f (differs where rows are dropped)"),
@@ -230,6 +257,7 @@ RUNNERS = {
     "plane_sweep": plane_sweep_variant,
     "depth_loss": depth_loss_variant,
     "bev": bev_variant,
+    "imitation_adapter": adapter_variant,
 }
 
 

@@ -11,6 +11,7 @@ use std::f64::consts::PI;
 use ndarray::{Array1, Array2, Array3, ArrayD, Ix1, Ix2, Ix3, IxDyn};
 use serde::{Deserialize, Serialize};
 
+use crate::float32::{F32Judgement, SAFETY, UNIT_ROUNDOFF};
 use crate::gradcheck::Tolerance;
 use crate::imitation::{self, ImitationParams, PairInputs, ScaleRule, ScaleUpdateParams};
 use crate::imitation_mask::{foreground_mask, ForegroundMaskParams, UPSTREAM_RANGE};
@@ -191,6 +192,82 @@ impl Op for ImitationAdapterOp {
             );
         }
         Ok(map)
+    }
+    /// The float32 model (`spec/imitation.md`, "Float32 error model"): with `|·|` the
+    /// same 1×1 convolution on absolute values, `z` errs by `(C_in + 3) u (|W||F| + |b|)`;
+    /// the ReLU is 1-Lipschitz. The gradients are sums of `C_out` (for `d_feature`) and
+    /// `N · cells` (for `d_weight`, `d_bias`) products: `(m + 2) u` times the same sums
+    /// of absolute values. A ReLU decision with `|z| <= SAFETY · err(z)` is unstable:
+    /// that cell's `d_feature` elements are exempt, and the jump it can cause in
+    /// `d_weight`, `d_bias` (`|g| |F|`, `|g|`) is added to their allowance.
+    fn f32_model(
+        &self,
+        params: &serde_json::Value,
+        inputs: &TensorMap,
+        results: &TensorMap,
+    ) -> Result<Option<F32Judgement>> {
+        let source = "float32 model";
+        let p: AdapterParams = parse_params(params, source)?;
+        let f = take_dyn(inputs, "feature", "(N, C_in, ...)", source)?;
+        let w = take::<Ix2>(inputs, "weight", "(C_out, C_in)", source)?;
+        let b = take::<Ix1>(inputs, "bias", "(C_out)", source)?;
+        let (fa, wa, ba) = (f.mapv(f64::abs), w.mapv(f64::abs), b.mapv(f64::abs));
+        let u = UNIT_ROUNDOFF;
+        let (c_out, c_in) = w.dim();
+        let abs_z = adapter::forward(fa.view(), wa.view(), ba.view(), false)?;
+        let err_z = abs_z.mapv(|a| (c_in as f64 + 3.0) * u * a);
+        let mut j = F32Judgement::new();
+        j.bound("adapted", err_z.clone());
+        let Some(g) = inputs.get("d_adapted") else {
+            return Ok(Some(j));
+        };
+        let z = adapter::forward(f.view(), w.view(), b.view(), false)?;
+        let unstable = ndarray::Zip::from(&z)
+            .and(&err_z)
+            .map_collect(|&z, &e| p.relu && z.abs() <= SAFETY * e);
+        // |dz|: the cotangent where the ReLU passes it (or may pass it).
+        let dz_abs = ndarray::Zip::from(g)
+            .and(&z)
+            .and(&unstable)
+            .map_collect(|&g, &z, &un| {
+                if !p.relu || z > 0.0 || un {
+                    g.abs()
+                } else {
+                    0.0
+                }
+            });
+        let jump = ndarray::Zip::from(g)
+            .and(&unstable)
+            .map_collect(|&g, &un| if un { g.abs() } else { 0.0 });
+        let sums = adapter::backward(fa.view(), wa.view(), ba.view(), false, dz_abs.view())?;
+        let jumps = adapter::backward(fa.view(), wa.view(), ba.view(), false, jump.view())?;
+        let cells = z.len() / c_out.max(1);
+        let d_feature = sums.d_feature.mapv(|a| (c_out as f64 + 2.0) * u * a);
+        let d_weight = sums
+            .d_weight
+            .into_dyn()
+            .mapv(|a| (cells as f64 + 2.0) * u * a);
+        let d_bias = sums
+            .d_bias
+            .into_dyn()
+            .mapv(|a| (cells as f64 + 1.0) * u * a);
+        j.bound("d_feature", d_feature);
+        j.bound_plus("d_weight", d_weight, &jumps.d_weight.into_dyn());
+        j.bound_plus("d_bias", d_bias, &jumps.d_bias.into_dyn());
+        // A flipped ReLU at cell (n, o, s) changes d_feature[n, i, s] for every i.
+        let shape = f.shape().to_vec();
+        let (n_batch, spatial) = (shape[0], f.len() / (shape[0] * c_in).max(1));
+        for (flat, &un) in unstable.iter().enumerate() {
+            if un {
+                let n = flat / (c_out * spatial);
+                let s = flat % spatial;
+                for i in 0..c_in {
+                    j.unstable("d_feature", (n * c_in + i) * spatial + s);
+                }
+            }
+        }
+        let _ = (n_batch, results);
+        Ok(Some(j))
     }
 }
 

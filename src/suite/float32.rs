@@ -93,6 +93,16 @@ impl F32Judgement {
         self.entry(name).allowed = Allowance::PerElement(allowed);
     }
 
+    /// Records a first-order bound per element plus a fixed allowance `extra` (the
+    /// largest jump a flipped decision can cause in a sum, not scaled); stores
+    /// `SAFETY · bound + extra + UNDERFLOW`.
+    pub fn bound_plus(&mut self, name: &str, bound: ArrayD<f64>, extra: &ArrayD<f64>) {
+        let allowed = ndarray::Zip::from(&bound)
+            .and(extra)
+            .map_collect(|&b, &e| SAFETY * b + e + UNDERFLOW);
+        self.entry(name).allowed = Allowance::PerElement(allowed);
+    }
+
     /// Records one first-order bound for every element of `name`; stores
     /// `SAFETY · bound + UNDERFLOW`.
     pub fn bound_uniform(&mut self, name: &str, bound: f64) {

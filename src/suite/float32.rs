@@ -42,6 +42,11 @@ pub const SAFETY: f64 = 4.0;
 /// a first-order relative bound cannot resolve such values.
 pub const UNDERFLOW: f64 = f32::MIN_POSITIVE as f64;
 
+/// A case's `f32_tolerance` field: one allowance per output and gradient tensor.
+pub type F32ToleranceFields = BTreeMap<String, F32ToleranceJson>;
+/// A case's `f32_unstable` field: exempt multi-indices by tensor.
+pub type F32UnstableFields = BTreeMap<String, Vec<Vec<usize>>>;
+
 /// How much error a float32 candidate may make in one tensor.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Allowance {
@@ -177,13 +182,7 @@ impl F32Judgement {
 
     /// The fixture fields `f32_tolerance` and `f32_unstable`. Per-element allowances are
     /// rounded up to two significant digits (short to write, never smaller).
-    pub fn to_json(
-        &self,
-        results: &TensorMap,
-    ) -> (
-        BTreeMap<String, F32ToleranceJson>,
-        BTreeMap<String, Vec<Vec<usize>>>,
-    ) {
+    pub fn to_json(&self, results: &TensorMap) -> (F32ToleranceFields, F32UnstableFields) {
         let mut tol = BTreeMap::new();
         let mut unstable = BTreeMap::new();
         for (name, t) in &self.tensors {

@@ -1,0 +1,339 @@
+"""`verify --precision f32` (issue 15), measured: float32 versions of the independent
+NumPy variants pass every golden case, and deliberately wrong float32 variants each
+fail with the case named.
+
+Every variant runs entirely in float32: the golden inputs and cotangents are cast to
+float32, every intermediate stays float32, and the results are written to the candidate
+file as the float64 values of those float32 numbers. Besides `--precision f32`, each
+wrong variant is also judged with a global `--tolerance-scale`, at the smallest power
+of ten at which the correct float32 variant of the same op passes; the table of both
+verdicts is `spec/fixtures.md`, "Float32: discrimination, measured", and
+`test_the_discrimination_table_in_the_spec_is_what_we_measure` keeps it honest.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import re
+
+import numpy as np
+import pytest
+
+import imitation_numpy as im
+import plane_sweep_numpy as ps
+import test_depth_loss as dl
+from liga_ref_fixtures import load_suite, write_candidate
+
+F32 = np.float32
+SCALES = [10.0**k for k in range(0, 13)]
+
+
+def fixture_of(fixtures_dir, op):
+    (fixture,) = [f for f in load_suite(fixtures_dir) if f.op == op]
+    return fixture
+
+
+def f32(tensors):
+    return {k: np.asarray(v, dtype=F32) for k, v in tensors.items()}
+
+
+# ---------------------------------------------------------------- Eq. 1, plane sweep
+
+
+@contextlib.contextmanager
+def shifted_columns(shift):
+    """Every sample column moved by `shift` px (computed in float32)."""
+    original = ps._columns
+
+    def moved(params, focal_baseline, width):
+        return original(params, focal_baseline, width) + F32(shift)
+
+    ps._columns = moved
+    try:
+        yield
+    finally:
+        ps._columns = original
+
+
+def other_border(params):
+    p = copy.deepcopy(params)
+    p["border"] = {"upstream_cuda": "zeros_padding", "zeros_padding": "upstream_cuda"}[p["border"]]
+    return p
+
+
+def plane_sweep_results(fixture, params_of=lambda p: p):
+    results = []
+    for group, case in fixture.cases():
+        i = f32(case.inputs)
+        g = f32(case.cotangents)["d_volume"]
+        params = params_of(group.params)
+        volume = ps.forward(params, i["feat_left"], i["feat_right"], i["focal_baseline"])
+        d_left, d_right = ps.backward(params, i["feat_left"], i["feat_right"], i["focal_baseline"], g)
+        assert volume.dtype == F32 and d_right.dtype == F32, "the variant must stay float32"
+        results.append({"id": case.id, "outputs": {"volume": volume}, "gradients": {"d_feat_left": d_left, "d_feat_right": d_right}})
+    return results
+
+
+def plane_sweep_variant(name):
+    def run(fixture):
+        if name == "half_pixel_shift":
+            with shifted_columns(0.5):
+                return plane_sweep_results(fixture)
+        if name.startswith("shift_"):
+            with shifted_columns(float(name.split("_")[1])):
+                return plane_sweep_results(fixture)
+        if name == "other_border_rule":
+            return plane_sweep_results(fixture, other_border)
+        assert name == "correct", name
+        return plane_sweep_results(fixture)
+
+    return run
+
+
+# ---------------------------------------------------------------- Eq. 6, depth loss
+
+
+@contextlib.contextmanager
+def patched(module, name, replacement):
+    original = getattr(module, name)
+    setattr(module, name, replacement(original))
+    try:
+        yield
+    finally:
+        setattr(module, name, original)
+
+
+def depth_loss_results(fixture, normaliser_all_pixels=False):
+    results = []
+    for group, case in fixture.cases():
+        i = f32(case.inputs)
+        d_loss = F32(case.cotangents["d_loss"])
+        loss, nv, tgt, lp, d_cost = dl.numpy_loss(group.params, i["cost"], i["depth_gt"], d_loss)
+        assert lp.dtype == F32 and d_cost.dtype == F32 and tgt.dtype == F32, "the variant must stay float32"
+        if normaliser_all_pixels:
+            n, _, h, w = i["cost"].shape
+            scale = F32(nv) / F32(n * h * w)
+            loss, d_cost = F32(loss) * scale, d_cost * scale
+        results.append(
+            {
+                "id": case.id,
+                "outputs": {"loss": np.array(loss, dtype=F32), "num_valid": np.array(nv), "target": tgt, "log_prob": lp},
+                "gradients": {"d_cost": d_cost},
+            }
+        )
+    return results
+
+
+def depth_loss_variant(name):
+    def run(fixture):
+        if name == "correct":
+            return depth_loss_results(fixture)
+        if name == "wrong_normaliser":
+            return depth_loss_results(fixture, normaliser_all_pixels=True)
+        if name == "half_bin_shift":
+            # d(w) at the bin centres where the profile says edges, and vice versa.
+            shift = lambda orig: lambda bins, dtype=np.float64: orig(bins, dtype) + np.dtype(dtype).type(0.5 * bins["v_d"])  # noqa: E731
+            with patched(dl, "levels", shift):
+                return depth_loss_results(fixture)
+        if name == "level_shift_1e-3":
+            shift = lambda orig: lambda bins, dtype=np.float64: orig(bins, dtype) + np.dtype(dtype).type(1e-3 * bins["v_d"])  # noqa: E731
+            with patched(dl, "levels", shift):
+                return depth_loss_results(fixture)
+        if name == "swapped_axis":
+            # log-softmax over the image columns W instead of the depth levels D.
+            swap = lambda orig: lambda x, axis=None: orig(x, axis=3)  # noqa: E731
+            with patched(dl, "log_softmax", swap):
+                return depth_loss_results(fixture)
+        if name == "missing_clamp":
+            # Upstream's max(sum, 1) dropped: divide by the plain sum.
+            def no_clamp(orig):
+                def np_maximum(a, b, *args, **kwargs):
+                    return a if np.isscalar(b) and b == 1.0 else orig(a, b, *args, **kwargs)
+
+                return np_maximum
+
+            original = np.maximum
+            np_proxy = type("np_proxy", (), {})()
+            for attr in dir(np):
+                if not attr.startswith("__"):
+                    setattr(np_proxy, attr, getattr(np, attr))
+            np_proxy.maximum = no_clamp(original)
+            with patched(dl, "np", lambda orig: np_proxy):
+                return depth_loss_results(fixture)
+        raise AssertionError(name)
+
+    return run
+
+
+# ---------------------------------------------------------------- BEV (Eq. 2 section)
+
+
+def bev_numpy(params, volume, d_bev, merge="channel_major"):
+    """Written from spec/voxel_resample.md ("BEV"): pool the vertical axis by f (rows
+    beyond f * floor(H / f) dropped), merge (channel, pooled height) into channels."""
+    axis, f = params["vertical_axis"], params["factor"]
+    v = np.moveaxis(volume, axis, 2)
+    n, c, h, r1, r2 = v.shape
+    hp = h // f
+    pooled = v[:, :, : hp * f].reshape(n, c, hp, f, r1, r2).sum(axis=3) / volume.dtype.type(f)
+    if merge == "height_major":  # the wrong order: channel h' * C + c
+        pooled = np.swapaxes(pooled, 1, 2)
+    bev = pooled.reshape(n, c * hp, r1, r2)
+    g = d_bev.reshape(n, c, hp, 1, r1, r2) / d_bev.dtype.type(f)
+    dv = np.zeros_like(v)
+    dv[:, :, : hp * f] = np.broadcast_to(g, (n, c, hp, f, r1, r2)).reshape(n, c, hp * f, r1, r2)
+    return bev, np.moveaxis(dv, 2, axis)
+
+
+def bev_variant(name):
+    def run(fixture):
+        results = []
+        for group, case in fixture.cases():
+            i, g = f32(case.inputs), f32(case.cotangents)
+            params = copy.deepcopy(group.params)
+            merge = "height_major" if name == "swapped_axis" else "channel_major"
+            if name == "mean_over_all_rows":  # wrong normaliser: divide by H / H' instead of f
+                h = i["volume"].shape[params["vertical_axis"]]
+                bev, dv = bev_numpy(params, i["volume"], g["d_bev"])
+                k = F32(params["factor"]) / F32(h / (h // params["factor"]))
+                bev, dv = bev * k, dv * k
+            else:
+                bev, dv = bev_numpy(params, i["volume"], g["d_bev"], merge)
+            assert bev.dtype == F32 and dv.dtype == F32
+            results.append({"id": case.id, "outputs": {"bev": bev}, "gradients": {"d_volume": dv}})
+        return results
+
+    return run
+
+
+# ---------------------------------------------------------------- Eq. 4, the adapter
+
+
+def adapter_variant(name):
+    def run(fixture):
+        results = []
+        for group, case in fixture.cases():
+            i, g = f32(case.inputs), f32(case.cotangents)
+            relu = group.params["relu"] and name != "missing_relu"
+            square = i["weight"].shape[0] == i["weight"].shape[1]
+            swap = name == "swapped_axis" and square  # (a non-square W.T fails on shape)
+            w = i["weight"].T.copy() if swap else i["weight"]
+            out, _ = im.adapter_forward(relu, i["feature"], w, i["bias"])
+            d_f, d_w, d_b = im.adapter_backward(relu, i["feature"], w, i["bias"], g["d_adapted"])
+            if swap:
+                d_w = d_w.T
+            assert out.dtype == F32 and d_f.dtype == F32 and d_w.dtype == F32
+            results.append({"id": case.id, "outputs": {"adapted": out}, "gradients": {"d_feature": d_f, "d_weight": d_w, "d_bias": d_b}})
+        return results
+
+    return run
+
+
+# ---------------------------------------------------------------- the table
+
+# (op, variant, description); "correct" must pass, every other must fail.
+VARIANTS = [
+    ("plane_sweep", "correct", "python/plane_sweep_numpy.py in float32"),
+    ("plane_sweep", "half_pixel_shift", "sample columns + 0.5 px (pixel centres instead of corners)"),
+    ("plane_sweep", "other_border_rule", "upstream_cuda and zeros_padding swapped"),
+    ("plane_sweep", "shift_1e-3_px", "sample columns + 1e-3 px"),
+    ("plane_sweep", "shift_1e-4_px", "sample columns + 1e-4 px"),
+    ("depth_loss", "correct", "the NumPy/SciPy loss of python/tests/test_depth_loss.py in float32"),
+    ("depth_loss", "wrong_normaliser", "loss and gradient averaged over every pixel, not the N_gt valid ones"),
+    ("depth_loss", "missing_clamp", "Gaussian/Laplacian target divided by its sum instead of max(sum, 1)"),
+    ("depth_loss", "swapped_axis", "log-softmax over W instead of D"),
+    ("depth_loss", "half_bin_shift", "levels d(w) moved by half an interval"),
+    ("depth_loss", "level_shift_1e-3", "levels d(w) moved by 1e-3 of an interval"),
+    ("imitation_adapter", "correct", "python/imitation_numpy.py adapter in float32"),
+    ("imitation_adapter", "swapped_axis", "1x1 convolution with W transposed (C_in and C_out swapped; square W only)"),
+    ("imitation_adapter", "missing_relu", "the ReLU left out where the parameters ask for it"),
+    ("bev", "correct", "a NumPy reshape-and-mean BEV (this file) in float32"),
+    ("bev", "swapped_axis", "channels merged height-major (h' * C + c) instead of channel-major"),
+    ("bev", "mean_over_all_rows", "divided by H / H' instead of f (differs where rows are dropped)"),
+]
+
+RUNNERS = {
+    "plane_sweep": plane_sweep_variant,
+    "depth_loss": depth_loss_variant,
+    "bev": bev_variant,
+    "imitation_adapter": adapter_variant,
+}
+
+
+def results_of(fixtures_dir, op, variant):
+    fixture = fixture_of(fixtures_dir, op)
+    return fixture, RUNNERS[op](variant)(fixture)
+
+
+def verify(run_liga_ref, directory, op, *extra):
+    return run_liga_ref("verify", "--candidate", str(directory), "--op", op, *extra)
+
+
+def failing_cases(stdout, op):
+    return sorted({int(m) for m in re.findall(rf"^FAIL {op} case (\d+) ", stdout, flags=re.M)})
+
+
+def smallest_passing_scale(run_liga_ref, directory, op):
+    for s in SCALES:
+        done = verify(run_liga_ref, directory, op, "--tolerance-scale", repr(s))
+        if done.returncode == 0:
+            return s
+    return None
+
+
+@pytest.mark.parametrize("op", sorted({op for op, _, _ in VARIANTS}))
+def test_the_float32_numpy_variant_passes_every_case(fixtures_dir, tmp_path, run_liga_ref, op):
+    fixture, results = results_of(fixtures_dir, op, "correct")
+    write_candidate(tmp_path, op, f"{op} numpy float32", results)
+    done = verify(run_liga_ref, tmp_path, op, "--precision", "f32")
+    assert done.returncode == 0, done.stdout + done.stderr
+    n = sum(1 for _ in fixture.cases())
+    assert f"{n} of {n} cases passed" in done.stdout, done.stdout
+
+
+@pytest.mark.parametrize("op, variant", [(op, v) for op, v, _ in VARIANTS if v != "correct"])
+def test_a_wrong_float32_variant_fails_naming_the_case(fixtures_dir, tmp_path, run_liga_ref, op, variant):
+    fixture, results = results_of(fixtures_dir, op, variant)
+    write_candidate(tmp_path, op, f"{op} numpy float32, {variant}", results)
+    done = verify(run_liga_ref, tmp_path, op, "--precision", "f32")
+    assert done.returncode == 1, done.stdout + done.stderr
+    failed = failing_cases(done.stdout, op)
+    assert failed, done.stdout
+    names = {c.id: c.name for _, c in fixture.cases()}
+    for case_id in failed:
+        assert f"FAIL {op} case {case_id} ({names[case_id]})" in done.stdout, done.stdout
+
+
+def measure(fixtures_dir, tmp_path, run_liga_ref):
+    """Rows (op, variant, cases failed with --precision f32, smallest passing global
+    scale of the correct variant, cases failed at that scale), one per VARIANTS entry."""
+    rows = []
+    scale = {}
+    for op, variant, _ in VARIANTS:
+        fixture, results = results_of(fixtures_dir, op, variant)
+        d = tmp_path / f"{op}-{variant}"
+        write_candidate(d, op, variant, results)
+        n = sum(1 for _ in fixture.cases())
+        f32_failed = len(failing_cases(verify(run_liga_ref, d, op, "--precision", "f32").stdout, op))
+        if variant == "correct":
+            scale[op] = smallest_passing_scale(run_liga_ref, d, op)
+        s = scale[op]
+        scaled_failed = len(failing_cases(verify(run_liga_ref, d, op, "--tolerance-scale", repr(s)).stdout, op)) if s else n
+        rows.append((op, variant, f"{f32_failed}/{n}", f"1e{int(round(np.log10(s)))}" if s else "none", f"{scaled_failed}/{n}"))
+    return rows
+
+
+def spec_table(repo):
+    text = (repo / "spec" / "fixtures.md").read_text()
+    block = text.split("<!-- discrimination table: begin -->")[1].split("<!-- discrimination table: end -->")[0]
+    rows = []
+    for line in block.strip().splitlines()[2:]:
+        cells = [c.strip().strip("`") for c in line.strip().strip("|").split("|")]
+        rows.append((cells[0], cells[1], cells[3], cells[4], cells[5]))
+    return rows
+
+
+def test_the_discrimination_table_in_the_spec_is_what_we_measure(fixtures_dir, tmp_path, run_liga_ref, repo):
+    measured = measure(fixtures_dir, tmp_path, run_liga_ref)
+    assert spec_table(repo) == measured, "\n".join(" | ".join(r) for r in measured)

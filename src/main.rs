@@ -2,15 +2,14 @@
 //! oracle on `.npz` tensors. Exit status: 0 success, 1 a candidate failed (or the
 //! fixtures drifted), 2 bad input or usage, 3 an internal error (a bug: please report).
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand, ValueEnum};
 
-use liga_ref::gradcheck::Tolerance;
 use liga_ref::profile::Profile;
 use liga_ref::registry::{self, ExampleSize, Op, Role};
-use liga_ref::verify::{compare_tensor, render_reports, verify, VerifyOptions};
+use liga_ref::verify::{compare_results, render_compare, render_reports, verify, VerifyOptions};
 use liga_ref::{cases, fixtures, npz, Error};
 
 #[derive(Parser)]
@@ -91,6 +90,18 @@ enum Command {
         /// Where to write the results.
         #[arg(long)]
         out: PathBuf,
+        /// Write only these results (comma-separated names, e.g. `volume,d_feat_left`);
+        /// default: the primary outputs and gradients (`liga-ref list` marks the others
+        /// "output (on request)").
+        #[arg(long, value_delimiter = ',', conflicts_with = "all_outputs")]
+        outputs: Vec<String>,
+        /// Write every result, intermediates included.
+        #[arg(long)]
+        all_outputs: bool,
+        /// Sync the file to disk before and the directory after the atomic rename (slow
+        /// at paper size; see README).
+        #[arg(long)]
+        sync: bool,
     },
     /// Run an op and compare a candidate's .npz results with the oracle's.
     Compare {
@@ -232,14 +243,29 @@ fn run_command(cli: Cli) -> liga_ref::Result<Verdict> {
             params,
             profile,
             out,
+            outputs,
+            all_outputs,
+            sync,
         } => {
             let op = registry::by_name(&op)?;
-            let (params, _) = load_params(op, &params, profile)?;
+            let (params, params_source) = load_params(op, &params, profile)?;
             let tensors = npz::read_npz(&inputs)?;
-            let results = op.run(&params, &tensors, &inputs.display().to_string())?;
-            npz::write_npz(&out, &results)?;
-            let names: Vec<&str> = results.keys().map(|k| k.as_str()).collect();
-            println!("wrote {} ({})", out.display(), names.join(", "));
+            let results = op
+                .run(&params, &tensors, &inputs.display().to_string())
+                .map_err(|e| registry::name_parameters_source(e, &params_source))?;
+            drop(tensors);
+            let chosen = choose_results(op, &results, &outputs, all_outputs)?;
+            let durability = if sync {
+                npz::Durability::Synced
+            } else {
+                npz::Durability::Atomic
+            };
+            npz::write_arrays(
+                &out,
+                chosen.iter().map(|&name| (name, &results[name])),
+                durability,
+            )?;
+            println!("wrote {} ({})", out.display(), chosen.join(", "));
             Ok(Verdict::Ok)
         }
         Command::Compare {
@@ -253,11 +279,28 @@ fn run_command(cli: Cli) -> liga_ref::Result<Verdict> {
             forward_only,
         } => {
             let op = registry::by_name(&op)?;
-            let (params, _) = load_params(op, &params, profile)?;
+            let (params, params_source) = load_params(op, &params, profile)?;
             let tensors = npz::read_npz(&inputs)?;
-            let expected = op.run(&params, &tensors, &inputs.display().to_string())?;
+            let expected = op
+                .run(&params, &tensors, &inputs.display().to_string())
+                .map_err(|e| registry::name_parameters_source(e, &params_source))?;
+            drop(tensors);
             let got = npz::read_npz(&candidate)?;
-            compare_results(op, &expected, &got, &candidate, atol, rtol, forward_only)
+            let report = compare_results(
+                op,
+                &expected,
+                &got,
+                &candidate.display().to_string(),
+                atol,
+                rtol,
+                forward_only,
+            )?;
+            print!("{}", render_compare(&report));
+            Ok(if report.all_passed() {
+                Verdict::Ok
+            } else {
+                Verdict::Failed
+            })
         }
         Command::List => {
             print_list();
@@ -298,73 +341,49 @@ fn run_command(cli: Cli) -> liga_ref::Result<Verdict> {
     }
 }
 
-fn compare_results(
+/// The names `run` writes: those asked for (each must be a result), or every result if
+/// `all`, or else the primary ones (not [`Role::Intermediate`]).
+fn choose_results<'a>(
     op: &dyn Op,
-    expected: &liga_ref::tensor::TensorMap,
-    got: &liga_ref::tensor::TensorMap,
-    candidate: &Path,
-    atol: Option<f64>,
-    rtol: Option<f64>,
-    forward_only: bool,
-) -> liga_ref::Result<Verdict> {
-    let (out_tol, grad_tol) = op.default_tolerance();
-    for (name, v) in [("atol", atol), ("rtol", rtol)] {
-        if let Some(v) = v {
-            if !(v.is_finite() && v >= 0.0) {
+    results: &'a liga_ref::tensor::TensorMap,
+    asked: &[String],
+    all: bool,
+) -> liga_ref::Result<Vec<&'a str>> {
+    let role = |name: &str| op.tensors().iter().find(|d| d.name == name).map(|d| d.role);
+    if asked.is_empty() {
+        return Ok(results
+            .keys()
+            .map(|k| k.as_str())
+            .filter(|k| all || role(k) != Some(Role::Intermediate))
+            .collect());
+    }
+    let mut chosen = Vec::new();
+    for name in asked {
+        match results.get_key_value(name.as_str()) {
+            Some((k, _)) => {
+                if !chosen.contains(&k.as_str()) {
+                    chosen.push(k.as_str());
+                }
+            }
+            None => {
+                let have: Vec<&str> = results.keys().map(|k| k.as_str()).collect();
+                let why = if role(name).is_some_and(|r| r == Role::Gradient) {
+                    " (gradients need the cotangents in the inputs)"
+                } else {
+                    ""
+                };
                 return Err(Error::param(
-                    name,
-                    format!("must be finite and >= 0, got {v}"),
+                    "outputs",
+                    format!(
+                        "`{name}` is not a result of `{}` for these inputs{why}; it returned: {}",
+                        op.name(),
+                        have.join(", ")
+                    ),
                 ));
             }
         }
     }
-    let pick = |t: Tolerance| Tolerance::new(atol.unwrap_or(t.atol), rtol.unwrap_or(t.rtol));
-    let docs = op.tensors();
-    println!(
-        "{:<18} {:<24} {:>12} {:>12} {:>6}  worst element",
-        "tensor", "shape", "max |err|", "max rel err", "pass"
-    );
-    let mut all = true;
-    for (name, e) in expected {
-        let is_gradient = docs
-            .iter()
-            .any(|d| d.name == name && d.role == Role::Gradient);
-        if is_gradient && forward_only {
-            continue;
-        }
-        let tol = pick(if is_gradient { grad_tol } else { out_tol });
-        let cmp = match got.get(name) {
-            Some(g) => compare_tensor(name, e, g, tol),
-            None => {
-                all = false;
-                println!("{name:<18} missing from {}", candidate.display());
-                continue;
-            }
-        };
-        all &= cmp.passed;
-        let worst = match (&cmp.problem, &cmp.worst) {
-            (Some(p), _) => p.clone(),
-            (None, Some(w)) => format!("{:?}: expected {:e}, got {:e}", w.index, w.expected, w.got),
-            (None, None) => "-".into(),
-        };
-        println!(
-            "{:<18} {:<24} {:>12.3e} {:>12.3e} {:>6}  {}",
-            name,
-            format!("{:?}", e.shape()),
-            cmp.max_abs,
-            cmp.max_rel,
-            if cmp.passed { "yes" } else { "NO" },
-            worst
-        );
-    }
-    println!(
-        "tolerance: outputs atol {:e} rtol {:e}; gradients atol {:e} rtol {:e}",
-        pick(out_tol).atol,
-        pick(out_tol).rtol,
-        pick(grad_tol).atol,
-        pick(grad_tol).rtol
-    );
-    Ok(if all { Verdict::Ok } else { Verdict::Failed })
+    Ok(chosen)
 }
 
 fn print_list() {

@@ -85,6 +85,32 @@ pub fn take<D: Dimension>(
         .map_err(|_| Error::shape(name, layout.to_string(), t.shape()))
 }
 
+/// Borrows the tensor called `name` from `map` and checks its rank, as a view of the
+/// static dimension `D`: like [`take`], without copying the data (what the paper-size
+/// paths use).
+pub fn view<'a, D: Dimension>(
+    map: &'a TensorMap,
+    name: &str,
+    layout: &str,
+    file: &str,
+) -> Result<ndarray::ArrayView<'a, f64, D>> {
+    let t = map.get(name).ok_or_else(|| Error::MissingTensor {
+        name: name.to_string(),
+        file: file.to_string(),
+    })?;
+    let rank = D::NDIM.unwrap_or(t.ndim());
+    if t.ndim() != rank {
+        return Err(Error::shape(
+            name,
+            format!("rank {rank}: {layout}"),
+            t.shape(),
+        ));
+    }
+    t.view()
+        .into_dimensionality::<D>()
+        .map_err(|_| Error::shape(name, layout.to_string(), t.shape()))
+}
+
 /// Converts an owned array of any static rank to the dynamic form stored in maps.
 pub fn to_dyn<D: Dimension>(a: ndarray::Array<f64, D>) -> ArrayD<f64> {
     a.into_dyn()

@@ -611,8 +611,8 @@ fn loss_case(
 ) -> CaseSpec {
     let mut rng = case_rng(name);
     let mut set = ImitationSetParams::for_profile(profile);
-    set.bev = ImitationParams { relu, ..set.bev };
-    set.volume = ImitationParams { relu, ..set.volume };
+    set.bev = set.bev.map(|b| ImitationParams { relu, ..b });
+    set.volume = set.volume.map(|v| ImitationParams { relu, ..v });
     let mut inputs = TensorMap::new();
     for &(pair, c_in, c_out, spatial) in pairs {
         pair_inputs(

@@ -31,30 +31,34 @@ pub const MASK_TOLERANCE: Tolerance = Tolerance::new(0.0, 0.0);
 /// The pair names of the loss op, in the order their losses are summed.
 pub const PAIRS: [&str; 2] = ["bev", "volume"];
 
-/// Parameters of the loss op: one [`ImitationParams`] per pair.
+/// Parameters of the loss op: one [`ImitationParams`] per pair. A pair may be left
+/// out (JSON: no `bev` or no `volume` entry) when the inputs do not give it either.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ImitationSetParams {
     /// The `bev` pair (upstream `spatial_features_2d`, 64 channels, `conv2d` adapter).
-    pub bev: ImitationParams,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub bev: Option<ImitationParams>,
     /// The `volume` pair (upstream `volume_features`, 32 channels, `conv3d` adapter).
-    pub volume: ImitationParams,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub volume: Option<ImitationParams>,
 }
 
 impl ImitationSetParams {
     /// Both pairs with the profile's parameters (the final config treats them alike).
     pub fn for_profile(profile: Profile) -> Self {
         ImitationSetParams {
-            bev: ImitationParams::for_profile(profile),
-            volume: ImitationParams::for_profile(profile),
+            bev: Some(ImitationParams::for_profile(profile)),
+            volume: Some(ImitationParams::for_profile(profile)),
         }
     }
 
-    fn of(&self, pair: &str) -> &ImitationParams {
+    /// The parameters of `pair` (`bev` or `volume`), if given.
+    pub fn of(&self, pair: &str) -> Option<&ImitationParams> {
         if pair == "bev" {
-            &self.bev
+            self.bev.as_ref()
         } else {
-            &self.volume
+            self.volume.as_ref()
         }
     }
 }
@@ -412,6 +416,16 @@ impl Op for ImitationLossOp {
                 }
                 continue;
             }
+            let pp = p.of(pair).ok_or_else(|| {
+                Error::param(
+                    "parameters",
+                    format!(
+                        "the inputs give `{}` but the parameters have no `{pair}` entry \
+                         (see `liga-ref params imitation`)",
+                        n("stereo")
+                    ),
+                )
+            })?;
             any = true;
             let stereo = take_dyn(inputs, &n("stereo"), "(N, C_in, ...)", source)?;
             let weight = take::<Ix2>(inputs, &n("weight"), "(C_out, C_in)", source)?;
@@ -431,7 +445,6 @@ impl Op for ImitationLossOp {
                 fg_mask: fg.view(),
                 scale: scale.as_ref().map(|s| s.view()),
             };
-            let pp = p.of(pair);
             let res = imitation::forward(&x, pp)?;
             total += res.loss;
             out.insert(n("loss"), scalar(res.loss));
@@ -475,7 +488,9 @@ impl Op for ImitationLossOp {
             } else {
                 (c_vol, vec![z, y, x])
             };
-            let pp = p.of(pair);
+            let Some(pp) = p.of(pair) else {
+                continue;
+            };
             let mut mask_params = ForegroundMaskParams::for_profile(pp.profile);
             mask_params.range = UPSTREAM_RANGE;
             mask_params.grid = spatial.clone();

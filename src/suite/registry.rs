@@ -41,6 +41,10 @@ pub enum Role {
     Output,
     /// Returned by `run` when the cotangents are given.
     Gradient,
+    /// An output kept for diagnosis (e.g. the depth loss's target distribution): in the
+    /// fixtures like any output, but `liga-ref run` writes it only when asked for by
+    /// name (`--outputs`), since at paper size it can dwarf the primary results.
+    Intermediate,
 }
 
 impl Role {
@@ -52,7 +56,18 @@ impl Role {
             Role::Cotangent => "cotangent (optional)",
             Role::Output => "output",
             Role::Gradient => "gradient",
+            Role::Intermediate => "output (on request)",
         }
+    }
+
+    /// Whether `run` returns a tensor of this role (an output, gradient or intermediate).
+    pub fn is_result(self) -> bool {
+        matches!(self, Role::Output | Role::Gradient | Role::Intermediate)
+    }
+
+    /// Whether `liga-ref run` writes a tensor of this role by default.
+    pub fn is_primary_result(self) -> bool {
+        matches!(self, Role::Output | Role::Gradient)
     }
 }
 
@@ -97,6 +112,14 @@ impl TensorDoc {
     /// The gradient of an input.
     pub const fn gradient(name: &'static str, layout: &'static str, meaning: &'static str) -> Self {
         Self::new(name, layout, Role::Gradient, meaning)
+    }
+    /// An intermediate output: stored in fixtures, written by `run` only on request.
+    pub const fn intermediate(
+        name: &'static str,
+        layout: &'static str,
+        meaning: &'static str,
+    ) -> Self {
+        Self::new(name, layout, Role::Intermediate, meaning)
     }
     const fn new(
         name: &'static str,
@@ -296,10 +319,23 @@ pub fn by_name(name: &str) -> Result<&'static dyn Op> {
         .ok_or_else(|| Error::UnknownOp(name.to_string()))
 }
 
-/// Parses an op's parameter struct from JSON; `source` names the file in errors.
-pub fn parse_params<T: DeserializeOwned>(params: &serde_json::Value, source: &str) -> Result<T> {
-    serde_json::from_value(params.clone())
-        .map_err(|e| Error::format(source, format!("parameters: {e}")))
+/// Parses an op's parameter struct from JSON. The error is an [`Error::Param`] named
+/// `parameters` (the command line names the parameters file in it, see
+/// [`name_parameters_source`]); `_source` is where the inputs came from, which a
+/// parameter error is not about.
+pub fn parse_params<T: DeserializeOwned>(params: &serde_json::Value, _source: &str) -> Result<T> {
+    serde_json::from_value(params.clone()).map_err(|e| Error::param("parameters", e.to_string()))
+}
+
+/// Names the parameters' source (a file, or `paper defaults`) in an error about the
+/// parameters as a whole, so that it does not point at the inputs file.
+pub fn name_parameters_source(e: Error, params_source: &str) -> Error {
+    match e {
+        Error::Param { name, reason } if name == "parameters" => {
+            Error::format(params_source, format!("parameters: {reason}"))
+        }
+        e => e,
+    }
 }
 
 /// Errors if `inputs` holds a tensor the op does not read (a typo guard).

@@ -94,7 +94,8 @@ pub struct TensorComparison {
 }
 
 impl TensorComparison {
-    fn problem(name: &str, problem: String) -> Self {
+    /// A comparison that could not be made (missing tensor, wrong shape).
+    pub fn problem(name: &str, problem: String) -> Self {
         TensorComparison {
             name: name.to_string(),
             passed: false,
@@ -504,6 +505,137 @@ pub fn render_reports(reports: &[OpReport]) -> String {
     let total: usize = reports.iter().map(|r| r.cases).sum();
     let passed: usize = reports.iter().map(|r| r.passed).sum();
     let _ = writeln!(out, "{passed} of {total} cases passed");
+    out
+}
+
+/// One row of `liga-ref compare`'s table: a tensor of the oracle's results.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CompareRow {
+    /// The oracle's shape of the tensor.
+    pub shape: Vec<usize>,
+    /// Whether it is a gradient (compared with the gradient tolerance).
+    pub is_gradient: bool,
+    /// The comparison (`problem` says `missing from …` when the candidate lacks it).
+    pub comparison: TensorComparison,
+}
+
+/// What `liga-ref compare` (and `liga_ref.compare` in Python) reports.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CompareReport {
+    /// One row per compared tensor, ordered by name.
+    pub rows: Vec<CompareRow>,
+    /// The tolerance applied to outputs.
+    pub tolerance: Tolerance,
+    /// The tolerance applied to gradients.
+    pub gradient_tolerance: Tolerance,
+}
+
+impl CompareReport {
+    /// Whether every compared tensor passed.
+    pub fn all_passed(&self) -> bool {
+        self.rows.iter().all(|r| r.comparison.passed)
+    }
+}
+
+/// Compares a candidate's results `got` with the oracle's `expected` for `op`.
+///
+/// Compared: every primary output and gradient (a missing one fails), and each
+/// intermediate output ([`crate::registry::Role::Intermediate`]) the candidate gives;
+/// with `forward_only`, no gradients. `atol`/`rtol` override the op's f64 tolerances
+/// (they must be finite and >= 0); `candidate` names the candidate in messages.
+pub fn compare_results(
+    op: &dyn crate::registry::Op,
+    expected: &crate::tensor::TensorMap,
+    got: &crate::tensor::TensorMap,
+    candidate: &str,
+    atol: Option<f64>,
+    rtol: Option<f64>,
+    forward_only: bool,
+) -> Result<CompareReport> {
+    use crate::registry::Role;
+    for (name, v) in [("atol", atol), ("rtol", rtol)] {
+        if let Some(v) = v {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(Error::param(
+                    name,
+                    format!("must be finite and >= 0, got {v}"),
+                ));
+            }
+        }
+    }
+    let (out_tol, grad_tol) = op.default_tolerance();
+    let pick = |t: Tolerance| Tolerance::new(atol.unwrap_or(t.atol), rtol.unwrap_or(t.rtol));
+    let (tolerance, gradient_tolerance) = (pick(out_tol), pick(grad_tol));
+    let role_of = |name: &str| {
+        op.tensors()
+            .iter()
+            .find(|d| d.name == name)
+            .map(|d| d.role)
+    };
+    let mut rows = Vec::new();
+    for (name, e) in expected {
+        let role = role_of(name);
+        let is_gradient = role == Some(Role::Gradient);
+        if is_gradient && forward_only {
+            continue;
+        }
+        let tol = if is_gradient {
+            gradient_tolerance
+        } else {
+            tolerance
+        };
+        let comparison = match got.get(name) {
+            Some(g) => compare_tensor(name, e, g, tol),
+            None if role == Some(Role::Intermediate) => continue,
+            None => TensorComparison::problem(name, format!("missing from {candidate}")),
+        };
+        rows.push(CompareRow {
+            shape: e.shape().to_vec(),
+            is_gradient,
+            comparison,
+        });
+    }
+    Ok(CompareReport {
+        rows,
+        tolerance,
+        gradient_tolerance,
+    })
+}
+
+/// The table `liga-ref compare` prints.
+pub fn render_compare(report: &CompareReport) -> String {
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        "{:<18} {:<24} {:>12} {:>12} {:>6}  worst element",
+        "tensor", "shape", "max |err|", "max rel err", "pass"
+    );
+    for row in &report.rows {
+        let cmp = &row.comparison;
+        let worst = match (&cmp.problem, &cmp.worst) {
+            (Some(p), _) => p.clone(),
+            (None, Some(w)) => format!("{:?}: expected {:e}, got {:e}", w.index, w.expected, w.got),
+            (None, None) => "-".into(),
+        };
+        let _ = writeln!(
+            out,
+            "{:<18} {:<24} {:>12.3e} {:>12.3e} {:>6}  {}",
+            cmp.name,
+            format!("{:?}", row.shape),
+            cmp.max_abs,
+            cmp.max_rel,
+            if cmp.passed { "yes" } else { "NO" },
+            worst
+        );
+    }
+    let _ = writeln!(
+        out,
+        "tolerance: outputs atol {:e} rtol {:e}; gradients atol {:e} rtol {:e}",
+        report.tolerance.atol,
+        report.tolerance.rtol,
+        report.gradient_tolerance.atol,
+        report.gradient_tolerance.rtol
+    );
     out
 }
 

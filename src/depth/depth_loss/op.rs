@@ -7,7 +7,7 @@ use crate::gradcheck::Tolerance;
 use crate::profile::Profile;
 use crate::registry::{parse_params, reject_unknown_inputs, ExampleSize, Op, OpInfo, TensorDoc};
 use crate::rng::SeededRng;
-use crate::tensor::{take, to_dyn, TensorMap};
+use crate::tensor::{to_dyn, view, TensorMap};
 use crate::Result;
 
 /// The depth loss in the registry.
@@ -56,8 +56,8 @@ const DEPTH_LOSS_TENSORS: &[TensorDoc] = &[
     TensorDoc::cotangent("d_loss", "()", "seed gradient of loss"),
     TensorDoc::output("loss", "()", "L_depth"),
     TensorDoc::output("num_valid", "()", "N_gt, the number of valid pixels"),
-    TensorDoc::output("target", "(N, D, H, W)", "p*, 0 at invalid pixels"),
-    TensorDoc::output("log_prob", "(N, D, H, W)", "log P_st at every pixel"),
+    TensorDoc::intermediate("target", "(N, D, H, W)", "p*, 0 at invalid pixels"),
+    TensorDoc::intermediate("log_prob", "(N, D, H, W)", "log P_st at every pixel"),
     TensorDoc::gradient("d_cost", "(N, D, H, W)", "dL/dcost"),
 ];
 
@@ -87,12 +87,12 @@ impl Op for DepthLossOp {
     ) -> Result<TensorMap> {
         let p: DepthLossParams = parse_params(params, source)?;
         reject_unknown_inputs(self, inputs, source)?;
-        let cost = take::<Ix4>(inputs, "cost", "(N, D, H, W)", source)?;
-        let gt = take::<Ix3>(inputs, "depth_gt", "(N, H, W)", source)?;
+        let cost = view::<Ix4>(inputs, "cost", "(N, D, H, W)", source)?;
+        let gt = view::<Ix3>(inputs, "depth_gt", "(N, H, W)", source)?;
         let (out, mid) = forward_with_intermediates(cost.view(), gt.view(), &p)?;
         let mut map = TensorMap::new();
         if inputs.contains_key("d_loss") {
-            let d_loss = take::<Ix0>(inputs, "d_loss", "()", source)?;
+            let d_loss = view::<Ix0>(inputs, "d_loss", "()", source)?;
             let d_cost = backward(cost.view(), gt.view(), &p, d_loss[()])?;
             map.insert("d_cost".into(), to_dyn(d_cost));
         }

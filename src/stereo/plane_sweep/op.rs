@@ -8,7 +8,7 @@ use crate::plane_sweep::{backward, forward, PlaneSweepParams};
 use crate::profile::Profile;
 use crate::registry::{parse_params, reject_unknown_inputs, ExampleSize, Op, OpInfo, TensorDoc};
 use crate::rng::SeededRng;
-use crate::tensor::{take, to_dyn, TensorMap};
+use crate::tensor::{to_dyn, view, TensorMap};
 use crate::{Error, Result};
 
 /// Eq. 1 in the registry.
@@ -67,13 +67,13 @@ impl Op for PlaneSweepOp {
     ) -> Result<TensorMap> {
         let p: PlaneSweepParams = parse_params(params, source)?;
         reject_unknown_inputs(self, inputs, source)?;
-        let left = take::<Ix4>(inputs, "feat_left", "(N, C, H, W)", source)?;
-        let right = take::<Ix4>(inputs, "feat_right", "(N, C, H, W)", source)?;
-        let fl = take::<Ix1>(inputs, "focal_baseline", "(N)", source)?;
+        let left = view::<Ix4>(inputs, "feat_left", "(N, C, H, W)", source)?;
+        let right = view::<Ix4>(inputs, "feat_right", "(N, C, H, W)", source)?;
+        let fl = view::<Ix1>(inputs, "focal_baseline", "(N)", source)?;
         let volume = forward(left.view(), right.view(), fl.view(), &p)?;
         let mut out = TensorMap::new();
         if inputs.contains_key("d_volume") {
-            let d_volume = take::<Ix5>(inputs, "d_volume", "(N, 2C, D, H/k, W/k)", source)?;
+            let d_volume = view::<Ix5>(inputs, "d_volume", "(N, 2C, D, H/k, W/k)", source)?;
             let grads = backward(left.view(), right.view(), fl.view(), &p, d_volume.view())?;
             out.insert("d_feat_left".into(), to_dyn(grads.d_feat_left));
             out.insert("d_feat_right".into(), to_dyn(grads.d_feat_right));

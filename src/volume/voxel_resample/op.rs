@@ -7,7 +7,7 @@ use crate::gradcheck::Tolerance;
 use crate::profile::Profile;
 use crate::registry::{parse_params, reject_unknown_inputs, ExampleSize, Op, OpInfo, TensorDoc};
 use crate::rng::SeededRng;
-use crate::tensor::{from_flat, take, to_dyn, TensorMap};
+use crate::tensor::{from_flat, to_dyn, view, TensorMap};
 use crate::voxel_resample::{backward, forward, DepthRule, VoxelResampleParams};
 use crate::Result;
 
@@ -48,6 +48,25 @@ pub fn feature_projection(crop_top: f64, stride: f64) -> [[f64; 4]; 3] {
     p
 }
 
+/// K_F of the paper profile scaled to a toy stereo volume of `h_st x w_st` feature
+/// pixels: row 0 (`u`) times `w_st / 312` and row 1 (`v`) times `h_st / 80`, so the
+/// field of view that covers the paper's 80 x 312 feature map covers the toy one
+/// (the full-size K_F leaves almost every voxel outside an 8 x 4 tensor).
+pub fn toy_feature_projection(h_st: usize, w_st: usize) -> [[f64; 4]; 3] {
+    let mut p = feature_projection(KITTI_CROP_TOP, 4.0);
+    let (h_img, w_img) = crate::plane_sweep::op::PAPER_IMAGE_SIZE;
+    let scale = [
+        w_st as f64 / (w_img as f64 / 4.0),
+        h_st as f64 / (h_img as f64 / 4.0),
+    ];
+    for r in 0..2 {
+        for c in 0..4 {
+            p[r][c] *= scale[r];
+        }
+    }
+    p
+}
+
 /// The projection tensor `(N, 3, 4)` repeating `p`.
 pub fn projection_tensor(p: &[[f64; 4]; 3], n: usize) -> Array3<f64> {
     Array3::from_shape_fn((n, 3, 4), |(_, r, c)| p[r][c])
@@ -75,12 +94,12 @@ const VOXEL_RESAMPLE_TENSORS: &[TensorDoc] = &[
         "(N, C_st + C_sem, n_z, n_y, n_x)",
         "V_3d = [V_st part, F_sem * P_st part]",
     ),
-    TensorDoc::output(
+    TensorDoc::intermediate(
         "projected",
         "(N, n_z, n_y, n_x, 3)",
         "(u, v, z_cam) of each voxel centre",
     ),
-    TensorDoc::output(
+    TensorDoc::intermediate(
         "valid",
         "(N, n_z, n_y, n_x)",
         "1 where the voxel counts, else 0",
@@ -124,24 +143,24 @@ impl Op for VoxelResampleOp {
     ) -> Result<TensorMap> {
         let p: VoxelResampleParams = parse_params(params, source)?;
         reject_unknown_inputs(self, inputs, source)?;
-        let v_st = take::<Ix5>(
+        let v_st = view::<Ix5>(
             inputs,
             "stereo_volume",
             "(N, C_st, D_st, H_st, W_st)",
             source,
         )?;
-        let f_sem = take::<Ix4>(
+        let f_sem = view::<Ix4>(
             inputs,
             "semantic_feature",
             "(N, C_sem, H_sem, W_sem)",
             source,
         )?;
-        let p_st = take::<Ix4>(inputs, "depth_probability", "(N, D_p, H_p, W_p)", source)?;
-        let proj = take::<Ix3>(inputs, "projection", "(N, 3, 4)", source)?;
+        let p_st = view::<Ix4>(inputs, "depth_probability", "(N, D_p, H_p, W_p)", source)?;
+        let proj = view::<Ix3>(inputs, "projection", "(N, 3, 4)", source)?;
         let out = forward(v_st.view(), f_sem.view(), p_st.view(), proj.view(), &p)?;
         let mut map = TensorMap::new();
         if inputs.contains_key("d_volume_3d") {
-            let g = take::<Ix5>(
+            let g = view::<Ix5>(
                 inputs,
                 "d_volume_3d",
                 "(N, C_st + C_sem, n_z, n_y, n_x)",
@@ -190,9 +209,13 @@ impl Op for VoxelResampleOp {
         };
         let d_st = levels(&p.stereo.depth, d_st_default);
         let d_p = levels(&p.probability.depth, d_p_default);
-        let projection = match p.profile {
-            Profile::Paper => feature_projection(KITTI_CROP_TOP, 4.0),
-            Profile::Upstream => cropped_p2(KITTI_CROP_TOP),
+        let projection = match (p.profile, size) {
+            (Profile::Paper, ExampleSize::Paper) => feature_projection(KITTI_CROP_TOP, 4.0),
+            // K_F projects onto the paper's 80 x 312 feature map; scaled to the toy
+            // tensors, so that the camera's field of view covers them too.
+            (Profile::Paper, ExampleSize::Toy) => toy_feature_projection(h_st, w_st),
+            // Upstream normalises by the full image size, whatever the tensors' sizes.
+            (Profile::Upstream, _) => cropped_p2(KITTI_CROP_TOP),
         };
         let mut rng = SeededRng::new(seed);
         let mut map = TensorMap::new();

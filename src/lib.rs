@@ -38,7 +38,10 @@
 //! portable generator), [`tensor`] (layouts and checks). The suite machinery, `suite/`:
 //! [`registry`] (the ops behind the CLI, each paired with its cases), [`cases`] (the
 //! generator that runs them), [`fixtures`] (the golden-file format), [`verify`] (judging
-//! a candidate), [`npz`] (NumPy files for `run`/`compare`). The CLI is `src/main.rs`.
+//! a candidate), [`npz`] (NumPy files for `run`/`compare`), [`conformance`] (golden
+//! cases as typed values and proptest strategies, for other implementations' own
+//! tests). The CLI is `src/main.rs`; the Python module `liga_ref` (cargo feature
+//! `python`, built by maturin) is `src/python.rs`.
 //!
 //! Conventions (frames, layouts, border rules, derivatives at kinks) are in
 //! `spec/conventions.md`.
@@ -57,7 +60,7 @@ pub mod stereo;
 pub mod volume;
 
 pub use common::{error, gradcheck, profile, rng, tensor};
-pub use suite::{cases, fixtures, npz, registry, verify};
+pub use suite::{cases, conformance, fixtures, npz, registry, verify};
 
 pub use boxes::{box_coder, iou3d, iou_loss};
 pub use depth::{depth_estimate, depth_loss, depth_metrics};
@@ -66,3 +69,6 @@ pub use stereo::{depth_bins, plane_sweep, prob_volume};
 pub use volume::{bev, sample_index, sampling, voxel_grid, voxel_resample};
 
 pub use error::{Error, Result};
+
+#[cfg(feature = "python")]
+mod python;

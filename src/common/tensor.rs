@@ -7,13 +7,41 @@
 
 use std::collections::BTreeMap;
 
-use ndarray::{ArrayBase, ArrayD, Data, Dimension, IxDyn};
+use ndarray::{ArrayBase, ArrayD, ArrayViewD, Data, Dimension, IxDyn};
 
 use crate::gradcheck::unravel;
 use crate::{Error, Result};
 
 /// Named tensors, ordered by name (so iteration order is fixed).
 pub type TensorMap = BTreeMap<String, ArrayD<f64>>;
+
+/// Named borrowed tensors (e.g. NumPy arrays handed over by the Python module without
+/// a copy), ordered by name.
+pub type TensorViews<'a> = BTreeMap<String, ArrayViewD<'a, f64>>;
+
+/// Borrows every tensor of `map`.
+pub fn views_of(map: &TensorMap) -> TensorViews<'_> {
+    map.iter().map(|(k, v)| (k.clone(), v.view())).collect()
+}
+
+/// Named tensors, owned ([`TensorMap`]) or borrowed ([`TensorViews`]), that [`view`]
+/// can read.
+pub trait TensorSource {
+    /// The tensor called `name`, borrowed.
+    fn tensor(&self, name: &str) -> Option<ArrayViewD<'_, f64>>;
+}
+
+impl TensorSource for TensorMap {
+    fn tensor(&self, name: &str) -> Option<ArrayViewD<'_, f64>> {
+        self.get(name).map(|t| t.view())
+    }
+}
+
+impl TensorSource for TensorViews<'_> {
+    fn tensor(&self, name: &str) -> Option<ArrayViewD<'_, f64>> {
+        self.get(name).map(|t| t.view())
+    }
+}
 
 /// Errors with [`Error::NonFinite`] at the first NaN or infinity, in row-major order.
 pub fn ensure_finite<S, D>(name: &str, t: &ArrayBase<S, D>) -> Result<()>
@@ -85,16 +113,16 @@ pub fn take<D: Dimension>(
         .map_err(|_| Error::shape(name, layout.to_string(), t.shape()))
 }
 
-/// Borrows the tensor called `name` from `map` and checks its rank, as a view of the
-/// static dimension `D`: like [`take`], without copying the data (what the paper-size
-/// paths use).
+/// Borrows the tensor called `name` from `map` (owned tensors or views) and checks its
+/// rank, as a view of the static dimension `D`: like [`take`], without copying the
+/// data (what the paper-size paths use).
 pub fn view<'a, D: Dimension>(
-    map: &'a TensorMap,
+    map: &'a impl TensorSource,
     name: &str,
     layout: &str,
     file: &str,
 ) -> Result<ndarray::ArrayView<'a, f64, D>> {
-    let t = map.get(name).ok_or_else(|| Error::MissingTensor {
+    let t = map.tensor(name).ok_or_else(|| Error::MissingTensor {
         name: name.to_string(),
         file: file.to_string(),
     })?;
@@ -106,9 +134,9 @@ pub fn view<'a, D: Dimension>(
             t.shape(),
         ));
     }
-    t.view()
-        .into_dimensionality::<D>()
-        .map_err(|_| Error::shape(name, layout.to_string(), t.shape()))
+    let shape = t.shape().to_vec();
+    t.into_dimensionality::<D>()
+        .map_err(|_| Error::shape(name, layout.to_string(), &shape))
 }
 
 /// Converts an owned array of any static rank to the dynamic form stored in maps.

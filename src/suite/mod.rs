@@ -3,6 +3,7 @@
 //! is an equation of the paper.
 
 pub mod cases;
+pub mod conformance;
 pub mod fixtures;
 pub mod npz;
 pub mod registry;

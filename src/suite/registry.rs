@@ -20,7 +20,7 @@ use serde::de::DeserializeOwned;
 use crate::fixtures::FixtureFile;
 use crate::gradcheck::Tolerance;
 use crate::profile::Profile;
-use crate::tensor::TensorMap;
+use crate::tensor::{TensorMap, TensorViews};
 use crate::{
     bev, box_coder, depth_estimate, depth_loss, depth_metrics, imitation, iou3d, iou_loss,
     plane_sweep, prob_volume, voxel_resample,
@@ -211,6 +211,21 @@ pub trait Op: Sync {
         inputs: &TensorMap,
         source: &str,
     ) -> Result<TensorMap>;
+    /// [`Op::run`] on borrowed tensors. The default copies them into a [`TensorMap`];
+    /// an op whose adapter only borrows its inputs overrides it, so that the Python
+    /// module hands NumPy arrays over without a copy.
+    fn run_views(
+        &self,
+        params: &serde_json::Value,
+        inputs: &TensorViews,
+        source: &str,
+    ) -> Result<TensorMap> {
+        let owned: TensorMap = inputs
+            .iter()
+            .map(|(k, v)| (k.clone(), v.to_owned()))
+            .collect();
+        self.run(params, &owned, source)
+    }
     /// Seeded random inputs of the given size (with cotangents if asked).
     fn example_inputs(
         &self,
@@ -339,7 +354,11 @@ pub fn name_parameters_source(e: Error, params_source: &str) -> Error {
 }
 
 /// Errors if `inputs` holds a tensor the op does not read (a typo guard).
-pub fn reject_unknown_inputs(op: &dyn Op, inputs: &TensorMap, source: &str) -> Result<()> {
+pub fn reject_unknown_inputs<T>(
+    op: &dyn Op,
+    inputs: &std::collections::BTreeMap<String, T>,
+    source: &str,
+) -> Result<()> {
     let known: Vec<&str> = op
         .tensors()
         .iter()

@@ -244,9 +244,70 @@ pub struct OpReport {
 }
 
 impl OpReport {
+    /// An empty report on `op` (its id) with `cases` cases to come.
+    pub fn new(op: &str, implementation: Option<String>, cases: usize) -> Self {
+        OpReport {
+            op: op.to_string(),
+            implementation,
+            cases,
+            passed: 0,
+            max_abs: 0.0,
+            max_rel: 0.0,
+            worst: None,
+            failures: Vec::new(),
+        }
+    }
+
     /// Whether every case passed.
     pub fn all_passed(&self) -> bool {
         self.passed == self.cases && self.failures.is_empty()
+    }
+
+    /// Folds one tensor comparison of case `case_id` into the totals (largest errors,
+    /// the worst element, tracked through `worst_ratio`), and adds its description to
+    /// `reasons` if it failed. `verify` and [`crate::conformance`] both judge this way.
+    pub fn record(
+        &mut self,
+        worst_ratio: &mut f64,
+        case_id: u32,
+        cmp: &TensorComparison,
+        reasons: &mut Vec<String>,
+    ) {
+        if cmp.problem.is_none() {
+            self.max_abs = self.max_abs.max(cmp.max_abs);
+            self.max_rel = self.max_rel.max(cmp.max_rel);
+            if let Some(w) = &cmp.worst {
+                let err = (w.got - w.expected).abs();
+                let ratio = if w.allowed > 0.0 && err.is_finite() {
+                    err / w.allowed
+                } else if err == 0.0 {
+                    0.0
+                } else {
+                    f64::INFINITY
+                };
+                if ratio > *worst_ratio {
+                    *worst_ratio = ratio;
+                    self.worst = Some(format!("case {} {}{:?}", case_id, cmp.name, w.index));
+                }
+            }
+        }
+        if !cmp.passed {
+            reasons.push(cmp.describe());
+        }
+    }
+
+    /// Closes case `case_id`: a pass if `reasons` is empty, else a failure.
+    pub fn finish_case(&mut self, case_id: u32, name: &str, flags: &[String], reasons: Vec<String>) {
+        if reasons.is_empty() {
+            self.passed += 1;
+        } else {
+            self.failures.push(CaseFailure {
+                id: case_id,
+                name: name.to_string(),
+                flags: flags.to_vec(),
+                reasons,
+            });
+        }
     }
 }
 
@@ -295,7 +356,7 @@ pub fn read_suite(dir: &Path) -> Result<Vec<FixtureFile>> {
     Ok(files)
 }
 
-fn scaled(t: Tolerance, s: f64) -> Tolerance {
+pub(crate) fn scaled(t: Tolerance, s: f64) -> Tolerance {
     Tolerance::new(t.atol * s, t.rtol * s)
 }
 
@@ -339,16 +400,7 @@ fn verify_op(
     candidate_dir: &Path,
     options: &VerifyOptions,
 ) -> Result<OpReport> {
-    let mut report = OpReport {
-        op: fixture.op.clone(),
-        implementation: None,
-        cases: fixture.number_of_cases,
-        passed: 0,
-        max_abs: 0.0,
-        max_rel: 0.0,
-        worst: None,
-        failures: Vec::new(),
-    };
+    let mut report = OpReport::new(&fixture.op, None, fixture.number_of_cases);
     let path = candidate_dir.join(fixture.file_name());
     if !path.exists() {
         report.failures.push(CaseFailure {
@@ -415,42 +467,12 @@ fn verify_op(
                                 Err(err) => TensorComparison::problem(name, err.to_string()),
                             },
                         };
-                        if cmp.problem.is_none() {
-                            report.max_abs = report.max_abs.max(cmp.max_abs);
-                            report.max_rel = report.max_rel.max(cmp.max_rel);
-                            if let Some(w) = &cmp.worst {
-                                let err = (w.got - w.expected).abs();
-                                let ratio = if w.allowed > 0.0 && err.is_finite() {
-                                    err / w.allowed
-                                } else if err == 0.0 {
-                                    0.0
-                                } else {
-                                    f64::INFINITY
-                                };
-                                if ratio > worst_ratio {
-                                    worst_ratio = ratio;
-                                    report.worst =
-                                        Some(format!("case {} {}{:?}", case.id, name, w.index));
-                                }
-                            }
-                        }
-                        if !cmp.passed {
-                            reasons.push(cmp.describe());
-                        }
+                        report.record(&mut worst_ratio, case.id, &cmp, &mut reasons);
                     }
                 }
             }
         }
-        if reasons.is_empty() {
-            report.passed += 1;
-        } else {
-            report.failures.push(CaseFailure {
-                id: case.id,
-                name: case.name.clone(),
-                flags: case.flags.clone(),
-                reasons,
-            });
-        }
+        report.finish_case(case.id, &case.name, &case.flags, reasons);
     }
     for (id, _) in by_id {
         report.failures.push(CaseFailure {

@@ -7,7 +7,7 @@ use crate::gradcheck::Tolerance;
 use crate::profile::Profile;
 use crate::registry::{parse_params, reject_unknown_inputs, ExampleSize, Op, OpInfo, TensorDoc};
 use crate::rng::SeededRng;
-use crate::tensor::{to_dyn, view, TensorMap};
+use crate::tensor::{to_dyn, view, views_of, TensorMap, TensorViews};
 use crate::Result;
 
 /// The depth loss in the registry.
@@ -83,6 +83,14 @@ impl Op for DepthLossOp {
         &self,
         params: &serde_json::Value,
         inputs: &TensorMap,
+        source: &str,
+    ) -> Result<TensorMap> {
+        self.run_views(params, &views_of(inputs), source)
+    }
+    fn run_views(
+        &self,
+        params: &serde_json::Value,
+        inputs: &TensorViews,
         source: &str,
     ) -> Result<TensorMap> {
         let p: DepthLossParams = parse_params(params, source)?;

@@ -8,7 +8,7 @@ use crate::plane_sweep::{backward, forward, PlaneSweepParams};
 use crate::profile::Profile;
 use crate::registry::{parse_params, reject_unknown_inputs, ExampleSize, Op, OpInfo, TensorDoc};
 use crate::rng::SeededRng;
-use crate::tensor::{to_dyn, view, TensorMap};
+use crate::tensor::{to_dyn, view, views_of, TensorMap, TensorViews};
 use crate::{Error, Result};
 
 /// Eq. 1 in the registry.
@@ -63,6 +63,14 @@ impl Op for PlaneSweepOp {
         &self,
         params: &serde_json::Value,
         inputs: &TensorMap,
+        source: &str,
+    ) -> Result<TensorMap> {
+        self.run_views(params, &views_of(inputs), source)
+    }
+    fn run_views(
+        &self,
+        params: &serde_json::Value,
+        inputs: &TensorViews,
         source: &str,
     ) -> Result<TensorMap> {
         let p: PlaneSweepParams = parse_params(params, source)?;

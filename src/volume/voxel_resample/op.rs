@@ -7,7 +7,7 @@ use crate::gradcheck::Tolerance;
 use crate::profile::Profile;
 use crate::registry::{parse_params, reject_unknown_inputs, ExampleSize, Op, OpInfo, TensorDoc};
 use crate::rng::SeededRng;
-use crate::tensor::{from_flat, to_dyn, view, TensorMap};
+use crate::tensor::{from_flat, to_dyn, view, views_of, TensorMap, TensorViews};
 use crate::voxel_resample::{backward, forward, DepthRule, VoxelResampleParams};
 use crate::Result;
 
@@ -139,6 +139,14 @@ impl Op for VoxelResampleOp {
         &self,
         params: &serde_json::Value,
         inputs: &TensorMap,
+        source: &str,
+    ) -> Result<TensorMap> {
+        self.run_views(params, &views_of(inputs), source)
+    }
+    fn run_views(
+        &self,
+        params: &serde_json::Value,
+        inputs: &TensorViews,
         source: &str,
     ) -> Result<TensorMap> {
         let p: VoxelResampleParams = parse_params(params, source)?;

@@ -66,10 +66,10 @@ fn get<'a>(inputs: &'a TensorMap, name: &str) -> Result<&'a ndarray::ArrayD<f64>
     })
 }
 
-fn dims<D: ndarray::Dimension>(
-    a: &ndarray::ArrayD<f64>,
+fn dims<'a, D: ndarray::Dimension>(
+    a: &'a ndarray::ArrayD<f64>,
     name: &str,
-) -> Result<ndarray::ArrayView<'_, f64, D>> {
+) -> Result<ndarray::ArrayView<'a, f64, D>> {
     a.view()
         .into_dimensionality::<D>()
         .map_err(|_| Error::shape(name, "a different rank", a.shape()))

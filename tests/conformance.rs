@@ -95,7 +95,12 @@ fn the_broken_plane_sweep_is_caught_on_random_cases_and_shrunk() {
             let left = case.inputs["feat_left"].shape().to_vec();
             assert_eq!(left, vec![1, 1, 1, 2], "not shrunk: {case:?}");
             assert_eq!(case.inputs["d_volume"].shape()[2], 1, "{case:?}");
-            assert!(reason.message().contains("volume"), "{reason}");
+            // Shrinking zeroes F_R, so the forward agrees and the gradient shows it.
+            let why = reason.message();
+            assert!(
+                why.contains("out of tolerance") && why.contains("feat_right"),
+                "{why}"
+            );
         }
         other => panic!("the broken variant was not caught: {other:?}"),
     }

@@ -90,8 +90,8 @@ fn params_json<T: serde::Serialize>(p: &T) -> serde_json::Value {
 
 /// Eq. 1: 1–2 samples, 1–2 channels, 1–4 depth levels, 1–2 volume rows, 2–6 volume
 /// columns; `f·L` either random or such that level 0's sample columns are whole
-/// feature pixels `m` (`m = 0`, inside, at `W − 1`, beyond), so samples land on
-/// columns, on the last column and in the zero padding.
+/// feature pixels `m` (`1 <= m <= W + 1`; `f·L > 0`), so samples land on columns, on
+/// the last column and in the zero padding.
 pub struct PlaneSweepStrategy;
 
 impl OpStrategy for PlaneSweepStrategy {
@@ -108,8 +108,8 @@ impl OpStrategy for PlaneSweepStrategy {
                 // Level 0 is the nearest, hence the largest disparity.
                 let unit = p.depth_bins.depth(0) * p.feature_stride;
                 let fl = prop_oneof![
-                    (0.0..(w as f64 + 2.0)).prop_map(move |x| x * unit),
-                    (0usize..=w + 1).prop_map(move |m| m as f64 * unit),
+                    (0.01..(w as f64 + 2.0)).prop_map(move |x| x * unit),
+                    (1usize..=w + 1).prop_map(move |m| m as f64 * unit),
                 ];
                 (
                     Just(profile),

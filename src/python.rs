@@ -25,7 +25,7 @@
 //! borrow their inputs (plane sweep, depth loss, voxel resampling) and copied once by
 //! the others; float32 (widened exactly), other layouts and Python scalars or lists
 //! are converted once by NumPy. Results are handed to NumPy without a copy (the
-//! arrays own the oracle's buffers). `compare`'s candidate tensors are copied once.
+//! arrays own the oracle's buffers). `compare` borrows the candidate's tensors alike.
 //! The GIL is released while the oracle computes.
 
 use std::panic::{catch_unwind, AssertUnwindSafe};
@@ -117,7 +117,7 @@ fn params_of(
 }
 
 /// Each value as a float64 C-contiguous NumPy array: the same object when it already is
-/// one (then borrowed, no copy), else `numpy.ascontiguousarray(value, float64)` for
+/// one (then borrowed, no copy), else `numpy.asarray(value, float64, order="C")` for
 /// float64 and float32 arrays and Python numbers or lists; other dtypes are an error.
 fn arrays_of<'py>(
     py: Python<'py>,
@@ -149,8 +149,11 @@ fn arrays_of<'py>(
                 "{what}: tensor `{name}` has dtype {dtype}; expected float64 or float32"
             )));
         }
+        let options = PyDict::new(py);
+        options.set_item("dtype", np.getattr("float64")?)?;
+        options.set_item("order", "C")?;
         let converted = np
-            .call_method1("ascontiguousarray", (asarray, np.getattr("float64")?))?
+            .call_method("asarray", (asarray,), Some(&options))?
             .cast_into::<PyArrayDyn<f64>>()
             .map_err(|e| Error::new_err(format!("{what}: tensor `{name}`: {e}")))?;
         out.push((name, converted));
@@ -329,10 +332,7 @@ fn compare<'py>(
     let expected = run_oracle(py, op, &p, tensors)?;
     let arrays = arrays_of(py, candidate, "candidate")?;
     let borrowed = readonly(&arrays)?;
-    let got: TensorMap = borrowed
-        .iter()
-        .map(|(k, r)| (k.clone(), r.as_array().to_owned()))
-        .collect();
+    let got = views(&borrowed);
     let report = py.detach(|| {
         guarded(|| {
             compare_results(

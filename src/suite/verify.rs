@@ -133,10 +133,10 @@ fn same_non_finite(expected: f64, got: f64) -> bool {
 }
 
 /// Compares `got` with `expected` elementwise.
-pub fn compare_tensor(
+pub fn compare_tensor<S: ndarray::Data<Elem = f64>>(
     name: &str,
     expected: &ArrayD<f64>,
-    got: &ArrayD<f64>,
+    got: &ndarray::ArrayBase<S, ndarray::IxDyn>,
     tol: Tolerance,
 ) -> TensorComparison {
     if expected.shape() != got.shape() {
@@ -568,7 +568,7 @@ impl CompareReport {
 pub fn compare_results(
     op: &dyn crate::registry::Op,
     expected: &crate::tensor::TensorMap,
-    got: &crate::tensor::TensorMap,
+    got: &impl crate::tensor::TensorSource,
     candidate: &str,
     atol: Option<f64>,
     rtol: Option<f64>,
@@ -606,8 +606,8 @@ pub fn compare_results(
         } else {
             tolerance
         };
-        let comparison = match got.get(name) {
-            Some(g) => compare_tensor(name, e, g, tol),
+        let comparison = match got.tensor(name) {
+            Some(g) => compare_tensor(name, e, &g, tol),
             None if role == Some(Role::Intermediate) => continue,
             None => TensorComparison::problem(name, format!("missing from {candidate}")),
         };

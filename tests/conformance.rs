@@ -57,7 +57,11 @@ fn the_oracle_passes_its_own_golden_cases_for_every_op() {
 #[test]
 fn the_reordered_plane_sweep_passes_the_golden_cases() {
     let report = check_golden("plane-sweep", &CheckOptions::default(), |case| {
-        plane_sweep(Variant::Reordered, &case.params, &case.inputs_with_cotangents())
+        plane_sweep(
+            Variant::Reordered,
+            &case.params,
+            &case.inputs_with_cotangents(),
+        )
     })
     .unwrap();
     assert!(report.all_passed(), "{}", render_reports(&[report]));

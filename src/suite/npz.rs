@@ -45,20 +45,19 @@ pub fn read_npz(path: &Path) -> Result<TensorMap> {
         .map_err(|e| Error::format(path, e.to_string()))?;
     let mut map = TensorMap::new();
     for name in names {
-        let array: ArrayD<f64> =
-            match reader.by_name::<OwnedRepr<f64>, IxDyn>(&name) {
-                Ok(a) => a,
-                Err(ReadNpzError::Npy(ndarray_npy::ReadNpyError::WrongDescriptor(_))) => {
-                    let a: ArrayD<f32> = reader.by_name(&name).map_err(|e| {
-                        Error::format(
-                            path,
-                            format!("array `{name}`: expected dtype float64 or float32 ({e})"),
-                        )
-                    })?;
-                    a.mapv(f64::from)
-                }
-                Err(e) => return Err(Error::format(path, format!("array `{name}`: {e}"))),
-            };
+        let array: ArrayD<f64> = match reader.by_name::<OwnedRepr<f64>, IxDyn>(&name) {
+            Ok(a) => a,
+            Err(ReadNpzError::Npy(ndarray_npy::ReadNpyError::WrongDescriptor(_))) => {
+                let a: ArrayD<f32> = reader.by_name(&name).map_err(|e| {
+                    Error::format(
+                        path,
+                        format!("array `{name}`: expected dtype float64 or float32 ({e})"),
+                    )
+                })?;
+                a.mapv(f64::from)
+            }
+            Err(e) => return Err(Error::format(path, format!("array `{name}`: {e}"))),
+        };
         // C order (what NumPy writes by default) is kept as read; Fortran order is
         // rewritten once, since every op indexes row-major memory.
         let array = if array.is_standard_layout() {

@@ -297,7 +297,13 @@ impl OpReport {
     }
 
     /// Closes case `case_id`: a pass if `reasons` is empty, else a failure.
-    pub fn finish_case(&mut self, case_id: u32, name: &str, flags: &[String], reasons: Vec<String>) {
+    pub fn finish_case(
+        &mut self,
+        case_id: u32,
+        name: &str,
+        flags: &[String],
+        reasons: Vec<String>,
+    ) {
         if reasons.is_empty() {
             self.passed += 1;
         } else {
@@ -588,12 +594,7 @@ pub fn compare_results(
     let (out_tol, grad_tol) = op.default_tolerance();
     let pick = |t: Tolerance| Tolerance::new(atol.unwrap_or(t.atol), rtol.unwrap_or(t.rtol));
     let (tolerance, gradient_tolerance) = (pick(out_tol), pick(grad_tol));
-    let role_of = |name: &str| {
-        op.tensors()
-            .iter()
-            .find(|d| d.name == name)
-            .map(|d| d.role)
-    };
+    let role_of = |name: &str| op.tensors().iter().find(|d| d.name == name).map(|d| d.role);
     let mut rows = Vec::new();
     for (name, e) in expected {
         let role = role_of(name);

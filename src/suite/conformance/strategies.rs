@@ -99,7 +99,14 @@ impl OpStrategy for PlaneSweepStrategy {
         "plane-sweep"
     }
     fn cases(&self) -> BoxedStrategy<RandomCase> {
-        (profile(), 1usize..=2, 1usize..=2, 1usize..=4, 1usize..=2, 2usize..=6)
+        (
+            profile(),
+            1usize..=2,
+            1usize..=2,
+            1usize..=4,
+            1usize..=2,
+            2usize..=6,
+        )
             .prop_flat_map(|(profile, n, c, d, rows, cols)| {
                 let mut p = PlaneSweepParams::for_profile(profile);
                 p.depth_bins.count = d;
@@ -124,7 +131,10 @@ impl OpStrategy for PlaneSweepStrategy {
                 let mut inputs = TensorMap::new();
                 inputs.insert("feat_left".into(), left);
                 inputs.insert("feat_right".into(), right);
-                inputs.insert("focal_baseline".into(), ndarray::Array1::from(fl).into_dyn());
+                inputs.insert(
+                    "focal_baseline".into(),
+                    ndarray::Array1::from(fl).into_dyn(),
+                );
                 inputs.insert("d_volume".into(), d_volume);
                 RandomCase {
                     profile,
@@ -146,7 +156,14 @@ impl OpStrategy for DepthLossStrategy {
         "depth-loss"
     }
     fn cases(&self) -> BoxedStrategy<RandomCase> {
-        (profile(), 1usize..=2, 2usize..=6, 1usize..=3, 1usize..=3, 0usize..4)
+        (
+            profile(),
+            1usize..=2,
+            2usize..=6,
+            1usize..=3,
+            1usize..=3,
+            0usize..4,
+        )
             .prop_flat_map(|(profile, n, d, h, w, target)| {
                 let mut p = DepthLossParams::for_profile(profile);
                 p.depth_bins.count = d;

@@ -24,6 +24,7 @@ fn runner(cases: u32) -> TestRunner {
     )
 }
 
+#[allow(clippy::result_large_err)] // proptest's own error type, returned as is
 fn random_check(variant: Variant, cases: u32) -> Result<(), TestError<RandomCase>> {
     let op = by_name("plane-sweep").unwrap();
     runner(cases).run(&for_op("plane-sweep").unwrap(), |case| {

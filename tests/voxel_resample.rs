@@ -693,9 +693,10 @@ fn bad_inputs_get_named_errors() {
     let mut params = op.default_params(Profile::Paper);
     params["validity"] = serde_json::json!("everything");
     let case = vr_cases::paper_samples_on_nodes_first_and_last_level();
+    // A parameter error names the parameters (the CLI adds the file), not the inputs.
     assert!(matches!(
         op.run(&params, &case.inputs, "test"),
-        Err(Error::Format { .. })
+        Err(Error::Param { ref name, .. }) if name == "parameters"
     ));
 }
 

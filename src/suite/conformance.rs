@@ -208,7 +208,7 @@ pub fn check_against_oracle(
         let role = op
             .tensors()
             .iter()
-            .find(|d| &d.name == name)
+            .find(|d| d.name == name)
             .map(|d| d.role);
         let tol = if role == Some(Role::Gradient) {
             grad_tol

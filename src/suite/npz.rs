@@ -16,10 +16,9 @@
 //! old one or the complete new one. By default the data is NOT synced to the disk
 //! ([`Durability::Atomic`]): after a power failure or an OS crash the file may be
 //! missing or, on some file systems, empty. [`Durability::Synced`] (`liga-ref run
-//! --sync`) calls `fsync` on the file before the rename and on the directory after it;
-//! for a 0.93 GB paper-size result that adds about 2–3 s on this machine's disk
-//! (README, benchmark table), which is why it is not the default: the results can
-//! always be recomputed.
+//! --sync`) calls `fsync` on the file before the rename and on the directory after it,
+//! which waits for the device to write the data (README, benchmark table); it is not
+//! the default because results can always be recomputed.
 
 use std::fs::File;
 use std::io::{BufReader, BufWriter, Write};

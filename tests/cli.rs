@@ -353,3 +353,90 @@ fn verify_of_a_directory_without_candidates_fails_with_exit_1() {
     assert!(text(&o).contains("missing"), "{}", text(&o));
     let _ = fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn run_writes_the_primary_results_unless_told_otherwise() {
+    let dir = scratch("run_outputs");
+    let (inputs, out) = (dir.join("in.npz"), dir.join("out.npz"));
+    let o = run(&[
+        "inputs",
+        "depth-loss",
+        "--profile",
+        "paper",
+        "--out",
+        s(&inputs),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let base = [
+        "run",
+        "depth-loss",
+        "--profile",
+        "paper",
+        "--inputs",
+        s(&inputs),
+        "--out",
+        s(&out),
+    ];
+    let keys = |extra: &[&str]| {
+        let o = run(&[&base[..], extra].concat());
+        assert!(o.status.success(), "{}", text(&o));
+        read_npz(&out).unwrap().into_keys().collect::<Vec<_>>()
+    };
+    assert_eq!(keys(&[]), ["d_cost", "loss", "num_valid"]);
+    assert_eq!(keys(&["--outputs", "target,loss"]), ["loss", "target"]);
+    assert_eq!(keys(&["--all-outputs", "--sync"]).len(), 5);
+    let o = run(&[&base[..], &["--outputs", "volume"]].concat());
+    assert_eq!(o.status.code(), Some(2));
+    assert!(
+        text(&o).contains("`volume` is not a result of `depth-loss`"),
+        "{}",
+        text(&o)
+    );
+    assert_no_panic(&o);
+}
+
+#[test]
+fn a_parameter_error_names_the_parameters_file_and_one_imitation_pair_is_enough() {
+    let dir = scratch("imitation_pair");
+    let (inputs, params, out) = (dir.join("in.npz"), dir.join("p.json"), dir.join("o.npz"));
+    let o = run(&[
+        "inputs",
+        "imitation",
+        "--profile",
+        "paper",
+        "--out",
+        s(&inputs),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let mut bev_only = read_npz(&inputs).unwrap();
+    bev_only.retain(|k, _| !k.ends_with("_volume"));
+    write_npz(&inputs, &bev_only).unwrap();
+    let mut p: serde_json::Value =
+        serde_json::from_slice(&run(&["params", "imitation"]).stdout).unwrap();
+    p.as_object_mut().unwrap().remove("volume");
+    fs::write(&params, p.to_string()).unwrap();
+    let args = [
+        "run",
+        "imitation",
+        "--params",
+        s(&params),
+        "--inputs",
+        s(&inputs),
+        "--out",
+        s(&out),
+    ];
+    let o = run(&args);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(read_npz(&out).unwrap().contains_key("loss_bev"));
+    p.as_object_mut().unwrap().remove("bev");
+    fs::write(&params, p.to_string()).unwrap();
+    let o = run(&args);
+    assert_eq!(o.status.code(), Some(2));
+    let msg = text(&o);
+    assert!(
+        msg.contains(&format!("cannot read {}", params.display())),
+        "{msg}"
+    );
+    assert!(msg.contains("no `bev` entry"), "{msg}");
+    assert_no_panic(&o);
+}

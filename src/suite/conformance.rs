@@ -205,11 +205,7 @@ pub fn check_against_oracle(
     let (out_tol, grad_tol) = op.default_tolerance();
     let mut problems = Vec::new();
     for (name, e) in &expected {
-        let role = op
-            .tensors()
-            .iter()
-            .find(|d| d.name == name)
-            .map(|d| d.role);
+        let role = op.tensors().iter().find(|d| d.name == name).map(|d| d.role);
         let tol = if role == Some(Role::Gradient) {
             grad_tol
         } else {

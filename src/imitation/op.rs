@@ -32,30 +32,34 @@ pub const MASK_TOLERANCE: Tolerance = Tolerance::new(0.0, 0.0);
 /// The pair names of the loss op, in the order their losses are summed.
 pub const PAIRS: [&str; 2] = ["bev", "volume"];
 
-/// Parameters of the loss op: one [`ImitationParams`] per pair.
+/// Parameters of the loss op: one [`ImitationParams`] per pair. A pair may be left
+/// out (JSON: no `bev` or no `volume` entry) when the inputs do not give it either.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ImitationSetParams {
     /// The `bev` pair (upstream `spatial_features_2d`, 64 channels, `conv2d` adapter).
-    pub bev: ImitationParams,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub bev: Option<ImitationParams>,
     /// The `volume` pair (upstream `volume_features`, 32 channels, `conv3d` adapter).
-    pub volume: ImitationParams,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub volume: Option<ImitationParams>,
 }
 
 impl ImitationSetParams {
     /// Both pairs with the profile's parameters (the final config treats them alike).
     pub fn for_profile(profile: Profile) -> Self {
         ImitationSetParams {
-            bev: ImitationParams::for_profile(profile),
-            volume: ImitationParams::for_profile(profile),
+            bev: Some(ImitationParams::for_profile(profile)),
+            volume: Some(ImitationParams::for_profile(profile)),
         }
     }
 
-    fn of(&self, pair: &str) -> &ImitationParams {
+    /// The parameters of `pair` (`bev` or `volume`), if given.
+    pub fn of(&self, pair: &str) -> Option<&ImitationParams> {
         if pair == "bev" {
-            &self.bev
+            self.bev.as_ref()
         } else {
-            &self.volume
+            self.volume.as_ref()
         }
     }
 }
@@ -492,6 +496,16 @@ impl Op for ImitationLossOp {
                 }
                 continue;
             }
+            let pp = p.of(pair).ok_or_else(|| {
+                Error::param(
+                    "parameters",
+                    format!(
+                        "the inputs give `{}` but the parameters have no `{pair}` entry \
+                         (see `liga-ref params imitation`)",
+                        n("stereo")
+                    ),
+                )
+            })?;
             any = true;
             let stereo = take_dyn(inputs, &n("stereo"), "(N, C_in, ...)", source)?;
             let weight = take::<Ix2>(inputs, &n("weight"), "(C_out, C_in)", source)?;
@@ -511,7 +525,6 @@ impl Op for ImitationLossOp {
                 fg_mask: fg.view(),
                 scale: scale.as_ref().map(|s| s.view()),
             };
-            let pp = p.of(pair);
             let res = imitation::forward(&x, pp)?;
             total += res.loss;
             out.insert(n("loss"), scalar(res.loss));
@@ -545,14 +558,20 @@ impl Op for ImitationLossOp {
         // Paper size: the profile's own BEV grid and range (300 × 288 over the paper's
         // range, 304 × 288 over upstream's; spec/conventions.md, "One BEV grid per
         // profile"), taken from the `bev` pair's profile. Toy size keeps upstream's range.
-        let [n_y, n_x] = crate::anchors::bev_grid(p.bev.profile);
+        // The profile of whichever pair is given (`bev` first).
+        let profile = p
+            .bev
+            .or(p.volume)
+            .map(|pair| pair.profile)
+            .ok_or_else(|| Error::param("parameters", "neither a `bev` nor a `volume` pair"))?;
+        let [n_y, n_x] = crate::anchors::bev_grid(profile);
         let (c_bev, c_vol, z, y, x, boxes) = match size {
             ExampleSize::Toy => (3, 2, 2, 6, 5, 2),
             ExampleSize::Paper => (64, 32, 5, n_y, n_x, 40),
         };
         let range = match size {
             ExampleSize::Toy => UPSTREAM_RANGE,
-            ExampleSize::Paper => ForegroundMaskParams::for_profile(p.bev.profile).range,
+            ExampleSize::Paper => ForegroundMaskParams::for_profile(profile).range,
         };
         let mut rng = SeededRng::new(seed);
         let mut map = TensorMap::new();
@@ -563,7 +582,9 @@ impl Op for ImitationLossOp {
             } else {
                 (c_vol, vec![z, y, x])
             };
-            let pp = p.of(pair);
+            let Some(pp) = p.of(pair) else {
+                continue;
+            };
             let mut mask_params = ForegroundMaskParams::for_profile(pp.profile);
             mask_params.range = range;
             mask_params.grid = spatial.clone();

@@ -3,6 +3,7 @@
 //! is an equation of the paper.
 
 pub mod cases;
+pub mod conformance;
 pub mod fixtures;
 pub mod float32;
 pub mod npz;

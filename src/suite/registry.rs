@@ -21,7 +21,7 @@ use crate::fixtures::FixtureFile;
 use crate::float32::F32Judgement;
 use crate::gradcheck::Tolerance;
 use crate::profile::Profile;
-use crate::tensor::TensorMap;
+use crate::tensor::{TensorMap, TensorViews};
 use crate::{
     anchors, bev, box_coder, depth_estimate, depth_loss, depth_metrics, det_loss, eval, imitation,
     iou3d, iou_loss, plane_sweep, prob_volume, target_assign, voxel_resample,
@@ -43,6 +43,10 @@ pub enum Role {
     Output,
     /// Returned by `run` when the cotangents are given.
     Gradient,
+    /// An output kept for diagnosis (e.g. the depth loss's target distribution): in the
+    /// fixtures like any output, but `liga-ref run` writes it only when asked for by
+    /// name (`--outputs`), since at paper size it can dwarf the primary results.
+    Intermediate,
 }
 
 impl Role {
@@ -54,7 +58,18 @@ impl Role {
             Role::Cotangent => "cotangent (optional)",
             Role::Output => "output",
             Role::Gradient => "gradient",
+            Role::Intermediate => "output (on request)",
         }
+    }
+
+    /// Whether `run` returns a tensor of this role (an output, gradient or intermediate).
+    pub fn is_result(self) -> bool {
+        matches!(self, Role::Output | Role::Gradient | Role::Intermediate)
+    }
+
+    /// Whether `liga-ref run` writes a tensor of this role by default.
+    pub fn is_primary_result(self) -> bool {
+        matches!(self, Role::Output | Role::Gradient)
     }
 }
 
@@ -99,6 +114,14 @@ impl TensorDoc {
     /// The gradient of an input.
     pub const fn gradient(name: &'static str, layout: &'static str, meaning: &'static str) -> Self {
         Self::new(name, layout, Role::Gradient, meaning)
+    }
+    /// An intermediate output: stored in fixtures, written by `run` only on request.
+    pub const fn intermediate(
+        name: &'static str,
+        layout: &'static str,
+        meaning: &'static str,
+    ) -> Self {
+        Self::new(name, layout, Role::Intermediate, meaning)
     }
     const fn new(
         name: &'static str,
@@ -190,6 +213,21 @@ pub trait Op: Sync {
         inputs: &TensorMap,
         source: &str,
     ) -> Result<TensorMap>;
+    /// [`Op::run`] on borrowed tensors. The default copies them into a [`TensorMap`];
+    /// an op whose adapter only borrows its inputs overrides it, so that the Python
+    /// module hands NumPy arrays over without a copy.
+    fn run_views(
+        &self,
+        params: &serde_json::Value,
+        inputs: &TensorViews,
+        source: &str,
+    ) -> Result<TensorMap> {
+        let owned: TensorMap = inputs
+            .iter()
+            .map(|(k, v)| (k.clone(), v.to_owned()))
+            .collect();
+        self.run(params, &owned, source)
+    }
     /// Seeded random inputs of the given size (with cotangents if asked).
     fn example_inputs(
         &self,
@@ -357,14 +395,31 @@ pub fn by_name(name: &str) -> Result<&'static dyn Op> {
         .ok_or_else(|| Error::UnknownOp(name.to_string()))
 }
 
-/// Parses an op's parameter struct from JSON; `source` names the file in errors.
-pub fn parse_params<T: DeserializeOwned>(params: &serde_json::Value, source: &str) -> Result<T> {
-    serde_json::from_value(params.clone())
-        .map_err(|e| Error::format(source, format!("parameters: {e}")))
+/// Parses an op's parameter struct from JSON. The error is an [`Error::Param`] named
+/// `parameters` (the command line names the parameters file in it, see
+/// [`name_parameters_source`]); `_source` is where the inputs came from, which a
+/// parameter error is not about.
+pub fn parse_params<T: DeserializeOwned>(params: &serde_json::Value, _source: &str) -> Result<T> {
+    serde_json::from_value(params.clone()).map_err(|e| Error::param("parameters", e.to_string()))
+}
+
+/// Names the parameters' source (a file, or `paper defaults`) in an error about the
+/// parameters as a whole, so that it does not point at the inputs file.
+pub fn name_parameters_source(e: Error, params_source: &str) -> Error {
+    match e {
+        Error::Param { name, reason } if name == "parameters" => {
+            Error::format(params_source, format!("parameters: {reason}"))
+        }
+        e => e,
+    }
 }
 
 /// Errors if `inputs` holds a tensor the op does not read (a typo guard).
-pub fn reject_unknown_inputs(op: &dyn Op, inputs: &TensorMap, source: &str) -> Result<()> {
+pub fn reject_unknown_inputs<T>(
+    op: &dyn Op,
+    inputs: &std::collections::BTreeMap<String, T>,
+    source: &str,
+) -> Result<()> {
     let known: Vec<&str> = op
         .tensors()
         .iter()

@@ -101,7 +101,8 @@ pub struct TensorComparison {
 }
 
 impl TensorComparison {
-    fn problem(name: &str, problem: String) -> Self {
+    /// A comparison that could not be made (missing tensor, wrong shape).
+    pub fn problem(name: &str, problem: String) -> Self {
         TensorComparison {
             name: name.to_string(),
             passed: false,
@@ -139,10 +140,10 @@ fn same_non_finite(expected: f64, got: f64) -> bool {
 }
 
 /// Compares `got` with `expected` elementwise.
-pub fn compare_tensor(
+pub fn compare_tensor<S: ndarray::Data<Elem = f64>>(
     name: &str,
     expected: &ArrayD<f64>,
-    got: &ArrayD<f64>,
+    got: &ndarray::ArrayBase<S, ndarray::IxDyn>,
     tol: Tolerance,
 ) -> TensorComparison {
     compare_tensor_by(name, expected, got, |_, e| (tol.allowed(e), false))
@@ -187,10 +188,10 @@ pub fn compare_tensor_f32(
 
 /// The comparison loop: `rule(flat, expected)` gives the allowance at a row-major
 /// position and whether the position is exempt.
-fn compare_tensor_by(
+fn compare_tensor_by<S: ndarray::Data<Elem = f64>>(
     name: &str,
     expected: &ArrayD<f64>,
-    got: &ArrayD<f64>,
+    got: &ndarray::ArrayBase<S, ndarray::IxDyn>,
     rule: impl Fn(usize, f64) -> (f64, bool),
 ) -> TensorComparison {
     if expected.shape() != got.shape() {
@@ -305,9 +306,78 @@ pub struct OpReport {
 }
 
 impl OpReport {
+    /// An empty report on `op` (its id) with `cases` cases to come.
+    pub fn new(op: &str, implementation: Option<String>, cases: usize) -> Self {
+        OpReport {
+            op: op.to_string(),
+            implementation,
+            cases,
+            passed: 0,
+            max_abs: 0.0,
+            max_rel: 0.0,
+            worst: None,
+            failures: Vec::new(),
+            exempt_elements: 0,
+            exempt_cases: 0,
+        }
+    }
+
     /// Whether every case passed.
     pub fn all_passed(&self) -> bool {
         self.passed == self.cases && self.failures.is_empty()
+    }
+
+    /// Folds one tensor comparison of case `case_id` into the totals (largest errors,
+    /// the worst element, tracked through `worst_ratio`), and adds its description to
+    /// `reasons` if it failed. `verify` and [`crate::conformance`] both judge this way.
+    pub fn record(
+        &mut self,
+        worst_ratio: &mut f64,
+        case_id: u32,
+        cmp: &TensorComparison,
+        reasons: &mut Vec<String>,
+    ) {
+        if cmp.problem.is_none() {
+            self.max_abs = self.max_abs.max(cmp.max_abs);
+            self.max_rel = self.max_rel.max(cmp.max_rel);
+            if let Some(w) = &cmp.worst {
+                let err = (w.got - w.expected).abs();
+                let ratio = if w.allowed > 0.0 && err.is_finite() {
+                    err / w.allowed
+                } else if err == 0.0 {
+                    0.0
+                } else {
+                    f64::INFINITY
+                };
+                if ratio > *worst_ratio {
+                    *worst_ratio = ratio;
+                    self.worst = Some(format!("case {} {}{:?}", case_id, cmp.name, w.index));
+                }
+            }
+        }
+        if !cmp.passed {
+            reasons.push(cmp.describe());
+        }
+    }
+
+    /// Closes case `case_id`: a pass if `reasons` is empty, else a failure.
+    pub fn finish_case(
+        &mut self,
+        case_id: u32,
+        name: &str,
+        flags: &[String],
+        reasons: Vec<String>,
+    ) {
+        if reasons.is_empty() {
+            self.passed += 1;
+        } else {
+            self.failures.push(CaseFailure {
+                id: case_id,
+                name: name.to_string(),
+                flags: flags.to_vec(),
+                reasons,
+            });
+        }
     }
 }
 
@@ -370,7 +440,7 @@ pub fn read_suite(dir: &Path) -> Result<Vec<FixtureFile>> {
     Ok(files)
 }
 
-fn scaled(t: Tolerance, s: f64) -> Tolerance {
+pub(crate) fn scaled(t: Tolerance, s: f64) -> Tolerance {
     Tolerance::new(t.atol * s, t.rtol * s)
 }
 
@@ -420,18 +490,7 @@ fn verify_op(
     candidate_dir: &Path,
     options: &VerifyOptions,
 ) -> Result<OpReport> {
-    let mut report = OpReport {
-        op: fixture.op.clone(),
-        implementation: None,
-        cases: fixture.number_of_cases,
-        passed: 0,
-        max_abs: 0.0,
-        max_rel: 0.0,
-        worst: None,
-        failures: Vec::new(),
-        exempt_elements: 0,
-        exempt_cases: 0,
-    };
+    let mut report = OpReport::new(&fixture.op, None, fixture.number_of_cases);
     let path = candidate_dir.join(fixture.file_name());
     if !path.exists() {
         report.failures.push(CaseFailure {
@@ -558,28 +617,7 @@ fn verify_op(
                                 Err(err) => TensorComparison::problem(name, err.to_string()),
                             },
                         };
-                        if cmp.problem.is_none() {
-                            report.max_abs = report.max_abs.max(cmp.max_abs);
-                            report.max_rel = report.max_rel.max(cmp.max_rel);
-                            if let Some(w) = &cmp.worst {
-                                let err = (w.got - w.expected).abs();
-                                let ratio = if w.allowed > 0.0 && err.is_finite() {
-                                    err / w.allowed
-                                } else if err == 0.0 {
-                                    0.0
-                                } else {
-                                    f64::INFINITY
-                                };
-                                if ratio > worst_ratio {
-                                    worst_ratio = ratio;
-                                    report.worst =
-                                        Some(format!("case {} {}{:?}", case.id, name, w.index));
-                                }
-                            }
-                        }
-                        if !cmp.passed {
-                            reasons.push(cmp.describe());
-                        }
+                        report.record(&mut worst_ratio, case.id, &cmp, &mut reasons);
                     }
                 }
             }
@@ -588,16 +626,7 @@ fn verify_op(
             report.exempt_elements += case_exempt;
             report.exempt_cases += 1;
         }
-        if reasons.is_empty() {
-            report.passed += 1;
-        } else {
-            report.failures.push(CaseFailure {
-                id: case.id,
-                name: case.name.clone(),
-                flags: case.flags.clone(),
-                reasons,
-            });
-        }
+        report.finish_case(case.id, &case.name, &case.flags, reasons);
     }
     for (id, _) in by_id {
         report.failures.push(CaseFailure {
@@ -659,6 +688,132 @@ pub fn render_reports(reports: &[OpReport]) -> String {
     let total: usize = reports.iter().map(|r| r.cases).sum();
     let passed: usize = reports.iter().map(|r| r.passed).sum();
     let _ = writeln!(out, "{passed} of {total} cases passed");
+    out
+}
+
+/// One row of `liga-ref compare`'s table: a tensor of the oracle's results.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CompareRow {
+    /// The oracle's shape of the tensor.
+    pub shape: Vec<usize>,
+    /// Whether it is a gradient (compared with the gradient tolerance).
+    pub is_gradient: bool,
+    /// The comparison (`problem` says `missing from …` when the candidate lacks it).
+    pub comparison: TensorComparison,
+}
+
+/// What `liga-ref compare` (and `liga_ref.compare` in Python) reports.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CompareReport {
+    /// One row per compared tensor, ordered by name.
+    pub rows: Vec<CompareRow>,
+    /// The tolerance applied to outputs.
+    pub tolerance: Tolerance,
+    /// The tolerance applied to gradients.
+    pub gradient_tolerance: Tolerance,
+}
+
+impl CompareReport {
+    /// Whether every compared tensor passed.
+    pub fn all_passed(&self) -> bool {
+        self.rows.iter().all(|r| r.comparison.passed)
+    }
+}
+
+/// Compares a candidate's results `got` with the oracle's `expected` for `op`.
+///
+/// Compared: every primary output and gradient (a missing one fails), and each
+/// intermediate output ([`crate::registry::Role::Intermediate`]) the candidate gives;
+/// with `forward_only`, no gradients. `atol`/`rtol` override the op's f64 tolerances
+/// (they must be finite and >= 0); `candidate` names the candidate in messages.
+pub fn compare_results(
+    op: &dyn crate::registry::Op,
+    expected: &crate::tensor::TensorMap,
+    got: &impl crate::tensor::TensorSource,
+    candidate: &str,
+    atol: Option<f64>,
+    rtol: Option<f64>,
+    forward_only: bool,
+) -> Result<CompareReport> {
+    use crate::registry::Role;
+    for (name, v) in [("atol", atol), ("rtol", rtol)] {
+        if let Some(v) = v {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(Error::param(
+                    name,
+                    format!("must be finite and >= 0, got {v}"),
+                ));
+            }
+        }
+    }
+    let (out_tol, grad_tol) = op.default_tolerance();
+    let pick = |t: Tolerance| Tolerance::new(atol.unwrap_or(t.atol), rtol.unwrap_or(t.rtol));
+    let (tolerance, gradient_tolerance) = (pick(out_tol), pick(grad_tol));
+    let role_of = |name: &str| op.tensors().iter().find(|d| d.name == name).map(|d| d.role);
+    let mut rows = Vec::new();
+    for (name, e) in expected {
+        let role = role_of(name);
+        let is_gradient = role == Some(Role::Gradient);
+        if is_gradient && forward_only {
+            continue;
+        }
+        let tol = if is_gradient {
+            gradient_tolerance
+        } else {
+            tolerance
+        };
+        let comparison = match got.tensor(name) {
+            Some(g) => compare_tensor(name, e, &g, tol),
+            None if role == Some(Role::Intermediate) => continue,
+            None => TensorComparison::problem(name, format!("missing from {candidate}")),
+        };
+        rows.push(CompareRow {
+            shape: e.shape().to_vec(),
+            is_gradient,
+            comparison,
+        });
+    }
+    Ok(CompareReport {
+        rows,
+        tolerance,
+        gradient_tolerance,
+    })
+}
+
+/// The table `liga-ref compare` prints.
+pub fn render_compare(report: &CompareReport) -> String {
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        "{:<18} {:<24} {:>12} {:>12} {:>6}  worst element",
+        "tensor", "shape", "max |err|", "max rel err", "pass"
+    );
+    for row in &report.rows {
+        let cmp = &row.comparison;
+        let worst = match (&cmp.problem, &cmp.worst) {
+            (Some(p), _) => p.clone(),
+            (None, Some(w)) => format!("{:?}: expected {:e}, got {:e}", w.index, w.expected, w.got),
+            (None, None) => "-".into(),
+        };
+        let _ = writeln!(
+            out,
+            "{:<18} {:<24} {:>12.3e} {:>12.3e} {:>6}  {}",
+            cmp.name,
+            format!("{:?}", row.shape),
+            cmp.max_abs,
+            cmp.max_rel,
+            if cmp.passed { "yes" } else { "NO" },
+            worst
+        );
+    }
+    let _ = writeln!(
+        out,
+        "tolerance: outputs atol {:e} rtol {:e}; gradients atol {:e} rtol {:e}",
+        report.tolerance.atol,
+        report.tolerance.rtol,
+        report.gradient_tolerance.atol,
+        report.gradient_tolerance.rtol
+    );
     out
 }
 

@@ -3,7 +3,7 @@
 //!
 //! ```text
 //! IoU_3d(a, b) = I / U,   I = A_bev(a ∩ b) · h(a ∩ b),   U = V_a + V_b − I
-//! A_bev(a ∩ b)  area of the intersection of the two BEV rectangles (convex clipping + shoelace)
+//! A_bev(a ∩ b)  area of the intersection of the two BEV rectangles
 //! h(a ∩ b)      = max(0, min(top_a, top_b) − max(bottom_a, bottom_b))
 //! V = dx · dy · dz
 //! ```
@@ -13,23 +13,39 @@
 //! the paper profile divides by `U`. Neither profile reproduces the upstream overlap
 //! kernel's 1 cm corner margin (`spec/iou3d.md`, "The upstream margin").
 //!
-//! **Algorithm.** Box `a`'s BEV rectangle is clipped by the four half-planes of box `b`
-//! (Sutherland–Hodgman, in the order of `b`'s edges, closed half-planes) in coordinates
-//! relative to `a`'s centre. Every vertex of the result keeps its *provenance*: a corner of
-//! `a`, a corner of `b`, or the crossing of edge `i` of `a` with edge `j` of `b`; its
-//! position is always recomputed from the original corners (never from earlier clipped
-//! vertices), and the signed distance of a vertex to a line it lies on by construction is
-//! exactly 0. The gradient runs backward through the shoelace formula, the crossings
-//! (line–line intersections) and the corners to the seven box parameters of both boxes.
+//! **Decisions, then values.** Which piece of the piecewise-smooth IoU a pair is on (which
+//! face bounds the overlap, which vertices the BEV polygon has) is decided on the exact
+//! real rectangles of the f64 parameters ([`exact`]); values and gradients are then
+//! evaluated in f64 on that piece. Two BEV paths:
+//!
+//! * **equal headings** (`h_a == h_b`, the only case in which edges can coincide, corners
+//!   can lie on edges or rectangles can touch): the overlap is the product of two interval
+//!   overlaps in the common frame, decided exactly; ties go to `a`;
+//! * **different headings**: `a`'s rectangle is clipped by the four half-planes of `b`
+//!   (Sutherland–Hodgman, in `b`'s edge order) in coordinates relative to `a`'s centre; no
+//!   vertex can lie exactly on a line, and each side test is certified by a forward error
+//!   bound.
+//!
+//! Every vertex of the polygon keeps its *provenance* — a corner of `a`, a corner of `b`,
+//! or the crossing of edge `i` of `a` with edge `j` of `b` — and its position is always
+//! recomputed from the original corners. The gradient runs backward through the shoelace
+//! formula, the crossings (line–line intersections) and the corners to the seven box
+//! parameters of both boxes. A pair whose decisions f64 cannot certify, or whose polygon
+//! has a crossing of nearly parallel edges, is reported as ill-conditioned
+//! ([`IouDetail::ill_conditioned`]).
 //!
 //! Box corners and edges: see [`crate::boxes::Box3d::bev_corners`] (edge `k` runs from
 //! corner `k` to corner `k + 1 mod 4`, counter-clockwise).
 
 pub mod cases;
+mod exact;
 pub mod op;
+
+use core::cmp::Ordering;
 
 use serde::{Deserialize, Serialize};
 
+use self::exact::{has_kink, Axis, Sign, UNIT_ROUNDOFF};
 use crate::boxes::Box3d;
 use crate::profile::Profile;
 use crate::{Error, Result};
@@ -49,6 +65,13 @@ pub const UPSTREAM_CORNER_MARGIN: f64 = 1e-2;
 /// 1e-6 m, about one float32 ulp of a coordinate of 10 m (upstream's kernel cannot
 /// resolve less), far above f64 rounding of the corners and far below the margin.
 pub const MARGIN_FLAG_SLACK: f64 = 1e-6;
+
+/// The largest crossing condition `κ = |e_a|₁ |e_b|₁ / |e_a × e_b|` (about `1/sin θ` for
+/// edges at angle `θ`) of a polygon whose gradient the oracle promises. Beyond it the f64
+/// gradient error, about `0.3 · 2^-53 · κ` relative (measured: 3.4e-8 at `θ = 1e-9`), can
+/// exceed the fixtures' gradient tolerance (`atol 1e-11`, `rtol 1e-9`); 1e4 keeps it below
+/// 1e-12.
+pub const MAX_CROSSING_CONDITION: f64 = 1e4;
 
 /// Parameters of the IoU.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -117,9 +140,9 @@ pub struct Clipped {
     pub vertices: Vec<Vertex>,
     /// Positions relative to `a`'s centre, same order.
     pub points: Vec<[f64; 2]>,
-    /// True if some vertex lay exactly on a clipping line that it is not on by
-    /// construction (a vertex on an edge, coincident edges, touching rectangles): the
-    /// overlap is not differentiable there and the gradient is one of its one-sided pieces.
+    /// True if, exactly, an edge end point of one rectangle lies on an edge line of the
+    /// other (coincident or collinear edges, a corner on an edge, touching rectangles):
+    /// possible only for equal headings (`spec/iou3d.md`, "Decisions").
     pub degenerate: bool,
 }
 
@@ -160,8 +183,21 @@ impl Frame {
         }
     }
 
-    /// Signed distance (times the edge length) of vertex `v` to edge `j` of `b`:
-    /// positive inside. Exactly 0 when `v` lies on that line by construction.
+    /// `κ = |e_a|₁ |e_b|₁ / |e_a × e_b|` of a crossing (0 for a corner).
+    fn condition(&self, v: Vertex) -> f64 {
+        match v {
+            Vertex::Cross(i, j) => {
+                let ea = sub(self.ca[(i + 1) % 4], self.ca[i]);
+                let eb = sub(self.cb[(j + 1) % 4], self.cb[j]);
+                let norm1 = |e: [f64; 2]| e[0].abs() + e[1].abs();
+                norm1(ea) * norm1(eb) / cross(ea, eb).abs()
+            }
+            _ => 0.0,
+        }
+    }
+
+    /// Signed distance (times the edge length) of vertex `v` at `pos` to edge `j` of `b`,
+    /// positive inside, and whether it is 0 by construction (`v` lies on that line).
     fn side(&self, v: Vertex, pos: [f64; 2], j: usize) -> (f64, bool) {
         let on_line = match v {
             Vertex::CornerB(k) => k == j || k == (j + 1) % 4,
@@ -200,33 +236,70 @@ fn crossing(line: Line, j: usize) -> Vertex {
     }
 }
 
-/// Clips `a`'s BEV rectangle by `b`'s (closed half-planes) and returns the intersection
-/// polygon with the provenance of each vertex. An empty `vertices` means no overlap.
-pub fn clip_bev(a: &Box3d, b: &Box3d) -> Clipped {
-    let frame = Frame::new(a, b);
-    // (vertex, line of the edge leaving it)
-    let mut poly: Vec<(Vertex, Line)> = (0..4).map(|k| (Vertex::CornerA(k), Line::A(k))).collect();
-    let mut degenerate = false;
+/// At most 8 vertices: each of the four clips adds at most one to a convex polygon.
+const MAX_VERTICES: usize = 8;
+
+/// A small polygon with provenance, without allocation.
+#[derive(Clone, Copy)]
+struct Poly {
+    v: [(Vertex, Line); MAX_VERTICES],
+    n: usize,
+}
+
+impl Poly {
+    fn push(&mut self, item: (Vertex, Line)) {
+        self.v[self.n] = item;
+        self.n += 1;
+    }
+}
+
+/// The scale of the side tests' error bounds: an upper bound of every coordinate
+/// magnitude relative to `a`'s centre.
+fn frame_scale(a: &Box3d, b: &Box3d) -> f64 {
+    (b.x - a.x).abs() + (b.y - a.y).abs() + (a.dx + a.dy).max(b.dx + b.dy)
+}
+
+/// Forward error bound of [`Frame::side`] for a vertex of crossing condition `kappa`.
+///
+/// Corners: `cx + (u c − v s)` with `cx = fl(x_b − x_a)` and `libm` sine and cosine
+/// (within 1 ulp) has absolute error `<= 8 u L` (`u = 2^-53`, `L` = [`frame_scale`]);
+/// a side `cross(q₂ − q, p − q)` of terms `<= 2L` then errs by `<= 170 u L²`. A crossing
+/// moves by at most `(1 + κ)` times the line error, so its side errs by
+/// `<= 170 u L² (1 + 2κ)`. The bound used, `512 u L² (1 + κ)`, is above both.
+fn side_bound(scale: f64, kappa: f64) -> f64 {
+    512.0 * UNIT_ROUNDOFF * scale * scale * (1.0 + kappa)
+}
+
+/// The clipping of [`clip_bev`] with the certification of every side test.
+fn clip_general(a: &Box3d, b: &Box3d, frame: &Frame) -> (Poly, bool) {
+    let scale = frame_scale(a, b);
+    let mut poly = Poly {
+        v: [(Vertex::CornerA(0), Line::A(0)); MAX_VERTICES],
+        n: 0,
+    };
+    for k in 0..4 {
+        poly.push((Vertex::CornerA(k), Line::A(k)));
+    }
+    let mut certain = true;
     for j in 0..4 {
-        if poly.is_empty() {
+        if poly.n == 0 {
             break;
         }
-        let pos: Vec<[f64; 2]> = poly.iter().map(|&(v, _)| frame.point(v)).collect();
-        let sides: Vec<f64> = poly
-            .iter()
-            .zip(&pos)
-            .map(|(&(v, _), &p)| {
-                let (s, by_construction) = frame.side(v, p, j);
-                if s == 0.0 && !by_construction {
-                    degenerate = true;
-                }
-                s
-            })
-            .collect();
-        let n = poly.len();
-        let mut out: Vec<(Vertex, Line)> = Vec::with_capacity(n + 2);
+        let mut sides = [0.0; MAX_VERTICES];
+        for k in 0..poly.n {
+            let v = poly.v[k].0;
+            let pos = frame.point(v);
+            let (s, by_construction) = frame.side(v, pos, j);
+            if !by_construction && !Sign::bounded(s, side_bound(scale, frame.condition(v))).certain
+            {
+                certain = false;
+            }
+            sides[k] = s;
+        }
+        let n = poly.n;
+        let mut out = Poly { v: poly.v, n: 0 };
         for k in 0..n {
-            let (v, line) = poly[k];
+            let (v, line) = poly.v[k];
             let (s_p, s_q) = (sides[k], sides[(k + 1) % n]);
             if s_p >= 0.0 {
                 // Kept; if it sits on the clip line and the polygon leaves the half-plane
@@ -246,17 +319,233 @@ pub fn clip_bev(a: &Box3d, b: &Box3d) -> Clipped {
         }
         poly = out;
     }
-    // Fewer than three vertices enclose no area (touching at a point or along an edge).
-    if poly.len() < 3 {
-        poly.clear();
+    // Fewer than three vertices enclose no area.
+    if poly.n < 3 {
+        poly.n = 0;
     }
-    let vertices: Vec<Vertex> = poly.iter().map(|&(v, _)| v).collect();
-    let points = vertices.iter().map(|&v| frame.point(v)).collect();
-    Clipped {
-        vertices,
-        points,
-        degenerate,
+    (poly, certain)
+}
+
+/// The two BEV axes of boxes with equal headings, in the common frame (`a` at the
+/// origin): `u` along `e = (cos h, sin h)`, `v` along `e⊥`.
+fn common_frame_axes(a: &Box3d, b: &Box3d) -> [Axis; 2] {
+    if a.heading == 0.0 {
+        // cos 0 = 1, sin 0 = 0 exactly: the offsets are x_b − x_a, y_b − y_a.
+        return [
+            Axis::exact(a.x, a.dx, b.x, b.dx),
+            Axis::exact(a.y, a.dy, b.y, b.dy),
+        ];
     }
+    if a.x == b.x && a.y == b.y {
+        // Coincident centres: δ = 0, the signs are those of ±dx_a ± dx_b.
+        return [
+            Axis::exact(0.0, a.dx, 0.0, b.dx),
+            Axis::exact(0.0, a.dy, 0.0, b.dy),
+        ];
+    }
+    // h ≠ 0 and Δ ≠ 0: δ + r is never 0 (module `exact`), read its sign from f64 with the
+    // bound 16 u (|Δx| + |Δy| + ha + hb) (products, libm's 1-ulp sine and cosine and three
+    // roundings, each <= 8 u of that sum).
+    let (s, c) = (libm::sin(a.heading), libm::cos(a.heading));
+    let (ddx, ddy) = (b.x - a.x, b.y - a.y);
+    let du = ddx * c + ddy * s;
+    let dv = -(ddx * s) + ddy * c;
+    let bounded = |delta: f64, ha: f64, hb: f64| {
+        let bound = 16.0 * UNIT_ROUNDOFF * (ddx.abs() + ddy.abs() + ha + hb);
+        Axis::decide(move |sa, sb| Sign::bounded(delta + (sa * ha + sb * hb), bound))
+    };
+    [
+        bounded(du, a.dx / 2.0, b.dx / 2.0),
+        bounded(dv, a.dy / 2.0, b.dy / 2.0),
+    ]
+}
+
+/// The rectangle of the common-frame decisions as a provenance polygon: corner `k` of the
+/// overlap (`k` as in [`Box3d::bev_corners`]) lies on a `u` line (edge 3 at `u_lo`, edge 1
+/// at `u_hi`) and a `v` line (edge 0 at `v_lo`, edge 2 at `v_hi`), each owned by `a` or `b`.
+fn common_frame_polygon(u: &Axis, v: &Axis) -> Poly {
+    let mut poly = Poly {
+        v: [(Vertex::CornerA(0), Line::A(0)); MAX_VERTICES],
+        n: 0,
+    };
+    for k in 0..4 {
+        let (u_edge, u_from_a) = if k == 1 || k == 2 {
+            (1, u.top_a)
+        } else {
+            (3, u.bottom_a)
+        };
+        let (v_edge, v_from_a) = if k >= 2 {
+            (2, v.top_a)
+        } else {
+            (0, v.bottom_a)
+        };
+        let vertex = match (u_from_a, v_from_a) {
+            (true, true) => Vertex::CornerA(k),
+            (false, false) => Vertex::CornerB(k),
+            (true, false) => Vertex::Cross(u_edge, v_edge),
+            (false, true) => Vertex::Cross(v_edge, u_edge),
+        };
+        poly.push((vertex, Line::A(0)));
+    }
+    poly
+}
+
+/// Which piece of the BEV overlap was used.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum AreaPiece {
+    /// The overlap is exactly `a`'s rectangle: area `dx_a · dy_a`.
+    InsideB,
+    /// The overlap is exactly `b`'s rectangle: area `dx_b · dy_b`.
+    ContainsB,
+    /// Equal headings, partial overlap: `len_u · len_v` in the common frame.
+    Rectangle,
+    /// Different headings: the shoelace area of the clipped polygon.
+    Polygon,
+    /// No overlap (separated or touching).
+    Empty,
+}
+
+/// Everything the forward pass decides and computes about the BEV overlap.
+struct Bev {
+    area: f64,
+    piece: AreaPiece,
+    clipped: Clipped,
+    /// The factors of the kink rule (two axes for equal headings, one otherwise).
+    factors: [Axis; 2],
+    n_factors: usize,
+    /// Every decision that matters was certified, and no crossing is ill-conditioned.
+    well_conditioned: bool,
+}
+
+/// The BEV factor of the kink rule for different headings: smooth, overlapping or not.
+fn smooth_factor(overlapping: bool, certain: bool) -> Axis {
+    Axis {
+        top_a: true,
+        bottom_a: true,
+        arg: if overlapping {
+            Ordering::Greater
+        } else {
+            Ordering::Less
+        },
+        tie: false,
+        certain,
+    }
+}
+
+fn bev_analysis(a: &Box3d, b: &Box3d) -> Bev {
+    let frame = Frame::new(a, b);
+    let area_a = a.dx * a.dy;
+    let area_b = b.dx * b.dy;
+    if a.heading == b.heading {
+        let [u, v] = common_frame_axes(a, b);
+        let separated =
+            (u.arg == Ordering::Less && u.certain) || (v.arg == Ordering::Less && v.certain);
+        let degenerate = u.tie || v.tie || u.arg == Ordering::Equal || v.arg == Ordering::Equal;
+        let well_conditioned = separated || (u.certain && v.certain);
+        if u.arg != Ordering::Greater || v.arg != Ordering::Greater {
+            return Bev {
+                area: 0.0,
+                piece: AreaPiece::Empty,
+                clipped: Clipped {
+                    vertices: Vec::new(),
+                    points: Vec::new(),
+                    degenerate,
+                },
+                factors: [u, v],
+                n_factors: 2,
+                well_conditioned,
+            };
+        }
+        let poly = common_frame_polygon(&u, &v);
+        let vertices: Vec<Vertex> = poly.v[..poly.n].iter().map(|q| q.0).collect();
+        let points = vertices.iter().map(|&q| frame.point(q)).collect();
+        let clipped = Clipped {
+            vertices,
+            points,
+            degenerate,
+        };
+        let (piece, area) = if u.top_a && u.bottom_a && v.top_a && v.bottom_a {
+            (AreaPiece::InsideB, area_a)
+        } else if !u.top_a && !u.bottom_a && !v.top_a && !v.bottom_a {
+            (AreaPiece::ContainsB, area_b)
+        } else {
+            (AreaPiece::Rectangle, common_frame_area(a, b, &u, &v))
+        };
+        return Bev {
+            area,
+            piece,
+            clipped,
+            factors: [u, v],
+            n_factors: 2,
+            well_conditioned,
+        };
+    }
+    let (poly, certain) = clip_general(a, b, &frame);
+    let vertices: Vec<Vertex> = poly.v[..poly.n].iter().map(|q| q.0).collect();
+    let kappa = vertices
+        .iter()
+        .map(|&q| frame.condition(q))
+        .fold(0.0, f64::max);
+    let points: Vec<[f64; 2]> = vertices.iter().map(|&q| frame.point(q)).collect();
+    let all =
+        |f: fn(usize) -> Vertex| vertices.len() == 4 && (0..4).all(|k| vertices.contains(&f(k)));
+    let (piece, area) = if vertices.is_empty() {
+        (AreaPiece::Empty, 0.0)
+    } else if all(Vertex::CornerA) {
+        (AreaPiece::InsideB, area_a)
+    } else if all(Vertex::CornerB) {
+        (AreaPiece::ContainsB, area_b)
+    } else {
+        // Rounding can never lift the overlap above the smaller rectangle.
+        let shoe = shoelace(&points).max(0.0).min(area_a).min(area_b);
+        (AreaPiece::Polygon, shoe)
+    };
+    Bev {
+        area,
+        piece,
+        clipped: Clipped {
+            vertices,
+            points,
+            degenerate: false,
+        },
+        factors: [
+            smooth_factor(piece != AreaPiece::Empty, certain),
+            smooth_factor(false, certain),
+        ],
+        n_factors: 1,
+        well_conditioned: certain && kappa <= MAX_CROSSING_CONDITION,
+    }
+}
+
+/// `len_u · len_v` of a partial overlap in the common frame (equal headings), each length
+/// `min(hi) − max(lo)` from the f64 offsets and clamped to `[0, min(extents)]`.
+fn common_frame_area(a: &Box3d, b: &Box3d, u: &Axis, v: &Axis) -> f64 {
+    let (s, c) = if a.heading == 0.0 {
+        (0.0, 1.0)
+    } else {
+        (libm::sin(a.heading), libm::cos(a.heading))
+    };
+    let (ddx, ddy) = (b.x - a.x, b.y - a.y);
+    let du = ddx * c + ddy * s;
+    let dv = -(ddx * s) + ddy * c;
+    let len = |ax: &Axis, delta: f64, ea: f64, eb: f64| {
+        let hi = if ax.top_a { ea / 2.0 } else { delta + eb / 2.0 };
+        let lo = if ax.bottom_a {
+            -ea / 2.0
+        } else {
+            delta - eb / 2.0
+        };
+        (hi - lo).max(0.0).min(ea).min(eb)
+    };
+    len(u, du, a.dx, b.dx) * len(v, dv, a.dy, b.dy)
+}
+
+/// Clips `a`'s BEV rectangle by `b`'s (closed half-planes) and returns the intersection
+/// polygon with the provenance of each vertex, counter-clockwise. An empty `vertices`
+/// means no overlap. For equal headings the polygon is the overlap rectangle of the
+/// common frame (ties to `a`).
+pub fn clip_bev(a: &Box3d, b: &Box3d) -> Clipped {
+    bev_analysis(a, b).clipped
 }
 
 fn shoelace(points: &[[f64; 2]]) -> f64 {
@@ -266,36 +555,6 @@ fn shoelace(points: &[[f64; 2]]) -> f64 {
         twice += cross(points[k], points[(k + 1) % n]);
     }
     twice / 2.0
-}
-
-/// Which piece of the BEV overlap was used.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-enum AreaPiece {
-    /// The clipped polygon is exactly `a`'s rectangle: area `dx_a · dy_a`.
-    InsideB,
-    /// The clipped polygon is exactly `b`'s rectangle: area `dx_b · dy_b`.
-    ContainsB,
-    /// The shoelace area of the clipped polygon.
-    Polygon,
-}
-
-/// The BEV overlap area of two boxes (heights ignored), with the piece it came from.
-fn bev_overlap_detail(a: &Box3d, b: &Box3d) -> (f64, AreaPiece, Clipped) {
-    let clipped = clip_bev(a, b);
-    let all = |f: fn(usize) -> Vertex| {
-        clipped.vertices.len() == 4 && (0..4).all(|k| clipped.vertices.contains(&f(k)))
-    };
-    let area_a = a.dx * a.dy;
-    let area_b = b.dx * b.dy;
-    if all(Vertex::CornerA) {
-        return (area_a, AreaPiece::InsideB, clipped);
-    }
-    if all(Vertex::CornerB) {
-        return (area_b, AreaPiece::ContainsB, clipped);
-    }
-    // Rounding can never lift the overlap above the smaller rectangle.
-    let area = shoelace(&clipped.points).max(0.0).min(area_a).min(area_b);
-    (area, AreaPiece::Polygon, clipped)
 }
 
 /// The BEV overlap area of two boxes (heights ignored).
@@ -308,7 +567,7 @@ fn bev_overlap_detail(a: &Box3d, b: &Box3d) -> (f64, AreaPiece, Clipped) {
 /// assert!((bev_overlap(&a, &b) - 2.0).abs() < 1e-15);
 /// ```
 pub fn bev_overlap(a: &Box3d, b: &Box3d) -> f64 {
-    bev_overlap_detail(a, b).0
+    bev_analysis(a, b).area
 }
 
 /// Which face bounds the vertical overlap (ties go to `a`).
@@ -324,26 +583,48 @@ enum HeightPiece {
     Empty,
 }
 
-fn height_overlap(a: &Box3d, b: &Box3d) -> (f64, HeightPiece, bool) {
-    let (ta, ba, tb, bb) = (a.z_top(), a.z_bottom(), b.z_top(), b.z_bottom());
-    let tie = ta == tb || ba == bb || ta == bb || tb == ba;
-    if ba >= bb && ta <= tb {
-        return (a.dz, HeightPiece::InsideB, tie);
+/// The vertical overlap, decided exactly on `z ± dz/2` ([`Axis::exact`]).
+fn height_overlap(a: &Box3d, b: &Box3d) -> (f64, HeightPiece, Axis) {
+    let ax = Axis::exact(a.z, a.dz, b.z, b.dz);
+    if ax.arg != Ordering::Greater {
+        return (0.0, HeightPiece::Empty, ax);
     }
-    // Strict: at a tie the face of a bounds the overlap (the convention of the spec).
-    if bb > ba && tb < ta {
-        return (b.dz, HeightPiece::ContainsB, tie);
+    match (ax.top_a, ax.bottom_a) {
+        (true, true) => (a.dz, HeightPiece::InsideB, ax),
+        (false, false) => (b.dz, HeightPiece::ContainsB, ax),
+        (top_a, bottom_a) => {
+            let top = if top_a { a.z_top() } else { b.z_top() };
+            let bottom = if bottom_a { a.z_bottom() } else { b.z_bottom() };
+            // Rounding of the difference can never lift the overlap above either height.
+            let h = (top - bottom).max(0.0).min(a.dz).min(b.dz);
+            (h, HeightPiece::Partial { top_a, bottom_a }, ax)
+        }
     }
-    let top_a = ta <= tb;
-    let bottom_a = ba >= bb;
-    let h = (if top_a { ta } else { tb }) - (if bottom_a { ba } else { bb });
-    // Rounding of the difference can never lift the overlap above either height.
-    let h = h.min(a.dz).min(b.dz);
-    if h <= 0.0 {
-        (0.0, HeightPiece::Empty, tie)
-    } else {
-        (h, HeightPiece::Partial { top_a, bottom_a }, tie)
-    }
+}
+
+/// The exact bounding-circle test: true only if the circumscribed circles of the two BEV
+/// rectangles are disjoint, which proves `IoU = 0` (and a zero gradient).
+///
+/// Proof that no overlapping pair is rejected. Let `r = ½√(dx² + dy²)` be the exact
+/// circumradius and `R` = [`circumradius_bound`] `>= r (1 + 1e-12 − u)` (`u = 2^-53`: the
+/// squares, sum and square root of `R` err by `< 3u` relative, the factor `1 + 1e-12`
+/// and its rounding lift it back). With `d` the exact centre distance, the computed
+/// `d2 = fl(fl(Δx)² + fl(Δy)²) <= d² (1 + 5u)` and the computed
+/// `t = fl(fl(R_a + R_b)²) >= (r_a + r_b)² (1 + 1e-12 − u)² (1 − u)³ > (r_a + r_b)² (1 + 5u)`.
+/// So `d2 > t` implies `d² > (r_a + r_b)²`: the discs are disjoint, and each rectangle lies
+/// in its disc. An overflow makes `R` or `t` infinite (never rejects) or makes `d2`
+/// infinite only when `|Δ|` itself exceeds `f64::MAX`, far beyond any finite radius.
+pub fn disjoint_by_bounding_circles(a: &Box3d, b: &Box3d, r_a: f64, r_b: f64) -> bool {
+    let (ddx, ddy) = (b.x - a.x, b.y - a.y);
+    let d2 = ddx * ddx + ddy * ddy;
+    let t = r_a + r_b;
+    d2 > t * t
+}
+
+/// An f64 upper bound of a box's BEV circumradius `½√(dx² + dy²)`, for
+/// [`disjoint_by_bounding_circles`].
+pub fn circumradius_bound(b: &Box3d) -> f64 {
+    0.5 * (b.dx * b.dx + b.dy * b.dy).sqrt() * (1.0 + 1e-12)
 }
 
 /// The IoU of one pair with its intermediate values.
@@ -357,19 +638,59 @@ pub struct IouDetail {
     pub height_overlap: f64,
     /// `U` before the floor.
     pub union: f64,
-    /// True at a configuration where the IoU is not differentiable (a vertex exactly on an
-    /// edge, coincident edges, touching rectangles, coinciding or touching z-faces) or
-    /// where the union floor is active; the gradient returned there is the one described
-    /// in `spec/iou3d.md`.
+    /// True exactly where the IoU has a kink at this input (`spec/iou3d.md`, "Kinks"):
+    /// some overlap factor touches or has tied faces while the others overlap, or the
+    /// union equals the floor. The gradient returned there is the one-sided piece of the
+    /// spec.
     pub nondifferentiable: bool,
+    /// True where f64 cannot pin the gradient: a decision could not be certified (the
+    /// pair is within rounding of a kink it is provably not on, e.g. boxes turned by
+    /// `fl(π/2)`), a crossing of nearly parallel edges has condition above
+    /// [`MAX_CROSSING_CONDITION`], or the union is within rounding of the floor. The value
+    /// is still accurate; the gradient is not a promise.
+    pub ill_conditioned: bool,
+}
+
+/// Everything [`iou_pair`] and [`iou_pair_backward`] share.
+struct Analysis {
+    bev: Bev,
+    h: f64,
+    h_piece: HeightPiece,
+    h_axis: Axis,
+}
+
+fn analyse(a: &Box3d, b: &Box3d) -> Analysis {
+    let (h, h_piece, h_axis) = height_overlap(a, b);
+    let bev = if disjoint_by_bounding_circles(a, b, circumradius_bound(a), circumradius_bound(b)) {
+        Bev {
+            area: 0.0,
+            piece: AreaPiece::Empty,
+            clipped: Clipped {
+                vertices: Vec::new(),
+                points: Vec::new(),
+                degenerate: false,
+            },
+            factors: [smooth_factor(false, true), smooth_factor(false, true)],
+            n_factors: 1,
+            well_conditioned: true,
+        }
+    } else {
+        bev_analysis(a, b)
+    };
+    Analysis {
+        bev,
+        h,
+        h_piece,
+        h_axis,
+    }
 }
 
 /// `IoU_3d(a, b)` of one pair, with details. Boxes must be valid
 /// ([`Box3d::validate`]); the public tensor ops check this.
 pub fn iou_pair(params: &Iou3dParams, a: &Box3d, b: &Box3d) -> IouDetail {
-    let (area, _, clipped) = bev_overlap_detail(a, b);
-    let (h, _, tie) = height_overlap(a, b);
-    let inter = area * h;
+    let an = analyse(a, b);
+    let area = an.bev.area;
+    let inter = area * an.h;
     let vol_a = a.dx * a.dy * a.dz;
     let vol_b = b.dx * b.dy * b.dz;
     let union = vol_a + vol_b - inter;
@@ -378,18 +699,29 @@ pub fn iou_pair(params: &Iou3dParams, a: &Box3d, b: &Box3d) -> IouDetail {
     // inter <= min(vol_a, vol_b) by construction; the final min only absorbs the last
     // rounding of the union (it acts at the level of one ulp).
     let iou = (inter / denom).min(1.0);
+    let mut factors = [an.h_axis; 3];
+    factors[..an.bev.n_factors].copy_from_slice(&an.bev.factors[..an.bev.n_factors]);
+    let kink = has_kink(&factors[..an.bev.n_factors + 1]);
+    let floor_kink = inter > 0.0 && union == params.union_floor;
+    let near_floor = inter > 0.0
+        && union != params.union_floor
+        && (union - params.union_floor).abs() <= 8.0 * UNIT_ROUNDOFF * (vol_a + vol_b);
+    let separated = factors[..an.bev.n_factors + 1]
+        .iter()
+        .any(|f| f.arg == Ordering::Less && f.certain);
     IouDetail {
         iou,
         bev_overlap: area,
-        height_overlap: h,
+        height_overlap: an.h,
         union,
-        nondifferentiable: clipped.degenerate || tie || floored,
+        nondifferentiable: kink || floor_kink,
+        ill_conditioned: !separated && (!an.bev.well_conditioned || near_floor),
     }
 }
 
 /// Backward of [`iou_pair`]: `d_iou · ∂IoU/∂a` and `d_iou · ∂IoU/∂b`, each in the order
-/// `[x, y, z, dx, dy, dz, heading]`. At non-differentiable configurations this is the
-/// gradient of the smooth piece selected by the forward pass (see `spec/iou3d.md`).
+/// `[x, y, z, dx, dy, dz, heading]`. At a kink this is the gradient of the one-sided
+/// piece selected by the forward pass's decisions (see `spec/iou3d.md`).
 ///
 /// ```
 /// use liga_ref::boxes::Box3d;
@@ -408,8 +740,8 @@ pub fn iou_pair_backward(
     b: &Box3d,
     d_iou: f64,
 ) -> (BoxGrad, BoxGrad) {
-    let (area, area_piece, clipped) = bev_overlap_detail(a, b);
-    let (h, h_piece, _) = height_overlap(a, b);
+    let an = analyse(a, b);
+    let (area, h) = (an.bev.area, an.h);
     let inter = area * h;
     let vol_a = a.dx * a.dy * a.dz;
     let vol_b = b.dx * b.dy * b.dz;
@@ -440,7 +772,7 @@ pub fn iou_pair_backward(
     let d_h = d_inter * area;
 
     // Height overlap.
-    match h_piece {
+    match an.h_piece {
         HeightPiece::InsideB => ga[5] += d_h,
         HeightPiece::ContainsB => gb[5] += d_h,
         HeightPiece::Empty => {}
@@ -457,7 +789,9 @@ pub fn iou_pair_backward(
 
     // BEV area.
     if d_area != 0.0 {
-        match area_piece {
+        let clipped = &an.bev.clipped;
+        match an.bev.piece {
+            AreaPiece::Empty => {}
             AreaPiece::InsideB => {
                 ga[3] += d_area * a.dy;
                 ga[4] += d_area * a.dx;
@@ -466,12 +800,13 @@ pub fn iou_pair_backward(
                 gb[3] += d_area * b.dy;
                 gb[4] += d_area * b.dx;
             }
+            AreaPiece::Rectangle => polygon_backward(a, b, clipped, d_area, &mut ga, &mut gb),
             AreaPiece::Polygon => {
                 let shoe = shoelace(&clipped.points);
-                // The clamps of bev_overlap_detail: pass the gradient only where the
-                // shoelace value itself was used.
+                // The clamps of bev_analysis: pass the gradient only where the shoelace
+                // value itself was used.
                 if shoe > 0.0 && shoe == area {
-                    polygon_backward(a, b, &clipped, d_area, &mut ga, &mut gb);
+                    polygon_backward(a, b, clipped, d_area, &mut ga, &mut gb);
                 } else if area == a.dx * a.dy && shoe > area {
                     ga[3] += d_area * a.dy;
                     ga[4] += d_area * a.dx;
@@ -611,13 +946,20 @@ pub fn iou_pairwise(
     params.validate()?;
     validate_all("boxes_a", boxes_a)?;
     validate_all("boxes_b", boxes_b)?;
-    let mut out = ndarray::Array2::zeros((boxes_a.len(), boxes_b.len()));
+    // Pairs whose bounding circles are disjoint have IoU exactly +0.0, the value the full
+    // computation gives them; the test is exact (never rejects an overlapping pair).
+    let r_a: Vec<f64> = boxes_a.iter().map(circumradius_bound).collect();
+    let r_b: Vec<f64> = boxes_b.iter().map(circumradius_bound).collect();
+    let m = boxes_b.len();
+    let mut out = vec![0.0; boxes_a.len() * m];
     for (i, a) in boxes_a.iter().enumerate() {
         for (j, b) in boxes_b.iter().enumerate() {
-            out[[i, j]] = iou_pair(params, a, b).iou;
+            if !disjoint_by_bounding_circles(a, b, r_a[i], r_b[j]) {
+                out[i * m + j] = iou_pair(params, a, b).iou;
+            }
         }
     }
-    Ok(out)
+    Ok(ndarray::Array2::from_shape_vec((boxes_a.len(), m), out).expect("shape matches length"))
 }
 
 /// Backward of [`iou_pairwise`]: `d_iou` `(N, M)` gives `d_boxes_a` `(N, 7)` and
@@ -652,8 +994,15 @@ pub fn iou_pairwise_backward(
     crate::tensor::ensure_finite("d_iou", &d_iou)?;
     let mut da = ndarray::Array2::zeros((boxes_a.len(), 7));
     let mut db = ndarray::Array2::zeros((boxes_b.len(), 7));
+    let r_a: Vec<f64> = boxes_a.iter().map(circumradius_bound).collect();
+    let r_b: Vec<f64> = boxes_b.iter().map(circumradius_bound).collect();
     for (i, a) in boxes_a.iter().enumerate() {
         for (j, b) in boxes_b.iter().enumerate() {
+            // Disjoint by bounding circles: the gradient is exactly +0.0, and adding +0.0
+            // to an accumulator that started at +0.0 never changes its bits.
+            if disjoint_by_bounding_circles(a, b, r_a[i], r_b[j]) {
+                continue;
+            }
             let (ga, gb) = iou_pair_backward(params, a, b, d_iou[[i, j]]);
             for k in 0..7 {
                 da[[i, k]] += ga[k];

@@ -15,7 +15,9 @@ use crate::gradcheck::Tolerance;
 use crate::imitation::{self, ImitationParams, PairInputs, ScaleRule, ScaleUpdateParams};
 use crate::imitation_mask::{foreground_mask, ForegroundMaskParams, UPSTREAM_RANGE};
 use crate::profile::Profile;
-use crate::registry::{parse_params, reject_unknown_inputs, ExampleSize, Op, OpInfo, TensorDoc};
+use crate::registry::{
+    parse_params, reject_unknown_inputs, ExampleSize, Op, OpInfo, Reproducibility, TensorDoc,
+};
 use crate::rng::SeededRng;
 use crate::tensor::{from_flat, take, TensorMap};
 use crate::{adapter, Error, Result};
@@ -260,6 +262,15 @@ impl Op for ImitationMaskOp {
             random_cars(&mut SeededRng::new(seed), 1, count, &p.range).into_dyn(),
         );
         Ok(map)
+    }
+    /// `rotated_45` puts cell points on the edges of a box at heading fl(π/4); the closed
+    /// rule decides them on rounded local coordinates (`rotated_45` note), so a
+    /// perturbation flips them. Not an exact predicate yet (see `spec/fixtures.md`).
+    fn reproducibility(&self) -> Reproducibility {
+        Reproducibility {
+            exempt_flags: &["rotated_45"],
+            exact_inputs: &[],
+        }
     }
 }
 

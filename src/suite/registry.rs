@@ -196,6 +196,37 @@ pub trait Op: Sync {
         seed: u64,
         with_cotangents: bool,
     ) -> Result<TensorMap>;
+    /// How the fixture reproducibility check treats this op's cases (`spec/fixtures.md`,
+    /// "Reproducibility"). The default perturbs every case; override it only to exempt
+    /// cases flagged as sitting exactly at a decision, or inputs that are exact data.
+    fn reproducibility(&self) -> Reproducibility {
+        Reproducibility::DEFAULT
+    }
+}
+
+/// The per-op hook of the fixture reproducibility check (`tests/reproducibility.rs`,
+/// `spec/fixtures.md`, "Reproducibility"). That check re-runs every golden case on inputs
+/// perturbed by a few ulps and requires every output and gradient to stay within the
+/// case's tolerance.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Reproducibility {
+    /// Cases carrying any of these flags are not perturbed: they sit exactly at a decision
+    /// (a tie, a threshold, a kink) that an exact implementation reproduces from the
+    /// inputs but that a perturbation of the inputs moves. The op's own tests must check
+    /// these cases' values independently; the flag's note must say so.
+    pub exempt_flags: &'static [&'static str],
+    /// Inputs that are never perturbed: exact data the op compares or indexes with (ids,
+    /// labels, masks, counts) that are not already integers or short dyadic values (those
+    /// are never perturbed).
+    pub exact_inputs: &'static [&'static str],
+}
+
+impl Reproducibility {
+    /// Every case perturbed, every input except integers and short dyadic values.
+    pub const DEFAULT: Reproducibility = Reproducibility {
+        exempt_flags: &[],
+        exact_inputs: &[],
+    };
 }
 
 /// An op and the function that builds its golden fixture file from its named cases.

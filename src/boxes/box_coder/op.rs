@@ -7,7 +7,9 @@ use crate::box_coder::{decode, decode_backward, encode, encode_backward, BoxCode
 use crate::boxes::{boxes_from_rows, boxes_to_rows, Box3d};
 use crate::gradcheck::Tolerance;
 use crate::profile::Profile;
-use crate::registry::{parse_params, reject_unknown_inputs, ExampleSize, Op, OpInfo, TensorDoc};
+use crate::registry::{
+    parse_params, reject_unknown_inputs, ExampleSize, Op, OpInfo, Reproducibility, TensorDoc,
+};
 use crate::rng::SeededRng;
 use crate::tensor::{take, to_dyn, TensorMap};
 use crate::Result;
@@ -147,6 +149,13 @@ impl Op for BoxEncodeOp {
             );
         }
         Ok(map)
+    }
+    /// `angle_wrap_boundary` cases put a heading difference exactly on the wrap at ±π.
+    fn reproducibility(&self) -> Reproducibility {
+        Reproducibility {
+            exempt_flags: &["angle_wrap_boundary"],
+            exact_inputs: &[],
+        }
     }
 }
 

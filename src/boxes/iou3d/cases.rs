@@ -2,8 +2,10 @@
 //! `fixtures/iou3d_pairwise.json`).
 //!
 //! Each public function is one case: a handful of box pairs chosen to land on one edge
-//! case. The flags `nondifferentiable` and `upstream_margin` are not chosen by hand:
-//! they are computed from the pairs ([`crate::iou3d::IouDetail::nondifferentiable`],
+//! case. The flags `nondifferentiable`, `ill_conditioned`, `forward_only` and
+//! `upstream_margin` are not chosen by hand: they are computed from the pairs
+//! ([`crate::iou3d::IouDetail::nondifferentiable`],
+//! [`crate::iou3d::IouDetail::ill_conditioned`],
 //! [`crate::iou3d::upstream_margin_affects`]) and added to the hand-chosen ones.
 
 use ndarray::Array1;
@@ -44,7 +46,9 @@ pub const NOTES: &[(&str, &str)] = &[
     ("height_partial", "Partial vertical overlap."),
     ("generic", "Random overlapping car-sized pairs in the detection range."),
     ("batch", "Several pairs (pairwise: an N x M matrix with N, M > 1)."),
-    ("nondifferentiable", "Some pair sits where the IoU is not differentiable (vertex on an edge, coincident edges, touching, height face ties) or where the union floor is active; the gradient is the convention of spec/iou3d.md (one-sided piece chosen by the closed clipping rule, ties to box a)."),
+    ("nondifferentiable", "Some pair sits exactly at a kink of the IoU, decided on the box parameters (equal headings with tied or touching faces, or tied or touching z faces, while the other factors overlap; or the union equals the floor): the gradient is the one-sided piece of spec/iou3d.md (tied faces of box a bound the overlap)."),
+    ("ill_conditioned", "Some pair is within f64 rounding of a kink it is provably not on (e.g. a square turned by fl(pi/2), 6.1e-17 rad short of a quarter turn), or its polygon has a crossing of nearly parallel edges (condition above 1e4): f64 cannot pin its gradient (spec/iou3d.md, Decisions)."),
+    ("forward_only", "The case has no cotangents and no gradients because some pair is ill_conditioned: compare outputs only (spec/fixtures.md, Reproducibility)."),
     ("upstream_margin", "A faithful port of the upstream overlap kernel (1e-2 m corner margin, float32) would give a different BEV overlap for some pair here: a corner lies outside the other box but within 1 cm of it."),
 ];
 
@@ -80,6 +84,10 @@ fn computed_flags(p: &Iou3dParams, pairs: &[(Box3d, Box3d)], flags: &mut Vec<&'s
     if pairs.iter().any(|(a, c)| upstream_margin_affects(a, c)) {
         flags.push("upstream_margin");
     }
+    if pairs.iter().any(|(a, c)| iou_pair(p, a, c).ill_conditioned) {
+        flags.push("ill_conditioned");
+        flags.push("forward_only");
+    }
 }
 
 fn elementwise(
@@ -102,10 +110,10 @@ fn elementwise(
     let mut inputs = TensorMap::new();
     inputs.insert("boxes_a".into(), to_dyn(boxes_to_rows(&a)));
     inputs.insert("boxes_b".into(), to_dyn(boxes_to_rows(&c)));
-    inputs.insert(
-        "d_iou".into(),
-        to_dyn(Array1::from_vec(rng.uniform_vec(pairs.len(), -1.0, 1.0))),
-    );
+    let d_iou = rng.uniform_vec(pairs.len(), -1.0, 1.0);
+    if !all.contains(&"forward_only") {
+        inputs.insert("d_iou".into(), to_dyn(Array1::from_vec(d_iou)));
+    }
     CaseSpec {
         name,
         comment: comment.to_string(),
@@ -194,15 +202,28 @@ pub fn disjoint_boxes() -> CaseSpec {
 pub fn squares_rotated_45_and_90() -> CaseSpec {
     let sq = b([0.0, 0.0, 0.0, 2.0, 2.0, 1.0, 0.0]);
     let sq45 = b([0.0, 0.0, 0.0, 2.0, 2.0, 1.0, FRAC_PI_4]);
-    let sq90 = b([0.0, 0.0, 0.0, 2.0, 2.0, 1.0, FRAC_PI_2]);
     let rect = b([0.0, 0.0, 0.0, 4.0, 2.0, 1.0, 0.0]);
     let rect90 = b([0.0, 0.0, 0.0, 4.0, 2.0, 1.0, FRAC_PI_2]);
     elementwise(
         "squares_rotated_45_and_90",
-        "2 m square vs itself at 45 deg (octagon, overlap 8(sqrt 2 - 1)), at 90 deg (IoU 1 up to cos(pi/2) = 6e-17), and a 4 x 2 cross (IoU 1/3)",
-        &["rotated_45", "rotated_90", "shared_edge"],
+        "2 m square vs itself at 45 deg (octagon, overlap 8(sqrt 2 - 1)), and a 4 x 2 rectangle vs itself at fl(pi/2) (a cross, IoU 1/3)",
+        &["rotated_45", "rotated_90"],
         Profile::Paper,
-        vec![(sq, sq45), (sq, sq90), (rect, rect90)],
+        vec![(sq, sq45), (rect, rect90)],
+    )
+}
+
+/// A square against itself turned by `fl(π/2)`: 6.1e-17 rad short of a quarter turn, so
+/// exactly not a degeneracy, but f64 cannot tell on which side of it the pair lies.
+pub fn square_turned_by_fl_half_pi() -> CaseSpec {
+    let sq = b([0.0, 0.0, 0.0, 2.0, 2.0, 1.0, 0.0]);
+    let sq90 = b([0.0, 0.0, 0.0, 2.0, 2.0, 1.0, FRAC_PI_2]);
+    elementwise(
+        "square_turned_by_fl_half_pi",
+        "2 m square vs itself at heading fl(pi/2) (IoU 1 up to cos(fl(pi/2)) = 6e-17): the relative rotation is 6.1e-17 rad short of a quarter turn, within rounding of a kink, so forward-only",
+        &["rotated_90"],
+        Profile::Paper,
+        vec![(sq, sq90)],
     )
 }
 
@@ -243,16 +264,28 @@ pub fn parallel_edges_1e12_apart() -> CaseSpec {
     let a = b([0.0, 0.0, 0.0, 2.0, 2.0, 2.0, 0.0]);
     let overlap = b([2.0 - 1e-12, 0.5, 0.0, 2.0, 2.0, 2.0, 0.0]);
     let gap = b([2.0 + 1e-12, 0.5, 0.0, 2.0, 2.0, 2.0, 0.0]);
+    elementwise(
+        "parallel_edges_1e12_apart",
+        "Axis-aligned 2 m squares overlapping by 1e-12 m and 1e-12 m apart",
+        &["parallel_1e12"],
+        Profile::Paper,
+        vec![(a, overlap), (a, gap)],
+    )
+}
+
+/// Rotated squares shifted by `2 − 1e-12` along their own x: the shift's f64 components
+/// leave a sideways offset of order 1e-16 m whose sign f64 cannot certify.
+pub fn rotated_parallel_edges_1e12_apart() -> CaseSpec {
     let ra = b([0.0, 0.0, 0.0, 2.0, 2.0, 2.0, 0.5]);
     let (s, c) = (libm::sin(0.5), libm::cos(0.5));
     let t = 2.0 - 1e-12;
     let rb = b([t * c, t * s, 0.0, 2.0, 2.0, 2.0, 0.5]);
     elementwise(
-        "parallel_edges_1e12_apart",
-        "Axis-aligned 2 m squares overlapping by 1e-12 m and 1e-12 m apart, and rotated ones shifted by 2 - 1e-12 along their own x",
+        "rotated_parallel_edges_1e12_apart",
+        "2 m squares at heading 0.5, the second shifted by (2 - 1e-12)(cos 0.5, sin 0.5) in f64: overlap 2e-12 m wide, side edges collinear up to ~1e-16 m (sign not certifiable), so forward-only",
         &["parallel_1e12"],
         Profile::Paper,
-        vec![(a, overlap), (a, gap), (ra, rb)],
+        vec![(ra, rb)],
     )
 }
 
@@ -298,11 +331,18 @@ pub fn boxes_differing_by_1e9() -> CaseSpec {
     let a = b([10.0, 2.0, -1.0, 3.9, 1.6, 1.56, 0.2]);
     let mut x = a;
     x.x += 1e-9;
-    let mut h = a;
-    h.heading += 1e-9;
     let mut l = a;
     l.dx += 1e-9;
-    elementwise("boxes_differing_by_1e9", "A car box against itself moved by 1e-9 m in x, turned by 1e-9 rad, lengthened by 1e-9 m: IoU 1 - O(1e-9), never above 1", &["differ_1e9"], Profile::Paper, vec![(a, x), (a, h), (a, l)])
+    elementwise("boxes_differing_by_1e9", "A car box against itself moved by 1e-9 m in x and lengthened by 1e-9 m (long edges exactly collinear: the piece of a's faces): IoU 1 - O(1e-9), never above 1", &["differ_1e9", "shared_edge"], Profile::Paper, vec![(a, x), (a, l)])
+}
+
+/// A car box against itself turned by 1e-9 rad: the crossings of nearly parallel edges
+/// have condition 1e9, f64 gradients err by ~3e-8.
+pub fn box_turned_by_1e9() -> CaseSpec {
+    let a = b([10.0, 2.0, -1.0, 3.9, 1.6, 1.56, 0.2]);
+    let mut h = a;
+    h.heading += 1e-9;
+    elementwise("box_turned_by_1e9", "A car box against itself turned by 1e-9 rad: IoU 1 - O(1e-9); the polygon's crossings of nearly parallel edges make the gradient ill-conditioned, so forward-only", &["differ_1e9"], Profile::Paper, vec![(a, h)])
 }
 
 /// Same BEV rectangle, partial vertical overlap; top faces tied; touching in height.
@@ -368,12 +408,15 @@ pub fn elementwise_fixture() -> Result<FixtureFile> {
             corner_touching(),
             disjoint_boxes(),
             squares_rotated_45_and_90(),
+            square_turned_by_fl_half_pi(),
             yaw_near_plus_minus_pi(),
             yaw_shifted_by_2pi(),
             parallel_edges_1e12_apart(),
+            rotated_parallel_edges_1e12_apart(),
             sub_millimetre_boxes_paper(),
             boxes_10km_away(),
             boxes_differing_by_1e9(),
+            box_turned_by_1e9(),
             vertical_overlap_and_ties(),
             generic_pairs_paper(),
             sub_millimetre_boxes_upstream(),
@@ -404,10 +447,12 @@ fn pairwise(
     inputs.insert("boxes_a".into(), to_dyn(boxes_to_rows(&a)));
     inputs.insert("boxes_b".into(), to_dyn(boxes_to_rows(&c)));
     let d = rng.uniform_vec(a.len() * c.len(), -1.0, 1.0);
-    inputs.insert(
-        "d_iou".into(),
-        to_dyn(ndarray::Array2::from_shape_vec((a.len(), c.len()), d).expect("shape")),
-    );
+    if !all.contains(&"forward_only") {
+        inputs.insert(
+            "d_iou".into(),
+            to_dyn(ndarray::Array2::from_shape_vec((a.len(), c.len()), d).expect("shape")),
+        );
+    }
     CaseSpec {
         name,
         comment: comment.to_string(),

@@ -23,7 +23,9 @@ pub const NOTES: &[(&str, &str)] = &[
     ("disjoint", "The prediction misses the ground truth: loss = w, exact gradient 0."),
     ("weights", "Weights differ between anchors, one of them 0."),
     ("fd_straddles_kink", "The upstream-style central difference (step 1e-3) straddles a non-differentiable configuration, so d_deltas_upstream_fd differs from d_deltas by O(1), not O(h^2)."),
-    ("nondifferentiable", "Some pair sits where the IoU is not differentiable; the exact gradient is the convention of spec/iou3d.md."),
+    ("nondifferentiable", "Some pair sits exactly at a kink of the IoU (decided on the box parameters, spec/iou3d.md); the exact gradient is the one-sided piece of spec/iou3d.md."),
+    ("ill_conditioned", "Some pair is within f64 rounding of a kink it is provably not on, or its polygon has a crossing of nearly parallel edges: f64 cannot pin its gradient (spec/iou3d.md, Decisions)."),
+    ("forward_only", "The case has no cotangents and no gradients because some pair is ill_conditioned: compare outputs only (spec/fixtures.md, Reproducibility)."),
     ("upstream_margin", "A faithful port of the upstream overlap kernel (1 cm corner margin) would give a different IoU for some pair, and its finite-difference gradient can have the wrong sign."),
 ];
 
@@ -59,6 +61,13 @@ fn case(
     if pairs.iter().any(|(x, y)| upstream_margin_affects(x, y)) {
         all.push("upstream_margin");
     }
+    if pairs
+        .iter()
+        .any(|(x, y)| iou_pair(&p.iou, x, y).ill_conditioned)
+    {
+        all.push("ill_conditioned");
+        all.push("forward_only");
+    }
     let n = triples.len();
     let mut inputs = TensorMap::new();
     inputs.insert(
@@ -68,10 +77,10 @@ fn case(
     inputs.insert("anchors".into(), to_dyn(boxes_to_rows(&anchors)));
     inputs.insert("gt_boxes".into(), to_dyn(boxes_to_rows(&gts)));
     inputs.insert("weights".into(), to_dyn(Array1::from_vec(weights)));
-    inputs.insert(
-        "d_loss".into(),
-        to_dyn(Array1::from_vec(rng.uniform_vec(n, 0.5, 1.5))),
-    );
+    let d_loss = rng.uniform_vec(n, 0.5, 1.5);
+    if !all.contains(&"forward_only") {
+        inputs.insert("d_loss".into(), to_dyn(Array1::from_vec(d_loss)));
+    }
     CaseSpec {
         name,
         comment: comment.to_string(),

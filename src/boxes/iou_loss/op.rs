@@ -8,7 +8,9 @@ use crate::gradcheck::Tolerance;
 use crate::iou3d::op::{GRADIENT_TOLERANCE, TOLERANCE};
 use crate::iou_loss::{backward, forward, IouLossParams};
 use crate::profile::Profile;
-use crate::registry::{parse_params, reject_unknown_inputs, ExampleSize, Op, OpInfo, TensorDoc};
+use crate::registry::{
+    parse_params, reject_unknown_inputs, ExampleSize, Op, OpInfo, Reproducibility, TensorDoc,
+};
 use crate::rng::SeededRng;
 use crate::tensor::{take, to_dyn, TensorMap};
 use crate::Result;
@@ -137,5 +139,14 @@ impl Op for IouLossOp {
             map.insert("d_loss".into(), to_dyn(Array1::from_elem(n, 1.0)));
         }
         Ok(map)
+    }
+    /// A `nondifferentiable` case has a decoded prediction exactly at a kink (e.g. equal
+    /// headings and centres with the ground truth); a perturbation of the codes moves the
+    /// prediction off it. Its piece is checked by `tests/iou3d_degeneracies.rs`.
+    fn reproducibility(&self) -> Reproducibility {
+        Reproducibility {
+            exempt_flags: &["nondifferentiable"],
+            exact_inputs: &[],
+        }
     }
 }

@@ -6,7 +6,9 @@ use crate::depth_loss::op::{sparse_depth_gt, PAPER_DEPTH_SIZE, PAPER_VALID_PIXEL
 use crate::depth_metrics::{forward, DepthMetricsParams};
 use crate::gradcheck::Tolerance;
 use crate::profile::Profile;
-use crate::registry::{parse_params, reject_unknown_inputs, ExampleSize, Op, OpInfo, TensorDoc};
+use crate::registry::{
+    parse_params, reject_unknown_inputs, ExampleSize, Op, OpInfo, Reproducibility, TensorDoc,
+};
 use crate::rng::SeededRng;
 use crate::tensor::{take, to_dyn, TensorMap};
 use crate::Result;
@@ -126,5 +128,14 @@ impl Op for DepthMetricsOp {
         map.insert("depth_gt".into(), to_dyn(gt));
         map.insert("box_id".into(), to_dyn(ids));
         Ok(map)
+    }
+    /// Every case is built with errors exactly at the thresholds (`threshold_exact`) and
+    /// pixels exactly at the validity bounds: the counts are decided by exact comparisons
+    /// that a perturbation of the depths moves.
+    fn reproducibility(&self) -> Reproducibility {
+        Reproducibility {
+            exempt_flags: &["threshold_exact"],
+            exact_inputs: &[],
+        }
     }
 }

@@ -253,3 +253,186 @@ fn promised_gradients_survive_swapping_the_pair() {
 fn ill_conditioned(d: &liga_ref::iou3d::IouDetail) -> bool {
     d.ill_conditioned
 }
+
+/// Which box's face bounds the overlap, per face: `[u_lo, u_hi, v_lo, v_hi, z_lo, z_hi]`,
+/// `true` for `a`.
+type Owners = [bool; 6];
+
+fn line_crossing(p: [f64; 2], p2: [f64; 2], q: [f64; 2], q2: [f64; 2]) -> [f64; 2] {
+    let (ex, ey) = (p2[0] - p[0], p2[1] - p[1]);
+    let (fx, fy) = (q2[0] - q[0], q2[1] - q[1]);
+    let t = ((q[0] - p[0]) * fy - (q[1] - p[1]) * fx) / (ex * fy - ey * fx);
+    [p[0] + t * ex, p[1] + t * ey]
+}
+
+/// An independent evaluation of one smooth piece of the IoU: the BEV overlap is the
+/// quadrilateral bounded by the four chosen edge lines (edge 3 / 1 of the owner for
+/// `u_lo` / `u_hi`, edge 0 / 2 for `v_lo` / `v_hi`, corners from `Box3d::bev_corners`),
+/// the height `top − bottom` of the chosen faces. Valid near configurations where the
+/// two boxes have equal headings; smooth in all 14 parameters.
+fn piece_iou(x: &[f64; 14], own: &Owners) -> f64 {
+    let a = bx(x[..7].try_into().unwrap());
+    let b = bx(x[7..].try_into().unwrap());
+    let (ca, cb) = (a.bev_corners(), b.bev_corners());
+    let edge = |owner_a: bool, k: usize| {
+        let c = if owner_a { ca } else { cb };
+        (c[k], c[(k + 1) % 4])
+    };
+    let (ulo, uhi, vlo, vhi) = (
+        edge(own[0], 3),
+        edge(own[1], 1),
+        edge(own[2], 0),
+        edge(own[3], 2),
+    );
+    let pts = [
+        line_crossing(ulo.0, ulo.1, vlo.0, vlo.1),
+        line_crossing(uhi.0, uhi.1, vlo.0, vlo.1),
+        line_crossing(uhi.0, uhi.1, vhi.0, vhi.1),
+        line_crossing(ulo.0, ulo.1, vhi.0, vhi.1),
+    ];
+    let mut twice = 0.0;
+    for k in 0..4 {
+        let (p, q) = (pts[k], pts[(k + 1) % 4]);
+        twice += p[0] * q[1] - q[0] * p[1];
+    }
+    let bottom = if own[4] { a.z_bottom() } else { b.z_bottom() };
+    let top = if own[5] { a.z_top() } else { b.z_top() };
+    let inter = twice / 2.0 * (top - bottom);
+    inter / (a.dx * a.dy * a.dz + b.dx * b.dy * b.dz - inter)
+}
+
+/// Central differences of [`piece_iou`], step 1e-6.
+fn piece_gradient(a: &Box3d, b: &Box3d, own: &Owners) -> ([f64; 7], [f64; 7]) {
+    let mut x = [0.0; 14];
+    x[..7].copy_from_slice(&a.to_array());
+    x[7..].copy_from_slice(&b.to_array());
+    let h = 1e-6;
+    let mut g = [0.0; 14];
+    for k in 0..14 {
+        let (mut p, mut m) = (x, x);
+        p[k] += h;
+        m[k] -= h;
+        g[k] = (piece_iou(&p, own) - piece_iou(&m, own)) / (2.0 * h);
+    }
+    (g[..7].try_into().unwrap(), g[7..].try_into().unwrap())
+}
+
+fn assert_piece(what: &str, a: &Box3d, b: &Box3d, own: &Owners) {
+    let p = paper();
+    let d = iou_pair(&p, a, b);
+    assert!(
+        !d.ill_conditioned,
+        "{what}: exact degeneracy reported ill-conditioned"
+    );
+    let x: [f64; 14] = [a.to_array(), b.to_array()].concat().try_into().unwrap();
+    assert!(
+        (piece_iou(&x, own) - d.iou).abs() < 1e-12,
+        "{what}: piece value {} vs {}",
+        piece_iou(&x, own),
+        d.iou
+    );
+    let (ga, gb) = iou_pair_backward(&p, a, b, 1.0);
+    let (wa, wb) = piece_gradient(a, b, own);
+    for k in 0..7 {
+        for (g, w, which) in [(ga[k], wa[k], "a"), (gb[k], wb[k], "b")] {
+            assert!(
+                (g - w).abs() <= 2e-7 * (1.0 + w.abs()),
+                "{what}: d_boxes_{which}[{k}] = {g}, piece {w}\n a = {a:?}\n b = {b:?}"
+            );
+        }
+    }
+}
+
+mod properties {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn arb_box() -> impl Strategy<Value = Box3d> {
+        (
+            -30.0..30.0f64,
+            -30.0..30.0f64,
+            -2.0..1.0f64,
+            0.5..4.5f64,
+            0.5..2.5f64,
+            0.5..2.0f64,
+            -PI..PI,
+        )
+            .prop_map(|(x, y, z, dx, dy, dz, h)| bx([x, y, z, dx, dy, dz, h]))
+    }
+
+    /// A dyadic value `k / 16` in `[lo, hi]`: exact sums, for heading-0 ties.
+    fn dyadic(lo: f64, hi: f64) -> impl Strategy<Value = f64> {
+        ((lo * 16.0) as i64..(hi * 16.0) as i64).prop_map(|k| k as f64 / 16.0)
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 64, ..ProptestConfig::default() })]
+
+        /// The same box twice: every face ties, a's faces bound (IoU 1, the piece for
+        /// shrinking a).
+        #[test]
+        fn same_box(a in arb_box()) {
+            assert_piece("same box", &a, &a, &[true; 6]);
+        }
+
+        /// A box extended (or shortened) along its own axes about its centre, at any
+        /// heading: the unchanged extents tie exactly, the changed ones are strictly
+        /// inside one box.
+        #[test]
+        fn extended_along_its_own_axes(a in arb_box(), fx in 0.5..1.5f64, which in 0..3usize, fz in 0.5..1.5f64) {
+            prop_assume!((fx - 1.0).abs() > 1e-3 && (fz - 1.0).abs() > 1e-3);
+            let mut b = a;
+            match which {
+                0 => b.dx *= fx,
+                1 => b.dy *= fx,
+                _ => { b.dx *= fx; b.dy *= fx; }
+            }
+            b.dz *= fz;
+            let (ua, va, za) = (a.dx <= b.dx, a.dy <= b.dy, a.dz <= b.dz);
+            assert_piece("extended", &a, &b, &[ua, ua, va, va, za, za]);
+        }
+
+        /// Heading 0, dyadic parameters: faces placed flush (tied) or apart by at least
+        /// 1/16 in x, y and z independently.
+        #[test]
+        fn axis_aligned_flush_faces(
+            x in dyadic(-8.0, 8.0), y in dyadic(-8.0, 8.0), z in dyadic(-1.0, 1.0),
+            dxa in dyadic(1.0, 4.0), dya in dyadic(1.0, 3.0), dza in dyadic(1.0, 2.0),
+            dxb in dyadic(1.0, 4.0), dyb in dyadic(1.0, 3.0), dzb in dyadic(1.0, 2.0),
+            flush in proptest::array::uniform3(0..3usize),
+        ) {
+            let a = bx([x, y, z, dxa, dya, dza, 0.0]);
+            // flush = 0: low faces tie; 1: high faces tie; 2: concentric.
+            let place = |c: f64, ea: f64, eb: f64, f: usize| match f {
+                0 => c - ea / 2.0 + eb / 2.0,
+                1 => c + ea / 2.0 - eb / 2.0,
+                _ => c,
+            };
+            let b = bx([place(x, dxa, dxb, flush[0]), place(y, dya, dyb, flush[1]), place(z, dza, dzb, flush[2]), dxb, dyb, dzb, 0.0]);
+            let own = |ca: f64, ea: f64, cb: f64, eb: f64| {
+                ((ca - ea / 2.0) >= (cb - eb / 2.0), (ca + ea / 2.0) <= (cb + eb / 2.0))
+            };
+            let (ul, uh) = own(a.x, a.dx, b.x, b.dx);
+            let (vl, vh) = own(a.y, a.dy, b.y, b.dy);
+            let (zl, zh) = own(a.z, a.dz, b.z, b.dz);
+            let d = iou_pair(&paper(), &a, &b);
+            prop_assert!(d.nondifferentiable || (dxa != dxb && dya != dyb && dza != dzb && flush == [2, 2, 2]));
+            assert_piece("flush", &a, &b, &[ul, uh, vl, vh, zl, zh]);
+        }
+
+        /// A square turned by fl(π/2) about its centre: 6.1e-17 rad (times the rounding
+        /// of h + fl(π/2)) away from the quarter turn that would make it the same
+        /// rectangle, never exactly on it (π/2 is irrational). The value is 1 to
+        /// rounding; the gradient is not promised.
+        #[test]
+        fn square_turned_by_a_rounded_quarter_turn(a in arb_box()) {
+            let mut a = a;
+            a.dy = a.dx;
+            let mut b = a;
+            b.heading += FRAC_PI_2;
+            let d = iou_pair(&paper(), &a, &b);
+            prop_assert!((d.iou - 1.0).abs() < 1e-14, "{}", d.iou);
+            prop_assert!(d.ill_conditioned);
+        }
+    }
+}

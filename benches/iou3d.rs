@@ -1,4 +1,5 @@
-//! The issue's sizes: a 1000 x 1000 pairwise rotated-IoU matrix (upstream profile), and
+//! The issue's sizes: a 1000 x 1000 pairwise rotated-IoU matrix of boxes in a 20 m square
+//! (upstream profile; issue 14's size) and one over the detection range, and
 //! the IoU loss (Eq. S2) forward + backward for 10 000 positive pairs, with and without
 //! the upstream-style finite-difference output (which costs 14 extra IoUs per pair).
 //! Inputs are the registry's paper-sized examples (`liga-ref inputs ... --size paper`).
@@ -6,12 +7,13 @@
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use liga_ref::boxes::{boxes_from_rows, Box3d};
-use liga_ref::iou3d::op::Iou3dPairwiseOp;
+use liga_ref::iou3d::op::{random_overlapping_pair, Iou3dPairwiseOp};
 use liga_ref::iou3d::{iou_pair, iou_pair_backward, iou_pairwise, Iou3dParams};
 use liga_ref::iou_loss::op::IouLossOp;
 use liga_ref::iou_loss::{backward, forward, IouLossParams};
 use liga_ref::profile::Profile;
 use liga_ref::registry::{ExampleSize, Op};
+use liga_ref::rng::SeededRng;
 use ndarray::{Ix1, Ix2};
 use std::hint::black_box;
 use std::time::Duration;
@@ -31,11 +33,20 @@ fn bench(c: &mut Criterion) {
     let profile = Profile::Upstream;
     let p = Iou3dParams::for_profile(profile);
     let json = serde_json::to_value(p).unwrap();
+    // The registry's paper-size example: 1000 x 1000 car-sized boxes in a 20 m square
+    // (most pairs disjoint, rejected exactly by bounding circles and separating axes).
     let inputs = Iou3dPairwiseOp
         .example_inputs(&json, ExampleSize::Paper, 1, false)
         .unwrap();
-    let (a, b) = (rows(&inputs, "boxes_a"), rows(&inputs, "boxes_b"));
-    group.bench_function("pairwise_1000x1000_forward", |bch| {
+    let (sa, sb) = (rows(&inputs, "boxes_a"), rows(&inputs, "boxes_b"));
+    group.bench_function("pairwise_1000x1000_20m_square_forward", |bch| {
+        bch.iter(|| black_box(iou_pairwise(&p, &sa, &sb).unwrap()))
+    });
+    // 1000 boxes over the detection range against 1000 near them (almost all disjoint).
+    let mut rng = SeededRng::new(1);
+    let (a, b): (Vec<Box3d>, Vec<Box3d>) =
+        (0..1000).map(|_| random_overlapping_pair(&mut rng)).unzip();
+    group.bench_function("pairwise_1000x1000_detection_range_forward", |bch| {
         bch.iter(|| black_box(iou_pairwise(&p, &a, &b).unwrap()))
     });
     group.bench_function("elementwise_10000_forward_backward", |bch| {

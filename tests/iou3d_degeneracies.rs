@@ -436,3 +436,90 @@ mod properties {
         }
     }
 }
+
+/// The exact disjointness tests that run before any clipping (bounding circles, then
+/// separating axes) never drop an overlapping pair: on random pairs and on pairs built to
+/// touch or nearly touch (corners meeting on the line of centres, edges 1e-15..1e-6 m
+/// apart or overlapping), `iou_pair`'s BEV overlap has the same bits as the clipper's
+/// (`bev_overlap`, which does not use them), and the pairwise matrix the same bits as
+/// `iou_pair`.
+#[test]
+fn disjointness_tests_never_drop_an_overlapping_pair() {
+    use liga_ref::iou3d::{
+        bev_overlap, circumradius_bound, disjoint_by_bounding_circles, iou_pairwise,
+    };
+    let mut rng = SeededRng::new(1414);
+    let mut pairs = Vec::new();
+    for _ in 0..3000 {
+        let a = bx([
+            rng.uniform(-5.0, 5.0),
+            rng.uniform(-5.0, 5.0),
+            0.0,
+            rng.uniform(0.5, 4.5),
+            rng.uniform(0.5, 2.5),
+            1.0,
+            rng.uniform(-PI, PI),
+        ]);
+        let mut b = bx([
+            0.0,
+            0.0,
+            rng.uniform(-0.5, 0.5),
+            rng.uniform(0.5, 4.5),
+            rng.uniform(0.5, 2.5),
+            1.0,
+            rng.uniform(-PI, PI),
+        ]);
+        let gap = [-1e-6, -1e-12, -1e-15, 0.0, 1e-15, 1e-12, 1e-6][rng.below(7) as usize];
+        match rng.below(3) {
+            // Random placement.
+            0 => {
+                b.x = a.x + rng.uniform(-6.0, 6.0);
+                b.y = a.y + rng.uniform(-6.0, 6.0);
+            }
+            // Corner to corner along the line of centres: the circumscribed circles are
+            // tangent up to `gap` and both rectangles reach their circle there.
+            1 => {
+                let ra = 0.5 * (a.dx * a.dx + a.dy * a.dy).sqrt();
+                let rb = 0.5 * (b.dx * b.dx + b.dy * b.dy).sqrt();
+                let phi_a = a.heading + (a.dy).atan2(a.dx);
+                b.heading = phi_a + PI - (b.dy).atan2(b.dx);
+                let d = ra + rb + gap;
+                b.x = a.x + d * phi_a.cos();
+                b.y = a.y + d * phi_a.sin();
+            }
+            // b's edge parallel to a's edge, `gap` beyond it (equal headings).
+            _ => {
+                b.heading = a.heading;
+                let d = a.dx / 2.0 + b.dx / 2.0 + gap;
+                let t = rng.uniform(-1.0, 1.0);
+                b.x = a.x + d * a.heading.cos() - t * a.heading.sin();
+                b.y = a.y + d * a.heading.sin() + t * a.heading.cos();
+            }
+        }
+        pairs.push((a, b));
+    }
+    let mut rejected_by_circles = 0;
+    for (a, b) in &pairs {
+        let full = bev_overlap(a, b);
+        let d = iou_pair(&paper(), a, b);
+        assert_eq!(d.bev_overlap.to_bits(), full.to_bits(), "{a:?} {b:?}");
+        if disjoint_by_bounding_circles(a, b, circumradius_bound(a), circumradius_bound(b)) {
+            rejected_by_circles += 1;
+            assert_eq!(
+                full, 0.0,
+                "circles rejected an overlapping pair {a:?} {b:?}"
+            );
+        }
+    }
+    assert!(rejected_by_circles > 300, "{rejected_by_circles}");
+    let (a, b): (Vec<Box3d>, Vec<Box3d>) = pairs.iter().take(300).copied().unzip();
+    let m = iou_pairwise(&paper(), &a, &b).unwrap();
+    for i in 0..a.len() {
+        for j in 0..b.len() {
+            assert_eq!(
+                m[[i, j]].to_bits(),
+                iou_pair(&paper(), &a[i], &b[j]).iou.to_bits()
+            );
+        }
+    }
+}

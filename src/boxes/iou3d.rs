@@ -146,14 +146,36 @@ pub struct Clipped {
     pub degenerate: bool,
 }
 
+/// A box with the values every pair reuses: `sin h`, `cos h` (`libm`) and the
+/// [`circumradius_bound`]. Computing them once per box (the pairwise matrix) gives the
+/// same bits as computing them per pair.
+#[derive(Clone, Copy)]
+struct Prepared {
+    b: Box3d,
+    s: f64,
+    c: f64,
+    r: f64,
+}
+
+impl Prepared {
+    fn new(b: &Box3d) -> Self {
+        Prepared {
+            b: *b,
+            s: libm::sin(b.heading),
+            c: libm::cos(b.heading),
+            r: circumradius_bound(b),
+        }
+    }
+}
+
 /// The corners of both boxes relative to `a`'s centre.
 struct Frame {
     ca: [[f64; 2]; 4],
     cb: [[f64; 2]; 4],
 }
 
-fn rel_corners(b: &Box3d, ox: f64, oy: f64) -> [[f64; 2]; 4] {
-    let (s, c) = (libm::sin(b.heading), libm::cos(b.heading));
+fn rel_corners(p: &Prepared, ox: f64, oy: f64) -> [[f64; 2]; 4] {
+    let (b, s, c) = (&p.b, p.s, p.c);
     let (hx, hy) = (b.dx / 2.0, b.dy / 2.0);
     let (cx, cy) = (b.x - ox, b.y - oy);
     let local = [[-hx, -hy], [hx, -hy], [hx, hy], [-hx, hy]];
@@ -161,10 +183,10 @@ fn rel_corners(b: &Box3d, ox: f64, oy: f64) -> [[f64; 2]; 4] {
 }
 
 impl Frame {
-    fn new(a: &Box3d, b: &Box3d) -> Self {
+    fn new(a: &Prepared, b: &Prepared) -> Self {
         Frame {
-            ca: rel_corners(a, a.x, a.y),
-            cb: rel_corners(b, a.x, a.y),
+            ca: rel_corners(a, a.b.x, a.b.y),
+            cb: rel_corners(b, a.b.x, a.b.y),
         }
     }
 
@@ -239,17 +261,48 @@ fn crossing(line: Line, j: usize) -> Vertex {
 /// At most 8 vertices: each of the four clips adds at most one to a convex polygon.
 const MAX_VERTICES: usize = 8;
 
+/// One vertex of a [`Poly`]: provenance, the line of the edge leaving it, its position
+/// and its crossing condition (both computed once).
+#[derive(Clone, Copy)]
+struct PolyVertex {
+    vertex: Vertex,
+    line: Line,
+    pos: [f64; 2],
+    kappa: f64,
+}
+
 /// A small polygon with provenance, without allocation.
 #[derive(Clone, Copy)]
 struct Poly {
-    v: [(Vertex, Line); MAX_VERTICES],
+    v: [PolyVertex; MAX_VERTICES],
     n: usize,
 }
 
 impl Poly {
-    fn push(&mut self, item: (Vertex, Line)) {
-        self.v[self.n] = item;
+    fn empty() -> Self {
+        Poly {
+            v: [PolyVertex {
+                vertex: Vertex::CornerA(0),
+                line: Line::A(0),
+                pos: [0.0; 2],
+                kappa: 0.0,
+            }; MAX_VERTICES],
+            n: 0,
+        }
+    }
+
+    fn push(&mut self, frame: &Frame, vertex: Vertex, line: Line) {
+        self.v[self.n] = PolyVertex {
+            vertex,
+            line,
+            pos: frame.point(vertex),
+            kappa: frame.condition(vertex),
+        };
         self.n += 1;
+    }
+
+    fn vertices(&self) -> &[PolyVertex] {
+        &self.v[..self.n]
     }
 }
 
@@ -273,12 +326,9 @@ fn side_bound(scale: f64, kappa: f64) -> f64 {
 /// The clipping of [`clip_bev`] with the certification of every side test.
 fn clip_general(a: &Box3d, b: &Box3d, frame: &Frame) -> (Poly, bool) {
     let scale = frame_scale(a, b);
-    let mut poly = Poly {
-        v: [(Vertex::CornerA(0), Line::A(0)); MAX_VERTICES],
-        n: 0,
-    };
+    let mut poly = Poly::empty();
     for k in 0..4 {
-        poly.push((Vertex::CornerA(k), Line::A(k)));
+        poly.push(frame, Vertex::CornerA(k), Line::A(k));
     }
     let mut certain = true;
     for j in 0..4 {
@@ -286,20 +336,17 @@ fn clip_general(a: &Box3d, b: &Box3d, frame: &Frame) -> (Poly, bool) {
             break;
         }
         let mut sides = [0.0; MAX_VERTICES];
-        for k in 0..poly.n {
-            let v = poly.v[k].0;
-            let pos = frame.point(v);
-            let (s, by_construction) = frame.side(v, pos, j);
-            if !by_construction && !Sign::bounded(s, side_bound(scale, frame.condition(v))).certain
-            {
+        for (k, pv) in poly.vertices().iter().enumerate() {
+            let (s, by_construction) = frame.side(pv.vertex, pv.pos, j);
+            if !by_construction && !Sign::bounded(s, side_bound(scale, pv.kappa)).certain {
                 certain = false;
             }
             sides[k] = s;
         }
         let n = poly.n;
-        let mut out = Poly { v: poly.v, n: 0 };
+        let mut out = Poly::empty();
         for k in 0..n {
-            let (v, line) = poly.v[k];
+            let pv = poly.v[k];
             let (s_p, s_q) = (sides[k], sides[(k + 1) % n]);
             if s_p >= 0.0 {
                 // Kept; if it sits on the clip line and the polygon leaves the half-plane
@@ -307,14 +354,18 @@ fn clip_general(a: &Box3d, b: &Box3d, frame: &Frame) -> (Poly, bool) {
                 let out_line = if s_p == 0.0 && s_q < 0.0 {
                     Line::B(j)
                 } else {
-                    line
+                    pv.line
                 };
-                out.push((v, out_line));
+                out.v[out.n] = PolyVertex {
+                    line: out_line,
+                    ..pv
+                };
+                out.n += 1;
             }
             if s_p > 0.0 && s_q < 0.0 {
-                out.push((crossing(line, j), Line::B(j)));
+                out.push(frame, crossing(pv.line, j), Line::B(j));
             } else if s_p < 0.0 && s_q > 0.0 {
-                out.push((crossing(line, j), line));
+                out.push(frame, crossing(pv.line, j), pv.line);
             }
         }
         poly = out;
@@ -328,7 +379,8 @@ fn clip_general(a: &Box3d, b: &Box3d, frame: &Frame) -> (Poly, bool) {
 
 /// The two BEV axes of boxes with equal headings, in the common frame (`a` at the
 /// origin): `u` along `e = (cos h, sin h)`, `v` along `e⊥`.
-fn common_frame_axes(a: &Box3d, b: &Box3d) -> [Axis; 2] {
+fn common_frame_axes(pa: &Prepared, pb: &Prepared) -> [Axis; 2] {
+    let (a, b) = (&pa.b, &pb.b);
     if a.heading == 0.0 {
         // cos 0 = 1, sin 0 = 0 exactly: the offsets are x_b − x_a, y_b − y_a.
         return [
@@ -346,7 +398,7 @@ fn common_frame_axes(a: &Box3d, b: &Box3d) -> [Axis; 2] {
     // h ≠ 0 and Δ ≠ 0: δ + r is never 0 (module `exact`), read its sign from f64 with the
     // bound 16 u (|Δx| + |Δy| + ha + hb) (products, libm's 1-ulp sine and cosine and three
     // roundings, each <= 8 u of that sum).
-    let (s, c) = (libm::sin(a.heading), libm::cos(a.heading));
+    let (s, c) = (pa.s, pa.c);
     let (ddx, ddy) = (b.x - a.x, b.y - a.y);
     let du = ddx * c + ddy * s;
     let dv = -(ddx * s) + ddy * c;
@@ -363,11 +415,8 @@ fn common_frame_axes(a: &Box3d, b: &Box3d) -> [Axis; 2] {
 /// The rectangle of the common-frame decisions as a provenance polygon: corner `k` of the
 /// overlap (`k` as in [`Box3d::bev_corners`]) lies on a `u` line (edge 3 at `u_lo`, edge 1
 /// at `u_hi`) and a `v` line (edge 0 at `v_lo`, edge 2 at `v_hi`), each owned by `a` or `b`.
-fn common_frame_polygon(u: &Axis, v: &Axis) -> Poly {
-    let mut poly = Poly {
-        v: [(Vertex::CornerA(0), Line::A(0)); MAX_VERTICES],
-        n: 0,
-    };
+fn common_frame_polygon(frame: &Frame, u: &Axis, v: &Axis) -> Poly {
+    let mut poly = Poly::empty();
     for k in 0..4 {
         let (u_edge, u_from_a) = if k == 1 || k == 2 {
             (1, u.top_a)
@@ -385,7 +434,7 @@ fn common_frame_polygon(u: &Axis, v: &Axis) -> Poly {
             (true, false) => Vertex::Cross(u_edge, v_edge),
             (false, true) => Vertex::Cross(v_edge, u_edge),
         };
-        poly.push((vertex, Line::A(0)));
+        poly.push(frame, vertex, Line::A(0));
     }
     poly
 }
@@ -409,12 +458,24 @@ enum AreaPiece {
 struct Bev {
     area: f64,
     piece: AreaPiece,
-    clipped: Clipped,
+    poly: Poly,
+    /// See [`Clipped::degenerate`].
+    degenerate: bool,
     /// The factors of the kink rule (two axes for equal headings, one otherwise).
     factors: [Axis; 2],
     n_factors: usize,
     /// Every decision that matters was certified, and no crossing is ill-conditioned.
     well_conditioned: bool,
+}
+
+impl Bev {
+    fn clipped(&self) -> Clipped {
+        Clipped {
+            vertices: self.poly.vertices().iter().map(|q| q.vertex).collect(),
+            points: self.poly.vertices().iter().map(|q| q.pos).collect(),
+            degenerate: self.degenerate,
+        }
+    }
 }
 
 /// The BEV factor of the kink rule for different headings: smooth, overlapping or not.
@@ -432,12 +493,13 @@ fn smooth_factor(overlapping: bool, certain: bool) -> Axis {
     }
 }
 
-fn bev_analysis(a: &Box3d, b: &Box3d) -> Bev {
-    let frame = Frame::new(a, b);
+fn bev_analysis(pa: &Prepared, pb: &Prepared) -> Bev {
+    let (a, b) = (&pa.b, &pb.b);
+    let frame = Frame::new(pa, pb);
     let area_a = a.dx * a.dy;
     let area_b = b.dx * b.dy;
     if a.heading == b.heading {
-        let [u, v] = common_frame_axes(a, b);
+        let [u, v] = common_frame_axes(pa, pb);
         let separated =
             (u.arg == Ordering::Less && u.certain) || (v.arg == Ordering::Less && v.certain);
         let degenerate = u.tie || v.tie || u.arg == Ordering::Equal || v.arg == Ordering::Equal;
@@ -446,68 +508,51 @@ fn bev_analysis(a: &Box3d, b: &Box3d) -> Bev {
             return Bev {
                 area: 0.0,
                 piece: AreaPiece::Empty,
-                clipped: Clipped {
-                    vertices: Vec::new(),
-                    points: Vec::new(),
-                    degenerate,
-                },
+                poly: Poly::empty(),
+                degenerate,
                 factors: [u, v],
                 n_factors: 2,
                 well_conditioned,
             };
         }
-        let poly = common_frame_polygon(&u, &v);
-        let vertices: Vec<Vertex> = poly.v[..poly.n].iter().map(|q| q.0).collect();
-        let points = vertices.iter().map(|&q| frame.point(q)).collect();
-        let clipped = Clipped {
-            vertices,
-            points,
-            degenerate,
-        };
         let (piece, area) = if u.top_a && u.bottom_a && v.top_a && v.bottom_a {
             (AreaPiece::InsideB, area_a)
         } else if !u.top_a && !u.bottom_a && !v.top_a && !v.bottom_a {
             (AreaPiece::ContainsB, area_b)
         } else {
-            (AreaPiece::Rectangle, common_frame_area(a, b, &u, &v))
+            (AreaPiece::Rectangle, common_frame_area(pa, pb, &u, &v))
         };
         return Bev {
             area,
             piece,
-            clipped,
+            poly: common_frame_polygon(&frame, &u, &v),
+            degenerate,
             factors: [u, v],
             n_factors: 2,
             well_conditioned,
         };
     }
     let (poly, certain) = clip_general(a, b, &frame);
-    let vertices: Vec<Vertex> = poly.v[..poly.n].iter().map(|q| q.0).collect();
-    let kappa = vertices
-        .iter()
-        .map(|&q| frame.condition(q))
-        .fold(0.0, f64::max);
-    let points: Vec<[f64; 2]> = vertices.iter().map(|&q| frame.point(q)).collect();
-    let all =
-        |f: fn(usize) -> Vertex| vertices.len() == 4 && (0..4).all(|k| vertices.contains(&f(k)));
-    let (piece, area) = if vertices.is_empty() {
+    let kappa = poly.vertices().iter().map(|q| q.kappa).fold(0.0, f64::max);
+    let has = |f: fn(usize) -> Vertex| {
+        poly.n == 4 && (0..4).all(|k| poly.vertices().iter().any(|q| q.vertex == f(k)))
+    };
+    let (piece, area) = if poly.n == 0 {
         (AreaPiece::Empty, 0.0)
-    } else if all(Vertex::CornerA) {
+    } else if has(Vertex::CornerA) {
         (AreaPiece::InsideB, area_a)
-    } else if all(Vertex::CornerB) {
+    } else if has(Vertex::CornerB) {
         (AreaPiece::ContainsB, area_b)
     } else {
         // Rounding can never lift the overlap above the smaller rectangle.
-        let shoe = shoelace(&points).max(0.0).min(area_a).min(area_b);
+        let shoe = shoelace_poly(&poly).max(0.0).min(area_a).min(area_b);
         (AreaPiece::Polygon, shoe)
     };
     Bev {
         area,
         piece,
-        clipped: Clipped {
-            vertices,
-            points,
-            degenerate: false,
-        },
+        poly,
+        degenerate: false,
         factors: [
             smooth_factor(piece != AreaPiece::Empty, certain),
             smooth_factor(false, certain),
@@ -519,11 +564,12 @@ fn bev_analysis(a: &Box3d, b: &Box3d) -> Bev {
 
 /// `len_u · len_v` of a partial overlap in the common frame (equal headings), each length
 /// `min(hi) − max(lo)` from the f64 offsets and clamped to `[0, min(extents)]`.
-fn common_frame_area(a: &Box3d, b: &Box3d, u: &Axis, v: &Axis) -> f64 {
+fn common_frame_area(pa: &Prepared, pb: &Prepared, u: &Axis, v: &Axis) -> f64 {
+    let (a, b) = (&pa.b, &pb.b);
     let (s, c) = if a.heading == 0.0 {
         (0.0, 1.0)
     } else {
-        (libm::sin(a.heading), libm::cos(a.heading))
+        (pa.s, pa.c)
     };
     let (ddx, ddy) = (b.x - a.x, b.y - a.y);
     let du = ddx * c + ddy * s;
@@ -545,7 +591,7 @@ fn common_frame_area(a: &Box3d, b: &Box3d, u: &Axis, v: &Axis) -> f64 {
 /// means no overlap. For equal headings the polygon is the overlap rectangle of the
 /// common frame (ties to `a`).
 pub fn clip_bev(a: &Box3d, b: &Box3d) -> Clipped {
-    bev_analysis(a, b).clipped
+    bev_analysis(&Prepared::new(a), &Prepared::new(b)).clipped()
 }
 
 fn shoelace(points: &[[f64; 2]]) -> f64 {
@@ -553,6 +599,17 @@ fn shoelace(points: &[[f64; 2]]) -> f64 {
     let mut twice = 0.0;
     for k in 0..n {
         twice += cross(points[k], points[(k + 1) % n]);
+    }
+    twice / 2.0
+}
+
+/// [`shoelace`] of a [`Poly`]'s positions (same order, same bits).
+fn shoelace_poly(poly: &Poly) -> f64 {
+    let v = poly.vertices();
+    let n = v.len();
+    let mut twice = 0.0;
+    for k in 0..n {
+        twice += cross(v[k].pos, v[(k + 1) % n].pos);
     }
     twice / 2.0
 }
@@ -567,7 +624,7 @@ fn shoelace(points: &[[f64; 2]]) -> f64 {
 /// assert!((bev_overlap(&a, &b) - 2.0).abs() < 1e-15);
 /// ```
 pub fn bev_overlap(a: &Box3d, b: &Box3d) -> f64 {
-    bev_analysis(a, b).area
+    bev_analysis(&Prepared::new(a), &Prepared::new(b)).area
 }
 
 /// Which face bounds the vertical overlap (ties go to `a`).
@@ -621,6 +678,46 @@ pub fn disjoint_by_bounding_circles(a: &Box3d, b: &Box3d, r_a: f64, r_b: f64) ->
     d2 > t * t
 }
 
+/// The exact separating-axis test on the four edge normals of the two rectangles: true
+/// only if some axis separates them (which proves `IoU = 0`), with a margin far above
+/// rounding.
+///
+/// Proof that no overlapping pair is rejected. On `a`'s axis `e_a`, the rectangles are
+/// separated when `|δ| > hx_a + hx_b |cos r| + hy_b |sin r|` (`δ = Δ · e_a`, `r = h_b − h_a`;
+/// `cos r = c_a c_b + s_a s_b`, `sin r = s_b c_a − c_b s_a`). With `libm`'s sine and cosine
+/// within 1 ulp (`<= 2u`, `u = 2^-53`) every computed term errs by `<= 8u S`,
+/// `S = |Δx| + |Δy| + hx_a + hy_a + hx_b + hy_b`, so the computed gap exceeds the exact one
+/// by at most `32u S < 4e-15 S`; the test demands a computed gap above `1e-12 S`. The
+/// same on `a`'s other axis and on `b`'s two axes.
+fn disjoint_by_separating_axes(pa: &Prepared, pb: &Prepared) -> bool {
+    let (a, b) = (&pa.b, &pb.b);
+    let (ddx, ddy) = (b.x - a.x, b.y - a.y);
+    let (hxa, hya, hxb, hyb) = (a.dx / 2.0, a.dy / 2.0, b.dx / 2.0, b.dy / 2.0);
+    let margin = 1e-12 * (ddx.abs() + ddy.abs() + hxa + hya + hxb + hyb);
+    let cos_r = (pa.c * pb.c + pa.s * pb.s).abs();
+    let sin_r = (pb.s * pa.c - pb.c * pa.s).abs();
+    // Projections of Δ on e_a, e_a⊥, e_b, e_b⊥, and the half-widths of the other box.
+    let tests = [
+        (ddx * pa.c + ddy * pa.s, hxa + (hxb * cos_r + hyb * sin_r)),
+        (
+            -(ddx * pa.s) + ddy * pa.c,
+            hya + (hxb * sin_r + hyb * cos_r),
+        ),
+        (ddx * pb.c + ddy * pb.s, hxb + (hxa * cos_r + hya * sin_r)),
+        (
+            -(ddx * pb.s) + ddy * pb.c,
+            hyb + (hxa * sin_r + hya * cos_r),
+        ),
+    ];
+    tests.iter().any(|&(d, w)| d.abs() - w > margin)
+}
+
+/// Either exact disjointness test ([`disjoint_by_bounding_circles`], then the separating
+/// axes): a pair it accepts has `IoU = +0.0` and a zero gradient, certain.
+fn provably_disjoint(pa: &Prepared, pb: &Prepared) -> bool {
+    disjoint_by_bounding_circles(&pa.b, &pb.b, pa.r, pb.r) || disjoint_by_separating_axes(pa, pb)
+}
+
 /// An f64 upper bound of a box's BEV circumradius `½√(dx² + dy²)`, for
 /// [`disjoint_by_bounding_circles`].
 pub fn circumradius_bound(b: &Box3d) -> f64 {
@@ -659,23 +756,21 @@ struct Analysis {
     h_axis: Axis,
 }
 
-fn analyse(a: &Box3d, b: &Box3d) -> Analysis {
+fn analyse(pa: &Prepared, pb: &Prepared) -> Analysis {
+    let (a, b) = (&pa.b, &pb.b);
     let (h, h_piece, h_axis) = height_overlap(a, b);
-    let bev = if disjoint_by_bounding_circles(a, b, circumradius_bound(a), circumradius_bound(b)) {
+    let bev = if provably_disjoint(pa, pb) {
         Bev {
             area: 0.0,
             piece: AreaPiece::Empty,
-            clipped: Clipped {
-                vertices: Vec::new(),
-                points: Vec::new(),
-                degenerate: false,
-            },
+            poly: Poly::empty(),
+            degenerate: false,
             factors: [smooth_factor(false, true), smooth_factor(false, true)],
             n_factors: 1,
             well_conditioned: true,
         }
     } else {
-        bev_analysis(a, b)
+        bev_analysis(pa, pb)
     };
     Analysis {
         bev,
@@ -688,7 +783,12 @@ fn analyse(a: &Box3d, b: &Box3d) -> Analysis {
 /// `IoU_3d(a, b)` of one pair, with details. Boxes must be valid
 /// ([`Box3d::validate`]); the public tensor ops check this.
 pub fn iou_pair(params: &Iou3dParams, a: &Box3d, b: &Box3d) -> IouDetail {
-    let an = analyse(a, b);
+    iou_prepared(params, &Prepared::new(a), &Prepared::new(b))
+}
+
+fn iou_prepared(params: &Iou3dParams, pa: &Prepared, pb: &Prepared) -> IouDetail {
+    let (a, b) = (&pa.b, &pb.b);
+    let an = analyse(pa, pb);
     let area = an.bev.area;
     let inter = area * an.h;
     let vol_a = a.dx * a.dy * a.dz;
@@ -740,7 +840,17 @@ pub fn iou_pair_backward(
     b: &Box3d,
     d_iou: f64,
 ) -> (BoxGrad, BoxGrad) {
-    let an = analyse(a, b);
+    backward_prepared(params, &Prepared::new(a), &Prepared::new(b), d_iou)
+}
+
+fn backward_prepared(
+    params: &Iou3dParams,
+    pa: &Prepared,
+    pb: &Prepared,
+    d_iou: f64,
+) -> (BoxGrad, BoxGrad) {
+    let (a, b) = (&pa.b, &pb.b);
+    let an = analyse(pa, pb);
     let (area, h) = (an.bev.area, an.h);
     let inter = area * h;
     let vol_a = a.dx * a.dy * a.dz;
@@ -789,7 +899,8 @@ pub fn iou_pair_backward(
 
     // BEV area.
     if d_area != 0.0 {
-        let clipped = &an.bev.clipped;
+        let clipped = an.bev.clipped();
+        let clipped = &clipped;
         match an.bev.piece {
             AreaPiece::Empty => {}
             AreaPiece::InsideB => {
@@ -829,7 +940,7 @@ fn polygon_backward(
     ga: &mut BoxGrad,
     gb: &mut BoxGrad,
 ) {
-    let frame = Frame::new(a, b);
+    let frame = Frame::new(&Prepared::new(a), &Prepared::new(b));
     let p = &clipped.points;
     let n = p.len();
     // Adjoints of the corners (relative positions; the area is translation invariant,
@@ -946,16 +1057,17 @@ pub fn iou_pairwise(
     params.validate()?;
     validate_all("boxes_a", boxes_a)?;
     validate_all("boxes_b", boxes_b)?;
-    // Pairs whose bounding circles are disjoint have IoU exactly +0.0, the value the full
-    // computation gives them; the test is exact (never rejects an overlapping pair).
-    let r_a: Vec<f64> = boxes_a.iter().map(circumradius_bound).collect();
-    let r_b: Vec<f64> = boxes_b.iter().map(circumradius_bound).collect();
+    // Pairs whose bounding circles are disjoint, or that a separating axis proves disjoint,
+    // have IoU exactly +0.0, the value the full computation gives them; both tests are
+    // exact (they never reject an overlapping pair).
+    let pa: Vec<Prepared> = boxes_a.iter().map(Prepared::new).collect();
+    let pb: Vec<Prepared> = boxes_b.iter().map(Prepared::new).collect();
     let m = boxes_b.len();
     let mut out = vec![0.0; boxes_a.len() * m];
-    for (i, a) in boxes_a.iter().enumerate() {
-        for (j, b) in boxes_b.iter().enumerate() {
-            if !disjoint_by_bounding_circles(a, b, r_a[i], r_b[j]) {
-                out[i * m + j] = iou_pair(params, a, b).iou;
+    for (i, a) in pa.iter().enumerate() {
+        for (j, b) in pb.iter().enumerate() {
+            if !provably_disjoint(a, b) {
+                out[i * m + j] = iou_prepared(params, a, b).iou;
             }
         }
     }
@@ -994,16 +1106,16 @@ pub fn iou_pairwise_backward(
     crate::tensor::ensure_finite("d_iou", &d_iou)?;
     let mut da = ndarray::Array2::zeros((boxes_a.len(), 7));
     let mut db = ndarray::Array2::zeros((boxes_b.len(), 7));
-    let r_a: Vec<f64> = boxes_a.iter().map(circumradius_bound).collect();
-    let r_b: Vec<f64> = boxes_b.iter().map(circumradius_bound).collect();
-    for (i, a) in boxes_a.iter().enumerate() {
-        for (j, b) in boxes_b.iter().enumerate() {
-            // Disjoint by bounding circles: the gradient is exactly +0.0, and adding +0.0
-            // to an accumulator that started at +0.0 never changes its bits.
-            if disjoint_by_bounding_circles(a, b, r_a[i], r_b[j]) {
+    let pa: Vec<Prepared> = boxes_a.iter().map(Prepared::new).collect();
+    let pb: Vec<Prepared> = boxes_b.iter().map(Prepared::new).collect();
+    for (i, a) in pa.iter().enumerate() {
+        for (j, b) in pb.iter().enumerate() {
+            // Provably disjoint: the gradient is exactly +0.0, and adding +0.0 to an
+            // accumulator that started at +0.0 never changes its bits.
+            if provably_disjoint(a, b) {
                 continue;
             }
-            let (ga, gb) = iou_pair_backward(params, a, b, d_iou[[i, j]]);
+            let (ga, gb) = backward_prepared(params, a, b, d_iou[[i, j]]);
             for k in 0..7 {
                 da[[i, k]] += ga[k];
                 db[[j, k]] += gb[k];

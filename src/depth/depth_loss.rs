@@ -440,19 +440,101 @@ pub struct DepthLossIntermediates {
     pub log_prob: Array4<f64>,
 }
 
-/// One pixel's logits gathered from the strided depth axis.
-fn gather(cost: &[f64], base: usize, stride: usize, out: &mut [f64]) {
-    for (w, v) in out.iter_mut().enumerate() {
-        *v = cost[base + w * stride];
+/// The log-softmax of a batch of pixels of one image row, walking the depth axis in
+/// memory order: `x_w` of pixel `k` is `cost[base + w · plane + us[k]]`, so for each level
+/// `w` the pixels are read along the contiguous row. Per pixel the operations and their
+/// order are exactly those of [`log_softmax_forward`] (`m` by an ascending scan with `>`,
+/// `S` ascending from +0.0, `log P_w = (x_w − m) − log S`), so the bits are the same as
+/// gathering each pixel's logits first.
+struct RowSoftmax {
+    /// `m` per pixel.
+    max: Vec<f64>,
+    /// `log S` per pixel.
+    lse: Vec<f64>,
+}
+
+impl RowSoftmax {
+    fn new(capacity: usize) -> Self {
+        RowSoftmax {
+            max: Vec::with_capacity(capacity),
+            lse: Vec::with_capacity(capacity),
+        }
+    }
+
+    /// Computes `m` and `log S` for the pixels `us` of the row starting at `base`. Errors
+    /// at the first pixel (in `us` order) whose `x_w − m` is
+    /// not finite, naming its first such level (as [`log_softmax_forward`] would, pixel by
+    /// pixel); `at(k)` gives pixel `k`'s `[n, v, u]`.
+    fn compute(
+        &mut self,
+        x_all: &[f64],
+        base: usize,
+        plane: usize,
+        levels: usize,
+        us: &[usize],
+        at: impl Fn(usize) -> [usize; 3],
+    ) -> Result<()> {
+        let (m, lse) = (&mut self.max, &mut self.lse);
+        m.clear();
+        m.extend(us.iter().map(|&u| x_all[base + u]));
+        for w in 1..levels {
+            let row = &x_all[base + w * plane..];
+            for (mk, &u) in m.iter_mut().zip(us) {
+                let v = row[u];
+                if v > *mk {
+                    *mk = v;
+                }
+            }
+        }
+        // S = Σ_w exp(x_w − m), ascending; remember the first non-finite x_w − m.
+        let mut first_bad: Option<(usize, usize)> = None;
+        lse.clear();
+        lse.resize(us.len(), 0.0);
+        for w in 0..levels {
+            let row = &x_all[base + w * plane..];
+            for (k, (&u, sum)) in us.iter().zip(lse.iter_mut()).enumerate() {
+                let z = row[u] - m[k];
+                if !z.is_finite() {
+                    if first_bad.is_none_or(|(bk, _)| k < bk) {
+                        first_bad = Some((k, w));
+                    }
+                    continue;
+                }
+                *sum += libm::exp(z);
+            }
+        }
+        if let Some((k, w)) = first_bad {
+            let [n, v, u] = at(k);
+            return Err(Error::NonFinite {
+                tensor: "cost − max over depth (logits too far apart)".to_string(),
+                index: vec![n, w, v, u],
+                value: f64::NEG_INFINITY,
+            });
+        }
+        for sum in lse.iter_mut() {
+            *sum = libm::log(*sum);
+        }
+        Ok(())
+    }
+
+    /// `log P_w` of pixel `k` (at row position `u`), as [`log_softmax_forward`] computes it.
+    fn log_p(&self, x_all: &[f64], base: usize, plane: usize, w: usize, k: usize, u: usize) -> f64 {
+        (x_all[base + w * plane + u] - self.max[k]) - self.lse[k]
     }
 }
 
-fn log_softmax_pixel(x: &[f64], log_p: &mut [f64], at: [usize; 3]) -> Result<()> {
-    log_softmax_forward(x, log_p).map_err(|w| Error::NonFinite {
-        tensor: "cost − max over depth (logits too far apart)".to_string(),
-        index: vec![at[0], w, at[1], at[2]],
-        value: f64::NEG_INFINITY,
-    })
+/// The targets `p*` of the pixels of one row, level-major: `p[w · len + k]`.
+fn row_targets(params: &DepthLossParams, d_stars: &[f64], levels: usize, p_t: &mut Vec<f64>) {
+    let len = d_stars.len();
+    p_t.clear();
+    p_t.resize(levels * len, 0.0);
+    let mut p = vec![0.0; levels];
+    for (k, &d_star) in d_stars.iter().enumerate() {
+        target_distribution(&params.target, &params.depth_bins, d_star, &mut p);
+        for (w, &pw) in p.iter().enumerate() {
+            p_t[w * len + k] = pw;
+        }
+    }
 }
 
 /// Eq. 6 / S3, forward.
@@ -516,40 +598,56 @@ fn forward_impl(
     let cost_std = cost.as_standard_layout();
     let x_all = cost_std.as_slice().expect("standard layout");
     let plane = height * width;
-    let mut x = vec![0.0; levels];
-    let mut lp = vec![0.0; levels];
-    let mut p = vec![0.0; levels];
+    let mut softmax = RowSoftmax::new(width);
+    let mut us: Vec<usize> = Vec::with_capacity(width);
+    let mut d_stars: Vec<f64> = Vec::with_capacity(width);
+    let mut p_t: Vec<f64> = Vec::new();
     let mut total = 0.0;
     let mut num_valid = 0usize;
     for n in 0..n_batch {
         for v in 0..height {
+            // The pixels evaluated: the valid ones, or all of them when recording.
+            us.clear();
             for u in 0..width {
-                let d_star = depth_gt[[n, v, u]];
-                let valid = params.is_valid(d_star);
-                if !valid && record.is_none() {
-                    continue;
+                if record.is_some() || params.is_valid(depth_gt[[n, v, u]]) {
+                    us.push(u);
                 }
-                let base = n * levels * plane + v * width + u;
-                gather(x_all, base, plane, &mut x);
-                log_softmax_pixel(&x, &mut lp, [n, v, u])?;
-                if let Some((_, log_prob)) = record.as_mut() {
-                    for (w, &l) in lp.iter().enumerate() {
-                        log_prob[[n, w, v, u]] = l;
+            }
+            if us.is_empty() {
+                continue;
+            }
+            let base = n * levels * plane + v * width;
+            softmax.compute(x_all, base, plane, levels, &us, |k| [n, v, us[k]])?;
+            if let Some((_, log_prob)) = record.as_mut() {
+                for w in 0..levels {
+                    for (k, &u) in us.iter().enumerate() {
+                        log_prob[[n, w, v, u]] = softmax.log_p(x_all, base, plane, w, k, u);
                     }
                 }
-                if !valid {
-                    continue;
+            }
+            // Valid pixels only, in row order: s = Σ_w p*_w · log P_w ascending from +0.0.
+            let valid: Vec<usize> = (0..us.len())
+                .filter(|&k| params.is_valid(depth_gt[[n, v, us[k]]]))
+                .collect();
+            d_stars.clear();
+            d_stars.extend(valid.iter().map(|&k| depth_gt[[n, v, us[k]]]));
+            row_targets(params, &d_stars, levels, &mut p_t);
+            let len = valid.len();
+            let mut sums = vec![0.0; len];
+            for w in 0..levels {
+                let p_row = &p_t[w * len..(w + 1) * len];
+                for ((s, &pw), &k) in sums.iter_mut().zip(p_row).zip(&valid) {
+                    *s += pw * softmax.log_p(x_all, base, plane, w, k, us[k]);
                 }
-                target_distribution(&params.target, &params.depth_bins, d_star, &mut p);
-                let mut s = 0.0;
-                for (&pw, &l) in p.iter().zip(&lp) {
-                    s += pw * l;
-                }
-                if let Some((target, _)) = record.as_mut() {
-                    for (w, &pw) in p.iter().enumerate() {
-                        target[[n, w, v, u]] = pw;
+            }
+            if let Some((target, _)) = record.as_mut() {
+                for w in 0..levels {
+                    for (j, &k) in valid.iter().enumerate() {
+                        target[[n, w, v, us[k]]] = p_t[w * len + j];
                     }
                 }
+            }
+            for s in sums {
                 total += -s;
                 num_valid += 1;
             }
@@ -595,28 +693,43 @@ pub fn backward(
         );
     }
     let c = d_loss / num_valid as f64;
-    let mut x = vec![0.0; levels];
-    let mut lp = vec![0.0; levels];
-    let mut p = vec![0.0; levels];
-    let mut g = vec![0.0; levels];
-    let mut dx = vec![0.0; levels];
+    let mut softmax = RowSoftmax::new(width);
+    let mut us: Vec<usize> = Vec::with_capacity(width);
+    let mut d_stars: Vec<f64> = Vec::with_capacity(width);
+    let mut p_t: Vec<f64> = Vec::new();
     for n in 0..n_batch {
         for v in 0..height {
+            us.clear();
+            d_stars.clear();
             for u in 0..width {
                 let d_star = depth_gt[[n, v, u]];
-                if !params.is_valid(d_star) {
-                    continue;
+                if params.is_valid(d_star) {
+                    us.push(u);
+                    d_stars.push(d_star);
                 }
-                let base = n * levels * plane + v * width + u;
-                gather(x_all, base, plane, &mut x);
-                log_softmax_pixel(&x, &mut lp, [n, v, u])?;
-                target_distribution(&params.target, &params.depth_bins, d_star, &mut p);
-                for (gw, &pw) in g.iter_mut().zip(&p) {
-                    *gw = (-c) * pw;
+            }
+            if us.is_empty() {
+                continue;
+            }
+            let base = n * levels * plane + v * width;
+            softmax.compute(x_all, base, plane, levels, &us, |k| [n, v, us[k]])?;
+            row_targets(params, &d_stars, levels, &mut p_t);
+            let len = us.len();
+            // g_w = (−c) · p*_w;  G = Σ_w g_w ascending from +0.0 (log_softmax_backward).
+            let mut big_g = vec![0.0; len];
+            for w in 0..levels {
+                for (gk, &pw) in big_g.iter_mut().zip(&p_t[w * len..(w + 1) * len]) {
+                    *gk += (-c) * pw;
                 }
-                log_softmax_backward(&lp, &g, &mut dx);
-                for (w, &v) in dx.iter().enumerate() {
-                    d_cost[base + w * plane] = v;
+            }
+            // d_cost_w = g_w − exp(log P_w) · G.
+            for w in 0..levels {
+                let p_row = &p_t[w * len..(w + 1) * len];
+                let out_row = base + w * plane;
+                for (k, &u) in us.iter().enumerate() {
+                    let g = (-c) * p_row[k];
+                    let lp = softmax.log_p(x_all, base, plane, w, k, u);
+                    d_cost[out_row + u] = g - libm::exp(lp) * big_g[k];
                 }
             }
         }

@@ -55,6 +55,24 @@ pub fn random_overlapping_pair(rng: &mut SeededRng) -> (Box3d, Box3d) {
     (a, b)
 }
 
+/// `n` car-sized boxes (the first box of [`random_overlapping_pair`]) with centres uniform
+/// in a square of side `side` metres at the origin, headings uniform in `[−π, π)`.
+pub fn boxes_in_square(rng: &mut SeededRng, n: usize, side: f64) -> Vec<Box3d> {
+    (0..n)
+        .map(|_| {
+            Box3d::from_array([
+                rng.uniform(0.0, side),
+                rng.uniform(0.0, side),
+                rng.uniform(-1.5, -0.5),
+                rng.uniform(3.2, 4.7),
+                rng.uniform(1.4, 1.9),
+                rng.uniform(1.3, 1.8),
+                rng.uniform(-core::f64::consts::PI, core::f64::consts::PI),
+            ])
+        })
+        .collect()
+}
+
 fn params_of(params: &serde_json::Value, source: &str) -> Result<Iou3dParams> {
     let p: Iou3dParams = parse_params(params, source)?;
     p.validate()?;
@@ -144,14 +162,18 @@ impl Op for Iou3dPairwiseOp {
         with_cotangents: bool,
     ) -> Result<TensorMap> {
         params_of(params, "params")?;
-        // The issue's benchmark size: a 1000 x 1000 matrix.
-        let n = match size {
-            ExampleSize::Toy => 3,
-            ExampleSize::Paper => 1000,
-        };
+        // Toy: three overlapping pairs. Paper: the benchmark size of issues 6 and 14, a
+        // 1000 x 1000 matrix of car-sized boxes in a 20 m square (a crowded scene: most
+        // pairs are disjoint, about 6 % overlap).
         let mut rng = SeededRng::new(seed);
-        let (a, b): (Vec<Box3d>, Vec<Box3d>) =
-            (0..n).map(|_| random_overlapping_pair(&mut rng)).unzip();
+        let (a, b): (Vec<Box3d>, Vec<Box3d>) = match size {
+            ExampleSize::Toy => (0..3).map(|_| random_overlapping_pair(&mut rng)).unzip(),
+            ExampleSize::Paper => (
+                boxes_in_square(&mut rng, 1000, 20.0),
+                boxes_in_square(&mut rng, 1000, 20.0),
+            ),
+        };
+        let n = a.len();
         let mut map = TensorMap::new();
         map.insert("boxes_a".into(), to_dyn(boxes_to_rows(&a)));
         map.insert("boxes_b".into(), to_dyn(boxes_to_rows(&b)));

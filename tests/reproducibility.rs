@@ -126,7 +126,8 @@ fn check_file(op: &dyn Op, file: &FixtureFile, out: &mut Outcome) {
                         .zip(g.iter())
                         .filter(|((_, &ev), &gv)| {
                             if ev.is_finite() {
-                                !((gv - ev).abs() <= allowed(tol, ev))
+                                let within = (gv - ev).abs() <= allowed(tol, ev);
+                                !within
                             } else {
                                 !(gv.to_bits() == ev.to_bits() || (gv.is_nan() && ev.is_nan()))
                             }

@@ -22,9 +22,10 @@ use crate::gradcheck::Tolerance;
 use crate::profile::Profile;
 use crate::tensor::TensorMap;
 use crate::{
-    bev, box_coder, depth_estimate, depth_loss, depth_metrics, imitation, iou3d, iou_loss,
-    plane_sweep, prob_volume, voxel_resample,
+    anchors, bev, box_coder, depth_estimate, depth_loss, depth_metrics, det_loss, imitation, iou3d,
+    iou_loss, plane_sweep, prob_volume, target_assign, voxel_resample,
 };
+use crate::{head2d, training};
 use crate::{Error, Result};
 
 /// What a tensor is to an op.
@@ -272,6 +273,22 @@ pub static REGISTRY: &[Entry] = &[
         fixture: imitation::cases::scale_update_fixture,
     },
     Entry {
+        op: &head2d::op::Targets2dOp,
+        fixture: head2d::cases::targets_fixture,
+    },
+    Entry {
+        op: &head2d::op::Anchors2dOp,
+        fixture: head2d::cases::anchors_fixture,
+    },
+    Entry {
+        op: &head2d::op::Assign2dOp,
+        fixture: head2d::cases::assign_fixture,
+    },
+    Entry {
+        op: &head2d::op::Loss2dOp,
+        fixture: head2d::cases::loss_fixture,
+    },
+    Entry {
         op: &depth_loss::op::DepthLossOp,
         fixture: depth_loss::cases::fixture,
     },
@@ -302,6 +319,22 @@ pub static REGISTRY: &[Entry] = &[
     Entry {
         op: &iou_loss::op::IouLossOp,
         fixture: iou_loss::cases::fixture,
+    },
+    Entry {
+        op: &anchors::op::AnchorsOp,
+        fixture: anchors::cases::fixture,
+    },
+    Entry {
+        op: &target_assign::op::TargetAssignOp,
+        fixture: target_assign::cases::fixture,
+    },
+    Entry {
+        op: &det_loss::op::DetLossOp,
+        fixture: det_loss::cases::fixture,
+    },
+    Entry {
+        op: &training::op::TotalLossOp,
+        fixture: training::cases::fixture,
     },
 ];
 

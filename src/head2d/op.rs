@@ -447,6 +447,14 @@ impl Op for Assign2dOp {
         let mut rng = SeededRng::new(seed);
         example_assign_inputs(&p, size, &mut rng)
     }
+    /// `inside_margin_boundary` cases put an anchor centre exactly on the margin boundary: an exact decision that a perturbation of the inputs moves
+    /// (`spec/fixtures.md`, "Reproducibility"; added by issue 14).
+    fn reproducibility(&self) -> crate::registry::Reproducibility {
+        crate::registry::Reproducibility {
+            exempt_flags: &["inside_margin_boundary"],
+            exact_inputs: &[],
+        }
+    }
 }
 
 /// The anchors of the toy examples and fixtures: a 48 × 96 image, strides 8, 16, 32

@@ -226,6 +226,14 @@ impl Op for DetLossOp {
         }
         Ok(map)
     }
+    /// `dir_bin_boundary` cases put headings exactly on a direction-bin boundary: an exact decision that a perturbation of the inputs moves
+    /// (`spec/fixtures.md`, "Reproducibility"; added by issue 14).
+    fn reproducibility(&self) -> crate::registry::Reproducibility {
+        crate::registry::Reproducibility {
+            exempt_flags: &["dir_bin_boundary"],
+            exact_inputs: &[],
+        }
+    }
 }
 
 /// Random head outputs: class logits in `[−4, 2]`, direction logits in `[−2, 2]`, and box

@@ -119,6 +119,14 @@ impl Op for TargetAssignOp {
         map.insert("gt_classes".into(), to_dyn(classes));
         Ok(map)
     }
+    /// `tie_forced` cases put an IoU tie that forces a match: an exact decision that a perturbation of the inputs moves
+    /// (`spec/fixtures.md`, "Reproducibility"; added by issue 14).
+    fn reproducibility(&self) -> crate::registry::Reproducibility {
+        crate::registry::Reproducibility {
+            exempt_flags: &["tie_forced"],
+            exact_inputs: &[],
+        }
+    }
 }
 
 /// `count` boxes per sample (`n` samples): classes cycling Car, Pedestrian, Cyclist,

@@ -332,7 +332,18 @@ fn assert_piece(what: &str, a: &Box3d, b: &Box3d, own: &Owners) {
         d.iou
     );
     let (ga, gb) = iou_pair_backward(&p, a, b, 1.0);
-    let (wa, wb) = piece_gradient(a, b, own);
+    // The IoU depends only on the boxes' relative position, so the reference differences
+    // are taken with both boxes moved by -(a.x, a.y, a.z): far from the origin, the
+    // piece's shoelace terms would otherwise cancel to ~1e-13, i.e. ~1e-7 after the
+    // division by 2h (seen at |x|, |y| ~ 27 m).
+    let shift = |b: &Box3d| {
+        let mut t = *b;
+        t.x -= a.x;
+        t.y -= a.y;
+        t.z -= a.z;
+        t
+    };
+    let (wa, wb) = piece_gradient(&shift(a), &shift(b), own);
     for k in 0..7 {
         for (g, w, which) in [(ga[k], wa[k], "a"), (gb[k], wb[k], "b")] {
             assert!(

@@ -220,4 +220,15 @@ impl Op for DecodeDetectionsOp {
         }
         Ok(map)
     }
+    /// Cases flagged `bin_boundary` put decoded headings exactly on a jump of the
+    /// direction fix (`theta_0 + k pi`), where a perturbation of a few ulps moves the
+    /// heading by pi. The decision is a stated rule on the exact inputs (the lower end,
+    /// `r = 0`; `spec/evaluation.md`), which an exact implementation reproduces; only the
+    /// perturbation check skips these cases.
+    fn reproducibility(&self) -> crate::registry::Reproducibility {
+        crate::registry::Reproducibility {
+            exempt_flags: &["bin_boundary"],
+            exact_inputs: &[],
+        }
+    }
 }

@@ -139,4 +139,16 @@ impl Op for NmsBevOp {
         );
         Ok(map)
     }
+    /// NMS only compares and copies its inputs: its outputs are selected rows of
+    /// `boxes` and `scores`, which an implementation in any order reproduces exactly
+    /// (tolerance 0), and its decisions (score threshold, IoU threshold, order of equal
+    /// scores) are stated rules decided on these exact inputs. Perturbing them would only
+    /// move the copies and the at-threshold cases, so neither is perturbed; the BEV
+    /// overlaps behind the decisions are checked by the `iou3d` cases.
+    fn reproducibility(&self) -> crate::registry::Reproducibility {
+        crate::registry::Reproducibility {
+            exempt_flags: &[],
+            exact_inputs: &["boxes", "scores"],
+        }
+    }
 }

@@ -3,6 +3,7 @@
 
 pub mod error;
 pub mod gradcheck;
+pub mod logistic;
 pub mod profile;
 pub mod rng;
 pub mod tensor;

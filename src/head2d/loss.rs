@@ -223,45 +223,8 @@ pub struct Loss2dCotangents {
     pub d_loss_2d: f64,
 }
 
-/// `softplus(x) = log(1 + eˣ) = max(x, 0) + log1p(exp(−|x|))`.
-pub fn softplus(x: f64) -> f64 {
-    x.max(0.0) + libm::log1p(libm::exp(-x.abs()))
-}
-
-/// `σ(x)`, stable on both sides.
-pub fn sigmoid(x: f64) -> f64 {
-    if x >= 0.0 {
-        1.0 / (1.0 + libm::exp(-x))
-    } else {
-        let e = libm::exp(x);
-        e / (1.0 + e)
-    }
-}
-
-/// The focal term `FL(x, z)` and `∂FL/∂x` (module doc).
-pub fn focal(x: f64, positive: bool, alpha: f64, gamma: f64) -> (f64, f64) {
-    // One exponential serves σ(x), σ(−x) and both softplus values; the bits are those of
-    // `sigmoid(±x)` and `softplus(±x)` above.
-    let e = libm::exp(-x.abs());
-    let l = libm::log1p(e);
-    let (p, q) = if x >= 0.0 {
-        (1.0 / (1.0 + e), e / (1.0 + e))
-    } else {
-        (e / (1.0 + e), 1.0 / (1.0 + e))
-    };
-    if positive {
-        let sp = (-x).max(0.0) + l;
-        let qg = libm::pow(q, gamma);
-        (alpha * qg * sp, -alpha * qg * (gamma * p * sp + q))
-    } else {
-        let sp = x.max(0.0) + l;
-        let pg = libm::pow(p, gamma);
-        (
-            (1.0 - alpha) * pg * sp,
-            (1.0 - alpha) * pg * (gamma * q * sp + p),
-        )
-    }
-}
+/// The stable softplus and sigmoid, and the focal term (shared with the 3D head).
+pub use crate::common::logistic::{focal, sigmoid, softplus};
 
 /// The binary cross-entropy with logits `softplus(z) − c z` and `∂/∂z = σ(z) − c`.
 pub fn bce_with_logits(z: f64, c: f64) -> (f64, f64) {

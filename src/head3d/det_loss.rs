@@ -298,37 +298,8 @@ pub struct DetLossGrads {
     pub d_dir_logits: Array3<f64>,
 }
 
-fn pow_gamma(q: f64, gamma: f64) -> f64 {
-    if gamma == 2.0 {
-        q * q
-    } else {
-        libm::pow(q, gamma)
-    }
-}
-
-/// The focal term of one logit and its derivative: `(FL(x, z), ∂FL/∂x)`.
-///
-/// One `exp` and one `log1p`: `e = exp(−|x|)`; for `x >= 0`, `p = 1/(1 + e)`,
-/// `1 − p = e/(1 + e)` (swapped for `x < 0`); `−log p = max(−x, 0) + log1p(e)`,
-/// `−log(1 − p) = max(x, 0) + log1p(e)` (the stable `softplus`).
-pub fn focal(x: f64, positive: bool, alpha: f64, gamma: f64) -> (f64, f64) {
-    let e = libm::exp(-x.abs());
-    let (big, small) = (1.0 / (1.0 + e), e / (1.0 + e));
-    let (p, q) = if x >= 0.0 { (big, small) } else { (small, big) };
-    let l = libm::log1p(e);
-    if positive {
-        let s = (-x).max(0.0) + l; // −log p
-        let qg = pow_gamma(q, gamma);
-        (alpha * qg * s, -(alpha * qg) * (gamma * p * s + q))
-    } else {
-        let s = x.max(0.0) + l; // −log(1 − p)
-        let pg = pow_gamma(p, gamma);
-        (
-            (1.0 - alpha) * pg * s,
-            (1.0 - alpha) * pg * (gamma * q * s + p),
-        )
-    }
-}
+/// The focal term of one logit and its derivative (shared with the 2D head).
+pub use crate::common::logistic::focal;
 
 /// `ρ(d)` and `ρ'(d)`.
 pub fn reg_penalty(reg: RegLoss, d: f64) -> (f64, f64) {

@@ -9,13 +9,28 @@ wrong variant is also judged with a global `--tolerance-scale`, at the smallest 
 of ten at which the correct float32 variant of the same op passes; the table of both
 verdicts is `spec/fixtures.md`, "Float32: discrimination, measured", and
 `test_the_discrimination_table_in_the_spec_is_what_we_measure` keeps it honest.
+
+The variants of the first four ops live in this file; every other op's live in a module
+`python/tests/f32_<section>.py` beside it, which defines `VARIANTS` (rows
+`(op, variant, description)`, one `correct` per op and at least one wrong variant) and
+`RUNNERS` (op -> variant name -> a function from the golden fixture to the candidate's
+results, as `liga_ref_fixtures.write_candidate` takes them). Rows are ordered by the
+ops' order in `fixtures/MANIFEST.json` (the registry's), then as listed.
+
+`LIGA_REF_WRITE_F32_TABLE=1 pytest python/tests/test_float32.py -k discrimination_table`
+rewrites the table in the spec from the measurement instead of comparing (then review
+the diff).
 """
 
 from __future__ import annotations
 
 import contextlib
 import copy
+import importlib
+import json
+import os
 import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -261,6 +276,29 @@ RUNNERS = {
 }
 
 
+def _collect_plugins():
+    """VARIANTS and RUNNERS of every `f32_*.py` beside this file, merged in, and all rows
+    ordered by the registry's op order (fixtures/MANIFEST.json)."""
+    here = Path(__file__).resolve().parent
+    for path in sorted(here.glob("f32_*.py")):
+        module = importlib.import_module(path.stem)
+        for op, runner in module.RUNNERS.items():
+            assert op not in RUNNERS, f"{path.name}: op {op} already has float32 variants"
+            RUNNERS[op] = runner
+        VARIANTS.extend(module.VARIANTS)
+    manifest = json.loads((here.parents[1] / "fixtures" / "MANIFEST.json").read_text())
+    order = {f["op"]: k for k, f in enumerate(manifest["files"])}
+    missing = sorted({op for op, _, _ in VARIANTS} - order.keys())
+    assert not missing, f"float32 variants for ops not in the manifest: {missing}"
+    VARIANTS.sort(key=lambda row: order[row[0]])  # stable: the listed order within an op
+    for op in {op for op, _, _ in VARIANTS}:
+        assert (op, "correct") in {(o, v) for o, v, _ in VARIANTS}, f"op {op} has no correct float32 variant"
+        assert op in RUNNERS, f"op {op} has variants but no runner"
+
+
+_collect_plugins()
+
+
 def results_of(fixtures_dir, op, variant):
     fixture = fixture_of(fixtures_dir, op)
     return fixture, RUNNERS[op](variant)(fixture)
@@ -334,6 +372,25 @@ def spec_table(repo):
     return rows
 
 
+def write_spec_table(repo, measured):
+    """Rewrites the table between the markers in spec/fixtures.md from `measured`."""
+    descriptions = {(op, v): d for op, v, d in VARIANTS}
+    head = (
+        "| op | variant (float32) | what is wrong | failing cases, `--precision f32` "
+        "| smallest global `--tolerance-scale` passing the correct variant | failing cases at that scale |\n"
+        "|---|---|---|---|---|---|\n"
+    )
+    body = "".join(f"| `{op}` | `{v}` | {descriptions[(op, v)]} | {a} | {s} | {b} |\n" for op, v, a, s, b in measured)
+    path = repo / "spec" / "fixtures.md"
+    text = path.read_text()
+    begin, end = "<!-- discrimination table: begin -->", "<!-- discrimination table: end -->"
+    before, rest = text.split(begin)
+    after = rest.split(end)[1]
+    path.write_text(before + begin + "\n" + head + body + end + after)
+
+
 def test_the_discrimination_table_in_the_spec_is_what_we_measure(fixtures_dir, tmp_path, run_liga_ref, repo):
     measured = measure(fixtures_dir, tmp_path, run_liga_ref)
+    if os.environ.get("LIGA_REF_WRITE_F32_TABLE") == "1":
+        write_spec_table(repo, measured)
     assert spec_table(repo) == measured, "\n".join(" | ".join(r) for r in measured)

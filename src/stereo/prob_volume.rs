@@ -26,6 +26,7 @@
 //! `(N, s_d·D, s_h·H, s_w·W)`.
 
 pub mod cases;
+pub mod f32_model;
 pub mod op;
 
 use ndarray::{Array4, ArrayView4};

@@ -2,8 +2,9 @@
 
 use ndarray::Ix4;
 
+use crate::float32::F32Judgement;
 use crate::gradcheck::Tolerance;
-use crate::prob_volume::{backward, forward, ProbVolumeParams};
+use crate::prob_volume::{backward, f32_model, forward, ProbVolumeParams};
 use crate::profile::Profile;
 use crate::registry::{parse_params, reject_unknown_inputs, ExampleSize, Op, OpInfo, TensorDoc};
 use crate::rng::SeededRng;
@@ -128,5 +129,30 @@ impl Op for ProbVolumeOp {
             );
         }
         Ok(map)
+    }
+    fn f32_model(
+        &self,
+        params: &serde_json::Value,
+        inputs: &TensorMap,
+        results: &TensorMap,
+    ) -> Result<Option<F32Judgement>> {
+        let source = "float32 model";
+        let p: ProbVolumeParams = parse_params(params, source)?;
+        p.validate()?;
+        let cost = take::<Ix4>(inputs, "cost", "(N, D, H, W)", source)?;
+        let prob = take::<Ix4>(results, "depth_probability", "(N, sD, sH, sW)", source)?;
+        let cotangents = match inputs.contains_key("d_upsampled_cost") {
+            true => Some((
+                take::<Ix4>(inputs, "d_upsampled_cost", "(N, sD, sH, sW)", source)?,
+                take::<Ix4>(inputs, "d_depth_probability", "(N, sD, sH, sW)", source)?,
+            )),
+            false => None,
+        };
+        Ok(Some(f32_model::judge(
+            &p,
+            cost.view(),
+            prob.view(),
+            cotangents.as_ref().map(|(a, b)| (a.view(), b.view())),
+        )))
     }
 }

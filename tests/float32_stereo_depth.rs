@@ -1,0 +1,280 @@
+//! The float32 error models of `prob_volume`, `voxel_resample`, `depth_estimate` and
+//! `depth_metrics` (issue 15): each holds for float32 evaluations of the op, flags the
+//! decisions planted at their margin (and not those well away), and `compare
+//! --precision f32` judges the op's toy example inputs through the CLI.
+
+use std::collections::BTreeMap;
+use std::fs;
+use std::path::{Path, PathBuf};
+
+use liga_ref::fixtures::{tensors_from_json, Case};
+use liga_ref::float32::{F32Judgement, UNIT_ROUNDOFF};
+use liga_ref::registry;
+use liga_ref::tensor::TensorMap;
+use liga_ref::verify::{compare_tensor_f32, read_suite};
+use ndarray::{ArrayD, IxDyn};
+
+fn committed() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures")
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("liga-ref-f32a-{}-{name}", std::process::id()));
+    let _ = fs::remove_dir_all(&dir);
+    fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn to_f32(map: &TensorMap) -> TensorMap {
+    map.iter()
+        .map(|(k, v)| (k.clone(), v.mapv(|x| x as f32 as f64)))
+        .collect()
+}
+
+fn judgement_of(case: &Case) -> F32Judgement {
+    let shapes: BTreeMap<String, Vec<usize>> = case
+        .outputs
+        .iter()
+        .chain(case.gradients.iter())
+        .map(|(k, t)| (k.clone(), t.shape.clone()))
+        .collect();
+    F32Judgement::from_json(
+        case.f32_tolerance.as_ref().expect("a modelled op"),
+        &case.f32_unstable,
+        &shapes,
+        "case",
+    )
+    .unwrap()
+}
+
+/// Failing tensors of `got` (all of the case's results) against `j`.
+fn failures_against(j: &F32Judgement, expected: &TensorMap, got: &TensorMap) -> Vec<String> {
+    let mut out = Vec::new();
+    for (name, e) in expected {
+        let t = &j.tensors[name];
+        let (cmp, _) = compare_tensor_f32(name, e, &got[name], &t.allowed, &t.unstable);
+        if !cmp.passed {
+            out.push(cmp.describe());
+        }
+    }
+    out
+}
+
+fn expected_of(case: &Case) -> TensorMap {
+    let mut expected = tensors_from_json(&case.outputs, "outputs").unwrap();
+    expected.extend(tensors_from_json(&case.gradients, "gradients").unwrap());
+    expected
+}
+
+fn inputs_of(case: &Case) -> TensorMap {
+    let mut inputs = tensors_from_json(&case.inputs, "inputs").unwrap();
+    inputs.extend(tensors_from_json(&case.cotangents, "cotangents").unwrap());
+    inputs
+}
+
+/// (a), the general part: every golden case of `op` carries float32 tolerances, and the
+/// oracle run on float32-rounded inputs, its results rounded to float32, passes them.
+fn rounded_oracle_passes_every_case(op_name: &str) {
+    let file = read_suite(&committed())
+        .unwrap()
+        .into_iter()
+        .find(|f| f.op == op_name)
+        .unwrap();
+    let op = registry::by_name(op_name).unwrap();
+    for (group, case) in file.cases() {
+        assert!(case.f32_tolerance.is_some(), "{op_name} case {}", case.id);
+        let got = to_f32(
+            &op.run(&group.params, &to_f32(&inputs_of(case)), "f32")
+                .unwrap(),
+        );
+        let bad = failures_against(&judgement_of(case), &expected_of(case), &got);
+        assert!(
+            bad.is_empty(),
+            "{op_name} case {} ({}): {}",
+            case.id,
+            case.name,
+            bad.join("; ")
+        );
+    }
+}
+
+fn cli(args: &[&str]) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_liga-ref"))
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .args(args)
+        .output()
+        .expect("the binary runs")
+}
+
+fn text(o: &std::process::Output) -> String {
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}
+
+/// (c): `compare --precision f32` on the op's toy example inputs passes a float32-rounded
+/// oracle run, naming the op's model, and fails the same results with `spoil` applied.
+fn compare_judges_toy_inputs(op_name: &str, id: &str, spoil: &dyn Fn(&mut TensorMap)) {
+    let dir = scratch(&format!("compare-{id}"));
+    let (inp, good, bad) = (
+        dir.join("in.npz"),
+        dir.join("good.npz"),
+        dir.join("bad.npz"),
+    );
+    let s = |p: &Path| p.to_str().unwrap().to_string();
+    let o = cli(&[
+        "inputs",
+        op_name,
+        "--profile",
+        "upstream",
+        "--seed",
+        "5",
+        "--out",
+        &s(&inp),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let op = registry::by_name(op_name).unwrap();
+    let params = op.default_params(liga_ref::profile::Profile::Upstream);
+    let inputs = liga_ref::npz::read_npz(&inp).unwrap();
+    let mut rounded = to_f32(&op.run(&params, &to_f32(&inputs), "f32").unwrap());
+    liga_ref::npz::write_npz(&good, &rounded).unwrap();
+    spoil(&mut rounded);
+    liga_ref::npz::write_npz(&bad, &rounded).unwrap();
+    let run = |cand: &Path| {
+        cli(&[
+            "compare",
+            op_name,
+            "--profile",
+            "upstream",
+            "--inputs",
+            &s(&inp),
+            "--candidate",
+            &s(cand),
+            "--precision",
+            "f32",
+        ])
+    };
+    let o = run(&good);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(
+        text(&o).contains(&format!("float32 error model of `{id}`")),
+        "{}",
+        text(&o)
+    );
+    assert_eq!(run(&bad).status.code(), Some(1), "{}", text(&run(&bad)));
+    let _ = fs::remove_dir_all(&dir);
+}
+
+fn model(
+    op_name: &str,
+    params: &serde_json::Value,
+    inputs: &TensorMap,
+) -> (TensorMap, F32Judgement) {
+    let op = registry::by_name(op_name).unwrap();
+    let results = op.run(params, inputs, "test").unwrap();
+    let j = op.f32_model(params, inputs, &results).unwrap().unwrap();
+    j.check_covers(op_name, &results).unwrap();
+    (results, j)
+}
+
+fn tensor(shape: &[usize], data: Vec<f64>) -> ArrayD<f64> {
+    ArrayD::from_shape_vec(IxDyn(shape), data).unwrap()
+}
+
+// ------------------------------------------------------------------ prob-volume
+
+/// Float32 linear upsampling of one row along depth (`align_corners = True`), the source
+/// position nudged by `nudge` float32 ulps: ATen's formula in f32 arithmetic.
+fn upsample_f32(c: &[f32], out: usize, nudge: i32) -> Vec<f32> {
+    let n = c.len();
+    let scale = if out > 1 {
+        (n as f32 - 1.0) / (out as f32 - 1.0)
+    } else {
+        0.0
+    };
+    (0..out)
+        .map(|o| {
+            let mut x = scale * o as f32;
+            for _ in 0..if x > 0.0 { nudge.abs() } else { 0 } {
+                x = if nudge > 0 {
+                    f32::from_bits(x.to_bits() + 1)
+                } else {
+                    f32::from_bits(x.to_bits() - 1)
+                };
+            }
+            let i0 = (x.floor() as usize).min(n - 1);
+            let i1 = (i0 + 1).min(n - 1);
+            let l = (x - i0 as f32).clamp(0.0, 1.0);
+            c[i0] * (1.0 - l) + c[i1] * l
+        })
+        .collect()
+}
+
+fn softmax_f32(x: &[f32]) -> Vec<f32> {
+    let m = x.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
+    let e: Vec<f32> = x.iter().map(|v| (v - m).exp()).collect();
+    let s: f32 = e.iter().sum();
+    e.iter().map(|v| v / s).collect()
+}
+
+#[test]
+fn prob_volume_rounded_oracle_passes_every_case() {
+    rounded_oracle_passes_every_case("prob_volume");
+}
+
+/// (a) with f32 arithmetic, and (b): D = 4 upsampled 4x puts output 5 at source
+/// position exactly 1 (an interior integer, `floor` at its decision); float32 positions
+/// one ulp either side read the other pair of nodes, and both pass, since the sample is
+/// continuous there. No element is ever exempt (the op has no flippable decision).
+#[test]
+fn prob_volume_float32_positions_either_side_of_an_integer_pass() {
+    let params = serde_json::json!({"profile": "upstream", "scale": [4, 1, 1]});
+    let cost = vec![0.3, -2.1, 1.7, 2.9];
+    let mut inputs = TensorMap::new();
+    inputs.insert("cost".into(), tensor(&[1, 4, 1, 1], cost.clone()));
+    let (results, j) = model("prob-volume", &params, &inputs);
+    assert_eq!(j.unstable_count(), 0);
+    let c32: Vec<f32> = cost.iter().map(|&v| v as f32).collect();
+    for nudge in [-2, -1, 0, 1, 2] {
+        let up = upsample_f32(&c32, 16, nudge);
+        let p = softmax_f32(&up);
+        let mut got = TensorMap::new();
+        got.insert(
+            "upsampled_cost".into(),
+            tensor(&[1, 16, 1, 1], up.iter().map(|&v| v as f64).collect()),
+        );
+        got.insert(
+            "depth_probability".into(),
+            tensor(&[1, 16, 1, 1], p.iter().map(|&v| v as f64).collect()),
+        );
+        let bad = failures_against(&j, &results, &got);
+        assert!(bad.is_empty(), "nudge {nudge}: {}", bad.join("; "));
+    }
+    // A position off by 1e-3 of a node interval is far outside the allowance.
+    let mut shifted = results.clone();
+    let up = shifted.get_mut("upsampled_cost").unwrap();
+    up[[0, 5, 0, 0]] += 1e-3 * (cost[2] - cost[1]);
+    assert!(!failures_against(&j, &results, &shifted).is_empty());
+    // The allowance is not vacuous: far below 1e-3 relative everywhere.
+    let allowed = &j.tensors["upsampled_cost"].allowed;
+    for k in 0..16 {
+        let v = results["upsampled_cost"].as_slice().unwrap()[k];
+        assert!(
+            allowed.at(k) <= 1e-5 * v.abs().max(1.0),
+            "{k}: {}",
+            allowed.at(k)
+        );
+    }
+    assert!(allowed.at(5) > 4.0 * UNIT_ROUNDOFF * 1.0);
+}
+
+#[test]
+fn prob_volume_compare_in_float32_mode() {
+    compare_judges_toy_inputs("prob-volume", "prob_volume", &|r| {
+        r.get_mut("depth_probability")
+            .unwrap()
+            .mapv_inplace(|p| p * (1.0 + 1e-3));
+    });
+}

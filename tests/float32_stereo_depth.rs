@@ -114,9 +114,15 @@ fn text(o: &std::process::Output) -> String {
     )
 }
 
-/// (c): `compare --precision f32` on the op's toy example inputs passes a float32-rounded
-/// oracle run, naming the op's model, and fails the same results with `spoil` applied.
-fn compare_judges_toy_inputs(op_name: &str, id: &str, spoil: &dyn Fn(&mut TensorMap)) {
+/// (c): `compare --precision f32` on the op's toy example inputs (upstream profile, or
+/// `params` when given) passes a float32-rounded oracle run, naming the op's model, and
+/// fails the same results with `spoil` applied.
+fn compare_judges_toy_inputs(
+    op_name: &str,
+    id: &str,
+    params: Option<serde_json::Value>,
+    spoil: &dyn Fn(&mut TensorMap),
+) {
     let dir = scratch(&format!("compare-{id}"));
     let (inp, good, bad) = (
         dir.join("in.npz"),
@@ -124,19 +130,21 @@ fn compare_judges_toy_inputs(op_name: &str, id: &str, spoil: &dyn Fn(&mut Tensor
         dir.join("bad.npz"),
     );
     let s = |p: &Path| p.to_str().unwrap().to_string();
+    let op = registry::by_name(op_name).unwrap();
+    let params = params.unwrap_or_else(|| op.default_params(liga_ref::profile::Profile::Upstream));
+    let params_file = dir.join("params.json");
+    fs::write(&params_file, serde_json::to_string(&params).unwrap()).unwrap();
     let o = cli(&[
         "inputs",
         op_name,
-        "--profile",
-        "upstream",
+        "--params",
+        &s(&params_file),
         "--seed",
         "5",
         "--out",
         &s(&inp),
     ]);
     assert!(o.status.success(), "{}", text(&o));
-    let op = registry::by_name(op_name).unwrap();
-    let params = op.default_params(liga_ref::profile::Profile::Upstream);
     let inputs = liga_ref::npz::read_npz(&inp).unwrap();
     let mut rounded = to_f32(&op.run(&params, &to_f32(&inputs), "f32").unwrap());
     liga_ref::npz::write_npz(&good, &rounded).unwrap();
@@ -146,8 +154,8 @@ fn compare_judges_toy_inputs(op_name: &str, id: &str, spoil: &dyn Fn(&mut Tensor
         cli(&[
             "compare",
             op_name,
-            "--profile",
-            "upstream",
+            "--params",
+            &s(&params_file),
             "--inputs",
             &s(&inp),
             "--candidate",
@@ -163,7 +171,8 @@ fn compare_judges_toy_inputs(op_name: &str, id: &str, spoil: &dyn Fn(&mut Tensor
         "{}",
         text(&o)
     );
-    assert_eq!(run(&bad).status.code(), Some(1), "{}", text(&run(&bad)));
+    let o = run(&bad);
+    assert_eq!(o.status.code(), Some(1), "{}", text(&o));
     let _ = fs::remove_dir_all(&dir);
 }
 
@@ -272,9 +281,125 @@ fn prob_volume_float32_positions_either_side_of_an_integer_pass() {
 
 #[test]
 fn prob_volume_compare_in_float32_mode() {
-    compare_judges_toy_inputs("prob-volume", "prob_volume", &|r| {
+    compare_judges_toy_inputs("prob-volume", "prob_volume", None, &|r| {
         r.get_mut("depth_probability")
             .unwrap()
             .mapv_inplace(|p| p * (1.0 + 1e-3));
+    });
+}
+
+// ------------------------------------------------------------------ voxel-resample
+
+#[test]
+fn voxel_resample_rounded_oracle_passes_every_case() {
+    rounded_oracle_passes_every_case("voxel_resample");
+}
+
+/// One camera-frame voxel at `(x, 0, 3)` under the upstream validity rule of a 16 x 8
+/// image: `u = 4x/3 + 8`, `v = 4`, `z_n = 0`, so only the test `u <= 16` can be near.
+fn one_voxel_inputs(x: f64) -> (serde_json::Value, TensorMap) {
+    use liga_ref::voxel_grid::{Frame, VoxelGrid};
+    use liga_ref::voxel_resample::{
+        AxisRule, DepthRule, PixelIndex, Validity, VolumeIndex, VoxelResampleParams,
+    };
+    let u = AxisRule::AlignCorners { lo: 0.0, hi: 15.0 };
+    let v = AxisRule::AlignCorners { lo: 0.0, hi: 7.0 };
+    let depth = DepthRule::AlignCorners { lo: 2.0, hi: 4.0 };
+    let params = VoxelResampleParams {
+        profile: liga_ref::profile::Profile::Upstream,
+        grid: VoxelGrid {
+            frame: Frame::Camera,
+            origin: [x - 0.5, -0.5, 2.5],
+            voxel_size: [1.0, 1.0, 1.0],
+            shape: [1, 1, 1],
+        },
+        stereo: VolumeIndex { u, v, depth },
+        semantic: PixelIndex { u, v },
+        probability: VolumeIndex { u, v, depth },
+        validity: Validity::Upstream {
+            width: 16.0,
+            height: 8.0,
+            z_lo: 2.0,
+            z_hi: 4.0,
+        },
+    };
+    let mut inputs = TensorMap::new();
+    let ramp = |n: usize| {
+        (0..n)
+            .map(|i| 0.25 + (i % 7) as f64 * 0.125)
+            .collect::<Vec<_>>()
+    };
+    inputs.insert("stereo_volume".into(), tensor(&[1, 1, 3, 4, 8], ramp(96)));
+    inputs.insert("semantic_feature".into(), tensor(&[1, 1, 4, 8], ramp(32)));
+    inputs.insert("depth_probability".into(), tensor(&[1, 3, 4, 8], ramp(96)));
+    inputs.insert(
+        "projection".into(),
+        tensor(
+            &[1, 3, 4],
+            vec![4.0, 0.0, 8.0, 0.0, 0.0, 4.0, 4.0, 0.0, 0.0, 0.0, 1.0, 0.0],
+        ),
+    );
+    inputs.insert(
+        "d_volume_3d".into(),
+        tensor(&[1, 2, 1, 1, 1], vec![0.5, -0.75]),
+    );
+    (serde_json::to_value(params).unwrap(), inputs)
+}
+
+/// (b): a voxel exactly on the closed limit `u = 16`, or beyond it by less than the
+/// float32 error of `u`, can be accepted or rejected by float32: its `valid`, every
+/// channel and the gradient nodes it reaches are exempt. Well inside (u = 15.67) or
+/// well beyond (u = 16.01) nothing is.
+#[test]
+fn voxel_resample_validity_at_its_limit_is_unstable_and_away_from_it_is_not() {
+    let at = |u: f64| {
+        let (params, inputs) = one_voxel_inputs((u - 8.0) * 3.0 / 4.0);
+        let (results, j) = model("voxel-resample", &params, &inputs);
+        (results["valid"].as_slice().unwrap()[0], j)
+    };
+    for (u, valid, unstable) in [
+        (16.0, 1.0, true),
+        (16.0 + 1e-6, 0.0, true),
+        (15.67, 1.0, false),
+        (16.01, 0.0, false),
+    ] {
+        let (v, j) = at(u);
+        assert_eq!(v, valid, "u = {u}");
+        let t = |name: &str| j.tensors[name].unstable.len();
+        assert_eq!(t("valid") == 1, unstable, "u = {u}");
+        assert_eq!(t("volume_3d"), if unstable { 2 } else { 0 }, "u = {u}");
+        for g in [
+            "d_stereo_volume",
+            "d_semantic_feature",
+            "d_depth_probability",
+        ] {
+            assert_eq!(t(g) > 0, unstable, "u = {u}, {g}");
+        }
+    }
+    // Inside, the allowance of the sample is small but not zero, and a float32
+    // evaluation of the same voxel (inputs rounded) passes it.
+    let (params, inputs) = one_voxel_inputs((15.67 - 8.0) * 3.0 / 4.0);
+    let (results, j) = model("voxel-resample", &params, &inputs);
+    let op = registry::by_name("voxel-resample").unwrap();
+    let got = to_f32(&op.run(&params, &to_f32(&inputs), "f32").unwrap());
+    assert!(failures_against(&j, &results, &got).is_empty());
+    let a = j.tensors["volume_3d"].allowed.at(0);
+    assert!(a > 0.0 && a < 1e-4, "{a}");
+}
+
+#[test]
+fn voxel_resample_compare_in_float32_mode() {
+    // The upstream defaults on a 8 x 16 x 4 grid in front of the camera (the default
+    // grid has 1.75 million voxels, too many for a fast test).
+    let mut params = registry::by_name("voxel-resample")
+        .unwrap()
+        .default_params(liga_ref::profile::Profile::Upstream);
+    params["grid"]["origin"] = serde_json::json!([10.0, -1.6, -1.0]);
+    params["grid"]["shape"] = serde_json::json!([8, 16, 4]);
+    compare_judges_toy_inputs("voxel-resample", "voxel_resample", Some(params), &|r| {
+        // A sample 1e-2 off in one channel of every voxel.
+        r.get_mut("volume_3d")
+            .unwrap()
+            .mapv_inplace(|v| if v != 0.0 { v + 1e-2 } else { v });
     });
 }

@@ -88,13 +88,176 @@ def prob_volume_variant(name):
     return run
 
 
+# ---------------------------------------------------------------- Eq. 2, voxel resampling
+
+
+def centres_camera_f32(grid):
+    """Voxel centres (n_z, n_y, n_x, 3), camera frame, float32 (spec/voxel_resample.md,
+    "The equation": origin + (i + 0.5) * size per axis; LiDAR (x, y, z) -> camera (-y, -z, x))."""
+    axes = [F32(grid["origin"][a]) + (np.arange(grid["shape"][a], dtype=F32) + F32(0.5)) * F32(grid["voxel_size"][a]) for a in range(3)]
+    z, y, x = np.meshgrid(axes[2], axes[1], axes[0], indexing="ij")
+    if grid["frame"] == "camera":
+        return np.stack([x, y, z], axis=-1)
+    return np.stack([-y, -z, x], axis=-1)
+
+
+def index_f32(rule, c, size, convention):
+    """"Index rules, exactly" in float32; `convention` "pixel_centres" is the wrong
+    grid_sample(align_corners=False) reading (and Affine indices half a node lower)."""
+    if "affine" in rule:
+        r = rule["affine"]
+        i = (c - F32(r["origin"])) / F32(r["step"])
+        return i - F32(0.5) if convention == "pixel_centres" else i
+    if "bins" in rule:
+        b = rule["bins"]["levels"]
+        return (c - F32(b["z_min"])) / F32(b["v_d"]) - F32(b["offset"])
+    r = rule["align_corners"]
+    n = ((c - F32(r["lo"])) / (F32(r["hi"]) - F32(r["lo"]))) * F32(2) - F32(1)
+    if convention == "pixel_centres":
+        return ((n + F32(1)) * F32(size) - F32(1)) / F32(2)
+    return ((n + F32(1)) / F32(2)) * F32(size - 1)
+
+
+def validity_f32(rule, u, v, z):
+    if rule == "all":
+        return np.ones(u.shape, dtype=bool)
+    r = rule["upstream"]
+    zn = ((z - F32(r["z_lo"])) / (F32(r["z_hi"]) - F32(r["z_lo"]))) * F32(2) - F32(1)
+    return (u >= 0) & (u <= F32(r["width"])) & (v >= 0) & (v <= F32(r["height"])) & (zn >= -1) & (zn <= 1)
+
+
+def axis_taps_f32(x, size, padding):
+    """Per sample: two (node, weight, present) taps, "Sampling rule" (zero padding with
+    partial border values); padding "border" clamps the nodes instead (the wrong rule),
+    "constant" zeroes every sample outside [0, size - 1] (SciPy's mode='constant')."""
+    x0 = np.floor(x)
+    taps = []
+    for node, w in ((x0, (x0 + F32(1)) - x), (x0 + F32(1), x - x0)):
+        present = (node >= 0) & (node <= size - 1)
+        if padding == "border":
+            present = np.ones_like(present)
+        if padding == "constant":
+            present = present & (x >= 0) & (x <= size - 1)
+        idx = np.clip(node, 0, size - 1).astype(np.int64)
+        taps.append((idx, np.where(present, w, F32(0)).astype(F32)))
+    return taps
+
+
+def trilinear_weights(indices, dims, padding):
+    """Offsets and weights (w_x * w_y) * w_z of a 3-axis (or (w_x * w_y) of a 2-axis) stencil."""
+    per_axis = [axis_taps_f32(x, n, padding) for x, n in zip(indices, dims)]
+    combos = [[]]
+    for taps in per_axis:
+        combos = [c + [t] for c in combos for t in taps]
+    out = []
+    for combo in combos:
+        off = np.zeros(indices[0].shape, dtype=np.int64)
+        for (idx, _), n in zip(combo, dims):
+            off = off * n + idx
+        ws = [w for _, w in combo][::-1]  # innermost (x) first
+        w = ws[0]
+        for extra in ws[1:]:
+            w = w * extra
+        out.append((off, w))
+    return out
+
+
+def read(stencil, data):
+    acc = np.zeros(stencil[0][0].shape, dtype=F32)
+    for off, w in stencil:
+        acc = acc + data[off] * w
+    return acc
+
+
+def scatter(stencil, target, g):
+    for off, w in stencil:
+        np.add.at(target, off, g * w)
+
+
+def voxel_resample_numpy(params, i, g, convention="corners", padding="zeros", shift=0.0, detach_probability=False):
+    v_st, f_sem, p_st, proj = i["stereo_volume"], i["semantic_feature"], i["depth_probability"], i["projection"]
+    g_vol = g["d_volume_3d"]
+    n, c_st, d_st, h_st, w_st = v_st.shape
+    _, c_sem, h_sem, w_sem = f_sem.shape
+    _, d_p, h_p, w_p = p_st.shape
+    pts = centres_camera_f32(params["grid"])
+    cells = pts.shape[:3]
+    out = np.zeros((n, c_st + c_sem) + cells, dtype=F32)
+    projected = np.zeros((n,) + cells + (3,), dtype=F32)
+    valid = np.zeros((n,) + cells, dtype=F32)
+    d_st = np.zeros_like(v_st)
+    d_sem = np.zeros_like(f_sem)
+    d_p = np.zeros_like(p_st)
+    st, sem, pr = params["stereo"], params["semantic"], params["probability"]
+    for b in range(n):
+        h = pts @ proj[b][:, :3].T + proj[b][:, 3]
+        u, v, z = h[..., 0] / h[..., 2], h[..., 1] / h[..., 2], pts[..., 2]
+        projected[b] = np.stack([u, v, z], axis=-1)
+        ok = validity_f32(params["validity"], u, v, z)
+        valid[b] = ok
+        uo, vo, zo = u[ok], v[ok], z[ok]
+        s = F32(shift)
+        ix = lambda rule, c, size: index_f32(rule, c, size, convention) + s  # noqa: E731
+        s_st = trilinear_weights([ix(st["depth"], zo, d_st.shape[2]), ix(st["v"], vo, h_st), ix(st["u"], uo, w_st)], (v_st.shape[2], h_st, w_st), padding)
+        s_sem = trilinear_weights([ix(sem["v"], vo, h_sem), ix(sem["u"], uo, w_sem)], (h_sem, w_sem), padding)
+        s_p = trilinear_weights([ix(pr["depth"], zo, d_p.shape[1]), ix(pr["v"], vo, h_p), ix(pr["u"], uo, w_p)], (d_p.shape[1], h_p, w_p), padding)
+        p_s = read(s_p, p_st[b].ravel())
+        d_ps = np.zeros(p_s.shape, dtype=F32)
+        for c in range(c_st):
+            out[b, c][ok] = read(s_st, v_st[b, c].ravel())
+            flat = d_st[b, c].reshape(-1)
+            scatter(s_st, flat, g_vol[b, c][ok])
+            d_st[b, c] = flat.reshape(d_st[b, c].shape)
+        for c in range(c_sem):
+            f_s = read(s_sem, f_sem[b, c].ravel())
+            out[b, c_st + c][ok] = f_s * p_s
+            gc = g_vol[b, c_st + c][ok]
+            flat = d_sem[b, c].reshape(-1)
+            scatter(s_sem, flat, gc * p_s)
+            d_sem[b, c] = flat.reshape(d_sem[b, c].shape)
+            d_ps = d_ps + gc * f_s
+        if not detach_probability:
+            flat = d_p[b].reshape(-1)
+            scatter(s_p, flat, d_ps)
+            d_p[b] = flat.reshape(d_p[b].shape)
+    return {"volume_3d": out, "projected": projected, "valid": valid}, {"d_stereo_volume": d_st, "d_semantic_feature": d_sem, "d_depth_probability": d_p}
+
+
+def voxel_resample_variant(name):
+    options = {
+        "correct": {},
+        "border_padding": {"padding": "border"},
+        "outside_is_zero": {"padding": "constant"},
+        "pixel_centres": {"convention": "pixel_centres"},
+        "index_shift_1e-3": {"shift": 1e-3},
+        "detached_probability": {"detach_probability": True},
+    }[name]
+
+    def run(fixture):
+        results = []
+        for group, case in fixture.cases():
+            outputs, gradients = voxel_resample_numpy(group.params, f32(case.inputs), f32(case.cotangents), **options)
+            assert all(t.dtype == F32 for t in list(outputs.values()) + list(gradients.values())), "the variant must stay float32"
+            results.append({"id": case.id, "outputs": outputs, "gradients": gradients})
+        return results
+
+    return run
+
+
 VARIANTS = [
     ("prob_volume", "correct", "separable align_corners=True weights (python/tests/f32_stereo_depth.py) and a max-shifted softmax in float32"),
     ("prob_volume", "align_corners_false", "upsampled with PyTorch's default align_corners=False"),
     ("prob_volume", "no_max_shift", "softmax without subtracting the per-pixel maximum (exp overflows in float32)"),
     ("prob_volume", "softmax_over_height", "softmax over the height axis instead of depth"),
+    ("voxel_resample", "correct", "centres, projection, index rules and zero-padded stencils in NumPy float32 (python/tests/f32_stereo_depth.py)"),
+    ("voxel_resample", "border_padding", "grid_sample padding_mode='border' (edge nodes repeated) instead of zeros"),
+    ("voxel_resample", "outside_is_zero", "samples outside [0, size - 1] read 0 (SciPy mode='constant': no partial border values)"),
+    ("voxel_resample", "pixel_centres", "align_corners=False indexing (Affine indices half a node lower)"),
+    ("voxel_resample", "index_shift_1e-3", "every sample index + 1e-3 node"),
+    ("voxel_resample", "detached_probability", "no gradient to P_st (upstream's detach) where the oracle gives the true one"),
 ]
 
 RUNNERS = {
     "prob_volume": prob_volume_variant,
+    "voxel_resample": voxel_resample_variant,
 }

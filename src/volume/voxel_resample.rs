@@ -27,6 +27,7 @@
 //! product; this oracle does not). No gradient flows to the projection.
 
 pub mod cases;
+pub mod f32_model;
 pub mod op;
 
 use nalgebra::Matrix3x4;

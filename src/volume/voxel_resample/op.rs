@@ -3,12 +3,13 @@
 
 use ndarray::{Array3, Ix3, Ix4, Ix5};
 
+use crate::float32::F32Judgement;
 use crate::gradcheck::Tolerance;
 use crate::profile::Profile;
 use crate::registry::{parse_params, reject_unknown_inputs, ExampleSize, Op, OpInfo, TensorDoc};
 use crate::rng::SeededRng;
 use crate::tensor::{from_flat, to_dyn, view, views_of, TensorMap, TensorViews};
-use crate::voxel_resample::{backward, forward, DepthRule, VoxelResampleParams};
+use crate::voxel_resample::{backward, f32_model, forward, DepthRule, VoxelResampleParams};
 use crate::Result;
 
 /// Eq. 2 in the registry.
@@ -196,6 +197,47 @@ impl Op for VoxelResampleOp {
         map.insert("projected".into(), to_dyn(out.projected));
         map.insert("valid".into(), to_dyn(out.valid));
         Ok(map)
+    }
+    fn f32_model(
+        &self,
+        params: &serde_json::Value,
+        inputs: &TensorMap,
+        _results: &TensorMap,
+    ) -> Result<Option<F32Judgement>> {
+        let source = "float32 model";
+        let p: VoxelResampleParams = parse_params(params, source)?;
+        let inputs = views_of(inputs);
+        let v_st = view::<Ix5>(
+            &inputs,
+            "stereo_volume",
+            "(N, C_st, D_st, H_st, W_st)",
+            source,
+        )?;
+        let f_sem = view::<Ix4>(
+            &inputs,
+            "semantic_feature",
+            "(N, C_sem, H_sem, W_sem)",
+            source,
+        )?;
+        let p_st = view::<Ix4>(&inputs, "depth_probability", "(N, D_p, H_p, W_p)", source)?;
+        let proj = view::<Ix3>(&inputs, "projection", "(N, 3, 4)", source)?;
+        let g = match inputs.contains_key("d_volume_3d") {
+            true => Some(view::<Ix5>(
+                &inputs,
+                "d_volume_3d",
+                "(N, C_st + C_sem, n_z, n_y, n_x)",
+                source,
+            )?),
+            false => None,
+        };
+        Ok(Some(f32_model::judge(
+            &p,
+            v_st.view(),
+            f_sem.view(),
+            p_st.view(),
+            proj.view(),
+            g.as_ref().map(|g| g.view()),
+        )))
     }
     fn example_inputs(
         &self,

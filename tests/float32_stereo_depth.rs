@@ -403,3 +403,67 @@ fn voxel_resample_compare_in_float32_mode() {
             .mapv_inplace(|v| if v != 0.0 { v + 1e-2 } else { v });
     });
 }
+
+// ------------------------------------------------------------------ depth-estimate
+
+#[test]
+fn depth_estimate_rounded_oracle_passes_every_case() {
+    rounded_oracle_passes_every_case("depth_estimate");
+}
+
+/// (b): one pixel of 8 levels whose two largest logits (levels 2 and 5) differ by
+/// `gap`: a gap far below the float32 error of the probabilities is flagged (window and
+/// local estimate exempt), an exact tie (equal logits, equal probabilities in float32
+/// too: the lowest index wins everywhere) and a gap of 0.1 are not.
+#[test]
+fn depth_estimate_window_near_a_tie_is_unstable_and_an_exact_tie_is_not() {
+    for rule in ["centred_on_argmax", "best_sum"] {
+        let params = serde_json::json!({
+            "profile": "paper",
+            "depth_bins": {"z_min": 2.0, "v_d": 0.5, "count": 8, "offset": 0.0},
+            "window": 5,
+            "window_rule": rule,
+        });
+        for (gap, unstable) in [(1e-9, true), (0.0, false), (0.1, false)] {
+            let mut x = vec![0.0, 0.0, 3.0, -2.0, -2.0, 3.0 + gap, 0.0, 0.0];
+            if rule == "best_sum" {
+                // Period 3: the windows starting at 0 and 3 hold the same logits (an
+                // exact tie, summed the same way) unless level 6 is raised by `gap`.
+                x = vec![3.0, 0.0, -2.0, 3.0, 0.0, -2.0, 3.0 + gap, 0.0];
+            }
+            let mut inputs = TensorMap::new();
+            inputs.insert("cost".into(), tensor(&[1, 8, 1, 1], x));
+            inputs.insert("d_depth_global".into(), tensor(&[1, 1, 1], vec![0.75]));
+            let (results, j) = model("depth-estimate", &params, &inputs);
+            let t = |name: &str| j.tensors[name].unstable.len();
+            assert_eq!(t("window_start") == 1, unstable, "{rule}, gap {gap}");
+            assert_eq!(t("depth_local") == 1, unstable, "{rule}, gap {gap}");
+            assert_eq!(t("depth_global") + t("d_cost"), 0);
+            if !unstable {
+                // Window start, exactly: a float32 evaluation must take the same one.
+                let op = registry::by_name("depth-estimate").unwrap();
+                let got = to_f32(&op.run(&params, &to_f32(&inputs), "f32").unwrap());
+                assert_eq!(
+                    got["window_start"], results["window_start"],
+                    "{rule}, gap {gap}"
+                );
+                assert!(
+                    failures_against(&j, &results, &got).is_empty(),
+                    "{rule}, gap {gap}"
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn depth_estimate_compare_in_float32_mode() {
+    compare_judges_toy_inputs("depth-estimate", "depth_estimate", None, &|r| {
+        // One local window one level too far; and the global estimate 1 cm too far (the
+        // allowance of a 288-level sum of ~30 m depths is a few mm).
+        r.get_mut("window_start").unwrap()[[0, 0, 0]] += 1.0;
+        r.get_mut("depth_global")
+            .unwrap()
+            .mapv_inplace(|d| d + 1e-2);
+    });
+}

@@ -244,6 +244,75 @@ def voxel_resample_variant(name):
     return run
 
 
+# ---------------------------------------------------------------- depth estimates (S4)
+
+
+def depth_levels_f32(bins, offset=None):
+    """d(w) = (w + offset) v_d + z_min in float32 (spec/notation.md)."""
+    off = bins["offset"] if offset is None else offset
+    return (np.arange(bins["count"], dtype=F32) + F32(off)) * F32(bins["v_d"]) + F32(bins["z_min"])
+
+
+def local_window_f32(params, row, rule, ties="first", shift_inside=False):
+    """[lo, hi] of spec/depth_loss.md, "Depth estimates": best_sum takes the first start
+    maximising the 5-sum (summed in order), centred_on_argmax the first argmax and a window
+    truncated at the ends. Wrong options: the last maximum on ties; a centred window
+    shifted inside instead of truncated."""
+    k, d = params["window"], len(row)
+    if rule == "best_sum":
+        sums = np.zeros(d - k + 1, dtype=F32)
+        for o in range(k):
+            sums = sums + row[o : o + d - k + 1]
+        lo = int(np.argmax(sums)) if ties == "first" else int(len(sums) - 1 - np.argmax(sums[::-1]))
+        return lo, lo + k - 1
+    c = int(np.argmax(row)) if ties == "first" else int(d - 1 - np.argmax(row[::-1]))
+    lo, hi = max(c - k // 2, 0), min(c + k // 2, d - 1)
+    if shift_inside:
+        lo = min(max(c - k // 2, 0), d - k)
+        hi = lo + k - 1
+    return lo, hi
+
+
+def depth_estimate_numpy(params, cost, g, rule=None, ties="first", shift_inside=False, offset=None):
+    n, d, h, w = cost.shape
+    rule = rule or params["window_rule"]
+    depths = depth_levels_f32(params["depth_bins"], offset)
+    p = softmax_f32(cost, axis=1)
+    glob = np.einsum("ndhw,d->nhw", p, depths)
+    pix = np.moveaxis(p, 1, -1).reshape(-1, d)
+    loc = np.zeros(len(pix), dtype=F32)
+    start = np.zeros(len(pix), dtype=F32)
+    for i, row in enumerate(pix):
+        lo, hi = local_window_f32(params, row, rule, ties, shift_inside)
+        loc[i] = (depths[lo : hi + 1] * row[lo : hi + 1]).sum() / row[lo : hi + 1].sum()
+        start[i] = lo
+    a = g[:, None] * depths[None, :, None, None]
+    d_cost = p * (a - (p * a).sum(axis=1, keepdims=True))
+    outputs = {"depth_global": glob, "depth_local": loc.reshape(n, h, w), "window_start": start.reshape(n, h, w)}
+    return outputs, {"d_cost": d_cost}
+
+
+def depth_estimate_variant(name):
+    def run(fixture):
+        results = []
+        for group, case in fixture.cases():
+            prm = group.params
+            opts = {
+                "correct": {},
+                "other_window_rule": {"rule": {"best_sum": "centred_on_argmax", "centred_on_argmax": "best_sum"}[prm["window_rule"]]},
+                "last_maximum_on_ties": {"ties": "last"},
+                "centred_window_shifted_inside": {"shift_inside": prm["window_rule"] == "centred_on_argmax"},
+                "other_level_offset": {"offset": 0.5 - prm["depth_bins"]["offset"]},
+            }[name]
+            i, g = f32(case.inputs), f32(case.cotangents)
+            outputs, gradients = depth_estimate_numpy(prm, i["cost"], g["d_depth_global"], **opts)
+            assert all(t.dtype == F32 for t in list(outputs.values()) + list(gradients.values())), "the variant must stay float32"
+            results.append({"id": case.id, "outputs": outputs, "gradients": gradients})
+        return results
+
+    return run
+
+
 VARIANTS = [
     ("prob_volume", "correct", "separable align_corners=True weights (python/tests/f32_stereo_depth.py) and a max-shifted softmax in float32"),
     ("prob_volume", "align_corners_false", "upsampled with PyTorch's default align_corners=False"),
@@ -255,9 +324,15 @@ VARIANTS = [
     ("voxel_resample", "pixel_centres", "align_corners=False indexing (Affine indices half a node lower)"),
     ("voxel_resample", "index_shift_1e-3", "every sample index + 1e-3 node"),
     ("voxel_resample", "detached_probability", "no gradient to P_st (upstream's detach) where the oracle gives the true one"),
+    ("depth_estimate", "correct", "softmax, soft-argmins and window rules in NumPy float32 (after python/tests/test_depth_loss.py)"),
+    ("depth_estimate", "other_window_rule", "best_sum and centred_on_argmax swapped (the other profile's window)"),
+    ("depth_estimate", "last_maximum_on_ties", "the last maximal level or window start on exact ties instead of the first"),
+    ("depth_estimate", "centred_window_shifted_inside", "the centred window shifted inside at the first and last levels instead of truncated"),
+    ("depth_estimate", "other_level_offset", "levels d(w) with the other profile's offset (0 and 0.5 swapped: half an interval)"),
 ]
 
 RUNNERS = {
     "prob_volume": prob_volume_variant,
     "voxel_resample": voxel_resample_variant,
+    "depth_estimate": depth_estimate_variant,
 }

@@ -23,6 +23,7 @@
 //! Layouts: `cost` `(N, D, H, W)`; estimates `(N, H, W)`.
 
 pub mod cases;
+pub mod f32_model;
 pub mod op;
 
 use ndarray::{Array3, Array4, ArrayView3, ArrayView4};

@@ -304,6 +304,25 @@ pub fn no_model_message(op: &str) -> String {
     )
 }
 
+// --- helpers added for prob_volume, depth_estimate (helper f32a)
+
+/// First-order float32 error of a softmax over `D = x.len()` logits,
+/// `P_w = exp(x_w − m) / Σ_j exp(x_j − m)`, `m = max x`, whose logits carry the errors
+/// `err_x` (the input's own rounding included): with `e_w = err_x[w] + u |x_w − m|`
+/// (the shift's rounding), `err(P_w) = P_w (e_w + Σ_j P_j e_j + (D + 4) u)` (the
+/// first-order softmax perturbation; `exp` counted as two roundings, the sum of `D`
+/// terms, the division). `p` holds the oracle's `P`; the bounds go to `out`. An error
+/// common to every logit cancels in a softmax; the bound does not use that.
+pub fn softmax_error(x: &[f64], err_x: &[f64], p: &[f64], out: &mut [f64]) {
+    let u = UNIT_ROUNDOFF;
+    let m = x.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let e = |w: usize| err_x[w] + u * (x[w] - m).abs();
+    let mean: f64 = (0..x.len()).map(|w| p[w] * e(w)).sum();
+    for (w, o) in out.iter_mut().enumerate() {
+        *o = p[w] * (e(w) + mean + (x.len() as f64 + 4.0) * u);
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -3,8 +3,9 @@
 
 use ndarray::{Array3, Array4, Ix3, Ix4};
 
-use crate::depth_estimate::{backward, forward, DepthEstimateParams};
+use crate::depth_estimate::{backward, f32_model, forward, DepthEstimateParams};
 use crate::depth_loss::op::PAPER_DEPTH_SIZE;
+use crate::float32::F32Judgement;
 use crate::gradcheck::Tolerance;
 use crate::profile::Profile;
 use crate::registry::{parse_params, reject_unknown_inputs, ExampleSize, Op, OpInfo, TensorDoc};
@@ -90,6 +91,27 @@ impl Op for DepthEstimateOp {
         map.insert("depth_local".into(), to_dyn(e.depth_local));
         map.insert("window_start".into(), to_dyn(e.window_start));
         Ok(map)
+    }
+    fn f32_model(
+        &self,
+        params: &serde_json::Value,
+        inputs: &TensorMap,
+        results: &TensorMap,
+    ) -> Result<Option<F32Judgement>> {
+        let source = "float32 model";
+        let p: DepthEstimateParams = parse_params(params, source)?;
+        let cost = take::<Ix4>(inputs, "cost", "(N, D, H, W)", source)?;
+        let start = take::<Ix3>(results, "window_start", "(N, H, W)", source)?;
+        let g = match inputs.contains_key("d_depth_global") {
+            true => Some(take::<Ix3>(inputs, "d_depth_global", "(N, H, W)", source)?),
+            false => None,
+        };
+        Ok(Some(f32_model::judge(
+            &p,
+            cost.view(),
+            start.view(),
+            g.as_ref().map(|g| g.view()),
+        )))
     }
     fn example_inputs(
         &self,

@@ -14,7 +14,8 @@
 //! with `slope` the largest `|v[i+1] − v[i]|` over the nodes a float32 position within
 //! `SAFETY · err(x)` of `x` can read (so a `floor` that float32 moves across an interior
 //! integer, or past the clamped last node, is covered: the sample is continuous there),
-//! starting from `err(cost) = u |cost|`. The softmax over depth, `e_w = err(c̃_w) + u|c̃_w − m|`:
+//! starting from `err(cost) = u |cost|`. The softmax over depth
+//! ([`crate::float32::softmax_error`]), `e_w = err(c̃_w) + u|c̃_w − m|`:
 //!
 //! ```text
 //! err(P_w) = P_w · (e_w + Σ_j P_j e_j + (D + 4) u)
@@ -30,7 +31,7 @@
 
 use ndarray::{Array4, ArrayView4, IxDyn};
 
-use crate::float32::{sum_error, F32Judgement, SAFETY, UNIT_ROUNDOFF};
+use crate::float32::{softmax_error, sum_error, F32Judgement, SAFETY, UNIT_ROUNDOFF};
 use crate::prob_volume::{align_corners_taps, LinearTap, ProbVolumeParams};
 
 /// One upsampled axis: the oracle's taps, and per output index the f64 source position,
@@ -177,16 +178,21 @@ pub fn judge(
     let p: Vec<f64> = prob.iter().copied().collect();
     // Softmax over depth.
     let mut e_p = vec![0.0; up.len()];
+    let (mut x, mut ex, mut px, mut out) = (
+        vec![0.0; d_out],
+        vec![0.0; d_out],
+        vec![0.0; d_out],
+        vec![0.0; d_out],
+    );
     for b in 0..n {
         for k in 0..pixels {
             let at = |wl: usize| (b * d_out + wl) * pixels + k;
-            let m = (0..d_out)
-                .map(|wl| up[at(wl)])
-                .fold(f64::NEG_INFINITY, f64::max);
-            let e = |wl: usize| e_up[at(wl)] + u * (up[at(wl)] - m).abs();
-            let mean: f64 = (0..d_out).map(|wl| p[at(wl)] * e(wl)).sum();
             for wl in 0..d_out {
-                e_p[at(wl)] = p[at(wl)] * (e(wl) + mean + (d_out as f64 + 4.0) * u);
+                (x[wl], ex[wl], px[wl]) = (up[at(wl)], e_up[at(wl)], p[at(wl)]);
+            }
+            softmax_error(&x, &ex, &px, &mut out);
+            for wl in 0..d_out {
+                e_p[at(wl)] = out[wl];
             }
         }
     }

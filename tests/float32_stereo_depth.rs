@@ -72,8 +72,23 @@ fn inputs_of(case: &Case) -> TensorMap {
     inputs
 }
 
+/// `params` with every non-integer number rounded to float32 (as a float32 candidate
+/// reads them).
+fn params_f32(params: &serde_json::Value) -> serde_json::Value {
+    use serde_json::Value;
+    match params {
+        Value::Number(x) if x.is_f64() => serde_json::json!(x.as_f64().unwrap() as f32 as f64),
+        Value::Array(a) => Value::Array(a.iter().map(params_f32).collect()),
+        Value::Object(o) => {
+            Value::Object(o.iter().map(|(k, v)| (k.clone(), params_f32(v))).collect())
+        }
+        other => other.clone(),
+    }
+}
+
 /// (a), the general part: every golden case of `op` carries float32 tolerances, and the
-/// oracle run on float32-rounded inputs, its results rounded to float32, passes them.
+/// oracle run on float32-rounded inputs and parameters, its results rounded to float32,
+/// passes them.
 fn rounded_oracle_passes_every_case(op_name: &str) {
     let file = read_suite(&committed())
         .unwrap()
@@ -83,10 +98,8 @@ fn rounded_oracle_passes_every_case(op_name: &str) {
     let op = registry::by_name(op_name).unwrap();
     for (group, case) in file.cases() {
         assert!(case.f32_tolerance.is_some(), "{op_name} case {}", case.id);
-        let got = to_f32(
-            &op.run(&group.params, &to_f32(&inputs_of(case)), "f32")
-                .unwrap(),
-        );
+        let params = params_f32(&group.params);
+        let got = to_f32(&op.run(&params, &to_f32(&inputs_of(case)), "f32").unwrap());
         let bad = failures_against(&judgement_of(case), &expected_of(case), &got);
         assert!(
             bad.is_empty(),
@@ -465,5 +478,68 @@ fn depth_estimate_compare_in_float32_mode() {
         r.get_mut("depth_global")
             .unwrap()
             .mapv_inplace(|d| d + 1e-2);
+    });
+}
+
+// ------------------------------------------------------------------ depth-metrics
+
+#[test]
+fn depth_metrics_rounded_oracle_passes_every_case() {
+    rounded_oracle_passes_every_case("depth_metrics");
+}
+
+/// Six pixels of one box (upstream rules, counted), errors 0.1 and 0.3 (clear of
+/// every threshold) except pixel 0, whose error is `e0`, at ground truth `gt0`.
+fn metrics_inputs(gt0: f64, e0: f64) -> (serde_json::Value, TensorMap) {
+    let params = registry::by_name("depth-metrics")
+        .unwrap()
+        .default_params(liga_ref::profile::Profile::Upstream);
+    let gt = vec![gt0, 10.0, 12.0, 14.0, 16.0, 18.0, 20.0];
+    let e = [e0, 0.1, 0.3, 0.1, 0.3, 0.1, 0.3];
+    let pred: Vec<f64> = gt.iter().zip(&e).map(|(g, e)| g + e).collect();
+    let mut inputs = TensorMap::new();
+    inputs.insert("depth_pred".into(), tensor(&[1, 1, 7], pred));
+    inputs.insert("depth_gt".into(), tensor(&[1, 1, 7], gt));
+    inputs.insert("box_id".into(), tensor(&[1, 1, 7], vec![1.0; 7]));
+    (params, inputs)
+}
+
+/// (b): an error within float32 rounding of the 0.8 m threshold exempts that fraction
+/// (in every set and the box mean), one 5 cm away does not; a ground truth that float32
+/// rounds onto `valid_min` (so its validity flips) exempts the counts, one exactly on
+/// `valid_min` (invalid in both) does not.
+#[test]
+fn depth_metrics_threshold_and_validity_at_their_margin_are_unstable() {
+    let flagged = |gt0: f64, e0: f64| {
+        let (params, inputs) = metrics_inputs(gt0, e0);
+        let (_, j) = model("depth-metrics", &params, &inputs);
+        let list = |name: &str| j.tensors[name].unstable.iter().copied().collect::<Vec<_>>();
+        (
+            list("all_stats"),
+            list("fg_stats"),
+            list("box_stats"),
+            list("box_mean"),
+        )
+    };
+    // Pixel 0 at 30 m with an error of 0.8 m up to f64 rounding: fraction index 4 (0.8 m).
+    let (all, fg, boxes, mean) = flagged(30.0, 0.8);
+    assert_eq!((all, fg, boxes, mean), (vec![4], vec![4], vec![6], vec![4]));
+    let (all, fg, boxes, mean) = flagged(30.0, 0.85);
+    assert!(all.is_empty() && fg.is_empty() && boxes.is_empty() && mean.is_empty());
+    // valid_min = 2: 2 + 1e-12 is valid in f64, rounds to 2.0 (invalid) in float32.
+    let (all, fg, boxes, mean) = flagged(2.0 + 1e-12, 0.1);
+    assert_eq!(all, (0..6).collect::<Vec<_>>());
+    assert_eq!(fg, (0..6).collect::<Vec<_>>());
+    assert_eq!(boxes, (0..8).collect::<Vec<_>>());
+    assert_eq!(mean, (0..6).collect::<Vec<_>>());
+    let (all, fg, boxes, mean) = flagged(2.0, 0.1);
+    assert!(all.is_empty() && fg.is_empty() && boxes.is_empty() && mean.is_empty());
+}
+
+#[test]
+fn depth_metrics_compare_in_float32_mode() {
+    compare_judges_toy_inputs("depth-metrics", "depth_metrics", None, &|r| {
+        // The median error of the first sample 1 mm too large.
+        r.get_mut("all_stats").unwrap()[[0, 1]] += 1e-3;
     });
 }

@@ -313,6 +313,76 @@ def depth_estimate_variant(name):
     return run
 
 
+# ---------------------------------------------------------------- depth metrics (Table 4)
+
+THRESHOLDS = (0.2, 0.4, 0.8, 1.6)
+
+
+def stats_f32(errors, rule, below=False):
+    """[count, median, frac > tau...] in float32 (after python/tests/test_depth_loss.py,
+    `stats`); the wrong `below` counts e < tau (Table 4's header read literally)."""
+    if len(errors) == 0:
+        return np.zeros(6, dtype=F32)
+    srt = np.sort(errors)
+    med = np.median(errors) if rule == "mean" else srt[(len(errors) - 1) // 2]
+    n = F32(len(errors))
+    fr = [F32(np.count_nonzero(errors < F32(t) if below else errors > F32(t))) / n for t in THRESHOLDS]
+    return np.array([n, med] + fr, dtype=F32)
+
+
+def depth_metrics_numpy(prm, pred, gt, ids, rule=None, min_points=None, below=False, closed=False):
+    rule = rule or prm["median"]
+    min_points = min_points or prm["box_min_points"]
+    n = gt.shape[0]
+    num_boxes = int(ids.max())
+    all_stats = np.zeros((n, 6), dtype=F32)
+    fg_stats = np.zeros((n, 6), dtype=F32)
+    box_stats = np.zeros((n, num_boxes, 8), dtype=F32)
+    counted = []
+    lo, hi = F32(prm["valid_min"]), F32(prm["valid_max"])
+    for s in range(n):
+        valid = ((gt[s] >= lo) & (gt[s] <= hi)) if closed else ((gt[s] > lo) & (gt[s] < hi))
+        err = np.abs(pred[s] - gt[s])
+        all_stats[s] = stats_f32(err[valid], rule, below)
+        fg = valid & (ids[s] > 0)
+        fg_stats[s] = stats_f32(err[fg], rule, below)
+        for b in range(num_boxes):
+            m = fg & (ids[s] == b + 1)
+            box_stats[s, b, 0] = m.sum()
+            if m.sum() < min_points:
+                continue
+            st = stats_f32(err[m], rule, below)
+            dist = stats_f32(gt[s][m], rule)[1]
+            box_stats[s, b, 1:] = np.concatenate([[F32(1), dist], st[1:]])
+            counted.append(st[1:])
+    mean = np.zeros(6, dtype=F32)
+    mean[0] = len(counted)
+    if counted:
+        mean[1:] = np.mean(np.array(counted, dtype=F32), axis=0, dtype=F32)
+    return {"all_stats": all_stats, "fg_stats": fg_stats, "box_stats": box_stats, "box_mean": mean}
+
+
+def depth_metrics_variant(name):
+    def run(fixture):
+        results = []
+        for group, case in fixture.cases():
+            prm = group.params
+            opts = {
+                "correct": {},
+                "other_median_rule": {"rule": {"mean": "lower", "lower": "mean"}[prm["median"]]},
+                "other_box_rule": {"min_points": 11 - prm["box_min_points"]},
+                "fraction_below_threshold": {"below": True},
+                "closed_validity": {"closed": True},
+            }[name]
+            i = f32(case.inputs)
+            outputs = depth_metrics_numpy(prm, i["depth_pred"], i["depth_gt"], i["box_id"], **opts)
+            assert all(t.dtype == F32 for t in outputs.values()), "the variant must stay float32"
+            results.append({"id": case.id, "outputs": outputs, "gradients": {}})
+        return results
+
+    return run
+
+
 VARIANTS = [
     ("prob_volume", "correct", "separable align_corners=True weights (python/tests/f32_stereo_depth.py) and a max-shifted softmax in float32"),
     ("prob_volume", "align_corners_false", "upsampled with PyTorch's default align_corners=False"),
@@ -329,10 +399,16 @@ VARIANTS = [
     ("depth_estimate", "last_maximum_on_ties", "the last maximal level or window start on exact ties instead of the first"),
     ("depth_estimate", "centred_window_shifted_inside", "the centred window shifted inside at the first and last levels instead of truncated"),
     ("depth_estimate", "other_level_offset", "levels d(w) with the other profile's offset (0 and 0.5 swapped: half an interval)"),
+    ("depth_metrics", "correct", "the NumPy statistics of python/tests/test_depth_loss.py in float32"),
+    ("depth_metrics", "other_median_rule", "median of an even count: lower and mean swapped (the other profile's rule)"),
+    ("depth_metrics", "other_box_rule", "boxes counted from 6 valid pixels instead of 5, and vice versa"),
+    ("depth_metrics", "fraction_below_threshold", "fractions of e < tau (Table 4's header read literally) instead of e > tau"),
+    ("depth_metrics", "closed_validity", "valid_min <= d* <= valid_max instead of the open interval"),
 ]
 
 RUNNERS = {
     "prob_volume": prob_volume_variant,
     "voxel_resample": voxel_resample_variant,
     "depth_estimate": depth_estimate_variant,
+    "depth_metrics": depth_metrics_variant,
 }

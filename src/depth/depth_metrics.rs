@@ -22,6 +22,7 @@
 //! Layouts: `depth_pred`, `depth_gt`, `box_id` `(N, H, W)`.
 
 pub mod cases;
+pub mod f32_model;
 pub mod op;
 
 use ndarray::{Array1, Array2, Array3, ArrayView3};

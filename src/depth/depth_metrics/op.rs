@@ -1,9 +1,11 @@
 //! Registry adapter for the depth metrics of supp. Table 4 ([`crate::depth_metrics`]).
 
-use ndarray::{Array3, Ix3};
+use ndarray::{Array3, Ix1, Ix2, Ix3};
 
 use crate::depth_loss::op::{sparse_depth_gt, PAPER_DEPTH_SIZE, PAPER_VALID_PIXELS};
+use crate::depth_metrics::f32_model::{self, OracleStats};
 use crate::depth_metrics::{forward, DepthMetricsParams};
+use crate::float32::F32Judgement;
 use crate::gradcheck::Tolerance;
 use crate::profile::Profile;
 use crate::registry::{
@@ -87,6 +89,35 @@ impl Op for DepthMetricsOp {
         map.insert("box_stats".into(), to_dyn(m.box_stats));
         map.insert("box_mean".into(), to_dyn(m.box_mean));
         Ok(map)
+    }
+    fn f32_model(
+        &self,
+        params: &serde_json::Value,
+        inputs: &TensorMap,
+        results: &TensorMap,
+    ) -> Result<Option<F32Judgement>> {
+        let source = "float32 model";
+        let p: DepthMetricsParams = parse_params(params, source)?;
+        let pred = take::<Ix3>(inputs, "depth_pred", "(N, H, W)", source)?;
+        let gt = take::<Ix3>(inputs, "depth_gt", "(N, H, W)", source)?;
+        let ids = take::<Ix3>(inputs, "box_id", "(N, H, W)", source)?;
+        let all = take::<Ix2>(results, "all_stats", "(N, 6)", source)?;
+        let fg = take::<Ix2>(results, "fg_stats", "(N, 6)", source)?;
+        let boxes = take::<Ix3>(results, "box_stats", "(N, B, 8)", source)?;
+        let mean = take::<Ix1>(results, "box_mean", "(6)", source)?;
+        let oracle = OracleStats {
+            all_stats: all.view(),
+            fg_stats: fg.view(),
+            box_stats: boxes.view(),
+            box_mean: mean.view(),
+        };
+        Ok(Some(f32_model::judge(
+            &p,
+            pred.view(),
+            gt.view(),
+            ids.view(),
+            &oracle,
+        )))
     }
     fn example_inputs(
         &self,

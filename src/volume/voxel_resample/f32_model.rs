@@ -196,7 +196,8 @@ impl<const K: usize> Sample<K> {
 struct GradAcc {
     first: Vec<f64>,
     sum_abs: Vec<f64>,
-    count: Vec<usize>,
+    /// Terms per node (u32 keeps the accumulators of paper-size tensors smaller).
+    count: Vec<u32>,
 }
 
 impl GradAcc {
@@ -214,7 +215,7 @@ impl GradAcc {
             .iter()
             .zip(&self.sum_abs)
             .zip(&self.count)
-            .map(|((&f, &s), &m)| if m == 0 { f } else { f + sum_error(m, s) })
+            .map(|((&f, &s), &m)| if m == 0 { f } else { f + sum_error(m as usize, s) })
             .collect();
         ArrayD::from_shape_vec(IxDyn(shape), v).expect("shape matches length")
     }

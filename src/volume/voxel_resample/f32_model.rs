@@ -215,7 +215,13 @@ impl GradAcc {
             .iter()
             .zip(&self.sum_abs)
             .zip(&self.count)
-            .map(|((&f, &s), &m)| if m == 0 { f } else { f + sum_error(m as usize, s) })
+            .map(|((&f, &s), &m)| {
+                if m == 0 {
+                    f
+                } else {
+                    f + sum_error(m as usize, s)
+                }
+            })
             .collect();
         ArrayD::from_shape_vec(IxDyn(shape), v).expect("shape matches length")
     }

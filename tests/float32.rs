@@ -18,7 +18,14 @@ use liga_ref::verify::{
 };
 
 /// The ops that have a float32 error model (the issue stays open for the others).
-const MODELLED: &[&str] = &["plane_sweep", "depth_loss", "bev", "imitation_adapter"];
+const MODELLED: &[&str] = &[
+    "plane_sweep",
+    "depth_loss",
+    "bev",
+    "imitation_adapter",
+    "box_encode",
+    "box_decode",
+];
 
 fn committed() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures")
@@ -282,10 +289,11 @@ fn text(o: &std::process::Output) -> String {
 }
 
 /// `compare --precision f32` derives the allowances from the given inputs: a
-/// float32-rounded oracle run passes, a 1e-3 px shift fails, and an op without a model
-/// is an error naming it (exit 2), never a pass.
+/// float32-rounded oracle run passes and a 1e-3 px shift fails. (An op without a model
+/// is refused through the trait's default, `the_default_float32_model_is_none`, and in
+/// `verify` by `an_op_without_a_model_and_a_version_1_file_fail_loudly_in_float32_mode`.)
 #[test]
-fn compare_in_float32_mode_judges_by_the_model_and_refuses_ops_without_one() {
+fn compare_in_float32_mode_judges_by_the_model() {
     let dir = scratch("compare");
     let (inp, good, bad) = (
         dir.join("in.npz"),
@@ -352,46 +360,6 @@ fn compare_in_float32_mode_judges_by_the_model_and_refuses_ops_without_one() {
     let mut both = args(&good);
     both.extend(["--atol".to_string(), "1".to_string()]);
     assert_eq!(run(both).status.code(), Some(2));
-    // An op without a model: an error that names it.
-    let (inp2, out2) = (dir.join("in2.npz"), dir.join("out2.npz"));
-    let o = cli(&[
-        "inputs",
-        "box-encode",
-        "--profile",
-        "paper",
-        "--out",
-        &s(&inp2),
-    ]);
-    assert!(o.status.success(), "{}", text(&o));
-    let o = cli(&[
-        "run",
-        "box-encode",
-        "--profile",
-        "paper",
-        "--inputs",
-        &s(&inp2),
-        "--out",
-        &s(&out2),
-    ]);
-    assert!(o.status.success(), "{}", text(&o));
-    let o = cli(&[
-        "compare",
-        "box-encode",
-        "--profile",
-        "paper",
-        "--inputs",
-        &s(&inp2),
-        "--candidate",
-        &s(&out2),
-        "--precision",
-        "f32",
-    ]);
-    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
-    assert!(
-        text(&o).contains("op `box_encode` has no float32 error model yet"),
-        "{}",
-        text(&o)
-    );
     let _ = fs::remove_dir_all(&dir);
 }
 

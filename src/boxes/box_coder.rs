@@ -28,6 +28,7 @@
 //! where anchors do not require gradients).
 
 pub mod cases;
+pub mod f32_model;
 pub mod op;
 
 use ndarray::{Array2, ArrayView2};

@@ -3,8 +3,11 @@
 
 use ndarray::{Array2, Ix2};
 
-use crate::box_coder::{decode, decode_backward, encode, encode_backward, BoxCoderParams};
+use crate::box_coder::{
+    decode, decode_backward, encode, encode_backward, f32_model, BoxCoderParams,
+};
 use crate::boxes::{boxes_from_rows, boxes_to_rows, Box3d};
+use crate::float32::F32Judgement;
 use crate::gradcheck::Tolerance;
 use crate::profile::Profile;
 use crate::registry::{
@@ -150,6 +153,38 @@ impl Op for BoxEncodeOp {
         }
         Ok(map)
     }
+    /// The float32 model (`spec/box_coder.md`, "Float32 error model";
+    /// [`crate::box_coder::f32_model::judge_encode`]): per-code bounds from the rounded
+    /// boxes and anchors; the angle wrap within float32 error of its jump at `±π` exempts
+    /// that angle code, a size within float32 error of the floor its `d_boxes` element.
+    fn f32_model(
+        &self,
+        params: &serde_json::Value,
+        inputs: &TensorMap,
+        _results: &TensorMap,
+    ) -> Result<Option<F32Judgement>> {
+        let source = "float32 model";
+        let p: BoxCoderParams = parse_params(params, source)?;
+        let boxes = boxes_from_rows(
+            "boxes",
+            take::<Ix2>(inputs, "boxes", BOX_LAYOUT, source)?.view(),
+        )?;
+        let anchors = boxes_from_rows(
+            "anchors",
+            take::<Ix2>(inputs, "anchors", BOX_LAYOUT, source)?.view(),
+        )?;
+        let d = if inputs.contains_key("d_codes") {
+            Some(take::<Ix2>(inputs, "d_codes", "(N, 7)", source)?)
+        } else {
+            None
+        };
+        Ok(Some(f32_model::judge_encode(
+            &p,
+            &boxes,
+            &anchors,
+            d.as_ref().map(|d| d.view()),
+        )))
+    }
     /// `angle_wrap_boundary` cases put a heading difference exactly on the wrap at ±π.
     fn reproducibility(&self) -> Reproducibility {
         Reproducibility {
@@ -240,5 +275,34 @@ impl Op for BoxDecodeOp {
             );
         }
         Ok(map)
+    }
+    /// The float32 model (`spec/box_coder.md`, "Float32 error model";
+    /// [`crate::box_coder::f32_model::judge_decode`]): per-element bounds from the
+    /// rounded codes and anchors; no decisions (decoding never wraps), except that a
+    /// decoded size above the float32 range is exempt.
+    fn f32_model(
+        &self,
+        params: &serde_json::Value,
+        inputs: &TensorMap,
+        _results: &TensorMap,
+    ) -> Result<Option<F32Judgement>> {
+        let source = "float32 model";
+        let p: BoxCoderParams = parse_params(params, source)?;
+        let codes = take::<Ix2>(inputs, "codes", "(N, 7)", source)?;
+        let anchors = boxes_from_rows(
+            "anchors",
+            take::<Ix2>(inputs, "anchors", BOX_LAYOUT, source)?.view(),
+        )?;
+        let d = if inputs.contains_key("d_boxes") {
+            Some(take::<Ix2>(inputs, "d_boxes", "(N, 7)", source)?)
+        } else {
+            None
+        };
+        Ok(Some(f32_model::judge_decode(
+            &p,
+            codes.view(),
+            &anchors,
+            d.as_ref().map(|d| d.view()),
+        )))
     }
 }

@@ -23,6 +23,9 @@ const MODELLED: &[&str] = &[
     "depth_loss",
     "bev",
     "imitation_adapter",
+    "imitation_mask",
+    "imitation",
+    "imitation_scale_update",
     "box_encode",
     "box_decode",
 ];

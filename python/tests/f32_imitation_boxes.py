@@ -11,11 +11,15 @@ mistakes a real implementer could plausibly make.
 
 from __future__ import annotations
 
+import contextlib
+import copy
 import math
 
 import numpy as np
 
 import head3d_numpy as h3
+import imitation_numpy as im
+import test_imitation as ti
 
 F32 = np.float32
 
@@ -133,9 +137,139 @@ def _coder_variant(op, name):
     return run
 
 
+# ---------------------------------------------------------------- Eq. 4, mask, loss, scale step
+
+
+@contextlib.contextmanager
+def patched(module, **replacements):
+    originals = {k: getattr(module, k) for k in replacements}
+    for k, v in replacements.items():
+        setattr(module, k, v)
+    try:
+        yield
+    finally:
+        for k, v in originals.items():
+            setattr(module, k, v)
+
+
+def cell_coordinates32(params, axis, count, corners=False):
+    """Cell points in float32 (spec/imitation.md, "Cells")."""
+    lo, hi = F32(params["range"][axis]), F32(params["range"][axis + 3])
+    i = np.arange(count, dtype=F32)
+    if params["positions"] == "voxel_centres":
+        return lo + (i if corners else i + F32(0.5)) * ((hi - lo) / F32(count))
+    if count == 1:
+        return np.array([lo], dtype=F32)
+    return lo + i * ((hi - lo) / F32(count - 1))
+
+
+def voxel_heights32(params, count):
+    lo, hi = F32(params["range"][2]), F32(params["range"][5])
+    return lo + (np.arange(count, dtype=F32) + F32(0.5)) * ((hi - lo) / F32(count))
+
+
+def _mask_variant(name):
+    def run(fixture):
+        corners = name == "cell_corners"
+        results = []
+        coords = lambda p, a, c: cell_coordinates32(p, a, c, corners)  # noqa: E731
+        with patched(im, cell_coordinates=coords, voxel_heights=voxel_heights32):
+            for group, case in fixture.cases():
+                params = copy.deepcopy(group.params)
+                boxes = f32(case.inputs)["boxes"]
+                if name == "other_boundary_rule":
+                    closed = params["boundary"] == "closed"
+                    params["boundary"] = {"strict_with_margin": {"margin": 0.0}} if closed else "closed"
+                if name == "heading_sign":
+                    boxes = boxes.copy()
+                    boxes[..., 6] = -boxes[..., 6]
+                mask = ti.mask_numpy(params, boxes).astype(F32)
+                results.append({"id": case.id, "outputs": {"fg_mask": mask}, "gradients": {}})
+        return results
+
+    return run
+
+
+def paper_scale32(lidar, include_zeros=False):
+    """The paper scale in float32: the mean of the non-zero |T| per channel (1 if none)."""
+    c = lidar.shape[1]
+    per_channel = np.moveaxis(lidar, 1, 0).reshape(c, -1)
+    counts = (per_channel != 0).sum(axis=1).astype(F32)
+    if include_zeros:
+        counts = np.full(c, per_channel.shape[1], dtype=F32)
+    sums = np.abs(per_channel).sum(axis=1)
+    return np.where(sums > 0, sums / np.maximum(counts, F32(1)), F32(1))
+
+
+def _loss_variant(name):
+    def run(fixture):
+        replacements = {"paper_scale": lambda t: paper_scale32(t, name == "scale_over_all_values")}
+        if name == "no_sparse_mask":
+            replacements["positive_mask"] = lambda lidar, fg: fg
+        results = []
+        with patched(im, **replacements):
+            for group, case in fixture.cases():
+                params = copy.deepcopy(group.params)
+                if name == "missing_clamp":
+                    for pair in ("bev", "volume"):
+                        norm = params.get(pair, {}).get("normaliser")
+                        if isinstance(norm, dict):
+                            norm["clamped_count_over_batch"]["min_count"] = 1e-30
+                i = f32(case.inputs)
+                outputs, gradients = im.loss_op(params, i, F32(case.cotangents["d_loss"]))
+                for k, v in gradients.items():
+                    assert np.asarray(v).dtype == F32, f"{k} must stay float32"
+                assert outputs["loss"].dtype == F32
+                results.append({"id": case.id, "outputs": outputs, "gradients": gradients})
+        return results
+
+    return run
+
+
+def _scale_update_variant(name):
+    def run(fixture):
+        results = []
+        for group, case in fixture.cases():
+            params = dict(group.params)
+            i = f32(case.inputs)
+            scale, lidar, fg = i["scale"], i["lidar"], i["fg_mask"]
+            if name == "update_at_min_cells":
+                params["min_cells"] = params["min_cells"] - 1  # P >= 10 instead of P > 10
+            out = im.scale_update(params, scale, lidar, fg)
+            if name == "momentum_swapped" and out["updated"] == 1.0:
+                m = F32(params["momentum"])
+                out["new_scale"] = scale * (F32(1) - m) + out["batch_scale"] * m
+            if name == "mean_over_nonzero" and out["updated"] == 1.0:
+                pos = im.positive_mask(lidar, fg)[:, None]
+                vals = np.abs(lidar) * pos
+                c = lidar.shape[1]
+                per = np.moveaxis(vals, 1, 0).reshape(c, -1)
+                batch = per.sum(axis=1) / np.maximum((per != 0).sum(axis=1), 1).astype(F32)
+                m = F32(params["momentum"])
+                out["batch_scale"] = batch
+                out["new_scale"] = scale * m + batch * (F32(1) - m)
+            assert out["new_scale"].dtype == F32
+            results.append({"id": case.id, "outputs": out, "gradients": {}})
+        return results
+
+    return run
+
+
 # ---------------------------------------------------------------- the table rows
 
 VARIANTS = [
+    ("imitation_mask", "correct", "mask_numpy of python/tests/test_imitation.py with float32 cell points (spec/imitation.md)"),
+    ("imitation_mask", "cell_corners", "paper voxel cells represented by their corners x_min + i v instead of their centres"),
+    ("imitation_mask", "other_boundary_rule", "closed boxes and the strict margin rule swapped"),
+    ("imitation_mask", "heading_sign", "local coordinates rotated by +heading instead of -heading"),
+    ("imitation", "correct", "python/imitation_numpy.py loss and gradients in float32"),
+    ("imitation", "missing_clamp", "upstream normaliser 1/N_pos instead of 1/max(N_pos, 10)"),
+    ("imitation", "scale_over_all_values", "paper scale: the mean of abs(F_lidar) over every value, zeros included"),
+    ("imitation", "no_sparse_mask", "M_sp left out: every foreground cell counts, empty LiDAR cells too"),
+    ("imitation_scale_update", "correct", "python/imitation_numpy.py scale step in float32"),
+    ("imitation_scale_update", "update_at_min_cells", "updates with P >= 10 positive cells instead of P > 10"),
+    ("imitation_scale_update", "momentum_swapped", "sigma (1 - m) + sigma_batch m instead of sigma m + sigma_batch (1 - m)"),
+    ("imitation_scale_update", "mean_over_nonzero", "batch scale averaged over the non-zero values instead of over the positive cells"),
     ("box_encode", "correct", "python/head3d_numpy.py frame conversions and limit_period, the coder from spec/box_coder.md, in float32"),
     ("box_encode", "vertical_over_diagonal", "vertical offset divided by the anchor diagonal d_a instead of its height"),
     ("box_encode", "centre_not_bottom", "paper profile: camera y of the box centres instead of the bottoms"),
@@ -148,6 +282,9 @@ VARIANTS = [
 ]
 
 RUNNERS = {
+    "imitation_mask": _mask_variant,
+    "imitation": _loss_variant,
+    "imitation_scale_update": _scale_update_variant,
     "box_encode": lambda name: _coder_variant("box_encode", name),
     "box_decode": lambda name: _coder_variant("box_decode", name),
 }

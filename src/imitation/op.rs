@@ -13,6 +13,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::float32::{F32Judgement, SAFETY, UNIT_ROUNDOFF};
 use crate::gradcheck::Tolerance;
+use crate::imitation::f32_model;
 use crate::imitation::{self, ImitationParams, PairInputs, ScaleRule, ScaleUpdateParams};
 use crate::imitation_mask::{foreground_mask, ForegroundMaskParams, UPSTREAM_RANGE};
 use crate::profile::Profile;
@@ -347,6 +348,20 @@ impl Op for ImitationMaskOp {
         );
         Ok(map)
     }
+    /// The float32 model (`spec/imitation.md`, "Float32 error model";
+    /// [`f32_model::judge_mask`]): the mask is exact, and a cell whose point-in-box tests
+    /// are within float32 error of a box's edge (and inside no box beyond it) is unstable.
+    fn f32_model(
+        &self,
+        params: &serde_json::Value,
+        inputs: &TensorMap,
+        _results: &TensorMap,
+    ) -> Result<Option<F32Judgement>> {
+        let source = "float32 model";
+        let p: ForegroundMaskParams = parse_params(params, source)?;
+        let boxes = take::<Ix3>(inputs, "boxes", "(N, M, 7)", source)?;
+        Ok(Some(f32_model::judge_mask(boxes.view(), &p)?))
+    }
     /// `rotated_45` puts cell points on the edges of a box at heading fl(π/4); the closed
     /// rule decides them on rounded local coordinates (`rotated_45` note), so a
     /// perturbation flips them. Not an exact predicate yet (see `spec/fixtures.md`).
@@ -558,6 +573,66 @@ impl Op for ImitationLossOp {
         out.insert("loss".into(), scalar(total));
         Ok(out)
     }
+    /// The float32 model (`spec/imitation.md`, "Float32 error model";
+    /// [`f32_model::judge_pair`] per pair): the scale, the adapter's `z`, the residuals,
+    /// the sums over channels and positive cells, the gradients through the adapter;
+    /// the total adds the pairs' bounds and one rounding. A LiDAR value float32 rounds
+    /// to 0 (flipping `M_sp` or the paper scale) and the ReLU at its kink are unstable.
+    fn f32_model(
+        &self,
+        params: &serde_json::Value,
+        inputs: &TensorMap,
+        results: &TensorMap,
+    ) -> Result<Option<F32Judgement>> {
+        let source = "float32 model";
+        let p: ImitationSetParams = parse_params(params, source)?;
+        let d_loss = if inputs.contains_key("d_loss") {
+            Some(take_scalar(inputs, "d_loss", source)?)
+        } else {
+            None
+        };
+        let mut j = F32Judgement::new();
+        let (mut bound, mut total, mut unstable) = (0.0, 0.0, false);
+        for pair in PAIRS {
+            let n = |what: &str| pair_name(pair, what);
+            if !inputs.contains_key(&n("stereo")) {
+                continue;
+            }
+            let pp = p.of(pair).ok_or_else(|| {
+                Error::param(
+                    "parameters",
+                    format!("no `{pair}` entry for `{}`", n("stereo")),
+                )
+            })?;
+            let stereo = take_dyn(inputs, &n("stereo"), "(N, C_in, ...)", source)?;
+            let weight = take::<Ix2>(inputs, &n("weight"), "(C_out, C_in)", source)?;
+            let bias = take::<Ix1>(inputs, &n("bias"), "(C_out)", source)?;
+            let lidar = take_dyn(inputs, &n("lidar"), "(N, C_out, ...)", source)?;
+            let fg = take_dyn(inputs, &n("fg_mask"), "(N, ...)", source)?;
+            let scale = if inputs.contains_key(&n("scale")) {
+                Some(take::<Ix1>(inputs, &n("scale"), "(C_out)", source)?)
+            } else {
+                None
+            };
+            let x = PairInputs {
+                stereo: stereo.view(),
+                weight: weight.view(),
+                bias: bias.view(),
+                lidar: lidar.view(),
+                fg_mask: fg.view(),
+                scale: scale.as_ref().map(|s| s.view()),
+            };
+            let v = f32_model::judge_pair(&x, pp, pair, d_loss, results, &mut j)?;
+            bound += v.bound;
+            total += v.loss;
+            unstable |= v.unstable;
+        }
+        j.bound_uniform("loss", bound + UNIT_ROUNDOFF * total.abs());
+        if unstable {
+            j.unstable("loss", 0);
+        }
+        Ok(Some(j))
+    }
     fn example_inputs(
         &self,
         params: &serde_json::Value,
@@ -696,6 +771,28 @@ impl Op for ImitationScaleUpdateOp {
         out.insert("positive_cells".into(), scalar(u.positive_cells as f64));
         out.insert("updated".into(), scalar(if u.updated { 1.0 } else { 0.0 }));
         Ok(out)
+    }
+    /// The float32 model (`spec/imitation.md`, "Float32 error model";
+    /// [`f32_model::judge_scale_update`]): the batch mean and the momentum step; counts
+    /// exact; a LiDAR value float32 rounds to 0 where it flips a cell's positivity is
+    /// unstable.
+    fn f32_model(
+        &self,
+        params: &serde_json::Value,
+        inputs: &TensorMap,
+        _results: &TensorMap,
+    ) -> Result<Option<F32Judgement>> {
+        let source = "float32 model";
+        let p: ScaleUpdateParams = parse_params(params, source)?;
+        let scale = take::<Ix1>(inputs, "scale", "(C)", source)?;
+        let lidar = take_dyn(inputs, "lidar", "(N, C, ...)", source)?;
+        let fg = take_dyn(inputs, "fg_mask", "(N, ...)", source)?;
+        Ok(Some(f32_model::judge_scale_update(
+            scale.view(),
+            lidar.view(),
+            fg.view(),
+            &p,
+        )?))
     }
     fn example_inputs(
         &self,

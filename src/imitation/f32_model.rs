@@ -299,11 +299,6 @@ pub struct PairVerdict {
     pub unstable: bool,
 }
 
-/// Absolute values of a tensor.
-fn abs(a: &ArrayViewD<f64>) -> ArrayD<f64> {
-    a.mapv(f64::abs)
-}
-
 /// The float32 judgement of one pair of `imitation`, entered into `j` under the tensor
 /// names `<what>_<pair>`; `results` are the oracle's (for shapes).
 pub fn judge_pair(
@@ -374,16 +369,33 @@ pub fn judge_pair(
     );
     j.bound_uniform(&name("n_pos"), 0.0);
     j.bound_uniform(&name("positive_mask"), 0.0);
-    // The adapter: z and its error (the imitation-adapter model).
-    let z = adapter::forward(x.stereo.view(), x.weight.view(), x.bias.view(), false)?;
-    let abs_z = adapter::forward(
-        abs(&x.stereo).view(),
-        x.weight.mapv(f64::abs).view(),
-        x.bias.mapv(f64::abs).view(),
-        false,
-    )?;
-    let z = z.as_slice().expect("standard layout");
-    let abs_z = abs_z.as_slice().expect("standard layout");
+    // The adapter at the positive cells only (the others add nothing): z, and the same
+    // convolution on absolute values for its error (the imitation-adapter model).
+    let f = x.stereo.as_standard_layout();
+    let f = f.as_slice().expect("standard layout");
+    let w = x.weight.as_standard_layout();
+    let w = w.as_slice().expect("standard layout");
+    let len = batch * c_out * cells;
+    let mut z = vec![0.0; len];
+    let mut abs_z = vec![0.0; len];
+    for n in 0..batch {
+        for s in 0..cells {
+            if positive[n * cells + s] != 1.0 {
+                continue;
+            }
+            for o in 0..c_out {
+                let (mut acc, mut acc_abs) = (x.bias[o], x.bias[o].abs());
+                for i in 0..c_in {
+                    let term = w[o * c_in + i] * f[(n * c_in + i) * cells + s];
+                    acc += term;
+                    acc_abs += term.abs();
+                }
+                let idx = (n * c_out + o) * cells + s;
+                z[idx] = acc;
+                abs_z[idx] = acc_abs;
+            }
+        }
+    }
     let e_z = |idx: usize| (c_in as f64 + 3.0) * U * abs_z[idx];
     // Residuals at positive cells and the reduction.
     let w_cell = match params.normaliser {
@@ -394,7 +406,6 @@ pub fn judge_pair(
         Norm::SumOfSquares => 1.0,
         Norm::HalfMeanOverChannels => w_cell / (2.0 * c_out as f64),
     };
-    let len = batch * c_out * cells;
     let mut r = vec![0.0; len];
     let mut e_r = vec![0.0; len];
     let (mut e_cells, mut abs_cells) = (0.0, 0.0);
@@ -453,9 +464,14 @@ pub fn judge_pair(
     };
     let factor = d_loss * a * q;
     let e_factor = 5.0 * U;
-    let mut dz_abs = vec![0.0; len];
-    let mut e_dz = vec![0.0; len];
-    let mut jump = vec![0.0; len];
+    // The adapter's backward sums on absolute values, at the positive cells: `A` of
+    // |dz| (rounding), `E` of err(dz) (propagated), `J` of the ReLU jumps.
+    let mut stereo_a = vec![0.0; f.len()];
+    let mut stereo_e = vec![0.0; f.len()];
+    let (mut weight_a, mut weight_e, mut weight_j) =
+        (vec![0.0; w.len()], vec![0.0; w.len()], vec![0.0; w.len()]);
+    let (mut bias_a, mut bias_e, mut bias_j) =
+        (vec![0.0; c_out], vec![0.0; c_out], vec![0.0; c_out]);
     let mut relu_unstable = vec![false; batch * cells];
     for n in 0..batch {
         for s in 0..cells {
@@ -466,44 +482,47 @@ pub fn judge_pair(
                 let idx = (n * c_out + o) * cells + s;
                 let g = (factor * r[idx]).abs();
                 let flip = params.relu && z[idx].abs() <= SAFETY * e_z(idx);
-                if flip {
-                    relu_unstable[n * cells + s] = true;
-                    jump[idx] = g;
+                let jump = if flip { g } else { 0.0 };
+                relu_unstable[n * cells + s] |= flip;
+                if !(!params.relu || z[idx] > 0.0 || flip) {
+                    continue;
                 }
-                if !params.relu || z[idx] > 0.0 || flip {
-                    dz_abs[idx] = g;
-                    e_dz[idx] = factor.abs() * e_r[idx] + g * (e_factor + U);
+                let e_dz = factor.abs() * e_r[idx] + g * (e_factor + U);
+                for i in 0..c_in {
+                    let (wa, fa) = (w[o * c_in + i].abs(), f[(n * c_in + i) * cells + s].abs());
+                    let k = (n * c_in + i) * cells + s;
+                    stereo_a[k] += wa * g;
+                    stereo_e[k] += wa * e_dz;
+                    weight_a[o * c_in + i] += g * fa;
+                    weight_e[o * c_in + i] += e_dz * fa;
+                    weight_j[o * c_in + i] += jump * fa;
                 }
+                bias_a[o] += g;
+                bias_e[o] += e_dz;
+                bias_j[o] += jump;
             }
         }
     }
-    let out_shape = lay.output_shape();
-    let tensor = |v: Vec<f64>| ArrayD::from_shape_vec(IxDyn(&out_shape), v).expect("shape");
-    let (fa, wa, ba) = (
-        abs(&x.stereo),
-        x.weight.mapv(f64::abs),
-        x.bias.mapv(f64::abs),
-    );
-    let sums = adapter::backward(
-        fa.view(),
-        wa.view(),
-        ba.view(),
-        false,
-        tensor(dz_abs).view(),
-    )?;
-    let errs = adapter::backward(fa.view(), wa.view(), ba.view(), false, tensor(e_dz).view())?;
-    let jumps = adapter::backward(fa.view(), wa.view(), ba.view(), false, tensor(jump).view())?;
+    let shaped = |shape: &[usize], v: Vec<f64>| {
+        ArrayD::from_shape_vec(IxDyn(shape), v).expect("shape matches length")
+    };
     let p = n_pos as f64;
-    let d_stereo = (&sums.d_feature * ((c_out as f64 + 2.0) * U)) + &errs.d_feature;
-    let d_weight = (&sums.d_weight * ((p + 2.0) * U)) + &errs.d_weight;
-    let d_bias = (&sums.d_bias * ((p + 1.0) * U)) + &errs.d_bias;
+    let combine = |a: Vec<f64>, e: Vec<f64>, k: f64| -> Vec<f64> {
+        a.iter().zip(&e).map(|(a, e)| k * U * a + e).collect()
+    };
+    let d_stereo = shaped(
+        x.stereo.shape(),
+        combine(stereo_a, stereo_e, c_out as f64 + 2.0),
+    );
+    let d_weight = shaped(&[c_out, c_in], combine(weight_a, weight_e, p + 2.0));
+    let d_bias = shaped(&[c_out], combine(bias_a, bias_e, p + 1.0));
     j.bound(&name("d_stereo"), d_stereo);
     j.bound_plus(
         &name("d_weight"),
-        d_weight.into_dyn(),
-        &jumps.d_weight.into_dyn(),
+        d_weight,
+        &shaped(&[c_out, c_in], weight_j),
     );
-    j.bound_plus(&name("d_bias"), d_bias.into_dyn(), &jumps.d_bias.into_dyn());
+    j.bound_plus(&name("d_bias"), d_bias, &shaped(&[c_out], bias_j));
     for (cell, &un) in relu_unstable.iter().enumerate() {
         if un {
             let (n, s) = (cell / cells, cell % cells);

@@ -409,7 +409,7 @@ fn compare_judges(op: &str, profile: &str, seed: &str, spoil: impl Fn(&mut Tenso
         "--profile",
         profile,
         "--seed",
-        "5",
+        seed,
         "--out",
         &s(&inp),
     ]);
@@ -418,6 +418,10 @@ fn compare_judges(op: &str, profile: &str, seed: &str, spoil: impl Fn(&mut Tenso
     let params = operation.default_params(liga_ref::profile::Profile::from_name(profile).unwrap());
     let inputs = liga_ref::npz::read_npz(&inp).unwrap();
     let mut rounded = to_f32(&operation.run(&params, &to_f32(&inputs), "f32").unwrap());
+    if op == "imitation" {
+        // The example must have positive cells for the loss to be judged at all.
+        assert!(rounded["n_pos_volume"][IxDyn(&[])] > 0.0, "seed {seed}");
+    }
     liga_ref::npz::write_npz(&good, &rounded).unwrap();
     spoil(&mut rounded);
     liga_ref::npz::write_npz(&bad, &rounded).unwrap();
@@ -889,8 +893,8 @@ fn compare_in_float32_mode_judges_the_imitation_ops() {
         let first = t.iter_mut().next().unwrap();
         *first = 1.0 - *first;
     });
-    // Seed 7: the toy example's one positive cell (most toy seeds have none).
-    compare_judges("imitation", "paper", "7", |m| {
+    // Seed 13: a toy example with a positive volume cell (5 of the seeds 1-80 have one).
+    compare_judges("imitation", "paper", "13", |m| {
         m.get_mut("loss_volume")
             .unwrap()
             .mapv_inplace(|v| v * (1.0 + 1e-4) + 1e-6);

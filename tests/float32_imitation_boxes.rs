@@ -789,6 +789,18 @@ fn imitation_mask_flags_cells_at_a_box_edge_and_no_others() {
         // Rows j = 0, 1, 2 (y inside), columns i = 0 and 2 (x at the edge).
         assert_eq!(unstable(&j, "fg_mask"), vec![0, 2, 4, 6, 8, 10]);
     }
+    // A 3D grid with BEV-only heights repeats the exemptions on every layer.
+    let mut volume = mask_params(serde_json::json!("closed"));
+    volume["grid"] = serde_json::json!([2, 4, 4]);
+    volume["height"] = serde_json::json!("bev_only");
+    let j = judge("imitation-mask", &volume, &inputs);
+    let layer = [0, 2, 4, 6, 8, 10];
+    let both: Vec<usize> = layer
+        .iter()
+        .chain(&layer.map(|f| f + 16))
+        .copied()
+        .collect();
+    assert_eq!(unstable(&j, "fg_mask"), both);
     // A 1e-5 margin puts the edge points 1e-5 m inside: stable at these coordinates.
     let margin = serde_json::json!({"strict_with_margin": {"margin": 1e-5}});
     let j = judge("imitation-mask", &mask_params(margin), &inputs);

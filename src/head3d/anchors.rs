@@ -20,6 +20,7 @@
 //! in that order, in f64 (upstream builds them in float32 with `torch.arange`).
 
 pub mod cases;
+pub mod f32_model;
 pub mod op;
 
 use ndarray::{Array5, ArrayView5};

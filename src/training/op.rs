@@ -2,6 +2,7 @@
 
 use ndarray::{Array0, Ix0};
 
+use crate::float32::F32Judgement;
 use crate::gradcheck::Tolerance;
 use crate::profile::Profile;
 use crate::registry::{parse_params, reject_unknown_inputs, ExampleSize, Op, OpInfo, TensorDoc};
@@ -184,5 +185,27 @@ impl Op for TotalLossOp {
             map.insert("d_L".into(), scalar(rng.uniform(0.5, 1.5)));
         }
         Ok(map)
+    }
+    fn f32_model(
+        &self,
+        params: &serde_json::Value,
+        inputs: &TensorMap,
+        _results: &TensorMap,
+    ) -> Result<Option<F32Judgement>> {
+        let source = "float32 model";
+        let p: TotalLossParams = parse_params(params, source)?;
+        p.validate()?;
+        reject_unknown_inputs(self, inputs, source)?;
+        let mut v = [0.0; 10];
+        for (i, name) in TERM_NAMES.iter().enumerate() {
+            let t = take::<Ix0>(inputs, name, "()", source)?;
+            ensure_finite(name, &t)?;
+            v[i] = t[()];
+        }
+        let d_l = match inputs.contains_key("d_L") {
+            true => Some(take::<Ix0>(inputs, "d_L", "()", source)?[()]),
+            false => None,
+        };
+        Ok(Some(crate::training::f32_model::judge(&p, &v, d_l)))
     }
 }

@@ -1,7 +1,8 @@
 //! Registry adapter for the anchor set ([`crate::head3d::anchors`]).
 
+use crate::float32::F32Judgement;
 use crate::gradcheck::Tolerance;
-use crate::head3d::anchors::{generate, AnchorParams};
+use crate::head3d::anchors::{f32_model, generate, AnchorParams};
 use crate::profile::Profile;
 use crate::registry::{parse_params, reject_unknown_inputs, ExampleSize, Op, OpInfo, TensorDoc};
 use crate::tensor::{to_dyn, TensorMap};
@@ -60,5 +61,31 @@ impl Op for AnchorsOp {
         let p: AnchorParams = parse_params(params, "params")?;
         p.validate()?;
         Ok(TensorMap::new())
+    }
+    fn f32_model(
+        &self,
+        params: &serde_json::Value,
+        inputs: &TensorMap,
+        results: &TensorMap,
+    ) -> Result<Option<F32Judgement>> {
+        let source = "float32 model";
+        let p: AnchorParams = parse_params(params, source)?;
+        reject_unknown_inputs(self, inputs, source)?;
+        p.validate()?;
+        let anchors = results
+            .get("anchors")
+            .ok_or_else(|| crate::Error::MissingTensor {
+                name: "anchors".into(),
+                file: format!("{source} (the oracle's results)"),
+            })?;
+        let shape = [p.grid[0], p.grid[1], p.classes.len(), p.rotations.len(), 7];
+        if anchors.shape() != shape {
+            return Err(crate::Error::shape(
+                "anchors",
+                format!("{shape:?}"),
+                anchors.shape(),
+            ));
+        }
+        Ok(Some(f32_model::judge(&p, anchors)))
     }
 }

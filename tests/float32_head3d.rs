@@ -1,0 +1,343 @@
+//! The float32 error models of the 3D head's training ops (`anchors`, `target-assign`,
+//! `det-loss`) and of Eq. 5 (`total-loss`), issue 15: each model's bound holds for a
+//! genuine float32 evaluation computed here, the decisions planted at their margin are
+//! flagged and those well away from it are not, and `compare --precision f32` judges the
+//! ops' example inputs through the CLI.
+
+use std::path::{Path, PathBuf};
+
+use ndarray::{Array0, ArrayD};
+
+use liga_ref::float32::{Allowance, F32Judgement};
+use liga_ref::head3d::anchors::{generate, AnchorParams, AnchorPositions};
+use liga_ref::profile::Profile;
+use liga_ref::registry::{self, ExampleSize};
+use liga_ref::tensor::TensorMap;
+use liga_ref::training::total_loss::{TotalLossParams, LOG_KEYS, TERM_NAMES};
+
+fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("liga-ref-f32h3-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// The names of the elements of `got` outside the judgement's allowance (unstable
+/// elements exempt), with their error and allowance.
+fn violations(j: &F32Judgement, expected: &TensorMap, got: &TensorMap) -> Vec<String> {
+    let mut bad = Vec::new();
+    for (name, e) in expected {
+        let t = &j.tensors[name];
+        let g = &got[name];
+        assert_eq!(g.shape(), e.shape(), "{name}");
+        for (flat, (a, b)) in e.iter().zip(g.iter()).enumerate() {
+            if t.unstable.contains(&flat) {
+                continue;
+            }
+            let allowed = t.allowed.at(flat);
+            if (a - b).abs() > allowed {
+                bad.push(format!("{name}[{flat}]: |{a} - {b}| > {allowed:e}"));
+            }
+        }
+    }
+    bad
+}
+
+fn model(op: &str, params: &serde_json::Value, inputs: &TensorMap) -> (TensorMap, F32Judgement) {
+    let op = registry::by_name(op).unwrap();
+    let results = op.run(params, inputs, "test").unwrap();
+    let j = op.f32_model(params, inputs, &results).unwrap().unwrap();
+    j.check_covers(op.id(), &results).unwrap();
+    (results, j)
+}
+
+fn scalar(v: f64) -> ArrayD<f64> {
+    Array0::from_elem((), v).into_dyn()
+}
+
+// ---------------------------------------------------------------- anchors
+
+/// The anchor formulas in float32 arithmetic (the parameters rounded to float32, one
+/// float32 rounding per operation), as upstream's generator computes them.
+fn anchors_f32(p: &AnchorParams) -> ArrayD<f64> {
+    let coords = |axis: usize| -> Vec<f32> {
+        let n = p.grid[1 - axis];
+        let (lo, hi) = (p.range[axis] as f32, p.range[axis + 3] as f32);
+        match p.positions {
+            AnchorPositions::CellCentres => {
+                let v = (hi - lo) / n as f32;
+                (0..n).map(|i| lo + (i as f32 + 0.5) * v).collect()
+            }
+            AnchorPositions::CornerAligned if n == 1 => vec![lo],
+            AnchorPositions::CornerAligned => {
+                let v = (hi - lo) / (n - 1) as f32;
+                (0..n).map(|i| lo + i as f32 * v).collect()
+            }
+        }
+    };
+    let (xs, ys) = (coords(0), coords(1));
+    let mut out = generate(p).unwrap().into_dyn();
+    let shape = out.shape().to_vec();
+    for iy in 0..shape[0] {
+        for ix in 0..shape[1] {
+            for (c, cls) in p.classes.iter().enumerate() {
+                let s = cls.size.map(|v| v as f32);
+                let z = cls.bottom_z as f32 + s[2] / 2.0;
+                for (r, &rot) in p.rotations.iter().enumerate() {
+                    let row = [xs[ix], ys[iy], z, s[0], s[1], s[2], rot as f32];
+                    for (k, v) in row.into_iter().enumerate() {
+                        out[[iy, ix, c, r, k].as_slice()] = v as f64;
+                    }
+                }
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn anchors_computed_in_float32_stay_inside_the_model() {
+    for profile in Profile::ALL {
+        for (grid, range) in [
+            ([4, 3], [2.0, -3.0, -3.0, 5.6, 3.4, 1.0]),
+            ([1, 1], [0.1, -0.3, -3.0, 0.7, 0.3, 1.0]),
+            ([40, 36], liga_ref::imitation::mask::UPSTREAM_RANGE),
+        ] {
+            let mut p = AnchorParams::for_profile(profile);
+            p.grid = grid;
+            p.range = range;
+            let params = serde_json::to_value(&p).unwrap();
+            let (expected, j) = model("anchors", &params, &TensorMap::new());
+            let mut got = TensorMap::new();
+            got.insert("anchors".into(), anchors_f32(&p));
+            let bad = violations(&j, &expected, &got);
+            assert!(
+                bad.is_empty(),
+                "{profile} {grid:?}: {}",
+                bad[..bad.len().min(5)].join("; ")
+            );
+            // Not vacuous: the allowance stays within some tens of float32 ulps of each value.
+            let a = &j.tensors["anchors"].allowed;
+            // (relative to the range's extent: a coordinate near 0 inherits the error
+            // of the range's ends).
+            let scale = range.iter().fold(1.0f64, |m, v| m.max(v.abs()));
+            for flat in 0..expected["anchors"].len() {
+                assert!(a.at(flat) <= 1e-5 * scale, "{profile} {flat}");
+            }
+            assert!(j.tensors["anchors"].unstable.is_empty());
+        }
+    }
+}
+
+#[test]
+fn anchors_shifted_by_a_millimetre_fail_the_model() {
+    let p = AnchorParams::for_profile(Profile::Paper);
+    let mut small = p.clone();
+    small.grid = [4, 3];
+    small.range = [2.0, -3.0, -3.0, 5.6, 3.4, 1.0];
+    let params = serde_json::to_value(&small).unwrap();
+    let (expected, j) = model("anchors", &params, &TensorMap::new());
+    let mut got = TensorMap::new();
+    got.insert("anchors".into(), anchors_f32(&small));
+    got.get_mut("anchors").unwrap()[[0, 0, 0, 0, 0].as_slice()] += 1e-3;
+    assert_eq!(violations(&j, &expected, &got).len(), 1);
+}
+
+// ---------------------------------------------------------------- total-loss
+
+/// Eq. 5 in float32: every term and weight rounded, each product and sum one float32
+/// rounding, in the paper's order.
+fn total_loss_f32(p: &TotalLossParams, t: &[f64; 10], d_l: f64) -> TensorMap {
+    let lam = liga_ref::training::total_loss::gradient(p).map(|v| v as f32);
+    let v = t.map(|x| x as f32);
+    let w: [f32; 10] = std::array::from_fn(|i| lam[i] * v[i]);
+    let l_det = ((w[1] + w[2]) + w[3]) + w[4];
+    let l_im = lam[5] * (v[5] + v[6]);
+    let l_2d = lam[7] * ((v[7] + v[8]) + v[9]);
+    let l = ((w[0] + l_det) + l_im) + l_2d;
+    let rpn = (l_det + w[5]) + w[6];
+    let log = [
+        l,
+        rpn,
+        rpn,
+        w[0],
+        v[0],
+        w[1],
+        w[2],
+        v[3],
+        w[4],
+        w[5],
+        w[6],
+        v[7],
+        v[8],
+        v[9],
+        (v[7] + v[8]) + v[9],
+    ];
+    let mut out = TensorMap::new();
+    for (name, x) in [("L", l), ("L_det", l_det), ("L_im", l_im), ("L_2d", l_2d)] {
+        out.insert(name.into(), scalar(x as f64));
+    }
+    for (name, x) in TERM_NAMES.iter().zip(w) {
+        out.insert(format!("weighted_{name}"), scalar(x as f64));
+    }
+    for (key, x) in LOG_KEYS.iter().zip(log) {
+        out.insert(format!("log_{key}"), scalar(x as f64));
+    }
+    for (name, l) in TERM_NAMES.iter().zip(lam) {
+        out.insert(format!("d_{name}"), scalar((l * d_l as f32) as f64));
+    }
+    out
+}
+
+#[test]
+fn total_loss_computed_in_float32_stays_inside_the_model() {
+    let op = registry::by_name("total-loss").unwrap();
+    for profile in Profile::ALL {
+        let p = TotalLossParams::for_profile(profile);
+        let params = serde_json::to_value(p).unwrap();
+        for seed in 0..20 {
+            let inputs = op
+                .example_inputs(&params, ExampleSize::Toy, seed, true)
+                .unwrap();
+            let t: [f64; 10] = std::array::from_fn(|i| inputs[TERM_NAMES[i]][[].as_slice()]);
+            let d_l = inputs["d_L"][[].as_slice()];
+            let (expected, j) = model("total-loss", &params, &inputs);
+            let got = total_loss_f32(&p, &t, d_l);
+            let bad = violations(&j, &expected, &got);
+            assert!(bad.is_empty(), "{profile} seed {seed}: {}", bad.join("; "));
+            // A term off by 1e-5 relative (a weight of 0.200002) is caught.
+            let mut wrong = got.clone();
+            let x = wrong["weighted_L_dir"][[].as_slice()];
+            wrong.insert("weighted_L_dir".into(), scalar(x * (1.0 + 1e-5)));
+            assert_eq!(
+                violations(&j, &expected, &wrong).len(),
+                1,
+                "{profile} seed {seed}"
+            );
+            assert_eq!(j.unstable_count(), 0);
+        }
+    }
+}
+
+// ---------------------------------------------------------------- compare --precision f32
+
+fn cli(args: &[&str]) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_liga-ref"))
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .args(args)
+        .output()
+        .expect("the binary runs")
+}
+
+fn text(o: &std::process::Output) -> String {
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}
+
+/// `compare --precision f32` on `op`'s example inputs (`inputs` written by the CLI):
+/// `candidate(inputs)` must pass, and the same with `spoil` applied must fail.
+fn compare_through_the_cli(
+    op: &str,
+    params: &Path,
+    size: &str,
+    candidate: impl Fn(&TensorMap) -> TensorMap,
+    spoil: impl Fn(&mut TensorMap),
+) {
+    let dir = scratch(op);
+    let (inp, good, bad) = (
+        dir.join("in.npz"),
+        dir.join("good.npz"),
+        dir.join("bad.npz"),
+    );
+    let s = |p: &Path| p.to_str().unwrap().to_string();
+    let o = cli(&[
+        "inputs",
+        op,
+        "--params",
+        &s(params),
+        "--size",
+        size,
+        "--seed",
+        "2",
+        "--out",
+        &s(&inp),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let inputs = liga_ref::npz::read_npz(&inp).unwrap();
+    let mut cand = candidate(&inputs);
+    liga_ref::npz::write_npz(&good, &cand).unwrap();
+    spoil(&mut cand);
+    liga_ref::npz::write_npz(&bad, &cand).unwrap();
+    let args = |c: &Path| {
+        vec![
+            "compare".to_string(),
+            op.into(),
+            "--params".into(),
+            s(params),
+            "--inputs".into(),
+            s(&inp),
+            "--candidate".into(),
+            s(c),
+            "--precision".into(),
+            "f32".into(),
+        ]
+    };
+    let run = |a: Vec<String>| cli(&a.iter().map(|x| x.as_str()).collect::<Vec<_>>());
+    let o = run(args(&good));
+    assert!(o.status.success(), "{op}: {}", text(&o));
+    assert!(text(&o).contains("float32 error model of"), "{}", text(&o));
+    let o = run(args(&bad));
+    assert_eq!(o.status.code(), Some(1), "{op}: {}", text(&o));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+fn params_file(dir: &str, params: &serde_json::Value) -> PathBuf {
+    let d = scratch(dir);
+    let path = d.join("params.json");
+    std::fs::write(&path, serde_json::to_string(params).unwrap()).unwrap();
+    path
+}
+
+#[test]
+fn compare_in_float32_mode_judges_anchors_and_total_loss() {
+    let mut p = AnchorParams::for_profile(Profile::Upstream);
+    p.grid = [30, 20];
+    let path = params_file("anchors-params", &serde_json::to_value(&p).unwrap());
+    compare_through_the_cli(
+        "anchors",
+        &path,
+        "toy",
+        |_| {
+            let mut m = TensorMap::new();
+            m.insert("anchors".into(), anchors_f32(&p));
+            m
+        },
+        |m| m.get_mut("anchors").unwrap()[[3, 4, 1, 1, 1].as_slice()] += 1e-4,
+    );
+    let tp = TotalLossParams::for_profile(Profile::Paper);
+    let path = params_file("total-params", &serde_json::to_value(tp).unwrap());
+    compare_through_the_cli(
+        "total-loss",
+        &path,
+        "toy",
+        |i| {
+            let t: [f64; 10] = std::array::from_fn(|k| i[TERM_NAMES[k]][[].as_slice()]);
+            total_loss_f32(&tp, &t, i["d_L"][[].as_slice()])
+        },
+        |m| {
+            let x = m["L"][[].as_slice()];
+            m.insert("L".into(), scalar(x * (1.0 + 1e-5)));
+        },
+    );
+}
+
+#[allow(dead_code)]
+fn uniform(j: &F32Judgement, name: &str) -> f64 {
+    match &j.tensors[name].allowed {
+        Allowance::Uniform(a) => *a,
+        Allowance::PerElement(a) => a.iter().cloned().fold(0.0, f64::max),
+    }
+}

@@ -45,8 +45,8 @@ def _from_camera_form(c):
     return np.stack([zc, -xc, -yc + h / 2, l, w, h, -(th + HALF_PI)], axis=1)
 
 
-def encode(coder, boxes, anchors):
-    g, a = np.array(boxes, dtype=float), np.array(anchors, dtype=float)
+def encode(coder, boxes, anchors, dtype=float):
+    g, a = np.array(boxes, dtype=dtype), np.array(anchors, dtype=dtype)
     if coder["frame"] == "camera":
         g, a = _camera_form(g), _camera_form(a)
         bev, vert, diag = (0, 2), 1, (4, 3)
@@ -65,11 +65,12 @@ def encode(coder, boxes, anchors):
     return t
 
 
-def decode(coder, codes, anchors):
-    """Decoded canonical boxes (N, 7) and the Jacobian ∂box/∂code (N, 7, 7)."""
-    t, a = np.asarray(codes, dtype=float), np.asarray(anchors, dtype=float)
+def decode(coder, codes, anchors, dtype=float):
+    """Decoded canonical boxes (N, 7) and the Jacobian ∂box/∂code (N, 7, 7), computed in
+    `dtype` (float64 by default; python/tests/f32_head3d.py runs it in float32)."""
+    t, a = np.asarray(codes, dtype=dtype), np.asarray(anchors, dtype=dtype)
     n = len(t)
-    jac = np.zeros((n, 7, 7))
+    jac = np.zeros((n, 7, 7), dtype=dtype)
     if coder["frame"] == "camera":
         ac = _camera_form(a)
         d_a = np.sqrt(ac[:, 4] ** 2 + ac[:, 3] ** 2)

@@ -341,3 +341,177 @@ fn uniform(j: &F32Judgement, name: &str) -> f64 {
         Allowance::PerElement(a) => a.iter().cloned().fold(0.0, f64::max),
     }
 }
+
+// ---------------------------------------------------------------- fixtures, all four ops
+
+fn committed() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures")
+}
+
+fn to_f32(map: &TensorMap) -> TensorMap {
+    map.iter()
+        .map(|(k, v)| (k.clone(), v.mapv(|x| x as f32 as f64)))
+        .collect()
+}
+
+/// Every golden case of `op`: the oracle run on float32-rounded inputs, its results
+/// rounded to float32, stays inside the case's stored allowances (the input-rounding
+/// part of the model; the python variants add float32 arithmetic).
+fn rounded_oracle_passes_every_case(op_name: &str) {
+    use liga_ref::fixtures::tensors_from_json;
+    let file = liga_ref::verify::read_suite(&committed())
+        .unwrap()
+        .into_iter()
+        .find(|f| f.op == op_name)
+        .unwrap();
+    let op = registry::by_name(op_name).unwrap();
+    for (group, case) in file.cases() {
+        let mut inputs = tensors_from_json(&case.inputs, "inputs").unwrap();
+        inputs.extend(tensors_from_json(&case.cotangents, "cotangents").unwrap());
+        let got = to_f32(&op.run(&group.params, &to_f32(&inputs), "f32").unwrap());
+        let shapes = case
+            .outputs
+            .iter()
+            .chain(case.gradients.iter())
+            .map(|(k, t)| (k.clone(), t.shape.clone()))
+            .collect();
+        let j = F32Judgement::from_json(
+            case.f32_tolerance.as_ref().expect("a modelled op"),
+            &case.f32_unstable,
+            &shapes,
+            "case",
+        )
+        .unwrap();
+        let mut expected = tensors_from_json(&case.outputs, "outputs").unwrap();
+        expected.extend(tensors_from_json(&case.gradients, "gradients").unwrap());
+        let bad = violations(&j, &expected, &got);
+        assert!(
+            bad.is_empty(),
+            "{op_name} case {} ({}): {}",
+            case.id,
+            case.name,
+            bad.join("; ")
+        );
+    }
+}
+
+#[test]
+fn a_float32_rounded_oracle_passes_every_golden_case() {
+    for op in ["anchors", "total_loss", "det_loss"] {
+        rounded_oracle_passes_every_case(op);
+    }
+}
+
+// ---------------------------------------------------------------- det-loss decisions
+
+fn det_loss_example(profile: Profile, seed: u64) -> (serde_json::Value, TensorMap, usize) {
+    let op = registry::by_name("det-loss").unwrap();
+    let params = op.default_params(profile);
+    let inputs = op
+        .example_inputs(&params, ExampleSize::Toy, seed, true)
+        .unwrap();
+    let first = inputs["labels"]
+        .iter()
+        .position(|&l| l > 0.0)
+        .expect("a positive in the toy example");
+    (params, inputs, first)
+}
+
+/// A target heading planted at `θ_off + π + gap` (upstream's LiDAR coder: `θ_g = t_6 + a_6`)
+/// is flagged for `gap = 1e-9` (its bin, `l_dir`, `l_det`, its `d_dir_logits`) and not for
+/// `gap = 1e-3`; the float32-rounded oracle passes either way.
+#[test]
+fn det_loss_flags_a_direction_bin_at_its_boundary_only() {
+    let (params, mut inputs, a) = det_loss_example(Profile::Upstream, 4);
+    let n_a = inputs["labels"].len();
+    let anchors = inputs["anchors"].clone();
+    let a_heading = anchors.as_slice().unwrap()[a * 7 + 6];
+    let offset = params["dir_offset"].as_f64().unwrap();
+    for (gap, flagged) in [(1e-9, true), (1e-3, false)] {
+        inputs
+            .get_mut("box_targets")
+            .unwrap()
+            .as_slice_mut()
+            .unwrap()[a * 7 + 6] = offset + std::f64::consts::PI + gap - a_heading;
+        let (expected, j) = model("det-loss", &params, &inputs);
+        assert_eq!(
+            j.tensors["dir_targets"].unstable.contains(&a),
+            flagged,
+            "gap {gap}"
+        );
+        assert_eq!(
+            j.tensors["l_dir"].unstable.contains(&0),
+            flagged,
+            "gap {gap}"
+        );
+        assert_eq!(
+            j.tensors["l_det"].unstable.contains(&0),
+            flagged,
+            "gap {gap}"
+        );
+        let d_dir = &j.tensors["d_dir_logits"].unstable;
+        assert_eq!(
+            d_dir.contains(&(2 * a)) && d_dir.contains(&(2 * a + 1)),
+            flagged
+        );
+        // Only that positive's elements.
+        assert_eq!(
+            j.tensors["dir_targets"].unstable.len(),
+            usize::from(flagged)
+        );
+        assert!(n_a > 1);
+        let op = registry::by_name("det-loss").unwrap();
+        let got = to_f32(&op.run(&params, &to_f32(&inputs), "f32").unwrap());
+        let bad = violations(&j, &expected, &got);
+        assert!(bad.is_empty(), "gap {gap}: {}", bad.join("; "));
+    }
+}
+
+/// Paper profile (`ρ = |d|`): a residual `δ − t` that float32 rounds to zero (`δ = t (1 +
+/// 2⁻⁴⁰)`) makes that element of `d_box_codes` unstable (`ρ' = sign d` flips to 0); an
+/// exactly zero residual (float32 keeps it 0) and a residual of 0.05 do not.
+#[test]
+fn det_loss_flags_an_l1_sign_that_float32_loses() {
+    let (params, mut inputs, a) = det_loss_example(Profile::Paper, 4);
+    let t = inputs["box_targets"].as_slice().unwrap()[a * 7 + 3];
+    assert!(t != 0.0);
+    for (delta, flagged) in [
+        (t * (1.0 + 2f64.powi(-40)), true),
+        (t, false),
+        (t + 0.05, false),
+    ] {
+        inputs.get_mut("box_codes").unwrap().as_slice_mut().unwrap()[a * 7 + 3] = delta;
+        let (expected, j) = model("det-loss", &params, &inputs);
+        let unstable = &j.tensors["d_box_codes"].unstable;
+        assert_eq!(
+            unstable.contains(&(a * 7 + 3)),
+            flagged,
+            "delta - t = {}",
+            delta - t
+        );
+        assert!(unstable.iter().all(|&f| f == a * 7 + 3), "{unstable:?}");
+        let op = registry::by_name("det-loss").unwrap();
+        let got = to_f32(&op.run(&params, &to_f32(&inputs), "f32").unwrap());
+        let bad = violations(&j, &expected, &got);
+        assert!(bad.is_empty(), "delta {delta}: {}", bad.join("; "));
+    }
+}
+
+#[test]
+fn compare_in_float32_mode_judges_det_loss() {
+    for profile in Profile::ALL {
+        let op = registry::by_name("det-loss").unwrap();
+        let params = op.default_params(profile);
+        let path = params_file(&format!("det-params-{profile}"), &params);
+        compare_through_the_cli(
+            "det-loss",
+            &path,
+            "toy",
+            |i| to_f32(&op.run(&params, &to_f32(i), "f32").unwrap()),
+            |m| {
+                let x = m["l_reg_iou"][[].as_slice()];
+                m.insert("l_reg_iou".into(), scalar(x * (1.0 + 1e-3)));
+            },
+        );
+    }
+}

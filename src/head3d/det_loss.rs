@@ -37,6 +37,7 @@
 //! the direction term `softmax(ℓ) − onehot(bin)`. Targets, labels and anchors are constants.
 
 pub mod cases;
+pub mod f32_model;
 pub mod op;
 
 use ndarray::{Array2, Array3, ArrayView2, ArrayView3};

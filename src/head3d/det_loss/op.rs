@@ -2,6 +2,7 @@
 
 use ndarray::{Array0, Array1, Array3, ArrayD, Ix0, Ix2, Ix3, Ix5};
 
+use crate::float32::F32Judgement;
 use crate::gradcheck::Tolerance;
 use crate::head3d::anchors::{anchors_from_tensor, generate, AnchorParams};
 use crate::head3d::det_loss::{backward, forward, DetLossCotangents, DetLossInputs, DetLossParams};
@@ -225,6 +226,57 @@ impl Op for DetLossOp {
             }
         }
         Ok(map)
+    }
+    fn f32_model(
+        &self,
+        params: &serde_json::Value,
+        inputs: &TensorMap,
+        results: &TensorMap,
+    ) -> Result<Option<F32Judgement>> {
+        let source = "float32 model";
+        let p: DetLossParams = parse_params(params, source)?;
+        p.validate()?;
+        let cls = take::<Ix3>(inputs, "cls_logits", "(B, A, K)", source)?;
+        let codes = take::<Ix3>(inputs, "box_codes", "(B, A, 7)", source)?;
+        let dir = take::<Ix3>(inputs, "dir_logits", "(B, A, 2)", source)?;
+        let anchors = take::<Ix5>(inputs, "anchors", ANCHOR_LAYOUT, source)?;
+        let labels = take::<Ix2>(inputs, "labels", "(B, A)", source)?;
+        let targets = take::<Ix3>(inputs, "box_targets", "(B, A, 7)", source)?;
+        let (flat, _, _) = anchors_from_tensor(anchors.view())?;
+        let x = DetLossInputs {
+            cls_logits: cls.view(),
+            box_codes: codes.view(),
+            dir_logits: dir.view(),
+            anchors: &flat,
+            labels: labels.view(),
+            box_targets: targets.view(),
+        };
+        // The oracle's run validates everything the model reads.
+        let f = forward(&p, &x)?;
+        let l = [f.l_cls, f.l_reg_l1, f.l_reg_iou, f.l_dir, f.l_det];
+        let d = if results.contains_key("d_box_codes") {
+            let mut s = [0.0; 5];
+            for (v, t) in s.iter_mut().zip(TERMS) {
+                *v = take::<Ix0>(inputs, &format!("d_{t}"), "()", source)?[()];
+            }
+            Some(DetLossCotangents {
+                d_l_cls: s[0],
+                d_l_reg_l1: s[1],
+                d_l_reg_iou: s[2],
+                d_l_dir: s[3],
+                d_l_det: s[4],
+            })
+        } else {
+            None
+        };
+        let j = crate::head3d::det_loss::f32_model::judge(
+            &p,
+            &x,
+            d.as_ref(),
+            l,
+            results.get("d_box_codes"),
+        )?;
+        Ok(Some(j))
     }
     /// `dir_bin_boundary` cases put headings exactly on a direction-bin boundary: an exact decision that a perturbation of the inputs moves
     /// (`spec/fixtures.md`, "Reproducibility"; added by issue 14).

@@ -117,17 +117,17 @@ def corners(b, origin=(0.0, 0.0)):
     return [(cx + (u * c - v * s), cy + (u * s + v * c)) for u, v in local]
 
 
-def nearest_rects(boxes):
+def nearest_rects(boxes, dtype=float):
     """(N, 4) [x1, y1, x2, y2]: dims swapped when |limit_period(h, 0.5, π)| >= π/4."""
-    b = np.asarray(boxes, dtype=float)
+    b = np.asarray(boxes, dtype=dtype)
     keep = np.abs(limit_period(b[:, 6], 0.5, math.pi)) < math.pi / 4
     d0 = np.where(keep, b[:, 3], b[:, 4])
     d1 = np.where(keep, b[:, 4], b[:, 3])
     return np.stack([b[:, 0] - d0 / 2, b[:, 1] - d1 / 2, b[:, 0] + d0 / 2, b[:, 1] + d1 / 2], axis=1)
 
 
-def nearest_bev_iou(anchors, gts):
-    ra, rg = nearest_rects(anchors)[:, None, :], nearest_rects(gts)[None, :, :]
+def nearest_bev_iou(anchors, gts, dtype=float):
+    ra, rg = nearest_rects(anchors, dtype)[:, None, :], nearest_rects(gts, dtype)[None, :, :]
     xl = np.maximum(np.minimum(ra[..., 2], rg[..., 2]) - np.maximum(ra[..., 0], rg[..., 0]), 0.0)
     yl = np.maximum(np.minimum(ra[..., 3], rg[..., 3]) - np.maximum(ra[..., 1], rg[..., 1]), 0.0)
     inter = xl * yl
@@ -150,21 +150,23 @@ def rotated_bev_iou(anchors, gts):
 
 # ---------------------------------------------------------------- target-assign
 
-def assign(params, anchors5, gt_boxes, gt_classes, argmax=np.argmax):
+def assign(params, anchors5, gt_boxes, gt_classes, argmax=np.argmax, dtype=float, rotated_iou=None):
     """labels, gt_index, box_targets, max_iou, forced for anchors (n_y, n_x, C, R, 7).
 
     `argmax` picks the best box per anchor (the spec: the first maximum, `np.argmax`);
-    the tests swap it to show that another tie rule is caught.
+    the tests swap it to show that another tie rule is caught. `dtype` and `rotated_iou`
+    (a replacement for the Shapely IoU) let python/tests/f32_head3d.py run it in float32.
     """
+    rotated_iou = rotated_iou or rotated_bev_iou
     n_y, n_x, n_c, n_r, _ = anchors5.shape
     anchors = anchors5.reshape(-1, 7)
     cls_of = np.broadcast_to(np.arange(n_c)[None, None, :, None], (n_y, n_x, n_c, n_r)).reshape(-1)
     n_b, n_a = gt_boxes.shape[0], len(anchors)
-    labels = np.zeros((n_b, n_a))
-    gt_index = -np.ones((n_b, n_a))
-    targets = np.zeros((n_b, n_a, 7))
-    max_iou = np.zeros((n_b, n_a))
-    forced = np.zeros((n_b, n_a))
+    labels = np.zeros((n_b, n_a), dtype=dtype)
+    gt_index = -np.ones((n_b, n_a), dtype=dtype)
+    targets = np.zeros((n_b, n_a, 7), dtype=dtype)
+    max_iou = np.zeros((n_b, n_a), dtype=dtype)
+    forced = np.zeros((n_b, n_a), dtype=dtype)
     for b in range(n_b):
         for c in range(n_c):
             rows = np.flatnonzero(gt_classes[b] == c + 1)
@@ -172,9 +174,9 @@ def assign(params, anchors5, gt_boxes, gt_classes, argmax=np.argmax):
                 continue
             sel = np.flatnonzero(cls_of == c)
             if params["matching"] == "nearest_bev":
-                iou = nearest_bev_iou(anchors[sel], gt_boxes[b, rows])
+                iou = nearest_bev_iou(anchors[sel], gt_boxes[b, rows], dtype)
             else:
-                iou = rotated_bev_iou(anchors[sel], gt_boxes[b, rows])
+                iou = rotated_iou(anchors[sel], gt_boxes[b, rows])
             arg = argmax(iou, axis=1)
             best = iou[np.arange(len(sel)), arg]
             g = iou.max(axis=0)
@@ -188,7 +190,7 @@ def assign(params, anchors5, gt_boxes, gt_classes, argmax=np.argmax):
             pos = lab > 0
             gt_index[b, sel[pos]] = rows[arg[pos]]
             if pos.any():
-                targets[b, sel[pos]] = encode(params["coder"], gt_boxes[b, rows[arg[pos]]], anchors[sel[pos]])
+                targets[b, sel[pos]] = encode(params["coder"], gt_boxes[b, rows[arg[pos]]], anchors[sel[pos]], dtype)
     return {"labels": labels, "gt_index": gt_index, "box_targets": targets, "max_iou": max_iou, "forced": forced}
 
 

@@ -515,3 +515,110 @@ fn compare_in_float32_mode_judges_det_loss() {
         );
     }
 }
+
+// ---------------------------------------------------------------- target-assign decisions
+
+#[test]
+fn a_float32_rounded_oracle_passes_every_target_assign_case() {
+    rounded_oracle_passes_every_case("target_assign");
+}
+
+/// The golden cases that sit on a decision (`tie_forced`, `tie_argmax`,
+/// `threshold_equality`) carry exemptions; the others (random scenes, padding, boxes
+/// outside the grid, a forced anchor taking its own best box) carry none.
+#[test]
+fn target_assign_exempts_exactly_the_cases_at_a_decision() {
+    let file = liga_ref::verify::read_suite(&committed())
+        .unwrap()
+        .into_iter()
+        .find(|f| f.op == "target_assign")
+        .unwrap();
+    for (_, case) in file.cases() {
+        let at_decision = case
+            .flags
+            .iter()
+            .any(|f| ["tie_forced", "tie_argmax", "threshold_equality"].contains(&f.as_str()));
+        let exempt: usize = case.f32_unstable.values().map(Vec::len).sum();
+        assert_eq!(
+            exempt > 0,
+            at_decision,
+            "case {} ({}): {exempt}",
+            case.id,
+            case.name
+        );
+        if at_decision {
+            assert!(case.f32_unstable.contains_key("labels"), "case {}", case.id);
+        }
+    }
+}
+
+/// Two cars at `x_0 ± 0.5` m from a car anchor have the same IoU with it (the best box is a
+/// tie, and both force it): its `gt_index` and `box_targets` are exempt. Moving one car
+/// 0.2 m further away breaks the tie by far more than float32's error: nothing exempt.
+#[test]
+fn target_assign_flags_a_planted_best_box_tie_and_not_a_clear_winner() {
+    let op = registry::by_name("target-assign").unwrap();
+    for profile in Profile::ALL {
+        let params = op.default_params(profile);
+        let mut inputs = op
+            .example_inputs(&params, ExampleSize::Toy, 1, false)
+            .unwrap();
+        let anchors = inputs["anchors"].clone();
+        let n_a = anchors.len() / 7;
+        // The car anchor (class 0, rotation 0) of cell (3, 3).
+        let a = liga_ref::head3d::anchors::flat_index(8, 3, 2, 3, 3, 0, 0);
+        let row: Vec<f64> = (0..7)
+            .map(|k| anchors.as_slice().unwrap()[a * 7 + k])
+            .collect();
+        for (second, tied) in [(-0.5, true), (-0.7, false)] {
+            let mut boxes = ArrayD::<f64>::zeros(ndarray::IxDyn(&[1, 2, 7]));
+            for (m, off) in [0.5, second].into_iter().enumerate() {
+                for k in 0..7 {
+                    boxes[[0, m, k].as_slice()] = row[k];
+                }
+                boxes[[0, m, 0].as_slice()] = row[0] + off;
+            }
+            inputs.insert("gt_boxes".into(), boxes);
+            inputs.insert(
+                "gt_classes".into(),
+                ArrayD::from_elem(ndarray::IxDyn(&[1, 2]), 1.0),
+            );
+            let (expected, j) = model("target-assign", &params, &inputs);
+            assert_eq!(expected["labels"].as_slice().unwrap()[a], 1.0, "{profile}");
+            let gi = &j.tensors["gt_index"].unstable;
+            assert_eq!(
+                gi.contains(&a),
+                tied,
+                "{profile} second at {second}: {gi:?}"
+            );
+            if !tied {
+                assert_eq!(j.unstable_count(), 0, "{profile}");
+            }
+            assert!(j.tensors["labels"].unstable.iter().all(|&f| f < n_a));
+            let got = to_f32(&op.run(&params, &to_f32(&inputs), "f32").unwrap());
+            let bad = violations(&j, &expected, &got);
+            assert!(bad.is_empty(), "{profile}: {}", bad.join("; "));
+        }
+    }
+}
+
+#[test]
+fn compare_in_float32_mode_judges_target_assign() {
+    for profile in Profile::ALL {
+        let op = registry::by_name("target-assign").unwrap();
+        let params = op.default_params(profile);
+        let path = params_file(&format!("ta-params-{profile}"), &params);
+        compare_through_the_cli(
+            "target-assign",
+            &path,
+            "toy",
+            |i| to_f32(&op.run(&params, &to_f32(i), "f32").unwrap()),
+            |m| {
+                // One positive's x code off by 1e-3.
+                let labels = m["labels"].clone();
+                let a = labels.iter().position(|&l| l > 0.0).expect("a positive");
+                m.get_mut("box_targets").unwrap().as_slice_mut().unwrap()[a * 7] += 1e-3;
+            },
+        );
+    }
+}

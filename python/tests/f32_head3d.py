@@ -331,6 +331,67 @@ def det_loss_variant(name):
     return run
 
 
+# ---------------------------------------------------------------- target-assign
+
+
+def rotated_bev_iou32(anchors, gts):
+    """The rotated BEV IoU (spec/detection_head.md) in float32: each box's corners in the
+    anchor's frame clipped to the anchor's rectangle (the clipping of det-loss above)."""
+    out = np.zeros((len(anchors), len(gts)), dtype=F32)
+    for i, a in enumerate(np.asarray(anchors, dtype=F32)):
+        ca, sa = np.cos(a[6]), np.sin(a[6])
+        for j, g in enumerate(np.asarray(gts, dtype=F32)):
+            cg, sg = np.cos(g[6]), np.sin(g[6])
+            corners = []
+            for u, v in ((-1, -1), (1, -1), (1, 1), (-1, 1)):
+                lu, lv = F32(u) * g[3] / F32(2), F32(v) * g[4] / F32(2)
+                wx = (g[0] - a[0]) + (lu * cg - lv * sg)
+                wy = (g[1] - a[1]) + (lu * sg + lv * cg)
+                corners.append(np.array([wx * ca + wy * sa, -wx * sa + wy * ca], dtype=F32))
+            poly = _clip_to_rectangle(corners, a[3] / F32(2), a[4] / F32(2))
+            area = F32(0)
+            for k in range(1, len(poly) - 1):
+                e1, e2 = poly[k] - poly[0], poly[k + 1] - poly[0]
+                area += (e1[0] * e2[1] - e1[1] * e2[0]) / F32(2)
+            area = abs(area)
+            if area > 0:
+                out[i, j] = min(area / (a[3] * a[4] + g[3] * g[4] - area), F32(1))
+    return out
+
+
+def target_assign_variant(name):
+    def run(fixture):
+        results = []
+        for group, case in fixture.cases():
+            p = copy.deepcopy(group.params)
+            if name == "no_forced_matches":
+                # The forced rule dropped (a box whose best IoU is below the threshold gets
+                # no anchor): head3d_numpy's `np.any(..., axis=1)` of the forced set seen
+                # through a proxy of NumPy that answers "none".
+                proxy = type("np_proxy", (), {})()
+                for attr in dir(np):
+                    if not attr.startswith("__"):
+                        setattr(proxy, attr, getattr(np, attr))
+                proxy.any = lambda a, axis=None: np.zeros(a.shape[0], dtype=bool) if axis == 1 else np.any(a, axis=axis)
+                h3.np = proxy
+            elif name == "other_matching":
+                p["matching"] = {"nearest_bev": "rotated_bev", "rotated_bev": "nearest_bev"}[p["matching"]]
+            elif name == "targets_other_frame":
+                p["coder"]["frame"] = {"camera": "lidar", "lidar": "camera"}[p["coder"]["frame"]]
+            else:
+                assert name == "correct", name
+            i = f32(case.inputs)
+            try:
+                out = h3.assign(p, i["anchors"], i["gt_boxes"], i["gt_classes"], dtype=F32, rotated_iou=rotated_bev_iou32)
+            finally:
+                h3.np = np
+            assert all(v.dtype == F32 for v in out.values()), {k: v.dtype for k, v in out.items()}
+            results.append({"id": case.id, "outputs": out, "gradients": {}})
+        return results
+
+    return run
+
+
 # ---------------------------------------------------------------- the rows
 
 VARIANTS = [
@@ -339,6 +400,10 @@ VARIANTS = [
     ("anchors", "swapped_grid_axes", "grid read as [n_x, n_y]: x spread over n_y cells, y over n_x"),
     ("anchors", "bottom_as_centre", "z = z_bottom (the + dz/2 to the centre left out)"),
     ("anchors", "rotation_1_57_vs_half_pi", "upstream's literal 1.57 where the paper has pi/2, and vice versa"),
+    ("target_assign", "correct", "python/head3d_numpy.py assign in float32, a float32 clipping for the rotated BEV IoU (this file)"),
+    ("target_assign", "no_forced_matches", "the forced matches (each box's best anchors) left out"),
+    ("target_assign", "other_matching", "the other profile's BEV IoU (rotated vs nearest axis-aligned)"),
+    ("target_assign", "targets_other_frame", "targets encoded in the other coder frame (camera vs LiDAR residuals)"),
     ("det_loss", "correct", "python/head3d_numpy.py focal and decoder in float32, a float32 clipping IoU and its boundary-integral gradient (this file)"),
     ("det_loss", "cls_normaliser_without_clamp", "the other profile's normalisers (average over positives vs upstream's (P + 10) B, max(P, 10) B)"),
     ("det_loss", "dir_offset_zero", "direction bins split at 0 instead of the offset"),
@@ -353,4 +418,5 @@ RUNNERS = {
     "anchors": anchors_variant,
     "total_loss": total_loss_variant,
     "det_loss": det_loss_variant,
+    "target_assign": target_assign_variant,
 }

@@ -28,6 +28,7 @@
 //! which gives the first-index argmax.
 
 pub mod cases;
+pub mod f32_model;
 pub mod op;
 
 use ndarray::{Array2, Array3, ArrayView2, ArrayView3};

@@ -1,0 +1,304 @@
+//! The float32 error model of the target assignment (`spec/detection_head.md`, "Float32
+//! error model", target assignment): the float32 error of every BEV IoU, the decisions
+//! float32 can flip (a forced match at a tie, a label at its threshold, the best box at
+//! a tie, the dims swap of the nearest-BEV snap, the wrap of the heading code) and the
+//! error of the encoded targets.
+//!
+//! **IoUs.** For a pair (anchor, box) the candidate rounds both boxes to float32 and
+//! builds corners (or snapped rectangles) in float32. With `u = 2⁻²⁴`, the BEV
+//! parameters' float32 errors are, per box, `e_x = 4u (|x| + dx + dy)` (likewise `y`),
+//! `e_d = 2u d` for `dx`, `dy`, `e_h = 4u (|heading| + π)`; the IoU's error is the
+//! first-order propagation of those ten errors, evaluated with the oracle's IoU at
+//! `±SAFETY · e_q` (one parameter at a time, one-sided differences, so a snap that
+//! swaps the dims or a rectangle that starts to overlap within that distance is
+//! included), plus `16u (IoU + (A_a + A_b) / U)` for the formula itself:
+//! `err(IoU) = Σ_q max_± |IoU(q ± SAFETY e_q) − IoU| / SAFETY + 16u (IoU + (A_a + A_b)/U)`.
+//! Pairs whose bounding rectangles are within [`PAIR_GAP`] are evaluated (every other
+//! pair is 0 in float32 too).
+//!
+//! **Decisions** (margin against `SAFETY ·` the errors involved; thresholds are rounded
+//! to float32 too, `u · threshold`):
+//! - forced: the anchors of box `j` within `SAFETY (err(IoU[a, j]) + err(g_j))` of its
+//!   best `g_j`; if there are two or more (a tie, exact or nearly), or `g_j` itself is
+//!   within `SAFETY · err(g_j)` of 0, each such anchor's forced flag may flip, unless it
+//!   is stably forced by another box. Exempt: its `forced`, `labels`, `gt_index`,
+//!   `box_targets`.
+//! - label (not stably forced): `|m_a − matched_c| <= SAFETY (err(m_a) + u matched_c)`
+//!   exempts `labels`, `gt_index`, `box_targets`; the same at `unmatched_c` exempts `labels`.
+//! - best box: another box within `SAFETY (err(IoU[a, j*]) + err(IoU[a, j]))` of `m_a`
+//!   exempts `gt_index` and `box_targets` of an anchor that is or may be positive.
+//! - heading code wrap (`wrap_angle`): `r = θ_g − θ_a` within `SAFETY · err(r)` of
+//!   `π (mod 2π)` exempts `box_targets[.., 6]`.
+//!
+//! **Values.** `max_iou`: `max err(IoU[a, j])` over the boxes within the error of the best
+//! (the max is continuous). `labels`, `gt_index`, `forced`: exact (0). `box_targets` of a
+//! positive, with the coder form's values `g_k`, `a_k` and their float32 errors `e(g_k)`,
+//! `e(a_k)` (the rounded input and the frame conversion):
+//! positions `(e(g_k) + e(a_k) + u|g_k − a_k|)/D + 5u |t_k|` (`D` the diagonal `√(l² + w²)`
+//! or the anchor's height), sizes `e(g_k)/g_k + e(a_k)/a_k + 2u + u|t_k|` (`log` of a ratio),
+//! heading `e(g_6) + e(a_6) + u|r| + 4πu |k| + u|t_6|` (`k` the wrap's turns); 0 elsewhere.
+
+use std::collections::BTreeSet;
+
+use ndarray::{ArrayD, IxDyn};
+
+use crate::box_coder::{encode_one, CoderFrame};
+use crate::boxes::Box3d;
+use crate::float32::{F32Judgement, SAFETY, UNIT_ROUNDOFF};
+use crate::head3d::target_assign::{match_iou, Assignment, GtBox, Matching, TargetAssignParams};
+
+const PI: f64 = core::f64::consts::PI;
+
+/// Pairs whose BEV bounding rectangles are farther apart than this (metres) are disjoint
+/// in float32 too (float32 moves a corner by about 1e-5 m at 100 m); nearer pairs are
+/// evaluated, touching ones included.
+pub const PAIR_GAP: f64 = 1e-3;
+
+fn bounding_rect(b: &Box3d) -> [f64; 4] {
+    let c = b.bev_corners();
+    let mut r = [c[0][0], c[0][1], c[0][0], c[0][1]];
+    for p in &c[1..] {
+        r[0] = r[0].min(p[0]);
+        r[1] = r[1].min(p[1]);
+        r[2] = r[2].max(p[0]);
+        r[3] = r[3].max(p[1]);
+    }
+    r
+}
+
+/// The BEV parameters' float32 errors (x, y, dx, dy, heading) of a box.
+fn bev_errors(b: &Box3d) -> [(usize, f64); 5] {
+    let u = UNIT_ROUNDOFF;
+    let s = b.dx + b.dy;
+    [
+        (0, 4.0 * u * (b.x.abs() + s)),
+        (1, 4.0 * u * (b.y.abs() + s)),
+        (3, 2.0 * u * b.dx),
+        (4, 2.0 * u * b.dy),
+        (6, 4.0 * u * (b.heading.abs() + PI)),
+    ]
+}
+
+fn moved(b: &Box3d, k: usize, by: f64) -> Box3d {
+    let mut v = b.to_array();
+    v[k] += by;
+    Box3d::from_array(v)
+}
+
+/// The IoU of a pair and its float32 error.
+fn iou_and_error(matching: Matching, a: &Box3d, g: &Box3d) -> (f64, f64) {
+    let u = UNIT_ROUNDOFF;
+    let iou = match_iou(matching, a, g);
+    let mut err = 0.0;
+    for side in 0..2 {
+        let b = if side == 0 { a } else { g };
+        for (k, e) in bev_errors(b) {
+            let mut d = 0.0f64;
+            for sign in [-1.0, 1.0] {
+                let p = moved(b, k, sign * SAFETY * e);
+                let v = if side == 0 {
+                    match_iou(matching, &p, g)
+                } else {
+                    match_iou(matching, a, &p)
+                };
+                d = d.max((v - iou).abs());
+            }
+            err += d / SAFETY;
+        }
+    }
+    let areas = a.dx * a.dy + g.dx * g.dy;
+    let union = areas / (1.0 + iou); // A_a + A_b − I with I = IoU · U
+    if iou > 0.0 {
+        err += 16.0 * u * (iou + areas / union);
+    }
+    (iou, err)
+}
+
+/// The coder form of a box and the float32 error of each of its values.
+fn coder_form_errors(frame: CoderFrame, b: &Box3d) -> ([f64; 7], [f64; 7]) {
+    let u = UNIT_ROUNDOFF;
+    match frame {
+        CoderFrame::Lidar => {
+            let v = b.to_array();
+            (v, v.map(|x| u * x.abs()))
+        }
+        CoderFrame::Camera => {
+            let v = b.to_camera().to_array();
+            let e = [
+                u * b.y.abs(),
+                u * (b.z.abs() + b.dz / 2.0) + u * v[1].abs(),
+                u * b.x.abs(),
+                u * b.dy,
+                u * b.dx,
+                u * b.dz,
+                u * (b.heading.abs() + PI / 2.0) + u * v[6].abs(),
+            ];
+            (v, e)
+        }
+    }
+}
+
+/// The float32 error of each code of `encode(g, a)`, and whether the heading code's wrap
+/// is unstable.
+fn target_errors(p: &TargetAssignParams, g: &Box3d, a: &Box3d) -> ([f64; 7], bool) {
+    let u = UNIT_ROUNDOFF;
+    let t = encode_one(&p.coder, g, a);
+    let (gv, eg) = coder_form_errors(p.coder.frame, g);
+    let (av, ea) = coder_form_errors(p.coder.frame, a);
+    let (bev, vertical, diag) = match p.coder.frame {
+        CoderFrame::Lidar => ([0, 1], 2, [3, 4]),
+        CoderFrame::Camera => ([0, 2], 1, [4, 3]),
+    };
+    let d_a = (av[diag[0]] * av[diag[0]] + av[diag[1]] * av[diag[1]]).sqrt();
+    let mut e = [0.0; 7];
+    for k in 0..6 {
+        e[k] = if bev.contains(&k) || k == vertical {
+            let den = if k == vertical { av[5] } else { d_a };
+            (eg[k] + ea[k] + u * (gv[k] - av[k]).abs()) / den + 5.0 * u * t[k].abs()
+        } else {
+            eg[k] / gv[k] + ea[k] / av[k] + 2.0 * u + u * t[k].abs()
+        };
+    }
+    let r = gv[6] - av[6];
+    let e_r = eg[6] + ea[6] + u * r.abs();
+    let turns = ((r - t[6]) / (2.0 * PI)).round();
+    e[6] = e_r + 4.0 * PI * u * turns.abs() + u * t[6].abs();
+    let wrap_unstable = p.coder.wrap_angle && {
+        let w = r - PI;
+        (w - 2.0 * PI * (w / (2.0 * PI)).round()).abs() <= SAFETY * e_r
+    };
+    (e, wrap_unstable)
+}
+
+/// The float32 judgement of one case: `anchors` in flat order (`n_class` classes,
+/// `n_rot` rotations per cell), the samples' boxes `gt`, and the oracle's assignment.
+pub fn judge(
+    p: &TargetAssignParams,
+    anchors: &[Box3d],
+    n_class: usize,
+    n_rot: usize,
+    gt: &[Vec<GtBox>],
+    out: &Assignment,
+) -> F32Judgement {
+    let u = UNIT_ROUNDOFF;
+    let (n_b, n_a) = (gt.len(), anchors.len());
+    let mut j = F32Judgement::new();
+    let mut max_iou_bound = ArrayD::<f64>::zeros(IxDyn(&[n_b, n_a]));
+    let mut target_bound = ArrayD::<f64>::zeros(IxDyn(&[n_b, n_a, 7]));
+    let rects: Vec<[f64; 4]> = anchors.iter().map(bounding_rect).collect();
+    let class_of = |a: usize| (a / n_rot) % n_class;
+    for (b, sample) in gt.iter().enumerate() {
+        for c in 0..n_class {
+            let gts: Vec<&GtBox> = sample.iter().filter(|g| g.class == c + 1).collect();
+            if gts.is_empty() {
+                continue;
+            }
+            let class_anchors: Vec<usize> = (0..n_a).filter(|&a| class_of(a) == c).collect();
+            // IoU and error of every pair near enough to overlap in float32.
+            // pairs[j] = (anchor, IoU, err)
+            let mut pairs: Vec<Vec<(usize, f64, f64)>> = vec![Vec::new(); gts.len()];
+            for (jj, g) in gts.iter().enumerate() {
+                let gr = bounding_rect(&g.bbox);
+                for &a in &class_anchors {
+                    let ar = &rects[a];
+                    if ar[2] + PAIR_GAP < gr[0]
+                        || gr[2] + PAIR_GAP < ar[0]
+                        || ar[3] + PAIR_GAP < gr[1]
+                        || gr[3] + PAIR_GAP < ar[1]
+                    {
+                        continue;
+                    }
+                    let (iou, err) = iou_and_error(p.matching, &anchors[a], &g.bbox);
+                    pairs[jj].push((a, iou, err));
+                }
+            }
+            // Per anchor: its pairs' (j, IoU, err).
+            let mut by_anchor: std::collections::BTreeMap<usize, Vec<(usize, f64, f64)>> =
+                std::collections::BTreeMap::new();
+            for (jj, list) in pairs.iter().enumerate() {
+                for &(a, iou, err) in list {
+                    by_anchor.entry(a).or_default().push((jj, iou, err));
+                }
+            }
+            // Forced decisions, per box.
+            let mut stably_forced = BTreeSet::new();
+            let mut maybe_forced = BTreeSet::new();
+            for list in &pairs {
+                let g_j = list.iter().fold(0.0f64, |m, v| m.max(v.1));
+                // With g_j = 0, float32 may see any of the pairs overlap a little.
+                let e_best = list
+                    .iter()
+                    .filter(|v| v.1 == g_j || g_j == 0.0)
+                    .fold(0.0f64, |m, v| m.max(v.2));
+                if g_j == 0.0 && e_best == 0.0 {
+                    continue; // IoU exactly 0 in float32 too: the box forces nothing
+                }
+                let near: Vec<usize> = list
+                    .iter()
+                    .filter(|v| g_j - v.1 <= SAFETY * (v.2 + e_best))
+                    .map(|v| v.0)
+                    .collect();
+                if near.len() == 1 && g_j > SAFETY * e_best {
+                    stably_forced.insert(near[0]);
+                } else {
+                    maybe_forced.extend(near);
+                }
+            }
+            let (matched, unmatched) = (p.matched[c], p.unmatched[c]);
+            for &a in &class_anchors {
+                let list = by_anchor.get(&a).cloned().unwrap_or_default();
+                let m = out.max_iou[[b, a]];
+                let e_best = list
+                    .iter()
+                    .filter(|v| v.1 == m)
+                    .fold(0.0f64, |x, v| x.max(v.2));
+                let near: Vec<&(usize, f64, f64)> = list
+                    .iter()
+                    .filter(|v| m - v.1 <= SAFETY * (v.2 + e_best))
+                    .collect();
+                let e_m = near.iter().fold(e_best, |x, v| x.max(v.2));
+                max_iou_bound[[b, a]] = e_m;
+                let forced_unstable = maybe_forced.contains(&a) && !stably_forced.contains(&a);
+                let stably = stably_forced.contains(&a);
+                let at_matched =
+                    !stably && (m - matched).abs() <= SAFETY * (e_m + u * matched.abs());
+                let at_unmatched =
+                    !stably && (m - unmatched).abs() <= SAFETY * (e_m + u * unmatched.abs());
+                let label = out.labels[[b, a]];
+                let may_be_positive = label > 0.0 || forced_unstable || at_matched;
+                let argmax_tie = near.len() >= 2;
+                let flat = b * n_a + a;
+                if forced_unstable {
+                    j.unstable("forced", flat);
+                }
+                if forced_unstable || at_matched || at_unmatched {
+                    j.unstable("labels", flat);
+                }
+                if forced_unstable || at_matched || (argmax_tie && may_be_positive) {
+                    j.unstable("gt_index", flat);
+                    for k in 0..7 {
+                        j.unstable("box_targets", flat * 7 + k);
+                    }
+                }
+                if label > 0.0 {
+                    // The oracle's own best box (the first attaining m_a).
+                    let row = out.gt_index[[b, a]] as usize;
+                    let g = gts.iter().find(|x| x.row == row).expect("a matched row");
+                    let (e, wrap) = target_errors(p, &g.bbox, &anchors[a]);
+                    for k in 0..7 {
+                        target_bound[[b, a, k]] = e[k];
+                    }
+                    if wrap {
+                        j.unstable("box_targets", flat * 7 + 6);
+                    }
+                }
+            }
+        }
+    }
+    j.bound_uniform("labels", 0.0);
+    j.bound_uniform("gt_index", 0.0);
+    j.bound_uniform("forced", 0.0);
+    j.bound("max_iou", max_iou_bound);
+    j.bound("box_targets", target_bound);
+    j
+}

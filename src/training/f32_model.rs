@@ -9,11 +9,12 @@
 //! err(λ_i t_i) = 3u w_i          (t_i rounded, λ_i rounded, one product; also a λ applied
 //!                                 after a partial sum, as in λ_2d (L_2d,cls + …))
 //! err(t_i)     = u w_i           (an input passed through: the upstream log keys)
-//! err(Σ_S)     = Σ_S err(term) + (|S| − 1) u Σ_S w_i      (the worst-case sum, any order)
+//! err(Σ_S)     = Σ_S err(term), plus (|S| − 1) u Σ_S w_i   (the worst-case sum in any
+//!                                 order, added after SAFETY: it needs no extra factor)
 //! err(d_t)     = 3u |λ_t d_L|     (λ rounded, d_L rounded, one product)
 //! ```
 //!
-//! times [`SAFETY`]. No decision: `L` is linear in its inputs.
+//! The per-term parts times [`SAFETY`]. No decision: `L` is linear in its inputs.
 
 use ndarray::{Array0, ArrayD};
 
@@ -70,7 +71,7 @@ pub fn judge(p: &TotalLossParams, t: &[f64; 10], d_l: Option<f64>) -> F32Judgeme
     let mut j = F32Judgement::new();
     for name in output_names() {
         let terms = members(&name);
-        let (mut err, mut sum_abs) = (0.0, 0.0);
+        let (mut err, mut sum_abs, mut extra) = (0.0, 0.0, 0.0);
         for &(i, weighted) in &terms {
             let w = if weighted {
                 (lambda[i] * t[i]).abs()
@@ -81,9 +82,10 @@ pub fn judge(p: &TotalLossParams, t: &[f64; 10], d_l: Option<f64>) -> F32Judgeme
             sum_abs += w;
         }
         if terms.len() > 1 {
-            err += sum_error(terms.len(), sum_abs);
+            // Added after SAFETY: the worst-case bound of any order needs no factor.
+            extra = sum_error(terms.len(), sum_abs);
         }
-        j.bound(&name, scalar(err));
+        j.bound_plus(&name, scalar(err), &scalar(extra));
     }
     if let Some(d) = d_l {
         for (name, l) in TERM_NAMES.iter().zip(lambda) {

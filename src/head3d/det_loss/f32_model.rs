@@ -12,8 +12,11 @@
 //! ρ        err(ρ)   = err(d) + 4u (|ρ| + β)     (|ρ'| <= 1; smooth-L1 is C¹ at β)
 //! dir CE   err(ce)  = u(|ℓ_0| + |ℓ_1|) + u(|m| + |log s| + |ce|) + 4u
 //! IoU      err(IoU) = Σ_q max_± |IoU(box ± SAFETY e_q) − IoU| / SAFETY + 16u (IoU + (A_a + A_b) h / U)
-//! terms    err(L_t) = (Σ err(term) + (n − 1) u Σ|term|) / n_t + 4u |L_t|
-//! l_det    Σ_t (λ_t err(L_t) + 3u |λ_t L_t|) + 3u Σ_t |λ_t L_t|
+//! terms    err(L_t) = Σ err(term) / n_t + 4u |L_t|, plus (n − 1) u Σ|term| / n_t unscaled
+//! l_det    Σ_t (λ_t err(L_t) + 3u |λ_t L_t|), plus Σ_t λ_t (sum part of L_t) + 3u Σ_t |λ_t L_t|
+//!
+//! (the worst-case sum bounds are added after `SAFETY`, not multiplied by it: they hold
+//! for any order and need no extra factor).
 //! seeds    err(g_t) = (u|d_t| + 3u|λ_t d_det| + u|d_t + λ_t d_det|) / n_t + 4u |g_t|
 //! ```
 //!
@@ -127,10 +130,16 @@ fn iou_errors(
     (e_val, e_grad, g0)
 }
 
-/// The float32 error of a loss term `Σ / n` from its terms' errors and magnitudes.
-fn term_error(n_terms: usize, sum_err: f64, sum_abs: f64, n: f64, value: f64) -> f64 {
+/// The float32 error of a loss term `Σ / n` from its terms' errors and magnitudes, as
+/// `(first-order part, sum part)`: the allowance is `SAFETY · first + sum`. The
+/// worst-case bound of a sum in any order, `(n − 1) u Σ|term|`, is not multiplied by
+/// `SAFETY` (`spec/fixtures.md`, "Float32": it needs no extra factor).
+fn term_error(n_terms: usize, sum_err: f64, sum_abs: f64, n: f64, value: f64) -> (f64, f64) {
     let u = UNIT_ROUNDOFF;
-    (sum_err + sum_error(n_terms, sum_abs)) / n + 4.0 * u * value.abs()
+    (
+        sum_err / n + 4.0 * u * value.abs(),
+        sum_error(n_terms, sum_abs) / n,
+    )
 }
 
 /// The float32 error of a seed `g_t = (d_t + λ_t d_det) / n_t`.
@@ -343,18 +352,23 @@ pub fn judge(
     let e_dir = term_error(n_pos, dir_err, dir_abs, n_reg, l[3]);
     let lw = [w.cls, w.reg_l1, w.reg_iou, w.dir];
     let errs = [e_cls, e_l1, e_iou, e_dir];
-    let mut e_det = 0.0;
+    let (mut e_det, mut x_det) = (0.0, 0.0);
     let mut det_abs = 0.0;
     for t in 0..4 {
-        e_det += lw[t].abs() * errs[t] + 3.0 * u * (lw[t] * l[t]).abs();
+        e_det += lw[t].abs() * errs[t].0 + 3.0 * u * (lw[t] * l[t]).abs();
+        x_det += lw[t].abs() * errs[t].1;
         det_abs += (lw[t] * l[t]).abs();
     }
-    e_det += sum_error(4, det_abs);
-    for (name, e) in ["l_cls", "l_reg_l1", "l_reg_iou", "l_dir", "l_det"]
+    x_det += sum_error(4, det_abs);
+    for (name, (e, x)) in ["l_cls", "l_reg_l1", "l_reg_iou", "l_dir", "l_det"]
         .iter()
-        .zip([e_cls, e_l1, e_iou, e_dir, e_det])
+        .zip([e_cls, e_l1, e_iou, e_dir, (e_det, x_det)])
     {
-        j.bound_uniform(name, e);
+        j.bound_plus(
+            name,
+            ndarray::arr0(e).into_dyn(),
+            &ndarray::arr0(x).into_dyn(),
+        );
     }
     j.bound_uniform("num_pos", 0.0);
     j.bound_uniform("dir_targets", 0.0);

@@ -9,10 +9,12 @@
 //! | [`assign`] | ATSS with the re-projected 3D centres (`assign-2d`) |
 //! | [`loss`] | focal, centerness-weighted GIoU and centerness terms with exact gradients (`loss-2d`) |
 //! | [`op`], [`cases`] | the four registry adapters and their golden cases |
+//! | [`f32_model`] | their float32 error models (`--precision f32`) |
 
 pub mod anchors;
 pub mod assign;
 pub mod cases;
+pub mod f32_model;
 pub mod loss;
 pub mod op;
 pub mod targets;

@@ -5,9 +5,11 @@ use nalgebra::Matrix3x4;
 use ndarray::{Array0, Array1, Array2, Array3, Ix0, Ix1, Ix2, Ix3};
 
 use crate::boxes::{boxes_from_rows, boxes_to_rows, Box3d};
+use crate::float32::F32Judgement;
 use crate::gradcheck::Tolerance;
 use crate::head2d::anchors::{generate, AnchorParams, Box2d};
 use crate::head2d::assign::{assign, AssignParams};
+use crate::head2d::f32_model;
 use crate::head2d::loss::{backward, forward, Loss2dCotangents, Loss2dInputs, Loss2dParams};
 use crate::head2d::targets::{targets, TargetParams};
 use crate::profile::Profile;
@@ -197,6 +199,31 @@ impl Op for Targets2dOp {
         );
         Ok(map)
     }
+    fn f32_model(
+        &self,
+        params: &serde_json::Value,
+        inputs: &TensorMap,
+        _results: &TensorMap,
+    ) -> Result<Option<F32Judgement>> {
+        let source = "float32 model";
+        let p: TargetParams = parse_params(params, source)?;
+        let rows = take::<Ix2>(inputs, "gt_boxes", BOX_LAYOUT, source)?;
+        let proj = take::<Ix2>(inputs, "projection", "(3, 4)", source)?;
+        if rows.ncols() != 7 || proj.dim() != (3, 4) {
+            return Err(Error::shape(
+                "gt_boxes / projection",
+                "(M, 7) / (3, 4)",
+                rows.shape(),
+            ));
+        }
+        let boxes: Vec<[f64; 7]> = rows
+            .rows()
+            .into_iter()
+            .map(|r| std::array::from_fn(|k| r[k]))
+            .collect();
+        let pm: [[f64; 4]; 3] = std::array::from_fn(|r| std::array::from_fn(|c| proj[[r, c]]));
+        Ok(Some(f32_model::judge_targets(&p, &boxes, &pm)))
+    }
 }
 
 /// A projection as a `(3, 4)` tensor.
@@ -277,6 +304,20 @@ impl Op for Anchors2dOp {
         let p: AnchorParams = parse_params(params, "params")?;
         p.validate()?;
         Ok(TensorMap::new())
+    }
+    fn f32_model(
+        &self,
+        params: &serde_json::Value,
+        _inputs: &TensorMap,
+        _results: &TensorMap,
+    ) -> Result<Option<F32Judgement>> {
+        let p: AnchorParams = parse_params(params, "float32 model")?;
+        let a = generate(&p)?;
+        Ok(Some(f32_model::judge_anchors(
+            &p,
+            &a.boxes,
+            a.num_level.len(),
+        )))
     }
 }
 
@@ -446,6 +487,25 @@ impl Op for Assign2dOp {
         p.validate()?;
         let mut rng = SeededRng::new(seed);
         example_assign_inputs(&p, size, &mut rng)
+    }
+    fn f32_model(
+        &self,
+        params: &serde_json::Value,
+        inputs: &TensorMap,
+        results: &TensorMap,
+    ) -> Result<Option<F32Judgement>> {
+        let source = "float32 model";
+        let p: AssignParams = parse_params(params, source)?;
+        let x = parse_assign_inputs(&p, inputs, source)?;
+        let t = take::<Ix1>(results, "iou_threshold", "(M)", source)?;
+        Ok(Some(f32_model::judge_assign(
+            &p,
+            &x.anchors,
+            &x.num_level,
+            &x.gt_boxes,
+            &x.gt_centers,
+            &t.to_vec(),
+        )))
     }
     /// `inside_margin_boundary` cases put an anchor centre exactly on the margin boundary: an exact decision that a perturbation of the inputs moves
     /// (`spec/fixtures.md`, "Reproducibility"; added by issue 14).
@@ -754,6 +814,98 @@ impl Op for Loss2dOp {
             ));
         }
         Ok(out)
+    }
+    fn f32_model(
+        &self,
+        params: &serde_json::Value,
+        inputs: &TensorMap,
+        results: &TensorMap,
+    ) -> Result<Option<F32Judgement>> {
+        let source = "float32 model";
+        let p: Loss2dParams = parse_params(params, source)?;
+        let k = p.num_classes as i64;
+        let flat = |name: &str, t: &TensorMap| -> Result<Vec<f64>> {
+            t.get(name)
+                .map(|a| a.iter().copied().collect())
+                .ok_or_else(|| Error::param(name, format!("missing in {source}")))
+        };
+        let anchors = boxes_2d(
+            "anchors",
+            &take::<Ix2>(inputs, "anchors", "(A, 4)", source)?,
+        )?;
+        let gt = boxes_2d(
+            "gt_boxes_2d",
+            &take::<Ix2>(inputs, "gt_boxes_2d", "(M, 4)", source)?,
+        )?;
+        let labels = flat("labels", inputs)?
+            .iter()
+            .enumerate()
+            .map(|(i, &v)| index_value("labels", i, v, 0, k + 1).map(|x| x as usize))
+            .collect::<Result<Vec<_>>>()?;
+        let assigned = flat("assigned_gt", inputs)?
+            .iter()
+            .enumerate()
+            .map(|(i, &v)| {
+                index_value("assigned_gt", i, v, -1, gt.len() as i64)
+                    .map(|x| usize::try_from(x).ok())
+            })
+            .collect::<Result<Vec<_>>>()?;
+        let cotangents = if COTANGENTS.iter().all(|c| inputs.contains_key(*c)) {
+            let mut g = [0.0; 4];
+            for (i, c) in COTANGENTS.iter().enumerate() {
+                g[i] = take::<Ix0>(inputs, c, "()", source)?[()];
+            }
+            Some(g)
+        } else {
+            None
+        };
+        let (cls, deltas, ctr) = (
+            flat("cls_logits", inputs)?,
+            flat("box_deltas", inputs)?,
+            flat("centerness_logits", inputs)?,
+        );
+        let scalar_of =
+            |name: &str| -> Result<f64> { Ok(take::<Ix0>(results, name, "()", source)?[()]) };
+        let boxes_of = |name: &str| -> Result<Vec<Box2d>> {
+            boxes_2d(name, &take::<Ix2>(results, name, "(A, 4)", source)?)
+        };
+        let (targets, preds) = (boxes_of("target_boxes")?, boxes_of("pred_boxes")?);
+        let (ct, giou) = (flat("centerness_targets", results)?, flat("giou", results)?);
+        let grads = match (
+            flat("d_cls_logits", results),
+            flat("d_box_deltas", results),
+            flat("d_centerness_logits", results),
+        ) {
+            (Ok(a), Ok(b), Ok(c)) => Some((a, b, c)),
+            _ => None,
+        };
+        let x = f32_model::LossModelInputs {
+            cls_logits: &cls,
+            box_deltas: &deltas,
+            centerness_logits: &ctr,
+            anchors: &anchors,
+            gt_boxes: &gt,
+            labels: &labels,
+            assigned_gt: &assigned,
+            cotangents,
+        };
+        let r = f32_model::LossModelResults {
+            losses: [
+                scalar_of("loss_cls")?,
+                scalar_of("loss_bbox")?,
+                scalar_of("loss_centerness")?,
+                scalar_of("loss_2d")?,
+            ],
+            centerness_sum: scalar_of("centerness_sum")?,
+            centerness_targets: &ct,
+            target_boxes: &targets,
+            pred_boxes: &preds,
+            giou: &giou,
+            grads: grads
+                .as_ref()
+                .map(|(a, b, c)| (a.as_slice(), b.as_slice(), c.as_slice())),
+        };
+        Ok(Some(f32_model::judge_loss(&p, &x, &r)))
     }
     fn example_inputs(
         &self,

@@ -1,0 +1,225 @@
+"""Float32 variants (issue 15) of the 2D head (anchors-2d, targets-2d, assign-2d, loss-2d)
+and of the evaluation (decode-detections, kitti-eval), for python/tests/test_float32.py.
+
+Every variant casts the golden inputs, cotangents and parameters to float32 and keeps every
+intermediate float32 (asserted). `correct` variants are the independent NumPy code of
+python/ run that way (python/head2d_numpy.py for assign-2d and loss-2d), or, where none
+existed, written here from the spec page (spec/head2d.md: anchors-2d, targets-2d), not from
+the Rust. Each wrong variant is a mistake an implementer could plausibly make.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+
+import head2d_numpy as h2
+import test_head2d as th2
+
+F32 = np.float32
+
+
+def f32(tensors):
+    return {k: np.asarray(v, dtype=F32) for k, v in tensors.items()}
+
+
+def _check32(*arrays):
+    for a in arrays:
+        assert np.asarray(a).dtype == F32, "the variant must stay float32"
+
+
+# ---------------------------------------------------------------- anchors-2d (spec/head2d.md)
+
+
+def anchors_numpy(params, offset=None, map_size=np.ceil):
+    """One square anchor per location and level: centre ((j + o) s, (i + o) s), side sigma s,
+    maps of ceil(H / s) x ceil(W / s), level-major then row-major."""
+    h, w = params["image_size"]
+    o = F32(params["center_offset"] if offset is None else offset)
+    sigma = F32(params["anchor_scale"])
+    boxes, counts = [], []
+    for s in params["strides"]:
+        ny, nx = int(map_size(h / s)), int(map_size(w / s))
+        sf = F32(s)
+        cy, cx = np.meshgrid((np.arange(ny, dtype=F32) + o) * sf, (np.arange(nx, dtype=F32) + o) * sf, indexing="ij")
+        half = sigma * sf / F32(2)
+        b = np.stack([cx - half, cy - half, cx + half, cy + half], axis=-1).reshape(-1, 4)
+        _check32(b)
+        boxes.append(b)
+        counts.append(ny * nx)
+    return np.concatenate(boxes, axis=0), np.array(counts, dtype=F32)
+
+
+def anchors_variant(name):
+    def run(fixture):
+        results = []
+        for group, case in fixture.cases():
+            p = group.params
+            if name == "other_center_offset":  # the other profile's cell convention
+                a, n = anchors_numpy(p, offset=0.5 if p["center_offset"] == 0.0 else 0.0)
+            elif name == "floor_map_size":  # floor(H / s): drops the last partial cell
+                a, n = anchors_numpy(p, map_size=np.floor)
+            else:
+                assert name == "correct", name
+                a, n = anchors_numpy(p)
+            results.append({"id": case.id, "outputs": {"anchors": a, "num_level_anchors": n}, "gradients": {}})
+        return results
+
+    return run
+
+
+# ---------------------------------------------------------------- targets-2d (spec/head2d.md)
+
+
+def _local_points(box, fr):
+    """Camera-frame points (K, 3) of local fractions fr (K, 3) of one LiDAR box."""
+    x, y, z, dx, dy, dz, hd = box
+    c, s = np.cos(hd), np.sin(hd)
+    u, v = fr[:, 0] * dx, fr[:, 1] * dy
+    q = np.stack([x + (u * c - v * s), y + (u * s + v * c), z + fr[:, 2] * dz], axis=1)
+    return np.stack([-q[:, 1], -q[:, 2], q[:, 0]], axis=1)
+
+
+def targets_numpy(params, boxes, proj, division=None, clip_hi_offset=1):
+    division = division or params["division"]
+    h_img, w_img = params["image_size"]
+    pm, pt = proj[:, :3], proj[:, 3]
+    half = F32(0.5)
+    out_b, out_c, out_d = [], [], []
+    for box in boxes:
+        ctr = _local_points(box, np.zeros((1, 3), dtype=F32))
+        hc = ctr @ pm.T + pt
+        den = hc[:, 2] if division == "homogeneous" else ctr[:, 2]
+        out_c.append(hc[0, :2] / den[0])
+        if params["extent"] == "grid":
+            n = params["grid_points"]
+            f = np.linspace(-0.5, 0.5, n).astype(F32)
+            fr = np.stack(np.meshgrid(f, f, f, indexing="ij"), axis=-1).reshape(-1, 3)
+            p = _local_points(box, fr)
+            hom = p @ pm.T + pt
+            front = (p @ pm.T)[:, 2] > 0
+            den = hom[:, 2] if division == "homogeneous" else p[:, 2]
+            uv = hom[front, :2] / den[front, None]
+        else:
+            bits = np.array([[(m >> k) & 1 for k in range(3)] for m in range(8)], dtype=F32) - half
+            p = _local_points(box, bits)
+            hom = p @ pm.T + pt
+            near = F32(params["near_plane"])
+            keep = hom[:, 2] >= near
+            pts = [hom[keep, :2] / hom[keep, 2:3]]
+            for m in range(8):
+                for bit in (1, 2, 4):
+                    if m & bit:
+                        continue
+                    ha, hb = hom[m, 2], hom[m | bit, 2]
+                    if (ha < near) != (hb < near):
+                        t = (near - ha) / (hb - ha)
+                        xq = p[m] + (p[m | bit] - p[m]) * t
+                        hx = xq @ pm.T + pt
+                        pts.append((hx[:2] / hx[2])[None, :])
+            uv = np.concatenate(pts, axis=0)
+        lo, hi = uv.min(axis=0), uv.max(axis=0)
+        lim = np.array([w_img - clip_hi_offset, h_img - clip_hi_offset], dtype=F32)
+        b = np.concatenate([np.clip(lo, F32(0), lim), np.clip(hi, F32(0), lim)])
+        _check32(b, uv)
+        out_b.append(b)
+        out_d.append(F32(0.0) if (b[2] > b[0] and b[3] > b[1]) else F32(1.0))
+    return np.array(out_b, dtype=F32).reshape(-1, 4), np.array(out_c, dtype=F32).reshape(-1, 2), np.array(out_d, dtype=F32)
+
+
+def targets_variant(name):
+    def run(fixture):
+        results = []
+        for group, case in fixture.cases():
+            i = f32(case.inputs)
+            p = group.params
+            kw = {}
+            if name == "other_division":  # h0/h2 and h0/p_z swapped
+                kw["division"] = {"homogeneous": "rect_depth", "rect_depth": "homogeneous"}[p["division"]]
+            elif name == "clip_to_size":  # clipped to [0, W] x [0, H] instead of W - 1, H - 1
+                kw["clip_hi_offset"] = 0
+            else:
+                assert name == "correct", name
+            b, c, d = targets_numpy(p, i["gt_boxes"], i["projection"], **kw)
+            results.append({"id": case.id, "outputs": {"boxes_2d": b, "centers_2d": c, "degenerate": d}, "gradients": {}})
+        return results
+
+    return run
+
+
+# ---------------------------------------------------------------- assign-2d (python/head2d_numpy.py)
+
+
+def assign_variant(name):
+    def run(fixture):
+        results = []
+        for group, case in fixture.cases():
+            i = f32(case.inputs)
+            p = copy.deepcopy(group.params)
+            if name == "population_std":  # np.std's default ddof = 0 instead of torch's unbiased std
+                p["std_ddof"] = 0
+            else:
+                assert name in ("correct", "ties_to_higher_index"), name
+            if name == "ties_to_higher_index":  # equal distances ranked by the higher anchor index
+                out = th2._assign_reversed(p, i)
+            else:
+                out = h2.assign_2d(p, i["anchors"], i["num_level_anchors"], i["gt_boxes_2d"], i["gt_centers_2d"], i["gt_labels"])
+            if out["iou_threshold"].size:
+                _check32(out["iou_threshold"])
+            results.append({"id": case.id, "outputs": out, "gradients": {}})
+        return results
+
+    return run
+
+
+# ---------------------------------------------------------------- loss-2d (python/head2d_numpy.py)
+
+
+def loss_variant(name):
+    def run(fixture):
+        results = []
+        for group, case in fixture.cases():
+            i, g = f32(case.inputs), f32(case.cotangents)
+            p = copy.deepcopy(group.params)
+            if name == "bbox_weight_1":  # GIoU loss weight 1 (mmdetection's default) instead of 2
+                p["bbox_weight"] = 1.0
+            elif name == "no_clamp":  # the dw/dh clamp and the target widening left out
+                p["wh_ratio_clip"] = None
+            else:
+                assert name == "correct", name
+            p["target_stds"] = np.asarray(p["target_stds"], dtype=F32)
+            if p["wh_ratio_clip"] is not None:
+                p["wh_ratio_clip"] = F32(p["wh_ratio_clip"])
+            out, grads = h2.loss_2d(p, i, g)
+            _check32(out["loss_cls"], out["loss_bbox"], grads["d_cls_logits"])
+            out = {k: np.asarray(v, dtype=np.float64) for k, v in out.items()}
+            results.append({"id": case.id, "outputs": out, "gradients": grads})
+        return results
+
+    return run
+
+
+# ---------------------------------------------------------------- the rows
+
+VARIANTS = [
+    ("anchors_2d", "correct", "a NumPy meshgrid of anchors written from spec/head2d.md, in float32"),
+    ("anchors_2d", "other_center_offset", "the other profile's centre offset (0 and 1/2 swapped)"),
+    ("anchors_2d", "floor_map_size", "maps of floor(H / s) x floor(W / s) instead of the ceiling"),
+    ("targets_2d", "correct", "a NumPy projection written from spec/head2d.md, in float32"),
+    ("targets_2d", "other_division", "u = h0 / h2 and u = h0 / p_z swapped (the other profile's division)"),
+    ("targets_2d", "clip_to_size", "boxes clipped to [0, W] x [0, H] instead of [0, W - 1] x [0, H - 1]"),
+    ("assign_2d", "correct", "python/head2d_numpy.py assignment in float32"),
+    ("assign_2d", "population_std", "threshold with the population std (ddof 0) instead of the unbiased one"),
+    ("assign_2d", "ties_to_higher_index", "equal distances at the k-th place go to the higher anchor index"),
+    ("loss_2d", "correct", "python/head2d_numpy.py loss in float32"),
+    ("loss_2d", "bbox_weight_1", "GIoU term weighted 1 instead of 2"),
+    ("loss_2d", "no_clamp", "no dw/dh clamp and no target widening (wh_ratio_clip None)"),
+]
+
+RUNNERS = {
+    "anchors_2d": anchors_variant,
+    "targets_2d": targets_variant,
+    "assign_2d": assign_variant,
+    "loss_2d": loss_variant,
+}

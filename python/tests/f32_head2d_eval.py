@@ -200,6 +200,80 @@ def loss_variant(name):
     return run
 
 
+# ---------------------------------------------------------------- decode-detections (spec/evaluation.md)
+
+HALF_PI32 = F32(np.pi / 2)
+
+
+def _limit_period(v, offset, period):
+    return v - np.floor(v / period + offset) * period
+
+
+def decode_numpy(params, codes, anchors, dir_logits, cls_logits, d_boxes, d_scores, offset=None, scores="sigmoid"):
+    """Eq. S1 inverted (spec/box_coder.md), the direction fix and sigmoid scores, with the
+    backward d_codes = J^T d_boxes, d_cls = d_scores s (1 - s); all float32."""
+    t, a = codes, anchors
+    one, half = F32(1), F32(0.5)
+    if params["coder"]["frame"] == "camera":
+        x, y, z, dx, dy, dz, h = a.T
+        ac = np.stack([-y, -(z - dz * half), x, dy, dx, dz, -h - HALF_PI32], axis=1)
+        d_a = np.sqrt(ac[:, 4] ** 2 + ac[:, 3] ** 2)
+        c = np.empty_like(t)
+        c[:, 0] = t[:, 0] * d_a + ac[:, 0]
+        c[:, 1] = t[:, 1] * ac[:, 5] + ac[:, 1]
+        c[:, 2] = t[:, 2] * d_a + ac[:, 2]
+        c[:, 3:6] = np.exp(t[:, 3:6]) * ac[:, 3:6]
+        c[:, 6] = t[:, 6] + ac[:, 6]
+        box = np.stack([c[:, 2], -c[:, 0], -c[:, 1] + c[:, 5] * half, c[:, 4], c[:, 3], c[:, 5], -(c[:, 6] + HALF_PI32)], axis=1)
+        g = d_boxes
+        d_t = np.stack([-g[:, 1] * d_a, -g[:, 2] * ac[:, 5], g[:, 0] * d_a, g[:, 4] * c[:, 3], g[:, 3] * c[:, 4], (g[:, 5] + g[:, 2] * half) * c[:, 5], -g[:, 6]], axis=1)
+    else:
+        d_a = np.sqrt(a[:, 3] ** 2 + a[:, 4] ** 2)
+        box = np.empty_like(t)
+        box[:, 0] = t[:, 0] * d_a + a[:, 0]
+        box[:, 1] = t[:, 1] * d_a + a[:, 1]
+        box[:, 2] = t[:, 2] * a[:, 5] + a[:, 2]
+        box[:, 3:6] = np.exp(t[:, 3:6]) * a[:, 3:6]
+        box[:, 6] = t[:, 6] + a[:, 6]
+        g = d_boxes
+        d_t = np.stack([g[:, 0] * d_a, g[:, 1] * d_a, g[:, 2] * a[:, 5], g[:, 3] * box[:, 3], g[:, 4] * box[:, 4], g[:, 5] * box[:, 5], g[:, 6]], axis=1)
+    period = F32(2 * np.pi / params["num_dir_bins"])
+    theta0 = F32(params["dir_offset"] if offset is None else offset)
+    k = np.argmax(dir_logits, axis=1).astype(F32)  # the first maximum
+    r = _limit_period(box[:, 6] - theta0, F32(params["dir_limit_offset"]), period)
+    box[:, 6] = r + theta0 + period * k
+    if params["wrap_heading"]:
+        box[:, 6] = _limit_period(box[:, 6], half, F32(2 * np.pi))
+    if scores == "softmax":
+        e = np.exp(cls_logits - cls_logits.max(axis=1, keepdims=True))
+        s = e / e.sum(axis=1, keepdims=True)
+    else:
+        s = one / (one + np.exp(-cls_logits))
+    d_cls = d_scores * s * (one - s)
+    _check32(box, s, d_t, d_cls)
+    return {"boxes": box, "dir_bins": k, "scores": s}, {"d_box_codes": d_t, "d_cls_logits": d_cls}
+
+
+def decode_variant(name):
+    def run(fixture):
+        results = []
+        for group, case in fixture.cases():
+            i, g = f32(case.inputs), f32(case.cotangents)
+            kw = {}
+            if name == "dir_offset_zero":  # theta_0 = 0: bins split at 0 and pi instead of pi/4 + k pi
+                kw["offset"] = 0.0
+            elif name == "softmax_scores":  # a softmax over the classes instead of per-class sigmoids
+                kw["scores"] = "softmax"
+            else:
+                assert name == "correct", name
+            with np.errstate(over="ignore"):
+                out, grads = decode_numpy(group.params, i["box_codes"], i["anchors"], i["dir_logits"], i["cls_logits"], g["d_boxes"], g["d_scores"], **kw)
+            results.append({"id": case.id, "outputs": out, "gradients": grads})
+        return results
+
+    return run
+
+
 # ---------------------------------------------------------------- the rows
 
 VARIANTS = [
@@ -215,6 +289,9 @@ VARIANTS = [
     ("loss_2d", "correct", "python/head2d_numpy.py loss in float32"),
     ("loss_2d", "bbox_weight_1", "GIoU term weighted 1 instead of 2"),
     ("loss_2d", "no_clamp", "no dw/dh clamp and no target widening (wh_ratio_clip None)"),
+    ("decode_detections", "correct", "Eq. S1 decode, direction fix and sigmoid written from spec/evaluation.md, in float32"),
+    ("decode_detections", "dir_offset_zero", "direction offset 0 instead of the profile's (pi/4 or 0.78539)"),
+    ("decode_detections", "softmax_scores", "softmax over the classes instead of a sigmoid per class"),
 ]
 
 RUNNERS = {
@@ -222,4 +299,5 @@ RUNNERS = {
     "targets_2d": targets_variant,
     "assign_2d": assign_variant,
     "loss_2d": loss_variant,
+    "decode_detections": decode_variant,
 }

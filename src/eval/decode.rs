@@ -30,6 +30,7 @@
 //! `±π`) the heading is discontinuous; both one-sided derivatives are 1 and 1 is returned.
 
 pub mod cases;
+pub mod f32_model;
 pub mod op;
 
 use serde::{Deserialize, Serialize};

@@ -16,31 +16,13 @@
 
 use ndarray::{ArrayD, IxDyn};
 
-use crate::float32::{sum_error, F32Judgement, SAFETY, UNIT_ROUNDOFF as U};
+use crate::float32::{
+    exact32, input_envelope, r32, sum_error, F32Judgement, E, SAFETY, UNIT_ROUNDOFF as U,
+};
 use crate::head2d::anchors::{AnchorParams, Box2d};
 use crate::head2d::assign::{centre, AssignParams};
 use crate::head2d::loss::{focal, giou_and_gradient, sigmoid, Loss2dParams};
 use crate::head2d::targets::{Division, Extent, TargetParams};
-
-/// `x` rounded to float32, as f64.
-pub fn r32(x: f64) -> f64 {
-    x as f32 as f64
-}
-
-/// Whether every value is a float32 number (then an operation on them whose f64 result
-/// is also one is exact in float32).
-pub fn exact32(values: &[f64]) -> bool {
-    values.iter().all(|&v| r32(v) == v)
-}
-
-/// `max |f(x (1 ± u)) − f(x)|`: the effect of rounding the input `x` to float32 on a
-/// smooth scalar function, evaluated in f64.
-fn input_envelope(f: impl Fn(f64) -> f64, x: f64) -> f64 {
-    let y = f(x);
-    let a = (f(x * (1.0 + U)) - y).abs();
-    let b = (f(x * (1.0 - U)) - y).abs();
-    a.max(b)
-}
 
 // ---------------------------------------------------------------- anchors-2d
 
@@ -78,47 +60,6 @@ pub fn judge_anchors(p: &AnchorParams, anchors: &[Box2d], num_level: usize) -> F
 }
 
 // ---------------------------------------------------------------- targets-2d
-
-/// A value with its first-order float32 error.
-#[derive(Clone, Copy, Debug)]
-struct E {
-    v: f64,
-    e: f64,
-}
-
-impl E {
-    fn input(v: f64) -> E {
-        E { v, e: U * v.abs() }
-    }
-    fn add(self, o: E) -> E {
-        let v = self.v + o.v;
-        E {
-            v,
-            e: self.e + o.e + U * v.abs(),
-        }
-    }
-    fn sub(self, o: E) -> E {
-        let v = self.v - o.v;
-        E {
-            v,
-            e: self.e + o.e + U * v.abs(),
-        }
-    }
-    fn mul(self, o: E) -> E {
-        let v = self.v * o.v;
-        E {
-            v,
-            e: self.e * o.v.abs() + o.e * self.v.abs() + U * v.abs(),
-        }
-    }
-    fn div(self, o: E) -> E {
-        let v = self.v / o.v;
-        E {
-            v,
-            e: (self.e + v.abs() * o.e) / o.v.abs() + U * v.abs(),
-        }
-    }
-}
 
 /// A projected point: image coordinates, the front test's value, each with its error.
 struct Pt {

@@ -304,6 +304,80 @@ pub fn no_model_message(op: &str) -> String {
     )
 }
 
+// --- helpers added for anchors-2d, targets-2d, assign-2d, loss-2d, decode-detections
+
+/// `x` rounded to float32, as f64.
+pub fn r32(x: f64) -> f64 {
+    x as f32 as f64
+}
+
+/// Whether every value is a float32 number (then an operation on them whose f64 result
+/// is also one is exact in float32).
+pub fn exact32(values: &[f64]) -> bool {
+    values.iter().all(|&v| r32(v) == v)
+}
+
+/// `max |f(x (1 ± u)) − f(x)|`: the effect of rounding the input `x` to float32 on a
+/// smooth scalar function, evaluated in f64.
+pub fn input_envelope(f: impl Fn(f64) -> f64, x: f64) -> f64 {
+    let y = f(x);
+    let a = (f(x * (1.0 + UNIT_ROUNDOFF)) - y).abs();
+    let b = (f(x * (1.0 - UNIT_ROUNDOFF)) - y).abs();
+    a.max(b)
+}
+
+/// A value with its first-order float32 error (running-error arithmetic: each operation
+/// adds the propagated errors of its operands and one rounding `u |result|`).
+#[derive(Clone, Copy, Debug)]
+pub struct E {
+    /// The value.
+    pub v: f64,
+    /// Its first-order float32 error bound.
+    pub e: f64,
+}
+
+impl E {
+    /// A rounded input: error `u |v|`.
+    pub fn input(v: f64) -> E {
+        E {
+            v,
+            e: UNIT_ROUNDOFF * v.abs(),
+        }
+    }
+    /// `self + o`, one rounding.
+    pub fn add(self, o: E) -> E {
+        let v = self.v + o.v;
+        E {
+            v,
+            e: self.e + o.e + UNIT_ROUNDOFF * v.abs(),
+        }
+    }
+    /// `self − o`, one rounding.
+    pub fn sub(self, o: E) -> E {
+        let v = self.v - o.v;
+        E {
+            v,
+            e: self.e + o.e + UNIT_ROUNDOFF * v.abs(),
+        }
+    }
+    /// `self · o`, one rounding.
+    pub fn mul(self, o: E) -> E {
+        let v = self.v * o.v;
+        E {
+            v,
+            e: self.e * o.v.abs() + o.e * self.v.abs() + UNIT_ROUNDOFF * v.abs(),
+        }
+    }
+    /// `self / o`, one rounding.
+    pub fn div(self, o: E) -> E {
+        let v = self.v / o.v;
+        E {
+            v,
+            e: (self.e + v.abs() * o.e) / o.v.abs() + UNIT_ROUNDOFF * v.abs(),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -4,6 +4,7 @@ use ndarray::{Array1, Array2, Ix2};
 
 use crate::boxes::{boxes_from_rows, boxes_to_rows, Box3d};
 use crate::eval::decode::{decode_detections, decode_detections_backward, DecodeParams};
+use crate::float32::F32Judgement;
 use crate::gradcheck::Tolerance;
 use crate::profile::Profile;
 use crate::registry::{parse_params, reject_unknown_inputs, ExampleSize, Op, OpInfo, TensorDoc};
@@ -219,6 +220,38 @@ impl Op for DecodeDetectionsOp {
             add_cotangents(&mut rng, &mut map, n, 3);
         }
         Ok(map)
+    }
+    fn f32_model(
+        &self,
+        params: &serde_json::Value,
+        inputs: &TensorMap,
+        results: &TensorMap,
+    ) -> Result<Option<F32Judgement>> {
+        let source = "float32 model";
+        let p = params_of(params, source)?;
+        let anchors = take::<Ix2>(inputs, "anchors", "(N, 7)", source)?;
+        let codes = take::<Ix2>(inputs, "box_codes", "(N, 7)", source)?;
+        let dir = take::<Ix2>(inputs, "dir_logits", "(N, n_bins)", source)?;
+        let cls = take::<Ix2>(inputs, "cls_logits", "(N, C)", source)?;
+        let boxes = take::<Ix2>(results, "boxes", "(N, 7)", source)?;
+        let a = boxes_from_rows("anchors", anchors.view())?;
+        let cot = if inputs.contains_key("d_boxes") {
+            Some((
+                take::<Ix2>(inputs, "d_boxes", "(N, 7)", source)?,
+                take::<Ix2>(inputs, "d_scores", "(N, C)", source)?,
+            ))
+        } else {
+            None
+        };
+        Ok(Some(super::f32_model::judge(
+            &p,
+            codes.view(),
+            &a,
+            dir.view(),
+            cls.view(),
+            boxes.view(),
+            cot.as_ref().map(|(b, s)| (b.view(), s.view())),
+        )))
     }
     /// Cases flagged `bin_boundary` put decoded headings exactly on a jump of the
     /// direction fix (`theta_0 + k pi`), where a perturbation of a few ulps moves the

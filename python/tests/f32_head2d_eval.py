@@ -10,11 +10,13 @@ the Rust. Each wrong variant is a mistake an implementer could plausibly make.
 
 from __future__ import annotations
 
+import contextlib
 import copy
 
 import numpy as np
 
 import head2d_numpy as h2
+import kitti_eval_numpy as ke
 import test_head2d as th2
 
 F32 = np.float32
@@ -274,6 +276,68 @@ def decode_variant(name):
     return run
 
 
+# ---------------------------------------------------------------- kitti-eval (python/kitti_eval_numpy.py)
+
+
+@contextlib.contextmanager
+def _patched(module, **replacements):
+    saved = {k: getattr(module, k) for k in replacements}
+    for k, v in replacements.items():
+        setattr(module, k, v)
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            setattr(module, k, v)
+
+
+def kitti_variant(name):
+    """python/kitti_eval_numpy.py on float32-rounded inputs, with its 2D overlaps computed
+    in float32 and its Shapely BEV/3D overlaps (float64 only) and every output rounded to
+    float32."""
+    iou_2d, coverage_2d, iou_bev_3d, match = ke.iou_2d, ke.coverage_2d, ke.iou_bev_3d, ke.match
+
+    def iou_2d_32(det, gt):
+        out = iou_2d(np.asarray(det, dtype=F32), np.asarray(gt, dtype=F32))
+        _check32(out)
+        return out.astype(np.float64)
+
+    def coverage_2d_32(det, regions):
+        out = coverage_2d(np.asarray(det, dtype=F32), np.asarray(regions, dtype=F32))
+        _check32(out)
+        return out.astype(np.float64)
+
+    def iou_bev_3d_32(det, gt, three_d):
+        return iou_bev_3d(det, gt, three_d).astype(F32).astype(np.float64)
+
+    def inclusive(gt, det, ov, gt_role, dt_role, dontcare, o, metric, thresh=None, aos=False):
+        return match(gt, det, ov, gt_role, dt_role, dontcare, np.nextafter(o, -1.0), metric, thresh, aos)
+
+    def r40_from_slot_0(p):
+        return float(np.sum(np.asarray(p)[:40])) / 40 * 100
+
+    def run(fixture):
+        extra = {}
+        if name == "inclusive_minimum":  # overlap >= minimum instead of >
+            extra["match"] = inclusive
+        elif name == "r40_from_slot_0":  # R40 over recall 0, 1/40, ..., 39/40 instead of 1/40 ... 1
+            extra["r40"] = r40_from_slot_0
+        else:
+            assert name == "correct", name
+        results = []
+        with _patched(ke, iou_2d=iou_2d_32, coverage_2d=coverage_2d_32, iou_bev_3d=iou_bev_3d_32, **extra):
+            for group, case in fixture.cases():
+                p = group.params
+                i = f32(case.inputs)
+                frames = ke.frames_from_tensors(i["gt"], i["det"])
+                out = ke.evaluate(frames, p["classes"], p["metrics"], p["overlap_sets"])
+                out = {k: np.asarray(v, dtype=F32) for k, v in out.items()}
+                results.append({"id": case.id, "outputs": out, "gradients": {}})
+        return results
+
+    return run
+
+
 # ---------------------------------------------------------------- the rows
 
 VARIANTS = [
@@ -292,6 +356,9 @@ VARIANTS = [
     ("decode_detections", "correct", "Eq. S1 decode, direction fix and sigmoid written from spec/evaluation.md, in float32"),
     ("decode_detections", "dir_offset_zero", "direction offset 0 instead of the profile's (pi/4 or 0.78539)"),
     ("decode_detections", "softmax_scores", "softmax over the classes instead of a sigmoid per class"),
+    ("kitti_eval", "correct", "python/kitti_eval_numpy.py on float32 inputs, 2D overlaps in float32, Shapely BEV/3D overlaps and outputs rounded to float32"),
+    ("kitti_eval", "inclusive_minimum", "a match needs overlap >= the minimum instead of >"),
+    ("kitti_eval", "r40_from_slot_0", "R40 averages recall slots 0 ... 39 instead of 1 ... 40"),
 ]
 
 RUNNERS = {
@@ -300,4 +367,5 @@ RUNNERS = {
     "assign_2d": assign_variant,
     "loss_2d": loss_variant,
     "decode_detections": decode_variant,
+    "kitti_eval": kitti_variant,
 }

@@ -23,6 +23,7 @@
 //! [`super::overlap`]'s exact f64 values.
 
 pub mod cases;
+pub mod f32_model;
 pub mod op;
 
 use serde::{Deserialize, Serialize};

@@ -438,6 +438,19 @@ impl Op for KittiEvalOp {
         let frames = frames_from_rows(gt.view(), det.view())?;
         result_tensors(&evaluate(&p, &frames)?)
     }
+    fn f32_model(
+        &self,
+        params: &serde_json::Value,
+        inputs: &TensorMap,
+        _results: &TensorMap,
+    ) -> Result<Option<crate::float32::F32Judgement>> {
+        let source = "float32 model";
+        let p = params_of(params, source)?;
+        let gt = take::<Ix2>(inputs, "gt", "(G, 16)", source)?;
+        let det = take::<Ix2>(inputs, "det", "(D, 17)", source)?;
+        let frames = frames_from_rows(gt.view(), det.view())?;
+        Ok(Some(super::f32_model::judge(&p, &frames)?))
+    }
     fn example_inputs(
         &self,
         params: &serde_json::Value,

@@ -336,6 +336,9 @@ pub struct E {
     pub e: f64,
 }
 
+// Named methods rather than operator traits: each call is one float32 operation of the
+// model, spelled out.
+#[allow(clippy::should_implement_trait)]
 impl E {
     /// A rounded input: error `u |v|`.
     pub fn input(v: f64) -> E {

@@ -26,7 +26,8 @@
 //!   every value is a float32 number, decided exactly as float32 decides it; the BEV and 3D
 //!   IoUs by a first-order bound: every corner moves by at most
 //!   `δ = 8u R + (u |ry| + 2u)(l + w)/2` (`R = max(|x|, |z|) + l + w` of the pair), so the
-//!   intersection area by `(P_det + P_gt) δ + 8u I`, the union by that plus the areas'
+//!   intersection area by `(P_det + P_gt) δ + 8u I + 16u R²` (the last for cross products
+//!   of absolute coordinates, as upstream's float32 kernel forms them), the union by that plus the areas'
 //!   `3u` each, the height overlap by `2u (|y_d| + |y_g| + h_d + h_g)`;
 //! * a score order: two different scores that round to the same float32 number (every
 //!   curve; scores and thresholds are rounded inputs, so this is the only way float32
@@ -118,7 +119,9 @@ fn rotated_iou_error(d: &Box3d, g: &Box3d, ov: f64, three_d: bool) -> f64 {
     let perim = 2.0 * (d.dx + d.dy + g.dx + g.dy);
     // I from IoU = I / (ad + ag − I).
     let i = ov * (ad + ag) / (1.0 + ov);
-    let e_i = perim * delta + 8.0 * U * i;
+    // Corner moves, plus the cross products of absolute coordinates a clipper forms
+    // (upstream's `rotate_iou_gpu_eval` does): at most 8 vertices, terms up to R².
+    let e_i = perim * delta + 8.0 * U * i + 16.0 * U * r * r;
     if !three_d {
         let un = ad + ag - i;
         let e_u = e_i + 3.0 * U * (ad + ag) + 2.0 * U * un;

@@ -192,3 +192,45 @@ fn loss_2d_flags_a_giou_edge_tie_and_not_a_box_well_away() {
         assert_eq!(j.unstable_count(), d.len(), "offset {offset}");
     }
 }
+
+/// (b) `kitti-eval`: every ground truth's truncation planted at the moderate limit 0.3
+/// exempts the moderate curves (and the hard ones stay); at 0.05 nothing is exempt.
+#[test]
+fn kitti_eval_flags_a_truncation_at_its_limit_and_not_one_well_away() {
+    let file = read_suite(&committed())
+        .unwrap()
+        .into_iter()
+        .find(|f| f.op == "kitti_eval")
+        .unwrap();
+    let op = registry::by_name("kitti-eval").unwrap();
+    let (group, case) = file
+        .cases()
+        .find(|(_, c)| c.name == "hand_three_cars")
+        .unwrap();
+    for (trunc, flagged) in [(0.3, true), (0.05, false)] {
+        let mut inputs = tensors_from_json(&case.inputs, "inputs").unwrap();
+        let gt = inputs.get_mut("gt").unwrap();
+        for i in 0..gt.shape()[0] {
+            gt[[i, 2]] = trunc;
+        }
+        let results = op.run(&group.params, &inputs, "planted").unwrap();
+        let j = op
+            .f32_model(&group.params, &inputs, &results)
+            .unwrap()
+            .unwrap();
+        let ap = &j.tensors["ap_r40"].unstable;
+        // ap_r40 is (C, 3, M, K): the moderate curves of class 0 are 1·M·K .. 2·M·K.
+        let shape = results["ap_r40"].shape().to_vec();
+        let (m, k) = (shape[2], shape[3]);
+        let moderate: Vec<usize> = (m * k..2 * m * k).collect();
+        assert_eq!(
+            moderate.iter().all(|i| ap.contains(i)),
+            flagged,
+            "{trunc}: {ap:?}"
+        );
+        assert!(!ap.contains(&0) || flagged, "{trunc}: {ap:?}");
+        if !flagged {
+            assert_eq!(j.unstable_count(), 0, "{trunc}");
+        }
+    }
+}

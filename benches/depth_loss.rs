@@ -1,6 +1,7 @@
 //! The depth loss (Eq. 6 / S3) at the paper's size: N = 1, D = 288 levels, 320 × 1248
 //! pixels (the cost after upstream's 4× upsampling, 0.92 GB of f64), loss plus gradient
-//! with respect to the cost.
+//! with respect to the cost in one pass (`forward_backward`, the same bits as `forward`
+//! then `backward`).
 //!
 //! * `sparse`: about 20 000 valid pixels (a KITTI LiDAR projection), the rest 0.
 //! * `dense`: all 399 360 pixels valid.
@@ -9,7 +10,7 @@
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use liga_ref::depth_loss::op::DepthLossOp;
-use liga_ref::depth_loss::{backward, forward, DepthLossParams};
+use liga_ref::depth_loss::{forward, forward_backward, DepthLossParams};
 use liga_ref::profile::Profile;
 use liga_ref::registry::{ExampleSize, Op};
 use liga_ref::rng::SeededRng;
@@ -41,11 +42,7 @@ fn bench(c: &mut Criterion) {
         let valid = forward(cost.view(), gt.view(), &params).unwrap().num_valid;
         eprintln!("{name}: {valid} valid pixels");
         group.bench_function(format!("loss_and_gradient_{name}_{profile}"), |b| {
-            b.iter(|| {
-                let loss = forward(cost.view(), gt.view(), &params).unwrap();
-                let d_cost = backward(cost.view(), gt.view(), &params, 1.0).unwrap();
-                black_box((loss, d_cost))
-            })
+            b.iter(|| black_box(forward_backward(cost.view(), gt.view(), &params, 1.0).unwrap()))
         });
     }
     group.finish();

@@ -6,7 +6,7 @@
 //! ```
 
 use liga_ref::depth_loss::op::DepthLossOp;
-use liga_ref::depth_loss::{backward, forward, DepthLossParams};
+use liga_ref::depth_loss::{forward_backward, DepthLossParams};
 use liga_ref::profile::Profile;
 use liga_ref::registry::{ExampleSize, Op};
 use liga_ref::rng::SeededRng;
@@ -34,8 +34,7 @@ fn main() -> liga_ref::Result<()> {
         gt = Array3::from_shape_vec((1, h, w), rng.uniform_vec(h * w, 2.05, 59.55)).expect("shape");
     }
     let start = Instant::now();
-    let loss = forward(cost.view(), gt.view(), &params)?;
-    let d_cost = backward(cost.view(), gt.view(), &params, 1.0)?;
+    let (loss, d_cost) = forward_backward(cost.view(), gt.view(), &params, 1.0)?;
     let elapsed = start.elapsed();
     let checksum: f64 = d_cost.iter().map(|g| g.abs()).sum();
     println!(

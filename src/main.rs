@@ -10,6 +10,7 @@ use clap::{Parser, Subcommand, ValueEnum};
 use liga_ref::eval::{kitti_eval, report};
 use liga_ref::profile::Profile;
 use liga_ref::registry::{self, ExampleSize, Op, Role};
+use liga_ref::tensor::views_of;
 use liga_ref::verify::{
     compare_results, compare_tensor_f32, render_compare, render_reports, verify, Precision,
     VerifyOptions,
@@ -306,8 +307,18 @@ fn run_command(cli: Cli) -> liga_ref::Result<Verdict> {
             let op = registry::by_name(&op)?;
             let (params, params_source) = load_params(op, &params, profile)?;
             let tensors = npz::read_npz(&inputs)?;
+            // Intermediates are built only when some will be written.
+            let intermediates = all_outputs
+                || outputs
+                    .iter()
+                    .any(|name| role_of(op, name) == Some(Role::Intermediate));
             let results = op
-                .run(&params, &tensors, &inputs.display().to_string())
+                .run_views_selected(
+                    &params,
+                    &views_of(&tensors),
+                    &inputs.display().to_string(),
+                    intermediates,
+                )
                 .map_err(|e| registry::name_parameters_source(e, &params_source))?;
             drop(tensors);
             let chosen = choose_results(op, &results, &outputs, all_outputs)?;
@@ -337,9 +348,19 @@ fn run_command(cli: Cli) -> liga_ref::Result<Verdict> {
         } => {
             let op = registry::by_name(&op)?;
             let (params, params_source) = load_params(op, &params, profile)?;
+            // Intermediates are compared only when the candidate has them, so they are
+            // built only then.
+            let intermediates = npz::names(&candidate)?
+                .iter()
+                .any(|name| role_of(op, name) == Some(Role::Intermediate));
             let tensors = npz::read_npz(&inputs)?;
             let expected = op
-                .run(&params, &tensors, &inputs.display().to_string())
+                .run_views_selected(
+                    &params,
+                    &views_of(&tensors),
+                    &inputs.display().to_string(),
+                    intermediates,
+                )
                 .map_err(|e| registry::name_parameters_source(e, &params_source))?;
             // The float32 model reads the inputs, so it is derived before they are freed.
             let judgement = if precision == PrecisionArg::F32 {
@@ -444,6 +465,11 @@ fn run_command(cli: Cli) -> liga_ref::Result<Verdict> {
     }
 }
 
+/// The role `op` gives the tensor `name`, if it has one by that name.
+fn role_of(op: &dyn Op, name: &str) -> Option<Role> {
+    op.tensors().iter().find(|d| d.name == name).map(|d| d.role)
+}
+
 /// The names `run` writes: those asked for (each must be a result), or every result if
 /// `all`, or else the primary ones (not [`Role::Intermediate`]).
 fn choose_results<'a>(
@@ -452,7 +478,7 @@ fn choose_results<'a>(
     asked: &[String],
     all: bool,
 ) -> liga_ref::Result<Vec<&'a str>> {
-    let role = |name: &str| op.tensors().iter().find(|d| d.name == name).map(|d| d.role);
+    let role = |name: &str| role_of(op, name);
     if asked.is_empty() {
         return Ok(results
             .keys()
@@ -499,7 +525,6 @@ fn compare_results_f32(
     judgement: &liga_ref::float32::F32Judgement,
     forward_only: bool,
 ) -> liga_ref::Result<Verdict> {
-    let docs = op.tensors();
     println!(
         "{:<18} {:<24} {:>12} {:>12} {:>6} {:>8}  worst element (allowed)",
         "tensor", "shape", "max |err|", "max rel err", "pass", "exempt"
@@ -507,9 +532,8 @@ fn compare_results_f32(
     let mut all = true;
     let mut exempt_total = 0usize;
     for (name, e) in expected {
-        let is_gradient = docs
-            .iter()
-            .any(|d| d.name == name && d.role == Role::Gradient);
+        let role = role_of(op, name);
+        let is_gradient = role == Some(Role::Gradient);
         if is_gradient && forward_only {
             continue;
         }
@@ -521,6 +545,8 @@ fn compare_results_f32(
         };
         let (cmp, exempt) = match got.get(name) {
             Some(g) => compare_tensor_f32(name, e, g, &j.allowed, &j.unstable),
+            // As in the f64 comparison: intermediates are compared only when given.
+            None if role == Some(Role::Intermediate) => continue,
             None => {
                 all = false;
                 println!("{name:<18} missing from {}", candidate.display());

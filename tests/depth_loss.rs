@@ -201,6 +201,90 @@ fn no_valid_pixel_gives_positive_zero_and_zero_gradient() {
     assert!(d.iter().all(|&g| g.to_bits() == 0.0f64.to_bits()));
 }
 
+/// The loss and `d_cost` evaluated one pixel at a time from the spec's per-pixel order
+/// (gather the pixel's logits, `log_softmax_forward`, the target, then the loss sum and
+/// `log_softmax_backward`): what the row-at-a-time passes must reproduce bit for bit.
+fn pixel_by_pixel(
+    cost: &Array4<f64>,
+    gt: &Array3<f64>,
+    params: &DepthLossParams,
+    d_loss: f64,
+) -> (f64, Array4<f64>, Array4<f64>) {
+    let (n_batch, d, h, w) = cost.dim();
+    let num_valid = gt.iter().filter(|&&z| params.is_valid(z)).count();
+    let c = d_loss / num_valid as f64;
+    let mut d_cost = Array4::zeros(cost.dim());
+    let mut log_prob = Array4::zeros(cost.dim());
+    let mut total = 0.0;
+    for n in 0..n_batch {
+        for v in 0..h {
+            for u in 0..w {
+                let x: Vec<f64> = (0..d).map(|k| cost[[n, k, v, u]]).collect();
+                let mut lp = vec![0.0; d];
+                depth_loss::log_softmax_forward(&x, &mut lp).unwrap();
+                for k in 0..d {
+                    log_prob[[n, k, v, u]] = lp[k];
+                }
+                if !params.is_valid(gt[[n, v, u]]) {
+                    continue;
+                }
+                let mut p = vec![0.0; d];
+                target_distribution(&params.target, &params.depth_bins, gt[[n, v, u]], &mut p);
+                let mut s = 0.0;
+                for k in 0..d {
+                    s += p[k] * lp[k];
+                }
+                total += -s;
+                let g: Vec<f64> = p.iter().map(|&pk| (-c) * pk).collect();
+                let mut dx = vec![0.0; d];
+                depth_loss::log_softmax_backward(&lp, &g, &mut dx);
+                for k in 0..d {
+                    d_cost[[n, k, v, u]] = dx[k];
+                }
+            }
+        }
+    }
+    let loss = if num_valid == 0 {
+        0.0
+    } else {
+        total / num_valid as f64
+    };
+    (loss, d_cost, log_prob)
+}
+
+#[test]
+fn every_pass_gives_the_bits_of_the_pixel_by_pixel_evaluation() {
+    let bits = |a: &Array4<f64>| a.iter().map(|v| v.to_bits()).collect::<Vec<u64>>();
+    for profile in Profile::ALL {
+        for (k, target) in variants(profile).into_iter().enumerate() {
+            let params = small_params(profile, target);
+            let (cost, gt) = random_inputs(400 + k as u64, 2, 8, 3, 5);
+            let d_loss = -1.3;
+            let (loss, d_cost, log_prob) = pixel_by_pixel(&cost, &gt, &params, d_loss);
+            let (c, g) = (cost.view(), gt.view());
+            let forward = depth_loss::forward(c, g, &params).unwrap();
+            assert_eq!(
+                forward.loss.to_bits(),
+                loss.to_bits(),
+                "{profile} {target:?}"
+            );
+            let backward = depth_loss::backward(c, g, &params, d_loss).unwrap();
+            assert_eq!(bits(&backward), bits(&d_cost), "{profile} {target:?}");
+            let (both, both_d) = depth_loss::forward_backward(c, g, &params, d_loss).unwrap();
+            assert_eq!(both, forward);
+            assert_eq!(bits(&both_d), bits(&d_cost));
+            let (with, mid) = depth_loss::forward_with_intermediates(c, g, &params).unwrap();
+            assert_eq!(with, forward);
+            assert_eq!(bits(&mid.log_prob), bits(&log_prob));
+            let (all, all_d, all_mid) =
+                depth_loss::forward_backward_with_intermediates(c, g, &params, d_loss).unwrap();
+            assert_eq!(all, forward);
+            assert_eq!(bits(&all_d), bits(&d_cost));
+            assert_eq!(all_mid, mid);
+        }
+    }
+}
+
 #[test]
 fn flat_logits_halfway_bilinear_loss_is_log_d() {
     // Each valid pixel: p* = (0.5, 0.5) on two levels, log P = −log 8 everywhere.

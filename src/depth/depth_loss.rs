@@ -450,6 +450,8 @@ pub struct DepthLossIntermediates {
 struct RowSoftmax {
     /// `m` per pixel.
     max: Vec<f64>,
+    /// `min_w x_w` per pixel (for the finiteness check).
+    min: Vec<f64>,
     /// `log S` per pixel.
     lse: Vec<f64>,
 }
@@ -458,6 +460,7 @@ impl RowSoftmax {
     fn new(capacity: usize) -> Self {
         RowSoftmax {
             max: Vec::with_capacity(capacity),
+            min: Vec::with_capacity(capacity),
             lse: Vec::with_capacity(capacity),
         }
     }
@@ -475,36 +478,28 @@ impl RowSoftmax {
         us: &[usize],
         at: impl Fn(usize) -> [usize; 3],
     ) -> Result<()> {
-        let (m, lse) = (&mut self.max, &mut self.lse);
+        let (m, lo, lse) = (&mut self.max, &mut self.min, &mut self.lse);
         m.clear();
         m.extend(us.iter().map(|&u| x_all[base + u]));
+        lo.clear();
+        lo.extend_from_slice(m);
         for w in 1..levels {
             let row = &x_all[base + w * plane..];
-            for (mk, &u) in m.iter_mut().zip(us) {
+            for ((mk, lk), &u) in m.iter_mut().zip(lo.iter_mut()).zip(us) {
                 let v = row[u];
-                if v > *mk {
-                    *mk = v;
-                }
+                // `m` as the ascending scan with `>` takes it (a select, not a branch).
+                *mk = if v > *mk { v } else { *mk };
+                *lk = if v < *lk { v } else { *lk };
             }
         }
-        // S = Σ_w exp(x_w − m), ascending; remember the first non-finite x_w − m.
-        let mut first_bad: Option<(usize, usize)> = None;
-        lse.clear();
-        lse.resize(us.len(), 0.0);
-        for w in 0..levels {
-            let row = &x_all[base + w * plane..];
-            for (k, (&u, sum)) in us.iter().zip(lse.iter_mut()).enumerate() {
-                let z = row[u] - m[k];
-                if !z.is_finite() {
-                    if first_bad.is_none_or(|(bk, _)| k < bk) {
-                        first_bad = Some((k, w));
-                    }
-                    continue;
-                }
-                *sum += libm::exp(z);
-            }
-        }
-        if let Some((k, w)) = first_bad {
+        // Rounding is monotone, so every x_w − m lies in [min_w x_w − m, 0]: it is
+        // finite at every level if and only if it is finite at the smallest logit. Only
+        // then is the per-level scan for the first non-finite x_w − m needed.
+        if let Some(k) = (0..us.len()).find(|&k| !(lo[k] - m[k]).is_finite()) {
+            let u = us[k];
+            let w = (0..levels)
+                .find(|&w| !(x_all[base + w * plane + u] - m[k]).is_finite())
+                .expect("the smallest logit's difference is not finite");
             let [n, v, u] = at(k);
             return Err(Error::NonFinite {
                 tensor: "cost − max over depth (logits too far apart)".to_string(),
@@ -512,10 +507,29 @@ impl RowSoftmax {
                 value: f64::NEG_INFINITY,
             });
         }
+        // S = Σ_w exp(x_w − m), ascending from +0.0.
+        lse.clear();
+        lse.resize(us.len(), 0.0);
+        for w in 0..levels {
+            let row = &x_all[base + w * plane..];
+            for ((sum, &mk), &u) in lse.iter_mut().zip(m.iter()).zip(us) {
+                *sum += libm::exp(row[u] - mk);
+            }
+        }
         for sum in lse.iter_mut() {
             *sum = libm::log(*sum);
         }
         Ok(())
+    }
+
+    /// Keeps the pixels at positions `keep` (ascending), in that order.
+    fn retain(&mut self, keep: &[usize]) {
+        for (j, &k) in keep.iter().enumerate() {
+            self.max[j] = self.max[k];
+            self.lse[j] = self.lse[k];
+        }
+        self.max.truncate(keep.len());
+        self.lse.truncate(keep.len());
     }
 
     /// `log P_w` of pixel `k` (at row position `u`), as [`log_softmax_forward`] computes it.
@@ -524,16 +538,22 @@ impl RowSoftmax {
     }
 }
 
-/// The targets `p*` of the pixels of one row, level-major: `p[w · len + k]`.
-fn row_targets(params: &DepthLossParams, d_stars: &[f64], levels: usize, p_t: &mut Vec<f64>) {
+/// The targets `p*` of the valid pixels of one row, level-major: `p_t[w · len + j]` for
+/// the `j`-th of the `len = d_stars.len()` pixels; `p` is scratch of length `levels`.
+fn row_targets(
+    params: &DepthLossParams,
+    d_stars: &[f64],
+    levels: usize,
+    p: &mut [f64],
+    p_t: &mut Vec<f64>,
+) {
     let len = d_stars.len();
     p_t.clear();
     p_t.resize(levels * len, 0.0);
-    let mut p = vec![0.0; levels];
-    for (k, &d_star) in d_stars.iter().enumerate() {
-        target_distribution(&params.target, &params.depth_bins, d_star, &mut p);
+    for (j, &d_star) in d_stars.iter().enumerate() {
+        target_distribution(&params.target, &params.depth_bins, d_star, p);
         for (w, &pw) in p.iter().enumerate() {
-            p_t[w * len + k] = pw;
+            p_t[w * len + j] = pw;
         }
     }
 }
@@ -572,7 +592,7 @@ pub fn forward(
     depth_gt: ArrayView3<f64>,
     params: &DepthLossParams,
 ) -> Result<DepthLoss> {
-    forward_impl(cost, depth_gt, params, None)
+    Ok(evaluate(cost, depth_gt, params, None, false)?.loss)
 }
 
 /// [`forward`], plus `p*` and `log P_st` at every pixel (the latter checked at every
@@ -582,84 +602,8 @@ pub fn forward_with_intermediates(
     depth_gt: ArrayView3<f64>,
     params: &DepthLossParams,
 ) -> Result<(DepthLoss, DepthLossIntermediates)> {
-    let (n, d, h, w) = cost.dim();
-    let mut target = Array4::zeros((n, d, h, w));
-    let mut log_prob = Array4::zeros((n, d, h, w));
-    let loss = forward_impl(cost, depth_gt, params, Some((&mut target, &mut log_prob)))?;
-    Ok((loss, DepthLossIntermediates { target, log_prob }))
-}
-
-fn forward_impl(
-    cost: ArrayView4<f64>,
-    depth_gt: ArrayView3<f64>,
-    params: &DepthLossParams,
-    mut record: Option<(&mut Array4<f64>, &mut Array4<f64>)>,
-) -> Result<DepthLoss> {
-    let (n_batch, levels, height, width) = check_inputs(&cost, &depth_gt, params)?;
-    let cost_std = cost.as_standard_layout();
-    let x_all = cost_std.as_slice().expect("standard layout");
-    let plane = height * width;
-    let mut softmax = RowSoftmax::new(width);
-    let mut us: Vec<usize> = Vec::with_capacity(width);
-    let mut d_stars: Vec<f64> = Vec::with_capacity(width);
-    let mut p_t: Vec<f64> = Vec::new();
-    let mut total = 0.0;
-    let mut num_valid = 0usize;
-    for n in 0..n_batch {
-        for v in 0..height {
-            // The pixels evaluated: the valid ones, or all of them when recording.
-            us.clear();
-            for u in 0..width {
-                if record.is_some() || params.is_valid(depth_gt[[n, v, u]]) {
-                    us.push(u);
-                }
-            }
-            if us.is_empty() {
-                continue;
-            }
-            let base = n * levels * plane + v * width;
-            softmax.compute(x_all, base, plane, levels, &us, |k| [n, v, us[k]])?;
-            if let Some((_, log_prob)) = record.as_mut() {
-                for w in 0..levels {
-                    for (k, &u) in us.iter().enumerate() {
-                        log_prob[[n, w, v, u]] = softmax.log_p(x_all, base, plane, w, k, u);
-                    }
-                }
-            }
-            // Valid pixels only, in row order: s = Σ_w p*_w · log P_w ascending from +0.0.
-            let valid: Vec<usize> = (0..us.len())
-                .filter(|&k| params.is_valid(depth_gt[[n, v, us[k]]]))
-                .collect();
-            d_stars.clear();
-            d_stars.extend(valid.iter().map(|&k| depth_gt[[n, v, us[k]]]));
-            row_targets(params, &d_stars, levels, &mut p_t);
-            let len = valid.len();
-            let mut sums = vec![0.0; len];
-            for w in 0..levels {
-                let p_row = &p_t[w * len..(w + 1) * len];
-                for ((s, &pw), &k) in sums.iter_mut().zip(p_row).zip(&valid) {
-                    *s += pw * softmax.log_p(x_all, base, plane, w, k, us[k]);
-                }
-            }
-            if let Some((target, _)) = record.as_mut() {
-                for w in 0..levels {
-                    for (j, &k) in valid.iter().enumerate() {
-                        target[[n, w, v, us[k]]] = p_t[w * len + j];
-                    }
-                }
-            }
-            for s in sums {
-                total += -s;
-                num_valid += 1;
-            }
-        }
-    }
-    let loss = if num_valid == 0 {
-        EMPTY_LOSS
-    } else {
-        total / num_valid as f64
-    };
-    Ok(DepthLoss { loss, num_valid })
+    let e = evaluate(cost, depth_gt, params, None, true)?;
+    Ok((e.loss, e.intermediates.expect("recorded")))
 }
 
 /// Eq. 6 / S3, backward: `d_cost = ∂L/∂cost · d_loss`, `(N, D, H, W)`, fresh.
@@ -674,39 +618,106 @@ pub fn backward(
     params: &DepthLossParams,
     d_loss: f64,
 ) -> Result<Array4<f64>> {
+    Ok(evaluate(cost, depth_gt, params, Some(d_loss), false)?
+        .d_cost
+        .expect("asked for"))
+}
+
+/// [`forward`] and [`backward`] in one pass: the same loss and the same `d_cost`, bit
+/// for bit, with the inputs checked once and each valid pixel's log-softmax evaluated
+/// once instead of twice (two `libm::exp` per element instead of three).
+pub fn forward_backward(
+    cost: ArrayView4<f64>,
+    depth_gt: ArrayView3<f64>,
+    params: &DepthLossParams,
+    d_loss: f64,
+) -> Result<(DepthLoss, Array4<f64>)> {
+    let e = evaluate(cost, depth_gt, params, Some(d_loss), false)?;
+    Ok((e.loss, e.d_cost.expect("asked for")))
+}
+
+/// [`forward_backward`], plus `p*` and `log P_st` at every pixel (as
+/// [`forward_with_intermediates`] returns them).
+pub fn forward_backward_with_intermediates(
+    cost: ArrayView4<f64>,
+    depth_gt: ArrayView3<f64>,
+    params: &DepthLossParams,
+    d_loss: f64,
+) -> Result<(DepthLoss, Array4<f64>, DepthLossIntermediates)> {
+    let e = evaluate(cost, depth_gt, params, Some(d_loss), true)?;
+    Ok((
+        e.loss,
+        e.d_cost.expect("asked for"),
+        e.intermediates.expect("recorded"),
+    ))
+}
+
+/// What [`evaluate`] computed.
+struct Evaluation {
+    loss: DepthLoss,
+    /// With `d_loss`.
+    d_cost: Option<Array4<f64>>,
+    /// With `record`.
+    intermediates: Option<DepthLossIntermediates>,
+}
+
+/// The forward pass, the backward pass when `d_loss` is given, and `p*`, `log P_st` at
+/// every pixel when `record`: one image row at a time, the pixels of the row side by
+/// side (see [`RowSoftmax`]). Per pixel the operations and their order are those of the
+/// module doc whichever parts are asked for, so [`forward`], [`backward`] and
+/// [`forward_backward`] give the same bits. Errors: the inputs ([`check_inputs`]), then
+/// `d_loss`, then, row by row, logits too far apart.
+fn evaluate(
+    cost: ArrayView4<f64>,
+    depth_gt: ArrayView3<f64>,
+    params: &DepthLossParams,
+    d_loss: Option<f64>,
+    record: bool,
+) -> Result<Evaluation> {
     let (n_batch, levels, height, width) = check_inputs(&cost, &depth_gt, params)?;
-    if !d_loss.is_finite() {
-        return Err(Error::NonFinite {
-            tensor: "d_loss".into(),
-            index: vec![],
-            value: d_loss,
-        });
+    if let Some(d_loss) = d_loss {
+        if !d_loss.is_finite() {
+            return Err(Error::NonFinite {
+                tensor: "d_loss".into(),
+                index: vec![],
+                value: d_loss,
+            });
+        }
     }
     let cost_std = cost.as_standard_layout();
     let x_all = cost_std.as_slice().expect("standard layout");
     let plane = height * width;
-    let mut d_cost = vec![0.0; n_batch * levels * plane];
+    let numel = n_batch * levels * plane;
     let num_valid = depth_gt.iter().filter(|&&d| params.is_valid(d)).count();
-    if num_valid == 0 {
-        return Ok(
-            Array4::from_shape_vec((n_batch, levels, height, width), d_cost)
-                .expect("shape matches length"),
-        );
-    }
-    let c = d_loss / num_valid as f64;
+    // c = d_loss / N_gt (unused when no pixel is valid: d_cost stays +0.0).
+    let mut grad = d_loss.map(|d_loss| (d_loss / num_valid as f64, vec![0.0; numel]));
+    // (p*, log P) at every pixel.
+    let mut recorded = record.then(|| (vec![0.0; numel], vec![0.0; numel]));
     let mut softmax = RowSoftmax::new(width);
+    // The row's pixels evaluated (the valid ones, or all when recording), then the
+    // valid ones among them (`keep`: their positions in `us`) and their d*.
     let mut us: Vec<usize> = Vec::with_capacity(width);
+    let mut keep: Vec<usize> = Vec::with_capacity(width);
     let mut d_stars: Vec<f64> = Vec::with_capacity(width);
+    let mut p = vec![0.0; levels];
     let mut p_t: Vec<f64> = Vec::new();
+    let mut sums: Vec<f64> = Vec::with_capacity(width);
+    let mut big_g: Vec<f64> = Vec::with_capacity(width);
+    let mut total = 0.0;
     for n in 0..n_batch {
         for v in 0..height {
             us.clear();
+            keep.clear();
             d_stars.clear();
             for u in 0..width {
                 let d_star = depth_gt[[n, v, u]];
-                if params.is_valid(d_star) {
-                    us.push(u);
+                let valid = params.is_valid(d_star);
+                if valid {
+                    keep.push(us.len());
                     d_stars.push(d_star);
+                }
+                if valid || record {
+                    us.push(u);
                 }
             }
             if us.is_empty() {
@@ -714,31 +725,88 @@ pub fn backward(
             }
             let base = n * levels * plane + v * width;
             softmax.compute(x_all, base, plane, levels, &us, |k| [n, v, us[k]])?;
-            row_targets(params, &d_stars, levels, &mut p_t);
-            let len = us.len();
-            // g_w = (−c) · p*_w;  G = Σ_w g_w ascending from +0.0 (log_softmax_backward).
-            let mut big_g = vec![0.0; len];
-            for w in 0..levels {
-                for (gk, &pw) in big_g.iter_mut().zip(&p_t[w * len..(w + 1) * len]) {
-                    *gk += (-c) * pw;
+            if let Some((_, log_prob)) = recorded.as_mut() {
+                for w in 0..levels {
+                    let out = &mut log_prob[base + w * plane..][..width];
+                    for (k, &u) in us.iter().enumerate() {
+                        out[u] = softmax.log_p(x_all, base, plane, w, k, u);
+                    }
                 }
             }
-            // d_cost_w = g_w − exp(log P_w) · G.
+            // From here on the valid pixels only, in row order.
+            if keep.len() < us.len() {
+                softmax.retain(&keep);
+                for (j, &k) in keep.iter().enumerate() {
+                    us[j] = us[k];
+                }
+                us.truncate(keep.len());
+            }
+            if us.is_empty() {
+                continue;
+            }
+            let len = us.len();
+            row_targets(params, &d_stars, levels, &mut p, &mut p_t);
+            let (m, lse) = (&softmax.max[..len], &softmax.lse[..len]);
+            // s = Σ_w p*_w · log P_w and (backward) G = Σ_w g_w, g_w = (−c) · p*_w, both
+            // ascending from +0.0.
+            sums.clear();
+            sums.resize(len, 0.0);
+            let neg_c = grad.as_ref().map(|(c, _)| -c);
             for w in 0..levels {
-                let p_row = &p_t[w * len..(w + 1) * len];
-                let out_row = base + w * plane;
-                for (k, &u) in us.iter().enumerate() {
-                    let g = (-c) * p_row[k];
-                    let lp = softmax.log_p(x_all, base, plane, w, k, u);
-                    d_cost[out_row + u] = g - libm::exp(lp) * big_g[k];
+                let x_row = &x_all[base + w * plane..][..width];
+                let p_row = &p_t[w * len..][..len];
+                for j in 0..len {
+                    sums[j] += p_row[j] * ((x_row[us[j]] - m[j]) - lse[j]);
+                }
+            }
+            if let Some((target, _)) = recorded.as_mut() {
+                for w in 0..levels {
+                    let out = &mut target[base + w * plane..][..width];
+                    for (j, &u) in us.iter().enumerate() {
+                        out[u] = p_t[w * len + j];
+                    }
+                }
+            }
+            for &s in &sums {
+                total += -s;
+            }
+            if let (Some(neg_c), Some((_, d_cost))) = (neg_c, grad.as_mut()) {
+                big_g.clear();
+                big_g.resize(len, 0.0);
+                for w in 0..levels {
+                    for (gk, &pw) in big_g.iter_mut().zip(&p_t[w * len..][..len]) {
+                        *gk += neg_c * pw;
+                    }
+                }
+                // d_cost_w = g_w − exp(log P_w) · G.
+                for w in 0..levels {
+                    let x_row = &x_all[base + w * plane..][..width];
+                    let p_row = &p_t[w * len..][..len];
+                    let out = &mut d_cost[base + w * plane..][..width];
+                    for j in 0..len {
+                        let u = us[j];
+                        let lp = (x_row[u] - m[j]) - lse[j];
+                        out[u] = neg_c * p_row[j] - libm::exp(lp) * big_g[j];
+                    }
                 }
             }
         }
     }
-    Ok(
-        Array4::from_shape_vec((n_batch, levels, height, width), d_cost)
-            .expect("shape matches length"),
-    )
+    let loss = if num_valid == 0 {
+        EMPTY_LOSS
+    } else {
+        total / num_valid as f64
+    };
+    let shape = (n_batch, levels, height, width);
+    let array = |data: Vec<f64>| Array4::from_shape_vec(shape, data).expect("shape matches length");
+    Ok(Evaluation {
+        loss: DepthLoss { loss, num_valid },
+        d_cost: grad.map(|(_, d_cost)| array(d_cost)),
+        intermediates: recorded.map(|(target, log_prob)| DepthLossIntermediates {
+            target: array(target),
+            log_prob: array(log_prob),
+        }),
+    })
 }
 
 #[cfg(test)]

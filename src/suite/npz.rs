@@ -30,15 +30,24 @@ use ndarray_npy::{NpzReader, NpzWriter, ReadNpzError};
 use crate::tensor::TensorMap;
 use crate::{Error, Result};
 
+/// Opens an `.npz` archive (reads its directory only).
+fn open_npz(path: &Path) -> Result<NpzReader<BufReader<File>>> {
+    let file = File::open(path)
+        .map(BufReader::new)
+        .map_err(|e| Error::io(path, e))?;
+    NpzReader::new(file).map_err(|e| Error::format(path, format!("not a valid .npz archive: {e}")))
+}
+
+/// The names of the arrays of an `.npz` file, in archive order, without reading them.
+pub fn names(path: &Path) -> Result<Vec<String>> {
+    open_npz(path)?
+        .names()
+        .map_err(|e| Error::format(path, e.to_string()))
+}
+
 /// Reads every array of an `.npz` file.
 pub fn read_npz(path: &Path) -> Result<TensorMap> {
-    let open = || {
-        File::open(path)
-            .map(BufReader::new)
-            .map_err(|e| Error::io(path, e))
-    };
-    let mut reader = NpzReader::new(open()?)
-        .map_err(|e| Error::format(path, format!("not a valid .npz archive: {e}")))?;
+    let mut reader = open_npz(path)?;
     let names = reader
         .names()
         .map_err(|e| Error::format(path, e.to_string()))?;

@@ -228,6 +228,20 @@ pub trait Op: Sync {
             .collect();
         self.run(params, &owned, source)
     }
+    /// [`Op::run_views`], told whether the intermediate results ([`Role::Intermediate`])
+    /// are wanted: an op whose intermediates cost time or memory to build (the depth
+    /// loss's `target` and `log_prob`, two tensors the size of the cost) leaves them out
+    /// when `intermediates` is false. The default builds everything.
+    fn run_views_selected(
+        &self,
+        params: &serde_json::Value,
+        inputs: &TensorViews,
+        source: &str,
+        intermediates: bool,
+    ) -> Result<TensorMap> {
+        let _ = intermediates;
+        self.run_views(params, inputs, source)
+    }
     /// Seeded random inputs of the given size (with cotangents if asked).
     fn example_inputs(
         &self,

@@ -2,7 +2,10 @@
 
 use ndarray::{Array0, Array3, Array4, Ix0, Ix3, Ix4};
 
-use crate::depth_loss::{backward, f32_model, forward_with_intermediates, DepthLossParams};
+use crate::depth_loss::{
+    f32_model, forward, forward_backward, forward_backward_with_intermediates,
+    forward_with_intermediates, DepthLossIntermediates, DepthLossParams,
+};
 use crate::float32::F32Judgement;
 use crate::gradcheck::Tolerance;
 use crate::profile::Profile;
@@ -94,15 +97,43 @@ impl Op for DepthLossOp {
         inputs: &TensorViews,
         source: &str,
     ) -> Result<TensorMap> {
+        self.run_views_selected(params, inputs, source, true)
+    }
+    fn run_views_selected(
+        &self,
+        params: &serde_json::Value,
+        inputs: &TensorViews,
+        source: &str,
+        intermediates: bool,
+    ) -> Result<TensorMap> {
         let p: DepthLossParams = parse_params(params, source)?;
         reject_unknown_inputs(self, inputs, source)?;
         let cost = view::<Ix4>(inputs, "cost", "(N, D, H, W)", source)?;
         let gt = view::<Ix3>(inputs, "depth_gt", "(N, H, W)", source)?;
-        let (out, mid) = forward_with_intermediates(cost.view(), gt.view(), &p)?;
+        let d_loss = match inputs.contains_key("d_loss") {
+            true => Some(view::<Ix0>(inputs, "d_loss", "()", source)?[()]),
+            false => None,
+        };
+        // Loss and gradient in one pass (the same bits as `forward` then `backward`).
+        let (out, d_cost, mid): (_, _, Option<DepthLossIntermediates>) =
+            match (d_loss, intermediates) {
+                (Some(g), true) => {
+                    let (out, d_cost, mid) =
+                        forward_backward_with_intermediates(cost.view(), gt.view(), &p, g)?;
+                    (out, Some(d_cost), Some(mid))
+                }
+                (Some(g), false) => {
+                    let (out, d_cost) = forward_backward(cost.view(), gt.view(), &p, g)?;
+                    (out, Some(d_cost), None)
+                }
+                (None, true) => {
+                    let (out, mid) = forward_with_intermediates(cost.view(), gt.view(), &p)?;
+                    (out, None, Some(mid))
+                }
+                (None, false) => (forward(cost.view(), gt.view(), &p)?, None, None),
+            };
         let mut map = TensorMap::new();
-        if inputs.contains_key("d_loss") {
-            let d_loss = view::<Ix0>(inputs, "d_loss", "()", source)?;
-            let d_cost = backward(cost.view(), gt.view(), &p, d_loss[()])?;
+        if let Some(d_cost) = d_cost {
             map.insert("d_cost".into(), to_dyn(d_cost));
         }
         map.insert("loss".into(), to_dyn(Array0::from_elem((), out.loss)));
@@ -110,8 +141,10 @@ impl Op for DepthLossOp {
             "num_valid".into(),
             to_dyn(Array0::from_elem((), out.num_valid as f64)),
         );
-        map.insert("target".into(), to_dyn(mid.target));
-        map.insert("log_prob".into(), to_dyn(mid.log_prob));
+        if let Some(mid) = mid {
+            map.insert("target".into(), to_dyn(mid.target));
+            map.insert("log_prob".into(), to_dyn(mid.log_prob));
+        }
         Ok(map)
     }
     fn example_inputs(

@@ -4,6 +4,7 @@
 
 use std::panic::{catch_unwind, AssertUnwindSafe};
 
+use liga_ref::fixtures::tensors_from_json;
 use liga_ref::profile::Profile;
 use liga_ref::registry::{self, ExampleSize, Op, Role};
 use liga_ref::tensor::TensorMap;
@@ -38,6 +39,33 @@ fn inputs_for(op: &dyn Op, profile: Profile) -> (serde_json::Value, TensorMap) {
     (params, inputs)
 }
 
+/// The smallest golden case of `op` for `profile` (its parameters and inputs with
+/// cotangents) that has exactly the tensors of the example inputs, or the example inputs
+/// when no case does. The broken-input checks below need every input kind, not size:
+/// some ops' example inputs keep the paper's grid (voxel-resample's 1.7 M voxels), which
+/// made each of the few hundred broken variants a full-size evaluation.
+fn small_inputs_for(op: &dyn Op, profile: Profile) -> (serde_json::Value, TensorMap) {
+    let (params, example) = inputs_for(op, profile);
+    let fixture =
+        registry::fixture_of(op).unwrap_or_else(|e| panic!("{}: fixture: {e}", op.name()));
+    let mut best: Option<(usize, serde_json::Value, TensorMap)> = None;
+    for group in fixture.test_groups.iter().filter(|g| g.profile == profile) {
+        for case in &group.cases {
+            let mut tensors = tensors_from_json(&case.inputs, "inputs").unwrap();
+            tensors.extend(tensors_from_json(&case.cotangents, "cotangents").unwrap());
+            let same_kinds = tensors.keys().eq(example.keys());
+            let size: usize = tensors.values().map(|t| t.len()).sum();
+            if same_kinds && best.as_ref().is_none_or(|(s, _, _)| size < *s) {
+                best = Some((size, group.params.clone(), tensors));
+            }
+        }
+    }
+    match best {
+        Some((_, params, tensors)) => (params, tensors),
+        None => (params, example),
+    }
+}
+
 #[test]
 fn example_inputs_run_cleanly_in_both_profiles() {
     for op in registry::all() {
@@ -64,7 +92,7 @@ fn broken_inputs_are_errors_not_panics() {
     for op in registry::all() {
         let docs = op.tensors();
         for profile in Profile::ALL {
-            let (params, inputs) = inputs_for(op, profile);
+            let (params, inputs) = small_inputs_for(op, profile);
             for (name, tensor) in &inputs {
                 let role = docs.iter().find(|d| d.name == name).map(|d| d.role);
                 let mut variants: Vec<(String, TensorMap)> = Vec::new();
@@ -124,7 +152,7 @@ fn broken_inputs_are_errors_not_panics() {
 #[test]
 fn zero_extents_and_bad_parameters_never_panic() {
     for op in registry::all() {
-        let (params, inputs) = inputs_for(op, Profile::Upstream);
+        let (params, inputs) = small_inputs_for(op, Profile::Upstream);
         for (name, tensor) in &inputs {
             for axis in 0..tensor.ndim() {
                 let mut shape = tensor.shape().to_vec();

@@ -3,9 +3,8 @@
 //! Gradient checks and adjoint tests for every differentiable input (stereo feature,
 //! adapter weight, adapter bias) in both profiles, 2D and 3D, with and without the ReLU
 //! (pre-activations kept >= 0.2 away from its kink); the properties the issue lists; the
-//! least-squares optimality check with faer; the point-in-box test against parry.
+//! least-squares optimality check with nalgebra's SVD; the point-in-box test against parry.
 
-use faer::prelude::*;
 use liga_ref::adapter;
 use liga_ref::boxes::Box3d;
 use liga_ref::gradcheck::{
@@ -449,9 +448,9 @@ fn set_loss_is_the_sum_of_the_pairs() {
     assert_eq!(grads[1], backward(&b.inputs(), &p, 1.0).unwrap());
 }
 
-/// Least squares with faer: for fixed features, the paper loss is a sum over output
+/// Least squares with nalgebra's SVD: for fixed features, the paper loss is a sum over output
 /// channels `o` of `‖A [W[o, :], b[o]]ᵀ − t_o‖²` over the positive cells, with rows
-/// `A = [F[n, :, s], 1]` and `t_o = T[n, o, s] / σ_o`. At faer's solution the oracle's
+/// `A = [F[n, :, s], 1]` and `t_o = T[n, o, s] / σ_o`. At that solution the oracle's
 /// gradient with respect to the adapter vanishes.
 #[test]
 fn least_squares_adapter_makes_the_oracle_gradient_vanish() {
@@ -474,7 +473,7 @@ fn least_squares_adapter_makes_the_oracle_gradient_vanish() {
         let (c_in, c_out) = (4, 3);
         let f = pair.stereo.as_slice().unwrap().to_vec();
         let t = pair.lidar.as_slice().unwrap().to_vec();
-        let a = Mat::<f64>::from_fn(rows.len(), c_in + 1, |r, j| {
+        let a = nalgebra::DMatrix::<f64>::from_fn(rows.len(), c_in + 1, |r, j| {
             let (n, s) = rows[r];
             if j < c_in {
                 f[(n * c_in + j) * cells + s]
@@ -482,11 +481,11 @@ fn least_squares_adapter_makes_the_oracle_gradient_vanish() {
                 1.0
             }
         });
-        let y = Mat::<f64>::from_fn(rows.len(), c_out, |r, o| {
+        let y = nalgebra::DMatrix::<f64>::from_fn(rows.len(), c_out, |r, o| {
             let (n, s) = rows[r];
             t[(n * c_out + o) * cells + s] / sigma[o]
         });
-        let sol = a.qr().solve_lstsq(&y);
+        let sol = a.svd(true, true).solve(&y, 1e-14).unwrap();
         for o in 0..c_out {
             for i in 0..c_in {
                 pair.weight[[o, i]] = sol[(i, o)];

@@ -219,16 +219,32 @@ fn tensors<'py>(py: Python<'py>, op: &str) -> PyResult<Bound<'py, PyList>> {
     Ok(list)
 }
 
+/// Runs the oracle; the intermediate results are built only when `intermediates`.
 fn run_oracle(
     py: Python<'_>,
     op: &'static dyn registry::Op,
     params: &serde_json::Value,
     tensors: &Bound<'_, PyDict>,
+    intermediates: bool,
 ) -> PyResult<TensorMap> {
     let arrays = arrays_of(py, tensors, "tensors")?;
     let borrowed = readonly(&arrays)?;
     let inputs = views(&borrowed);
-    py.detach(|| guarded(|| op.run_views(params, &inputs, "tensors")))
+    py.detach(|| {
+        guarded(|| op.run_views_selected(params, &inputs, "tensors", intermediates))
+    })
+}
+
+/// Whether any of `names` is one of `op`'s intermediate results.
+fn names_an_intermediate<'a>(
+    op: &dyn registry::Op,
+    mut names: impl Iterator<Item = &'a str>,
+) -> bool {
+    names.any(|name| {
+        op.tensors()
+            .iter()
+            .any(|d| d.name == name && d.role == Role::Intermediate)
+    })
 }
 
 /// Runs `op` on `tensors` (a dict of arrays) with `params` (a dict, JSON text, or a
@@ -246,7 +262,10 @@ fn run<'py>(
 ) -> PyResult<Bound<'py, PyDict>> {
     let op = guarded(|| registry::by_name(op))?;
     let p = params_of(py, op, params)?;
-    let mut results = run_oracle(py, op, &p, tensors)?;
+    let intermediates = outputs
+        .as_ref()
+        .is_some_and(|wanted| names_an_intermediate(op, wanted.iter().map(String::as_str)));
+    let mut results = run_oracle(py, op, &p, tensors, intermediates)?;
     let role = |name: &str| op.tensors().iter().find(|d| d.name == name).map(|d| d.role);
     match outputs {
         None => results.retain(|k, _| role(k) != Some(Role::Intermediate)),
@@ -327,10 +346,12 @@ fn compare<'py>(
 ) -> PyResult<Bound<'py, PyDict>> {
     let op = guarded(|| registry::by_name(op))?;
     let p = params_of(py, op, params)?;
-    let expected = run_oracle(py, op, &p, tensors)?;
     let arrays = arrays_of(py, candidate, "candidate")?;
     let borrowed = readonly(&arrays)?;
     let got = views(&borrowed);
+    // Intermediates are compared only when the candidate has them.
+    let intermediates = names_an_intermediate(op, got.keys().map(String::as_str));
+    let expected = run_oracle(py, op, &p, tensors, intermediates)?;
     let report = py.detach(|| {
         guarded(|| {
             compare_results(

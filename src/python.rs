@@ -230,9 +230,7 @@ fn run_oracle(
     let arrays = arrays_of(py, tensors, "tensors")?;
     let borrowed = readonly(&arrays)?;
     let inputs = views(&borrowed);
-    py.detach(|| {
-        guarded(|| op.run_views_selected(params, &inputs, "tensors", intermediates))
-    })
+    py.detach(|| guarded(|| op.run_views_selected(params, &inputs, "tensors", intermediates)))
 }
 
 /// Whether any of `names` is one of `op`'s intermediate results.

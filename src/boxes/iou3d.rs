@@ -39,6 +39,7 @@
 
 pub mod cases;
 mod exact;
+pub mod f32_model;
 pub mod op;
 
 use core::cmp::Ordering;

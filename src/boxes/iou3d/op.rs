@@ -4,7 +4,9 @@
 use ndarray::{Array1, Ix1, Ix2};
 
 use crate::boxes::{boxes_from_rows, boxes_to_rows, Box3d};
+use crate::float32::F32Judgement;
 use crate::gradcheck::Tolerance;
+use crate::iou3d::f32_model;
 use crate::iou3d::{
     iou_elementwise, iou_elementwise_backward, iou_pair, iou_pairwise, iou_pairwise_backward,
     Iou3dParams,
@@ -185,6 +187,29 @@ impl Op for Iou3dPairwiseOp {
         }
         Ok(map)
     }
+    fn f32_model(
+        &self,
+        params: &serde_json::Value,
+        inputs: &TensorMap,
+        _results: &TensorMap,
+    ) -> Result<Option<F32Judgement>> {
+        let source = "float32 model";
+        let p = params_of(params, source)?;
+        let a = boxes_from_rows(
+            "boxes_a",
+            take::<Ix2>(inputs, "boxes_a", BOX_LAYOUT_N, source)?.view(),
+        )?;
+        let b = boxes_from_rows(
+            "boxes_b",
+            take::<Ix2>(inputs, "boxes_b", BOX_LAYOUT_M, source)?.view(),
+        )?;
+        let d = match inputs.contains_key("d_iou") {
+            true => Some(take::<Ix2>(inputs, "d_iou", "(N, M)", source)?),
+            false => None,
+        };
+        let flat: Option<Vec<f64>> = d.map(|d| d.iter().copied().collect());
+        Ok(Some(f32_model::judge_pairwise(&p, &a, &b, flat.as_deref())))
+    }
 }
 
 impl Op for Iou3dElementwiseOp {
@@ -286,5 +311,33 @@ impl Op for Iou3dElementwiseOp {
             );
         }
         Ok(map)
+    }
+    fn f32_model(
+        &self,
+        params: &serde_json::Value,
+        inputs: &TensorMap,
+        _results: &TensorMap,
+    ) -> Result<Option<F32Judgement>> {
+        let source = "float32 model";
+        let p = params_of(params, source)?;
+        let a = boxes_from_rows(
+            "boxes_a",
+            take::<Ix2>(inputs, "boxes_a", BOX_LAYOUT_N, source)?.view(),
+        )?;
+        let b = boxes_from_rows(
+            "boxes_b",
+            take::<Ix2>(inputs, "boxes_b", BOX_LAYOUT_N, source)?.view(),
+        )?;
+        let d = match inputs.contains_key("d_iou") {
+            true => Some(take::<Ix1>(inputs, "d_iou", "(N)", source)?),
+            false => None,
+        };
+        let flat: Option<Vec<f64>> = d.map(|d| d.iter().copied().collect());
+        Ok(Some(f32_model::judge_elementwise(
+            &p,
+            &a,
+            &b,
+            flat.as_deref(),
+        )))
     }
 }

@@ -1,0 +1,256 @@
+//! The float32 error models of the rotated IoU ops, the IoU loss and the BEV NMS
+//! (issue 15; `spec/iou3d.md` and `spec/evaluation.md`, "Float32 error model"): the
+//! bounds hold for float32-rounded evaluations, decisions planted at their margin are
+//! exempt and ones away from it are not, and `compare --precision f32` judges the
+//! ops' example inputs.
+
+use std::collections::BTreeMap;
+use std::fs;
+use std::path::{Path, PathBuf};
+
+use liga_ref::boxes::Box3d;
+use liga_ref::fixtures::tensors_from_json;
+use liga_ref::float32::F32Judgement;
+use liga_ref::iou3d::f32_model::{pair_errors, rounding_errors};
+use liga_ref::iou3d::{iou_pair, Iou3dParams};
+use liga_ref::npz::{read_npz, write_npz};
+use liga_ref::profile::Profile;
+use liga_ref::registry;
+use liga_ref::tensor::TensorMap;
+use liga_ref::verify::{compare_tensor_f32, read_suite};
+
+/// The ops whose models this file tests.
+const OPS: &[&str] = &["iou3d_pairwise", "iou3d_elementwise"];
+
+fn committed() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures")
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("liga-ref-f32c-{}-{name}", std::process::id()));
+    let _ = fs::remove_dir_all(&dir);
+    fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn to_f32(map: &TensorMap) -> TensorMap {
+    map.iter()
+        .map(|(k, v)| (k.clone(), v.mapv(|x| x as f32 as f64)))
+        .collect()
+}
+
+/// Failing tensors of `got` under judgement `j` against `expected`.
+fn failures(j: &F32Judgement, expected: &TensorMap, got: &TensorMap) -> Vec<String> {
+    let mut out = Vec::new();
+    for (name, e) in expected {
+        let t = &j.tensors[name];
+        let (cmp, _) = compare_tensor_f32(name, e, &got[name], &t.allowed, &t.unstable);
+        if !cmp.passed {
+            out.push(cmp.describe());
+        }
+    }
+    out
+}
+
+fn judgement_of(case: &liga_ref::fixtures::Case) -> F32Judgement {
+    let shapes: BTreeMap<String, Vec<usize>> = case
+        .outputs
+        .iter()
+        .chain(case.gradients.iter())
+        .map(|(k, t)| (k.clone(), t.shape.clone()))
+        .collect();
+    F32Judgement::from_json(
+        case.f32_tolerance.as_ref().expect("a modelled op"),
+        &case.f32_unstable,
+        &shapes,
+        "case",
+    )
+    .unwrap()
+}
+
+/// Every case of these ops carries allowances for every tensor, and the oracle run on
+/// inputs rounded to float32, its results rounded to float32, stays inside them (the
+/// input-rounding part of the model; the python float32 variants add float32
+/// arithmetic).
+#[test]
+fn a_float32_rounded_run_of_the_oracle_passes_every_case() {
+    let mut seen = 0;
+    for file in read_suite(&committed()).unwrap() {
+        if !OPS.contains(&file.op.as_str()) {
+            continue;
+        }
+        let op = registry::by_name(&file.op).unwrap();
+        for (group, case) in file.cases() {
+            let j = judgement_of(case);
+            let mut expected = tensors_from_json(&case.outputs, "outputs").unwrap();
+            expected.extend(tensors_from_json(&case.gradients, "gradients").unwrap());
+            let mut names: Vec<&String> = expected.keys().collect();
+            names.sort();
+            let covered: Vec<&String> = j.tensors.keys().collect();
+            assert_eq!(covered, names, "{} case {}", file.op, case.id);
+            let mut inputs = tensors_from_json(&case.inputs, "inputs").unwrap();
+            inputs.extend(tensors_from_json(&case.cotangents, "cotangents").unwrap());
+            let got = to_f32(&op.run(&group.params, &to_f32(&inputs), "f32").unwrap());
+            let bad = failures(&j, &expected, &got);
+            assert!(
+                bad.is_empty(),
+                "{} case {} ({}): {}",
+                file.op,
+                case.id,
+                case.name,
+                bad.join("; ")
+            );
+            seen += 1;
+        }
+    }
+    assert!(seen >= 20, "{seen}");
+}
+
+fn bx(a: [f64; 7]) -> Box3d {
+    Box3d::from_array(a)
+}
+
+/// A pair's gradient piece is unstable exactly when a corner is within the float32
+/// error of the other box's boundary (or z faces within their error): planted at the
+/// margin (a tie; 1e-6 m from one) it is flagged, 1e-3 m away it is not.
+#[test]
+fn a_contact_within_the_float32_error_is_unstable_and_one_a_millimetre_away_is_not() {
+    let p = Iou3dParams::for_profile(Profile::Paper);
+    let a = bx([0.0, 0.0, 0.0, 2.0, 2.0, 2.0, 0.0]);
+    let judge = |b: &Box3d| pair_errors(&p, &a, b, &rounding_errors(&a), &rounding_errors(b));
+    // Collinear long edges (an exact tie, a kink in f64).
+    let tie = bx([1.0, 0.0, 0.3, 2.0, 2.0, 2.0, 0.0]);
+    assert!(iou_pair(&p, &a, &tie).nondifferentiable);
+    assert!(judge(&tie).unstable);
+    // Not a kink in f64, but 1e-6 m from one: float32 (corner error ~2e-6 m) can flip it.
+    let near = bx([1.0, 1e-6, 0.3, 2.0, 2.0, 2.0, 0.0]);
+    assert!(!iou_pair(&p, &a, &near).nondifferentiable);
+    let pe = judge(&near);
+    assert!(
+        pe.unstable && pe.corner > 1e-7 && pe.corner < 1e-5,
+        "{pe:?}"
+    );
+    // A millimetre away: stable, and the IoU allowance is well below the millimetre's
+    // effect on the IoU (1.7e-4 here; the allowance 1.6e-5).
+    let away = bx([1.0, 1e-3, 0.3, 2.0, 2.0, 2.0, 0.0]);
+    let pe = judge(&away);
+    assert!(!pe.unstable && !pe.separated, "{pe:?}");
+    let moved = iou_pair(&p, &a, &near).iou - iou_pair(&p, &a, &away).iou;
+    assert!(4.0 * pe.iou < 0.2 * moved.abs(), "{pe:?} {moved}");
+    // Tied top faces with a generic BEV overlap: unstable through the height; 1 cm
+    // lower, stable.
+    let tops = bx([0.5, 0.3, 0.5, 2.0, 1.0, 1.0, 0.4]);
+    assert!(judge(&tops).unstable);
+    let lower = bx([0.5, 0.3, 0.49, 2.0, 1.0, 1.0, 0.4]);
+    assert!(!judge(&lower).unstable);
+    // Separated by far more than the error: stable, zero gradient.
+    let far = bx([2.1, 0.0, 0.0, 2.0, 2.0, 2.0, 0.0]);
+    let pe = judge(&far);
+    assert!(pe.separated && !pe.unstable);
+    // Separated by 1e-7 m: within the error, unstable.
+    let close = bx([2.0 + 1e-7, 0.3, 0.0, 2.0, 1.0, 2.0, 0.0]);
+    let pe = judge(&close);
+    assert!(pe.unstable && !pe.separated, "{pe:?}");
+}
+
+fn cli(args: &[&str]) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_liga-ref"))
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .args(args)
+        .output()
+        .expect("the binary runs")
+}
+
+fn text(o: &std::process::Output) -> String {
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}
+
+/// `compare --precision f32` on an op's toy example inputs: a float32-rounded oracle
+/// run passes; the run on inputs whose `input` has every `field` moved by `shift`
+/// fails (exit 1). Returns the passing run's output.
+fn compare_round_trip(
+    op_name: &str,
+    profile: &str,
+    input: &str,
+    field: usize,
+    shift: f64,
+) -> String {
+    let dir = scratch(op_name);
+    let (inp, good, bad) = (
+        dir.join("in.npz"),
+        dir.join("good.npz"),
+        dir.join("bad.npz"),
+    );
+    let s = |p: &Path| p.to_str().unwrap().to_string();
+    let o = cli(&[
+        "inputs",
+        op_name,
+        "--profile",
+        profile,
+        "--seed",
+        "3",
+        "--out",
+        &s(&inp),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let op = registry::by_name(op_name).unwrap();
+    let prof = if profile == "paper" {
+        Profile::Paper
+    } else {
+        Profile::Upstream
+    };
+    let params = op.default_params(prof);
+    let inputs = read_npz(&inp).unwrap();
+    write_npz(
+        &good,
+        &to_f32(&op.run(&params, &to_f32(&inputs), "f32").unwrap()),
+    )
+    .unwrap();
+    let mut shifted = inputs.clone();
+    let t = shifted.get_mut(input).unwrap();
+    let cols = t.shape()[1];
+    for (k, v) in t.iter_mut().enumerate() {
+        if k % cols == field {
+            *v += shift;
+        }
+    }
+    write_npz(&bad, &op.run(&params, &shifted, "shifted").unwrap()).unwrap();
+    let args = |cand: &Path| {
+        let c = s(cand);
+        let i = s(&inp);
+        cli(&[
+            "compare",
+            op_name,
+            "--profile",
+            profile,
+            "--inputs",
+            &i,
+            "--candidate",
+            &c,
+            "--precision",
+            "f32",
+        ])
+    };
+    let o = args(&good);
+    assert!(o.status.success(), "{}", text(&o));
+    let ok = text(&o);
+    let o = args(&bad);
+    assert_eq!(o.status.code(), Some(1), "{}", text(&o));
+    let _ = fs::remove_dir_all(&dir);
+    ok
+}
+
+#[test]
+fn compare_in_float32_mode_judges_the_iou_examples() {
+    for op in ["iou3d-pairwise", "iou3d-elementwise"] {
+        for profile in ["paper", "upstream"] {
+            // A millimetre along x of every first box.
+            let out = compare_round_trip(op, profile, "boxes_a", 0, 1e-3);
+            assert!(out.contains("float32 error model of `iou3d_"), "{out}");
+        }
+    }
+}

@@ -20,7 +20,7 @@ use liga_ref::tensor::TensorMap;
 use liga_ref::verify::{compare_tensor_f32, read_suite};
 
 /// The ops whose models this file tests.
-const OPS: &[&str] = &["iou3d_pairwise", "iou3d_elementwise"];
+const OPS: &[&str] = &["iou3d_pairwise", "iou3d_elementwise", "iou_loss"];
 
 fn committed() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures")
@@ -252,5 +252,49 @@ fn compare_in_float32_mode_judges_the_iou_examples() {
             let out = compare_round_trip(op, profile, "boxes_a", 0, 1e-3);
             assert!(out.contains("float32 error model of `iou3d_"), "{out}");
         }
+    }
+}
+
+/// The IoU loss: a prediction equal to its ground truth (a kink: every face tied) has
+/// its `d_deltas` row exempt; one 2 cm, 5 cm and 0.1 rad off has not, and upstream's central
+/// difference is never exempt (the IoU it differences is continuous).
+#[test]
+fn the_loss_exempts_the_exact_gradient_of_a_perfect_prediction_only() {
+    use liga_ref::box_coder::encode;
+    use liga_ref::tensor::to_dyn;
+    let op = registry::by_name("iou-loss").unwrap();
+    for profile in [Profile::Paper, Profile::Upstream] {
+        let params = op.default_params(profile);
+        let coder: liga_ref::box_coder::BoxCoderParams =
+            serde_json::from_value(params["coder"].clone()).unwrap();
+        let anchor = bx([20.0, 3.0, -1.0, 3.9, 1.6, 1.56, 0.0]);
+        let gt = bx([20.3, 3.2, -0.9, 4.1, 1.7, 1.5, 0.3]);
+        let off = bx([20.32, 3.2, -0.95, 4.1, 1.7, 1.5, 0.4]);
+        let deltas = encode(&coder, &[gt, off], &[anchor, anchor]).unwrap();
+        let mut inputs = TensorMap::new();
+        inputs.insert("deltas".into(), to_dyn(deltas));
+        let rows = liga_ref::boxes::boxes_to_rows;
+        inputs.insert("anchors".into(), to_dyn(rows(&[anchor, anchor])));
+        inputs.insert("gt_boxes".into(), to_dyn(rows(&[gt, gt])));
+        inputs.insert("weights".into(), to_dyn(ndarray::arr1(&[1.0, 0.5])));
+        inputs.insert("d_loss".into(), to_dyn(ndarray::arr1(&[1.0, 1.0])));
+        let results = op.run(&params, &inputs, "test").unwrap();
+        let j = op.f32_model(&params, &inputs, &results).unwrap().unwrap();
+        j.check_covers("iou_loss", &results).unwrap();
+        // decode(encode(g)) equals g to rounding, so the first prediction is at the kink
+        // to within far less than the float32 error.
+        let exempt: Vec<usize> = j.tensors["d_deltas"].unstable.iter().copied().collect();
+        assert_eq!(exempt, (0..7).collect::<Vec<_>>(), "{profile:?}");
+        assert!(j.tensors["d_deltas_upstream_fd"].unstable.is_empty());
+        assert!(j.tensors["loss"].unstable.is_empty());
+    }
+}
+
+#[test]
+fn compare_in_float32_mode_judges_the_loss_example() {
+    for profile in ["paper", "upstream"] {
+        // 1e-2 of the anchor diagonal (about 4 cm) along the first code.
+        let out = compare_round_trip("iou-loss", profile, "deltas", 0, 1e-2);
+        assert!(out.contains("float32 error model of `iou_loss`"), "{out}");
     }
 }

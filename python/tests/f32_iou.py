@@ -271,3 +271,98 @@ RUNNERS = {
     "iou3d_pairwise": pairwise_variant,
     "iou3d_elementwise": elementwise_variant,
 }
+
+
+# ---------------------------------------------------------------- the IoU loss (Eq. S2)
+
+HALF_PI = F32(np.pi / 2)
+
+
+def decode_f32(coder, t, a, linear_sizes=False):
+    """spec/box_coder.md's decoder in float32: the decoded canonical box (7) and its
+    Jacobian ∂box/∂code (7 × 7)."""
+    t, a = f32row(t), f32row(a)
+    jac = np.zeros((7, 7), dtype=F32)
+    size = (lambda tk, ak: (F32(1) + tk) * ak) if linear_sizes else (lambda tk, ak: np.exp(tk) * ak)
+    dsize = (lambda tk, ak: ak) if linear_sizes else (lambda tk, ak: np.exp(tk) * ak)
+    if coder["frame"] == "camera":
+        x, y, z, dx, dy, dz, h = a
+        ac = [-y, -(z - dz * HALF), x, dy, dx, dz, -h - HALF_PI]
+        d_a = np.sqrt(ac[4] * ac[4] + ac[3] * ac[3])
+        c = [t[0] * d_a + ac[0], t[1] * ac[5] + ac[1], t[2] * d_a + ac[2],
+             size(t[3], ac[3]), size(t[4], ac[4]), size(t[5], ac[5]), t[6] + ac[6]]
+        box = [c[2], -c[0], -c[1] + c[5] * HALF, c[4], c[3], c[5], -(c[6] + HALF_PI)]
+        jac[0, 2] = d_a
+        jac[1, 0] = -d_a
+        jac[2, 1] = -ac[5]
+        jac[2, 5] = dsize(t[5], ac[5]) * HALF
+        jac[3, 4] = dsize(t[4], ac[4])
+        jac[4, 3] = dsize(t[3], ac[3])
+        jac[5, 5] = dsize(t[5], ac[5])
+        jac[6, 6] = F32(-1)
+        return box, jac
+    d_a = np.sqrt(a[3] * a[3] + a[4] * a[4])
+    box = [t[0] * d_a + a[0], t[1] * d_a + a[1], t[2] * a[5] + a[2],
+           size(t[3], a[3]), size(t[4], a[4]), size(t[5], a[5]), t[6] + a[6]]
+    jac[0, 0] = d_a
+    jac[1, 1] = d_a
+    jac[2, 2] = a[5]
+    for k in range(3, 6):
+        jac[k, k] = dsize(t[k], a[k])
+    jac[6, 6] = F32(1)
+    return box, jac
+
+
+def loss_variant(name):
+    def run(fixture):
+        results = []
+        for group, case in fixture.cases():
+            coder, floor = group.params["coder"], group.params["iou"]["union_floor"]
+            step = F32(group.params["fd_step"])
+            T, A, G = case.inputs["deltas"], case.inputs["anchors"], case.inputs["gt_boxes"]
+            W = case.inputs["weights"].astype(F32)
+            n = T.shape[0]
+            loss, iou = np.zeros(n, dtype=F32), np.zeros(n, dtype=F32)
+            pred = np.zeros((n, 7), dtype=F32)
+            dd, dfd = np.zeros((n, 7), dtype=F32), np.zeros((n, 7), dtype=F32)
+            d = case.cotangents.get("d_loss")
+            for i in range(n):
+                box, jac = decode_f32(coder, T[i], A[i], linear_sizes=name == "linear_size_decode")
+                pred[i] = box
+                v, _, _, ga, _ = iou_and_grad(box, G[i], floor, d is not None)
+                iou[i] = v
+                w = F32(1) if name == "unweighted" else W[i]
+                loss[i] = w * (F32(1) - v)
+                if d is None:
+                    continue
+                c = -w * F32(d[i])
+                if name == "gradient_sign":
+                    c = -c
+                d_box = np.array([c * g for g in ga], dtype=F32)
+                dd[i] = jac.T @ d_box
+                # Upstream: central differences of the IoU in the decoded parameters.
+                fd = np.zeros(7, dtype=F32)
+                for k in range(7):
+                    plus, minus = list(box), list(box)
+                    plus[k] = plus[k] + step
+                    minus[k] = minus[k] - step
+                    up = iou_and_grad(plus, G[i], floor, False)[0]
+                    down = iou_and_grad(minus, G[i], floor, False)[0]
+                    fd[k] = (up - down) / (F32(2) * step)
+                dfd[i] = jac.T @ (c * fd)
+            r = {"id": case.id, "outputs": {"loss": loss, "iou": iou, "pred_boxes": pred}}
+            if d is not None:
+                r["gradients"] = {"d_deltas": dd, "d_deltas_upstream_fd": dfd}
+            results.append(r)
+        return results
+
+    return run
+
+
+VARIANTS += [
+    ("iou_loss", "correct", "float32 decoder (spec/box_coder.md) + the float32 clipper of the iou3d rows; upstream's float32 central difference, step 1e-3"),
+    ("iou_loss", "unweighted", "the anchor weights left out (loss 1 − IoU)"),
+    ("iou_loss", "gradient_sign", "the exact gradient of +IoU instead of 1 − IoU (sign flipped)"),
+    ("iou_loss", "linear_size_decode", "sizes decoded as (1 + t) a instead of exp(t) a"),
+]
+RUNNERS["iou_loss"] = loss_variant

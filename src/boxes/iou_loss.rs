@@ -25,6 +25,7 @@
 //! target is an error).
 
 pub mod cases;
+pub mod f32_model;
 pub mod op;
 
 use ndarray::{Array1, Array2, ArrayView2};

@@ -143,6 +143,43 @@ impl Op for IouLossOp {
     /// A `nondifferentiable` case has a decoded prediction exactly at a kink (e.g. equal
     /// headings and centres with the ground truth); a perturbation of the codes moves the
     /// prediction off it. Its piece is checked by `tests/iou3d_degeneracies.rs`.
+    fn f32_model(
+        &self,
+        params: &serde_json::Value,
+        inputs: &TensorMap,
+        _results: &TensorMap,
+    ) -> Result<Option<crate::float32::F32Judgement>> {
+        let source = "float32 model";
+        let p: IouLossParams = parse_params(params, source)?;
+        let deltas = take::<Ix2>(inputs, "deltas", "(N, 7)", source)?;
+        let anchors = boxes_from_rows(
+            "anchors",
+            take::<Ix2>(inputs, "anchors", BOX_LAYOUT, source)?.view(),
+        )?;
+        let gt = boxes_from_rows(
+            "gt_boxes",
+            take::<Ix2>(inputs, "gt_boxes", BOX_LAYOUT, source)?.view(),
+        )?;
+        let w = take::<Ix1>(inputs, "weights", "(N)", source)?;
+        let rows: Vec<[f64; 7]> = deltas
+            .rows()
+            .into_iter()
+            .map(|r| core::array::from_fn(|k| r[k]))
+            .collect();
+        let d = match inputs.contains_key("d_loss") {
+            true => Some(take::<Ix1>(inputs, "d_loss", "(N)", source)?.to_vec()),
+            false => None,
+        };
+        let w = w.to_vec();
+        Ok(Some(crate::iou_loss::f32_model::judge(
+            &p,
+            &rows,
+            &anchors,
+            &gt,
+            &w,
+            d.as_deref(),
+        )))
+    }
     fn reproducibility(&self) -> Reproducibility {
         Reproducibility {
             exempt_flags: &["nondifferentiable"],

@@ -20,7 +20,7 @@ use liga_ref::tensor::TensorMap;
 use liga_ref::verify::{compare_tensor_f32, read_suite};
 
 /// The ops whose models this file tests.
-const OPS: &[&str] = &["iou3d_pairwise", "iou3d_elementwise", "iou_loss"];
+const OPS: &[&str] = &["iou3d_pairwise", "iou3d_elementwise", "iou_loss", "nms_bev"];
 
 fn committed() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures")
@@ -297,4 +297,81 @@ fn compare_in_float32_mode_judges_the_loss_example() {
         let out = compare_round_trip("iou-loss", profile, "deltas", 0, 1e-2);
         assert!(out.contains("float32 error model of `iou_loss`"), "{out}");
     }
+}
+
+/// Unstable NMS positions of boxes `rows` with `scores` (one class, or `(N, C)`
+/// row-major with `C = scores.len() / rows.len()`).
+fn nms_unstable(rows: &[[f64; 7]], scores: &[f64]) -> (usize, Vec<usize>) {
+    let classes = scores.len() / rows.len();
+    use liga_ref::tensor::to_dyn;
+    let op = registry::by_name("nms-bev").unwrap();
+    let params = op.default_params(Profile::Upstream);
+    let boxes: Vec<Box3d> = rows.iter().map(|r| bx(*r)).collect();
+    let mut inputs = TensorMap::new();
+    inputs.insert(
+        "boxes".into(),
+        to_dyn(liga_ref::boxes::boxes_to_rows(&boxes)),
+    );
+    inputs.insert(
+        "scores".into(),
+        to_dyn(ndarray::Array2::from_shape_vec((rows.len(), classes), scores.to_vec()).unwrap()),
+    );
+    let results = op.run(&params, &inputs, "test").unwrap();
+    let j = op.f32_model(&params, &inputs, &results).unwrap().unwrap();
+    j.check_covers("nms_bev", &results).unwrap();
+    let u: Vec<usize> = j.tensors["kept_index"].unstable.iter().copied().collect();
+    assert_eq!(
+        u,
+        j.tensors["kept_score"]
+            .unstable
+            .iter()
+            .copied()
+            .collect::<Vec<_>>()
+    );
+    (results["kept_index"].len(), u)
+}
+
+/// NMS: an IoU exactly at the threshold makes its position and every later one
+/// unstable, an IoU of 0.3 does not; two different scores that round to the same
+/// float32 number in the order the index tie-break reverses are unstable, equal scores
+/// are not.
+#[test]
+fn nms_decisions_at_their_margin_are_unstable_and_clear_ones_are_not() {
+    let big = [10.0, 0.0, -1.0, 2.0, 2.0, 1.5, 0.0];
+    let at = [10.25, 0.25, -1.0, 1.0, 1.0, 1.5, 0.0]; // IoU 1 / (4 + 1 − 1) = 0.25
+    let far = [30.0, 0.0, -1.0, 2.0, 2.0, 1.5, 0.3];
+    assert_eq!(
+        nms_unstable(&[big, at, far], &[0.9, 0.8, 0.7]),
+        (3, vec![1, 2])
+    );
+    let over = [10.5, 0.25, -1.0, 1.2, 1.0, 1.5, 0.0]; // IoU 1.2 / 4 = 0.3: suppressed
+    assert_eq!(
+        nms_unstable(&[big, over, far], &[0.9, 0.8, 0.7]),
+        (2, vec![])
+    );
+    // 0.5 + 1e-9 and 0.5 are one float32 number: float32 keeps box 0 first.
+    let near = [20.0, 0.0, -1.0, 2.0, 2.0, 1.5, 0.0];
+    assert_eq!(
+        nms_unstable(&[big, near], &[0.5, 0.5 + 1e-9]),
+        (2, vec![0, 1])
+    );
+    assert_eq!(nms_unstable(&[big, near], &[0.5, 0.5]), (2, vec![]));
+    // A score just below the threshold that rounds onto it: float32 keeps box 1 in
+    // class 1, which moves every output of class 2 (box 0 at 0.6): position 1 on.
+    assert_eq!(
+        nms_unstable(&[big, far], &[0.9, 0.6, 0.1 - 1e-10, 0.0]),
+        (2, vec![1])
+    );
+    // Alone, that flip would lengthen the output: no position exists to exempt, and
+    // `verify` reports the float32 candidate's longer output as a shape mismatch
+    // (spec/evaluation.md, "Float32 error model": a limitation of position-wise
+    // exemption for outputs of data-dependent length).
+    assert_eq!(nms_unstable(&[big, far], &[0.9, 0.1 - 1e-10]), (1, vec![]));
+}
+
+#[test]
+fn compare_in_float32_mode_judges_the_nms_example() {
+    // Every score of the first class moved by 1e-3.
+    let out = compare_round_trip("nms-bev", "upstream", "scores", 0, 1e-3);
+    assert!(out.contains("float32 error model of `nms_bev`"), "{out}");
 }

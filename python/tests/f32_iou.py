@@ -366,3 +366,67 @@ VARIANTS += [
     ("iou_loss", "linear_size_decode", "sizes decoded as (1 + t) a instead of exp(t) a"),
 ]
 RUNNERS["iou_loss"] = loss_variant
+
+
+# ---------------------------------------------------------------- BEV NMS
+
+
+def bev_iou_f32(a, b, floor, ignore_heading=False):
+    a, b = f32row(a), f32row(b)
+    if ignore_heading:
+        a[6], b[6] = ZERO, ZERO
+    origin = (a[0], a[1])
+    ca, _, _ = rect(a, origin)
+    cb, _, _ = rect(b, origin)
+    poly = clip(ca, cb)
+    inter = max(shoelace(poly), ZERO) if poly else ZERO
+    union = a[3] * a[4] + b[3] * b[4] - inter
+    return inter / max(union, F32(floor))
+
+
+def nms_variant(name):
+    def run(fixture):
+        results = []
+        for group, case in fixture.cases():
+            p = group.params
+            boxes, scores = case.inputs["boxes"], case.inputs["scores"].astype(F32)
+            thresh, iou_t = F32(p["score_thresh"]), F32(p["iou_thresh"])
+            idx, lab, sco = [], [], []
+            for k in range(scores.shape[1]):
+                s = scores[:, k]
+                if name == "score_strict_gt":
+                    cand = [i for i in range(len(s)) if s[i] > thresh]
+                else:
+                    cand = [i for i in range(len(s)) if s[i] >= thresh]
+                if name == "ties_by_higher_index":
+                    cand.sort(key=lambda i: (-s[i], -i))
+                else:
+                    cand.sort(key=lambda i: (-s[i], i))
+                cand = cand[: p["pre_max_size"]]
+                kept = []
+                for i in cand:
+                    if len(kept) >= p["post_max_size"]:
+                        break
+                    if not any(bev_iou_f32(boxes[j], boxes[i], p["union_floor"], name == "ignore_heading") > iou_t for j in kept):
+                        kept.append(i)
+                idx += kept
+                lab += [k + 1] * len(kept)
+                sco += [s[i] for i in kept]
+            outputs = {
+                "kept_index": np.array(idx, dtype=F32),
+                "kept_label": np.array(lab, dtype=F32),
+                "kept_score": np.array(sco, dtype=F32),
+            }
+            results.append({"id": case.id, "outputs": outputs})
+        return results
+
+    return run
+
+
+VARIANTS += [
+    ("nms_bev", "correct", "float32 greedy NMS (spec/evaluation.md) over the float32 clipper of the iou3d rows"),
+    ("nms_bev", "score_strict_gt", "candidates need score > score_thresh instead of >="),
+    ("nms_bev", "ties_by_higher_index", "equal scores ordered by descending index"),
+    ("nms_bev", "ignore_heading", "axis-aligned BEV IoU (headings ignored)"),
+]
+RUNNERS["nms_bev"] = nms_variant

@@ -20,6 +20,7 @@
 //! constant in the inputs).
 
 pub mod cases;
+pub mod f32_model;
 pub mod op;
 
 use serde::{Deserialize, Serialize};

@@ -1,6 +1,6 @@
 //! Registry adapter for [`crate::eval::nms`]: `nms-bev`.
 
-use ndarray::{Array1, Array2, Ix2};
+use ndarray::{Array1, Array2, Ix1, Ix2};
 
 use crate::boxes::{boxes_from_rows, boxes_to_rows, Box3d};
 use crate::eval::nms::{nms_bev, NmsParams};
@@ -138,6 +138,28 @@ impl Op for NmsBevOp {
             to_dyn(Array2::from_shape_vec((n, 3), scores).expect("shape")),
         );
         Ok(map)
+    }
+    fn f32_model(
+        &self,
+        params: &serde_json::Value,
+        inputs: &TensorMap,
+        results: &TensorMap,
+    ) -> Result<Option<crate::float32::F32Judgement>> {
+        let source = "float32 model";
+        let p = params_of(params, source)?;
+        let rows = take::<Ix2>(inputs, "boxes", "(N, 7)", source)?;
+        let scores = take::<Ix2>(inputs, "scores", "(N, C)", source)?;
+        let boxes = boxes_from_rows("boxes", rows.view())?;
+        let flat: Vec<f64> = scores.iter().copied().collect();
+        let kept = take::<Ix1>(results, "kept_score", "(K)", source)?;
+        let kept: Vec<f64> = kept.iter().copied().collect();
+        Ok(Some(crate::eval::nms::f32_model::judge(
+            &p,
+            &boxes,
+            &flat,
+            scores.ncols(),
+            &kept,
+        )))
     }
     /// NMS only compares and copies its inputs: its outputs are selected rows of
     /// `boxes` and `scores`, which an implementation in any order reproduces exactly

@@ -349,10 +349,21 @@ fn nms_decisions_at_their_margin_are_unstable_and_clear_ones_are_not() {
         nms_unstable(&[big, over, far], &[0.9, 0.8, 0.7]),
         (2, vec![])
     );
-    // 0.5 + 1e-9 and 0.5 are one float32 number: float32 keeps box 0 first.
+    // 0.5 + 1e-9 and 0.5 are one float32 number: float32 puts box 0 first. Boxes that
+    // cannot suppress each other only swap their two output positions; boxes that
+    // overlap beyond the threshold make the whole tail unstable.
     let near = [20.0, 0.0, -1.0, 2.0, 2.0, 1.5, 0.0];
     assert_eq!(
         nms_unstable(&[big, near], &[0.5, 0.5 + 1e-9]),
+        (2, vec![0, 1])
+    );
+    let later = [40.0, 0.0, -1.0, 2.0, 2.0, 1.5, 0.0];
+    assert_eq!(
+        nms_unstable(&[big, near, later], &[0.5, 0.5 + 1e-9, 0.4]),
+        (3, vec![0, 1])
+    );
+    assert_eq!(
+        nms_unstable(&[big, over, later], &[0.5, 0.5 + 1e-9, 0.4]),
         (2, vec![0, 1])
     );
     assert_eq!(nms_unstable(&[big, near], &[0.5, 0.5]), (2, vec![]));

@@ -12,7 +12,10 @@
 //! - the order (score descending, ties by index): the float32 order is that of the
 //!   rounded scores, which differs from the oracle's exactly where two different scores
 //!   round to the same float32 number in an order the index tie-break reverses; the
-//!   model sorts the rounded scores and compares (the `pre_max_size` cut included);
+//!   model sorts the rounded scores and compares (the `pre_max_size` cut included). A
+//!   permuted run of such scores whose members cannot suppress one another (every
+//!   mutual `IoU + SAFETY · err < t`) only permutes their output positions: those are
+//!   unstable, nothing else;
 //! - suppression `IoU_bev(kept, box) > iou_thresh`: the float32 IoU errs by
 //!   `err(A)/D + IoU err(D)/D + u IoU` with `err(A)` the overlap bound of the IoU model
 //!   (`spec/iou3d.md`), `err(D) = err(A_a) + err(A_b) + err(A) + 2u (A_a + A_b + A)`,
@@ -20,7 +23,8 @@
 //!   surely suppressed if some kept box has `IoU − t > SAFETY · err`, surely kept if
 //!   every kept box has `t − IoU > SAFETY · err`; otherwise its fate is unstable.
 //!
-//! The first unstable decision of a class makes every later output position unstable
+//! Any other unstable decision (a permuted run whose members interact, a threshold
+//! flip, a doubtful suppression) makes its output position and every later one unstable
 //! (that class's remaining kept boxes, and every position after them: their places
 //! shift when the count changes), in all three outputs. Positions before it are stable.
 
@@ -82,6 +86,7 @@ pub fn judge(
 ) -> F32Judgement {
     let total = kept_scores.len();
     let mut first_unstable: Option<usize> = None;
+    let mut swapped_positions: Vec<usize> = Vec::new();
     let mut offset = 0;
     for k in 0..num_classes {
         let col: Vec<f64> = (0..boxes.len())
@@ -89,12 +94,55 @@ pub fn judge(
             .collect();
         let order = candidate_order(params, &col);
         let order32 = float32_order(params, &col);
-        // The first position where the float32 candidate's order differs.
-        let order_diff = order
-            .iter()
-            .zip(&order32)
-            .position(|(a, b)| a != b)
-            .unwrap_or(order.len().min(order32.len()));
+        // Where the float32 candidate's order differs. With the same candidates, the
+        // float32 order permutes runs of scores that round to one float32 number; a
+        // permuted run whose members cannot suppress one another only permutes their
+        // output positions (each member's fate depends on the same earlier kept boxes).
+        // Otherwise (other candidates, or members that interact) everything from the
+        // first difference on is unstable.
+        let mut sorted64 = order.clone();
+        let mut sorted32 = order32.clone();
+        sorted64.sort_unstable();
+        sorted32.sort_unstable();
+        let r = |v: f64| v as f32;
+        let mut swapped = vec![false; boxes.len()];
+        let mut order_diff = order.len();
+        if sorted64 != sorted32 {
+            order_diff = order
+                .iter()
+                .zip(&order32)
+                .position(|(a, b)| a != b)
+                .unwrap_or(order.len().min(order32.len()));
+        } else {
+            let mut p = 0;
+            while p < order.len() {
+                let mut q = p + 1;
+                while q < order.len() && r(col[order[q]]) == r(col[order[p]]) {
+                    q += 1;
+                }
+                if order[p..q] != order32[p..q] {
+                    let run = &order[p..q];
+                    let interact = run.iter().enumerate().any(|(x, &i)| {
+                        run[x + 1..].iter().any(|&k| {
+                            let iou = nms_iou(params, &boxes[i], &boxes[k])
+                                .max(nms_iou(params, &boxes[k], &boxes[i]));
+                            let err = SAFETY
+                                * nms_iou_error(params, &boxes[i], &boxes[k])
+                                    .max(nms_iou_error(params, &boxes[k], &boxes[i]));
+                            iou + err >= params.iou_thresh
+                        })
+                    });
+                    if interact {
+                        order_diff = p;
+                        break;
+                    }
+                    for &i in run {
+                        swapped[i] = true;
+                    }
+                }
+                p = q;
+            }
+        }
         let order_same = order.len() == order32.len() && order_diff == order.len();
         let mut kept: Vec<usize> = Vec::new();
         let mut unstable_here = None;
@@ -126,6 +174,9 @@ pub fn judge(
                 unstable_here = Some(kept.len());
                 break;
             }
+            if swapped[i] {
+                swapped_positions.push(offset + kept.len());
+            }
             kept.push(i);
         }
         if !order_same && unstable_here.is_none() && kept.len() < params.post_max_size {
@@ -153,6 +204,11 @@ pub fn judge(
         )
         .expect("shape"),
     );
+    for name in ["kept_index", "kept_label", "kept_score"] {
+        for &pos in swapped_positions.iter().filter(|&&p| p < total) {
+            j.unstable(name, pos);
+        }
+    }
     if let Some(first) = first_unstable {
         for name in ["kept_index", "kept_label", "kept_score"] {
             for pos in first..total {

@@ -17,18 +17,39 @@ use liga_ref::verify::{
     Precision, VerifyOptions,
 };
 
-/// The ops that have a float32 error model (the issue stays open for the others).
-const MODELLED: &[&str] = &[
-    "plane_sweep",
-    "depth_loss",
-    "bev",
-    "imitation_adapter",
-    "imitation_mask",
-    "imitation",
-    "imitation_scale_update",
-    "box_encode",
-    "box_decode",
-];
+/// Ops whose golden cases the float32-rounded oracle run below cannot judge faithfully:
+/// it rounds inputs and cotangents but not parameters, and these ops compare inputs with
+/// parameters (their own test files round both: `tests/float32_stereo_depth.rs`).
+const PARAMS_DECIDE: &[&str] = &["depth_metrics"];
+
+/// Every registered op has a float32 error model: on its toy example inputs, in both
+/// profiles, `Op::f32_model` returns a judgement (the trait's default, `Ok(None)`, would
+/// make `--precision f32` fail for it) that covers every output and gradient.
+#[test]
+fn every_op_has_a_float32_model() {
+    use liga_ref::profile::Profile;
+    use liga_ref::registry::ExampleSize;
+    for op in registry::all() {
+        for profile in Profile::ALL {
+            let params = op.default_params(profile);
+            let inputs = op
+                .example_inputs(&params, ExampleSize::Toy, 7, true)
+                .unwrap_or_else(|e| panic!("{} {profile:?}: {e}", op.name()));
+            let results = op.run(&params, &inputs, "toy").unwrap();
+            let judgement = op
+                .f32_model(&params, &inputs, &results)
+                .unwrap_or_else(|e| panic!("{} {profile:?}: {e}", op.name()))
+                .unwrap_or_else(|| panic!("op {} has no float32 error model", op.name()));
+            for name in results.keys() {
+                assert!(
+                    judgement.tensors.contains_key(name),
+                    "{} {profile:?}: the float32 model does not judge {name}",
+                    op.name()
+                );
+            }
+        }
+    }
+}
 
 fn committed() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures")
@@ -80,12 +101,9 @@ fn failures(case: &liga_ref::fixtures::Case, got: &TensorMap) -> Vec<String> {
 }
 
 #[test]
-fn every_case_of_a_modelled_op_carries_its_float32_tolerances() {
+fn every_case_carries_its_float32_tolerances() {
     for file in read_suite(&committed()).unwrap() {
         assert_eq!(file.schema_version, 2, "{}", file.op);
-        if !MODELLED.contains(&file.op.as_str()) {
-            continue;
-        }
         for (_, case) in file.cases() {
             let tol = case
                 .f32_tolerance
@@ -106,9 +124,9 @@ fn every_case_of_a_modelled_op_carries_its_float32_tolerances() {
 /// part of each model, which the python float32 variants complement with real float32
 /// arithmetic).
 #[test]
-fn a_float32_rounded_run_of_the_oracle_passes_every_modelled_case() {
+fn a_float32_rounded_run_of_the_oracle_passes_every_case() {
     for file in read_suite(&committed()).unwrap() {
-        if !MODELLED.contains(&file.op.as_str()) {
+        if PARAMS_DECIDE.contains(&file.op.as_str()) {
             continue;
         }
         let op = registry::by_name(&file.op).unwrap();

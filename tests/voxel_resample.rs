@@ -21,8 +21,8 @@ use liga_ref::voxel_grid::{project_grid, Frame, VoxelGrid};
 use liga_ref::voxel_resample::cases as vr_cases;
 use liga_ref::voxel_resample::op::cropped_p2;
 use liga_ref::voxel_resample::{
-    backward, forward, pixel_indices, projection_matrix, volume_indices, AxisRule, DepthRule,
-    PixelIndex, Validity, VolumeIndex, VoxelResampleParams,
+    backward, forward, forward_backward, pixel_indices, projection_matrix, volume_indices,
+    AxisRule, DepthRule, PixelIndex, Validity, VolumeIndex, VoxelResampleParams,
 };
 use liga_ref::Error;
 use ndarray::{Array3, Array4, Array5, ArrayD, Ix4, Ix5};
@@ -872,5 +872,85 @@ fn bev_merges_channel_major_height_minor() {
         for h in 0..4 {
             assert_eq!(out[[0, c * 4 + h, 1, 0]], (1000 * c + 100 * h + 10) as f64);
         }
+    }
+}
+
+/// `forward_backward` (what `run` calls when a cotangent is given: the inputs are
+/// checked once) gives the same bits as `forward` followed by `backward`, in both
+/// profiles; and it rejects what they reject.
+#[test]
+fn forward_backward_is_forward_then_backward_bit_for_bit() {
+    for s in [paper_setup(3), upstream_setup(4)] {
+        let out = forward(
+            s.v_st.view(),
+            s.f_sem.view(),
+            s.p_st.view(),
+            s.proj.view(),
+            &s.params,
+        )
+        .unwrap();
+        let mut rng = SeededRng::new(17);
+        let g = random(&mut rng, out.volume_3d.shape(), -1.0, 1.0)
+            .into_dimensionality::<Ix5>()
+            .unwrap();
+        let grads = backward(
+            s.v_st.view(),
+            s.f_sem.view(),
+            s.p_st.view(),
+            s.proj.view(),
+            &s.params,
+            g.view(),
+        )
+        .unwrap();
+        let (out2, grads2) = forward_backward(
+            s.v_st.view(),
+            s.f_sem.view(),
+            s.p_st.view(),
+            s.proj.view(),
+            &s.params,
+            g.view(),
+        )
+        .unwrap();
+        let bits = |a: &[f64]| a.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+        let flat = |a: &Array5<f64>| a.iter().copied().collect::<Vec<_>>();
+        assert_eq!(bits(&flat(&out.volume_3d)), bits(&flat(&out2.volume_3d)));
+        assert_eq!(out.valid, out2.valid);
+        assert_eq!(
+            bits(&flat(&grads.d_stereo_volume)),
+            bits(&flat(&grads2.d_stereo_volume))
+        );
+        let f4 = |a: &Array4<f64>| a.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+        assert_eq!(
+            f4(&grads.d_semantic_feature),
+            f4(&grads2.d_semantic_feature)
+        );
+        assert_eq!(
+            f4(&grads.d_depth_probability),
+            f4(&grads2.d_depth_probability)
+        );
+        let mut bad = g.clone();
+        bad[[0, 0, 0, 0, 0]] = f64::NAN;
+        let e = forward_backward(
+            s.v_st.view(),
+            s.f_sem.view(),
+            s.p_st.view(),
+            s.proj.view(),
+            &s.params,
+            bad.view(),
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("d_volume_3d"), "{e}");
+        let mut bad_v = s.v_st.clone();
+        bad_v[[0, 0, 0, 0, 0]] = f64::INFINITY;
+        let e = forward_backward(
+            bad_v.view(),
+            s.f_sem.view(),
+            s.p_st.view(),
+            s.proj.view(),
+            &s.params,
+            g.view(),
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("stereo_volume"), "{e}");
     }
 }

@@ -365,6 +365,25 @@ pub fn forward(
         &projection,
         params,
     )?;
+    forward_checked(
+        dims,
+        stereo_volume,
+        semantic_feature,
+        depth_probability,
+        projection,
+        params,
+    )
+}
+
+/// Eq. 2 on inputs [`check_inputs`] has accepted (`dims` is what it returned).
+fn forward_checked(
+    dims: Dims,
+    stereo_volume: ArrayView5<f64>,
+    semantic_feature: ArrayView4<f64>,
+    depth_probability: ArrayView4<f64>,
+    projection: ArrayView3<f64>,
+    params: &VoxelResampleParams,
+) -> Result<VoxelResampleOutput> {
     let (c_st, c_sem) = (dims.c_st, dims.c_sem);
     let c_out = c_st + c_sem;
     let (n_z, n_y, n_x) = params.grid.layout_dims();
@@ -471,6 +490,63 @@ pub fn backward(
         &projection,
         params,
     )?;
+    backward_checked(
+        dims,
+        semantic_feature,
+        depth_probability,
+        projection,
+        params,
+        d_volume_3d,
+    )
+}
+
+/// Forward and backward of Eq. 2 with the inputs checked once (the 1.4 GB of paper-size
+/// inputs are scanned for non-finite values once, not twice): the same results, bit for
+/// bit, as [`forward`] followed by [`backward`].
+pub fn forward_backward(
+    stereo_volume: ArrayView5<f64>,
+    semantic_feature: ArrayView4<f64>,
+    depth_probability: ArrayView4<f64>,
+    projection: ArrayView3<f64>,
+    params: &VoxelResampleParams,
+    d_volume_3d: ArrayView5<f64>,
+) -> Result<(VoxelResampleOutput, VoxelResampleGrads)> {
+    let dims = check_inputs(
+        &stereo_volume,
+        &semantic_feature,
+        &depth_probability,
+        &projection,
+        params,
+    )?;
+    let out = forward_checked(
+        dims,
+        stereo_volume.view(),
+        semantic_feature.view(),
+        depth_probability.view(),
+        projection.view(),
+        params,
+    )?;
+    let grads = backward_checked(
+        dims,
+        semantic_feature,
+        depth_probability,
+        projection,
+        params,
+        d_volume_3d,
+    )?;
+    Ok((out, grads))
+}
+
+/// The backward of Eq. 2 on inputs [`check_inputs`] has accepted; checks `d_volume_3d`.
+/// (Eq. 2 is linear in `V_st`, so its values do not enter; only its extents, in `dims`.)
+fn backward_checked(
+    dims: Dims,
+    semantic_feature: ArrayView4<f64>,
+    depth_probability: ArrayView4<f64>,
+    projection: ArrayView3<f64>,
+    params: &VoxelResampleParams,
+    d_volume_3d: ArrayView5<f64>,
+) -> Result<VoxelResampleGrads> {
     let (c_st, c_sem) = (dims.c_st, dims.c_sem);
     let c_out = c_st + c_sem;
     let (n_z, n_y, n_x) = params.grid.layout_dims();

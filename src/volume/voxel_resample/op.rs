@@ -9,7 +9,7 @@ use crate::profile::Profile;
 use crate::registry::{parse_params, reject_unknown_inputs, ExampleSize, Op, OpInfo, TensorDoc};
 use crate::rng::SeededRng;
 use crate::tensor::{from_flat, to_dyn, view, views_of, TensorMap, TensorViews};
-use crate::voxel_resample::{backward, f32_model, forward, DepthRule, VoxelResampleParams};
+use crate::voxel_resample::{f32_model, forward, forward_backward, DepthRule, VoxelResampleParams};
 use crate::Result;
 
 /// Eq. 2 in the registry.
@@ -166,16 +166,17 @@ impl Op for VoxelResampleOp {
         )?;
         let p_st = view::<Ix4>(inputs, "depth_probability", "(N, D_p, H_p, W_p)", source)?;
         let proj = view::<Ix3>(inputs, "projection", "(N, 3, 4)", source)?;
-        let out = forward(v_st.view(), f_sem.view(), p_st.view(), proj.view(), &p)?;
         let mut map = TensorMap::new();
-        if inputs.contains_key("d_volume_3d") {
+        let out = if inputs.contains_key("d_volume_3d") {
             let g = view::<Ix5>(
                 inputs,
                 "d_volume_3d",
                 "(N, C_st + C_sem, n_z, n_y, n_x)",
                 source,
             )?;
-            let grads = backward(
+            // One pass over the inputs' checks for both directions (same bits as
+            // `forward` then `backward`).
+            let (out, grads) = forward_backward(
                 v_st.view(),
                 f_sem.view(),
                 p_st.view(),
@@ -192,7 +193,10 @@ impl Op for VoxelResampleOp {
                 "d_depth_probability".into(),
                 to_dyn(grads.d_depth_probability),
             );
-        }
+            out
+        } else {
+            forward(v_st.view(), f_sem.view(), p_st.view(), proj.view(), &p)?
+        };
         map.insert("volume_3d".into(), to_dyn(out.volume_3d));
         map.insert("projected".into(), to_dyn(out.projected));
         map.insert("valid".into(), to_dyn(out.valid));

@@ -4,18 +4,20 @@
 //! (The float32 NumPy variants and the deliberately wrong ones are judged in
 //! `python/tests/test_float32.py`.)
 
-use std::collections::BTreeMap;
 use std::fs;
 use std::path::{Path, PathBuf};
 
 use liga_ref::fixtures::{render_suite, tensors_from_json, write_suite, FixtureFile};
-use liga_ref::float32::{F32Judgement, UNIT_ROUNDOFF};
+use liga_ref::float32::UNIT_ROUNDOFF;
 use liga_ref::registry;
 use liga_ref::tensor::TensorMap;
 use liga_ref::verify::{
     compare_tensor_f32, read_suite, render_reports, verify, CandidateFile, CandidateResult,
     Precision, VerifyOptions,
 };
+
+mod common;
+use common::{cli, committed, judgement_of, text, to_f32};
 
 /// Ops whose golden cases the float32-rounded oracle run below cannot judge faithfully:
 /// it rounds inputs and cotangents but not parameters, and these ops compare inputs with
@@ -51,37 +53,11 @@ fn every_op_has_a_float32_model() {
     }
 }
 
-fn committed() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures")
-}
-
 fn scratch(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("liga-ref-f32-{}-{name}", std::process::id()));
     let _ = fs::remove_dir_all(&dir);
     fs::create_dir_all(&dir).unwrap();
     dir
-}
-
-fn to_f32(map: &TensorMap) -> TensorMap {
-    map.iter()
-        .map(|(k, v)| (k.clone(), v.mapv(|x| x as f32 as f64)))
-        .collect()
-}
-
-fn judgement_of(case: &liga_ref::fixtures::Case) -> F32Judgement {
-    let shapes: BTreeMap<String, Vec<usize>> = case
-        .outputs
-        .iter()
-        .chain(case.gradients.iter())
-        .map(|(k, t)| (k.clone(), t.shape.clone()))
-        .collect();
-    F32Judgement::from_json(
-        case.f32_tolerance.as_ref().expect("a modelled op"),
-        &case.f32_unstable,
-        &shapes,
-        "case",
-    )
-    .unwrap()
 }
 
 /// Failing tensors of `got` against the case's float32 judgement.
@@ -291,22 +267,6 @@ fn tolerance_scale_is_refused_in_float32_mode() {
 #[test]
 fn the_unit_roundoff_is_half_the_float32_epsilon() {
     assert_eq!(UNIT_ROUNDOFF, f32::EPSILON as f64 / 2.0);
-}
-
-fn cli(args: &[&str]) -> std::process::Output {
-    std::process::Command::new(env!("CARGO_BIN_EXE_liga-ref"))
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .args(args)
-        .output()
-        .expect("the binary runs")
-}
-
-fn text(o: &std::process::Output) -> String {
-    format!(
-        "{}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
 }
 
 /// `compare --precision f32` derives the allowances from the given inputs: a

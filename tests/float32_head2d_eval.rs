@@ -3,41 +3,20 @@
 //! bounds hold for float32 evaluations, decisions planted at their margin are exempt and
 //! ones well away are not, and `compare --precision f32` judges the example inputs.
 
-use std::collections::BTreeMap;
-
 use liga_ref::fixtures::tensors_from_json;
 use liga_ref::float32::F32Judgement;
 use liga_ref::registry::{self, ExampleSize};
 use liga_ref::tensor::TensorMap;
 use liga_ref::verify::{compare_tensor_f32, read_suite};
 
+mod common;
+use common::to_f32;
+
 /// The ops of this file, fixture ids.
 const OPS: &[&str] = &["anchors_2d", "targets_2d", "assign_2d", "loss_2d"];
 
 fn committed() -> std::path::PathBuf {
     std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures")
-}
-
-fn to_f32(map: &TensorMap) -> TensorMap {
-    map.iter()
-        .map(|(k, v)| (k.clone(), v.mapv(|x| x as f32 as f64)))
-        .collect()
-}
-
-fn judgement_of(case: &liga_ref::fixtures::Case) -> F32Judgement {
-    let shapes: BTreeMap<String, Vec<usize>> = case
-        .outputs
-        .iter()
-        .chain(case.gradients.iter())
-        .map(|(k, t)| (k.clone(), t.shape.clone()))
-        .collect();
-    F32Judgement::from_json(
-        case.f32_tolerance.as_ref().expect("a modelled op"),
-        &case.f32_unstable,
-        &shapes,
-        "case",
-    )
-    .unwrap()
 }
 
 /// Failing tensors of `got` against `expected` under judgement `j`.
@@ -51,12 +30,6 @@ fn failures_of(j: &F32Judgement, expected: &TensorMap, got: &TensorMap) -> Vec<S
         }
     }
     out
-}
-
-fn expected_of(case: &liga_ref::fixtures::Case) -> TensorMap {
-    let mut expected = tensors_from_json(&case.outputs, "outputs").unwrap();
-    expected.extend(tensors_from_json(&case.gradients, "gradients").unwrap());
-    expected
 }
 
 #[test]
@@ -74,32 +47,6 @@ fn every_case_of_these_ops_carries_float32_tolerances() {
             names.sort();
             let covered: Vec<&String> = tol.keys().collect();
             assert_eq!(covered, names, "{op} case {}", case.id);
-        }
-    }
-}
-
-/// (a) Rounding every input and cotangent to float32, running the oracle, and rounding
-/// the results to float32 stays inside every case's allowance.
-#[test]
-fn a_float32_rounded_run_of_the_oracle_passes_every_case() {
-    for file in read_suite(&committed()).unwrap() {
-        if !OPS.contains(&file.op.as_str()) {
-            continue;
-        }
-        let op = registry::by_name(&file.op).unwrap();
-        for (group, case) in file.cases() {
-            let mut inputs = tensors_from_json(&case.inputs, "inputs").unwrap();
-            inputs.extend(tensors_from_json(&case.cotangents, "cotangents").unwrap());
-            let got = to_f32(&op.run(&group.params, &to_f32(&inputs), "f32").unwrap());
-            let bad = failures_of(&judgement_of(case), &expected_of(case), &got);
-            assert!(
-                bad.is_empty(),
-                "{} case {} ({}): {}",
-                file.op,
-                case.id,
-                case.name,
-                bad.join("; ")
-            );
         }
     }
 }

@@ -15,6 +15,9 @@ use liga_ref::registry::{self, ExampleSize};
 use liga_ref::tensor::TensorMap;
 use liga_ref::training::total_loss::{TotalLossParams, LOG_KEYS, TERM_NAMES};
 
+mod common;
+use common::{cli, committed, text, to_f32};
+
 fn scratch(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("liga-ref-f32h3-{}-{name}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
@@ -221,22 +224,6 @@ fn total_loss_computed_in_float32_stays_inside_the_model() {
 
 // ---------------------------------------------------------------- compare --precision f32
 
-fn cli(args: &[&str]) -> std::process::Output {
-    std::process::Command::new(env!("CARGO_BIN_EXE_liga-ref"))
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .args(args)
-        .output()
-        .expect("the binary runs")
-}
-
-fn text(o: &std::process::Output) -> String {
-    format!(
-        "{}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
-}
-
 /// `compare --precision f32` on `op`'s example inputs (`inputs` written by the CLI):
 /// `candidate(inputs)` must pass, and the same with `spoil` applied must fail.
 fn compare_through_the_cli(
@@ -343,16 +330,6 @@ fn uniform(j: &F32Judgement, name: &str) -> f64 {
 }
 
 // ---------------------------------------------------------------- fixtures, all four ops
-
-fn committed() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures")
-}
-
-fn to_f32(map: &TensorMap) -> TensorMap {
-    map.iter()
-        .map(|(k, v)| (k.clone(), v.mapv(|x| x as f32 as f64)))
-        .collect()
-}
 
 /// Every golden case of `op`: the oracle run on float32-rounded inputs, its results
 /// rounded to float32, stays inside the case's stored allowances (the input-rounding

@@ -5,7 +5,6 @@
 //! at its margin is flagged unstable and one away from it is not, and
 //! `compare --precision f32` judges the ops' example inputs through the CLI.
 
-use std::collections::BTreeMap;
 use std::f32::consts::{FRAC_PI_2, TAU};
 use std::fs;
 use std::path::{Path, PathBuf};
@@ -17,9 +16,8 @@ use liga_ref::tensor::{from_flat, TensorMap};
 use liga_ref::verify::{compare_tensor_f32, read_suite};
 use ndarray::{ArrayD, IxDyn};
 
-fn committed() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures")
-}
+mod common;
+use common::{cli, committed, judgement_of, text, to_f32};
 
 fn fixture(op: &str) -> FixtureFile {
     read_suite(&committed())
@@ -29,32 +27,10 @@ fn fixture(op: &str) -> FixtureFile {
         .unwrap_or_else(|| panic!("no fixture file for {op}"))
 }
 
-fn to_f32(map: &TensorMap) -> TensorMap {
-    map.iter()
-        .map(|(k, v)| (k.clone(), v.mapv(|x| x as f32 as f64)))
-        .collect()
-}
-
 fn case_inputs(case: &Case) -> TensorMap {
     let mut inputs = tensors_from_json(&case.inputs, "inputs").unwrap();
     inputs.extend(tensors_from_json(&case.cotangents, "cotangents").unwrap());
     inputs
-}
-
-fn judgement_of(case: &Case) -> F32Judgement {
-    let shapes: BTreeMap<String, Vec<usize>> = case
-        .outputs
-        .iter()
-        .chain(case.gradients.iter())
-        .map(|(k, t)| (k.clone(), t.shape.clone()))
-        .collect();
-    F32Judgement::from_json(
-        case.f32_tolerance.as_ref().expect("a modelled op"),
-        &case.f32_unstable,
-        &shapes,
-        "case",
-    )
-    .unwrap()
 }
 
 /// Failing tensors of `got` against the case's float32 judgement.
@@ -375,22 +351,6 @@ fn scratch(name: &str) -> PathBuf {
     let _ = fs::remove_dir_all(&dir);
     fs::create_dir_all(&dir).unwrap();
     dir
-}
-
-fn cli(args: &[&str]) -> std::process::Output {
-    std::process::Command::new(env!("CARGO_BIN_EXE_liga-ref"))
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .args(args)
-        .output()
-        .expect("the binary runs")
-}
-
-fn text(o: &std::process::Output) -> String {
-    format!(
-        "{}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
 }
 
 /// `compare --precision f32` on the op's toy example inputs: a float32-rounded oracle

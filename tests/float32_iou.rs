@@ -4,106 +4,25 @@
 //! exempt and ones away from it are not, and `compare --precision f32` judges the
 //! ops' example inputs.
 
-use std::collections::BTreeMap;
 use std::fs;
 use std::path::{Path, PathBuf};
 
 use liga_ref::boxes::Box3d;
-use liga_ref::fixtures::tensors_from_json;
-use liga_ref::float32::F32Judgement;
 use liga_ref::iou3d::f32_model::{pair_errors, rounding_errors};
 use liga_ref::iou3d::{iou_pair, Iou3dParams};
 use liga_ref::npz::{read_npz, write_npz};
 use liga_ref::profile::Profile;
 use liga_ref::registry;
 use liga_ref::tensor::TensorMap;
-use liga_ref::verify::{compare_tensor_f32, read_suite};
 
-/// The ops whose models this file tests.
-const OPS: &[&str] = &["iou3d_pairwise", "iou3d_elementwise", "iou_loss", "nms_bev"];
-
-fn committed() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures")
-}
+mod common;
+use common::{cli, text, to_f32};
 
 fn scratch(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("liga-ref-f32c-{}-{name}", std::process::id()));
     let _ = fs::remove_dir_all(&dir);
     fs::create_dir_all(&dir).unwrap();
     dir
-}
-
-fn to_f32(map: &TensorMap) -> TensorMap {
-    map.iter()
-        .map(|(k, v)| (k.clone(), v.mapv(|x| x as f32 as f64)))
-        .collect()
-}
-
-/// Failing tensors of `got` under judgement `j` against `expected`.
-fn failures(j: &F32Judgement, expected: &TensorMap, got: &TensorMap) -> Vec<String> {
-    let mut out = Vec::new();
-    for (name, e) in expected {
-        let t = &j.tensors[name];
-        let (cmp, _) = compare_tensor_f32(name, e, &got[name], &t.allowed, &t.unstable);
-        if !cmp.passed {
-            out.push(cmp.describe());
-        }
-    }
-    out
-}
-
-fn judgement_of(case: &liga_ref::fixtures::Case) -> F32Judgement {
-    let shapes: BTreeMap<String, Vec<usize>> = case
-        .outputs
-        .iter()
-        .chain(case.gradients.iter())
-        .map(|(k, t)| (k.clone(), t.shape.clone()))
-        .collect();
-    F32Judgement::from_json(
-        case.f32_tolerance.as_ref().expect("a modelled op"),
-        &case.f32_unstable,
-        &shapes,
-        "case",
-    )
-    .unwrap()
-}
-
-/// Every case of these ops carries allowances for every tensor, and the oracle run on
-/// inputs rounded to float32, its results rounded to float32, stays inside them (the
-/// input-rounding part of the model; the python float32 variants add float32
-/// arithmetic).
-#[test]
-fn a_float32_rounded_run_of_the_oracle_passes_every_case() {
-    let mut seen = 0;
-    for file in read_suite(&committed()).unwrap() {
-        if !OPS.contains(&file.op.as_str()) {
-            continue;
-        }
-        let op = registry::by_name(&file.op).unwrap();
-        for (group, case) in file.cases() {
-            let j = judgement_of(case);
-            let mut expected = tensors_from_json(&case.outputs, "outputs").unwrap();
-            expected.extend(tensors_from_json(&case.gradients, "gradients").unwrap());
-            let mut names: Vec<&String> = expected.keys().collect();
-            names.sort();
-            let covered: Vec<&String> = j.tensors.keys().collect();
-            assert_eq!(covered, names, "{} case {}", file.op, case.id);
-            let mut inputs = tensors_from_json(&case.inputs, "inputs").unwrap();
-            inputs.extend(tensors_from_json(&case.cotangents, "cotangents").unwrap());
-            let got = to_f32(&op.run(&group.params, &to_f32(&inputs), "f32").unwrap());
-            let bad = failures(&j, &expected, &got);
-            assert!(
-                bad.is_empty(),
-                "{} case {} ({}): {}",
-                file.op,
-                case.id,
-                case.name,
-                bad.join("; ")
-            );
-            seen += 1;
-        }
-    }
-    assert!(seen >= 20, "{seen}");
 }
 
 fn bx(a: [f64; 7]) -> Box3d {
@@ -151,22 +70,6 @@ fn a_contact_within_the_float32_error_is_unstable_and_one_a_millimetre_away_is_n
     let close = bx([2.0 + 1e-7, 0.3, 0.0, 2.0, 1.0, 2.0, 0.0]);
     let pe = judge(&close);
     assert!(pe.unstable && !pe.separated, "{pe:?}");
-}
-
-fn cli(args: &[&str]) -> std::process::Output {
-    std::process::Command::new(env!("CARGO_BIN_EXE_liga-ref"))
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .args(args)
-        .output()
-        .expect("the binary runs")
-}
-
-fn text(o: &std::process::Output) -> String {
-    format!(
-        "{}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
 }
 
 /// `compare --precision f32` on an op's toy example inputs: a float32-rounded oracle

@@ -3,7 +3,6 @@
 //! decisions planted at their margin (and not those well away), and `compare
 //! --precision f32` judges the op's toy example inputs through the CLI.
 
-use std::collections::BTreeMap;
 use std::fs;
 use std::path::{Path, PathBuf};
 
@@ -14,37 +13,14 @@ use liga_ref::tensor::TensorMap;
 use liga_ref::verify::{compare_tensor_f32, read_suite};
 use ndarray::{ArrayD, IxDyn};
 
-fn committed() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures")
-}
+mod common;
+use common::{cli, committed, judgement_of, text, to_f32};
 
 fn scratch(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("liga-ref-f32a-{}-{name}", std::process::id()));
     let _ = fs::remove_dir_all(&dir);
     fs::create_dir_all(&dir).unwrap();
     dir
-}
-
-fn to_f32(map: &TensorMap) -> TensorMap {
-    map.iter()
-        .map(|(k, v)| (k.clone(), v.mapv(|x| x as f32 as f64)))
-        .collect()
-}
-
-fn judgement_of(case: &Case) -> F32Judgement {
-    let shapes: BTreeMap<String, Vec<usize>> = case
-        .outputs
-        .iter()
-        .chain(case.gradients.iter())
-        .map(|(k, t)| (k.clone(), t.shape.clone()))
-        .collect();
-    F32Judgement::from_json(
-        case.f32_tolerance.as_ref().expect("a modelled op"),
-        &case.f32_unstable,
-        &shapes,
-        "case",
-    )
-    .unwrap()
 }
 
 /// Failing tensors of `got` (all of the case's results) against `j`.
@@ -109,22 +85,6 @@ fn rounded_oracle_passes_every_case(op_name: &str) {
             bad.join("; ")
         );
     }
-}
-
-fn cli(args: &[&str]) -> std::process::Output {
-    std::process::Command::new(env!("CARGO_BIN_EXE_liga-ref"))
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .args(args)
-        .output()
-        .expect("the binary runs")
-}
-
-fn text(o: &std::process::Output) -> String {
-    format!(
-        "{}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
 }
 
 /// (c): `compare --precision f32` on the op's toy example inputs (upstream profile, or

@@ -902,15 +902,17 @@ fn forward_backward_is_forward_then_backward_bit_for_bit() {
             g.view(),
         )
         .unwrap();
-        let (out2, grads2) = forward_backward(
-            s.v_st.view(),
-            s.f_sem.view(),
-            s.p_st.view(),
-            s.proj.view(),
-            &s.params,
-            g.view(),
-        )
-        .unwrap();
+        let both = |v: &Array5<f64>, g: &Array5<f64>| {
+            forward_backward(
+                v.view(),
+                s.f_sem.view(),
+                s.p_st.view(),
+                s.proj.view(),
+                &s.params,
+                g.view(),
+            )
+        };
+        let (out2, grads2) = both(&s.v_st, &g).unwrap();
         let bits = |a: &[f64]| a.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
         let flat = |a: &Array5<f64>| a.iter().copied().collect::<Vec<_>>();
         assert_eq!(bits(&flat(&out.volume_3d)), bits(&flat(&out2.volume_3d)));
@@ -930,27 +932,11 @@ fn forward_backward_is_forward_then_backward_bit_for_bit() {
         );
         let mut bad = g.clone();
         bad[[0, 0, 0, 0, 0]] = f64::NAN;
-        let e = forward_backward(
-            s.v_st.view(),
-            s.f_sem.view(),
-            s.p_st.view(),
-            s.proj.view(),
-            &s.params,
-            bad.view(),
-        )
-        .unwrap_err();
+        let e = both(&s.v_st, &bad).unwrap_err();
         assert!(e.to_string().contains("d_volume_3d"), "{e}");
         let mut bad_v = s.v_st.clone();
         bad_v[[0, 0, 0, 0, 0]] = f64::INFINITY;
-        let e = forward_backward(
-            bad_v.view(),
-            s.f_sem.view(),
-            s.p_st.view(),
-            s.proj.view(),
-            &s.params,
-            g.view(),
-        )
-        .unwrap_err();
+        let e = both(&bad_v, &g).unwrap_err();
         assert!(e.to_string().contains("stereo_volume"), "{e}");
     }
 }

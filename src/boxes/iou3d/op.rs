@@ -81,6 +81,23 @@ fn params_of(params: &serde_json::Value, source: &str) -> Result<Iou3dParams> {
     Ok(p)
 }
 
+/// `boxes_a` (`BOX_LAYOUT_N`) and `boxes_b` (`layout_b`) of `inputs` as boxes.
+fn box_inputs(
+    inputs: &TensorMap,
+    layout_b: &str,
+    source: &str,
+) -> Result<(Vec<Box3d>, Vec<Box3d>)> {
+    let a = boxes_from_rows(
+        "boxes_a",
+        take::<Ix2>(inputs, "boxes_a", BOX_LAYOUT_N, source)?.view(),
+    )?;
+    let b = boxes_from_rows(
+        "boxes_b",
+        take::<Ix2>(inputs, "boxes_b", layout_b, source)?.view(),
+    )?;
+    Ok((a, b))
+}
+
 /// The tensors of [`Iou3dPairwiseOp`].
 const IOU3D_PAIRWISE_TENSORS: &[TensorDoc] = &[
     TensorDoc::input("boxes_a", BOX_LAYOUT_N, "first boxes (canonical form)"),
@@ -138,14 +155,7 @@ impl Op for Iou3dPairwiseOp {
     ) -> Result<TensorMap> {
         let p = params_of(params, source)?;
         reject_unknown_inputs(self, inputs, source)?;
-        let a = boxes_from_rows(
-            "boxes_a",
-            take::<Ix2>(inputs, "boxes_a", BOX_LAYOUT_N, source)?.view(),
-        )?;
-        let b = boxes_from_rows(
-            "boxes_b",
-            take::<Ix2>(inputs, "boxes_b", BOX_LAYOUT_M, source)?.view(),
-        )?;
+        let (a, b) = box_inputs(inputs, BOX_LAYOUT_M, source)?;
         let mut out = TensorMap::new();
         out.insert("iou".into(), to_dyn(iou_pairwise(&p, &a, &b)?));
         if inputs.contains_key("d_iou") {
@@ -195,14 +205,7 @@ impl Op for Iou3dPairwiseOp {
     ) -> Result<Option<F32Judgement>> {
         let source = "float32 model";
         let p = params_of(params, source)?;
-        let a = boxes_from_rows(
-            "boxes_a",
-            take::<Ix2>(inputs, "boxes_a", BOX_LAYOUT_N, source)?.view(),
-        )?;
-        let b = boxes_from_rows(
-            "boxes_b",
-            take::<Ix2>(inputs, "boxes_b", BOX_LAYOUT_M, source)?.view(),
-        )?;
+        let (a, b) = box_inputs(inputs, BOX_LAYOUT_M, source)?;
         let d = match inputs.contains_key("d_iou") {
             true => Some(take::<Ix2>(inputs, "d_iou", "(N, M)", source)?),
             false => None,
@@ -238,14 +241,7 @@ impl Op for Iou3dElementwiseOp {
     ) -> Result<TensorMap> {
         let p = params_of(params, source)?;
         reject_unknown_inputs(self, inputs, source)?;
-        let a = boxes_from_rows(
-            "boxes_a",
-            take::<Ix2>(inputs, "boxes_a", BOX_LAYOUT_N, source)?.view(),
-        )?;
-        let b = boxes_from_rows(
-            "boxes_b",
-            take::<Ix2>(inputs, "boxes_b", BOX_LAYOUT_N, source)?.view(),
-        )?;
+        let (a, b) = box_inputs(inputs, BOX_LAYOUT_N, source)?;
         let iou = iou_elementwise(&p, &a, &b)?;
         let details: Vec<_> = a.iter().zip(&b).map(|(x, y)| iou_pair(&p, x, y)).collect();
         let mut out = TensorMap::new();
@@ -320,14 +316,7 @@ impl Op for Iou3dElementwiseOp {
     ) -> Result<Option<F32Judgement>> {
         let source = "float32 model";
         let p = params_of(params, source)?;
-        let a = boxes_from_rows(
-            "boxes_a",
-            take::<Ix2>(inputs, "boxes_a", BOX_LAYOUT_N, source)?.view(),
-        )?;
-        let b = boxes_from_rows(
-            "boxes_b",
-            take::<Ix2>(inputs, "boxes_b", BOX_LAYOUT_N, source)?.view(),
-        )?;
+        let (a, b) = box_inputs(inputs, BOX_LAYOUT_N, source)?;
         let d = match inputs.contains_key("d_iou") {
             true => Some(take::<Ix1>(inputs, "d_iou", "(N)", source)?),
             false => None,

@@ -15,7 +15,7 @@
 //!
 //! **Decisions, then values.** Which piece of the piecewise-smooth IoU a pair is on (which
 //! face bounds the overlap, which vertices the BEV polygon has) is decided on the exact
-//! real rectangles of the f64 parameters ([`exact`]); values and gradients are then
+//! real rectangles of the f64 parameters (the private module `exact`); values and gradients are then
 //! evaluated in f64 on that piece. Two BEV paths:
 //!
 //! * **equal headings** (`h_a == h_b`, the only case in which edges can coincide, corners

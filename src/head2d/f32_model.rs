@@ -603,7 +603,7 @@ fn target_e(p: &Loss2dParams, anchor: &Box2d, gt: &Box2d, t: &Box2d) -> [E; 4] {
     out
 }
 
-/// `loss-2d`. Focal terms: [`focal_errors`]; `L_cls = w Σ FL / N` with the sum bound.
+/// `loss-2d`. Focal terms: `focal_errors`; `L_cls = w Σ FL / N` with the sum bound.
 /// `B` by Eq. decode with `E`'s rules (`exp` 2u relative); `T` rounded (or widened); GIoU
 /// through the Lipschitz bound `L_x = i_h/U + I(h + i_h)/U² + (h + i_h)/E + U e_h/E²` per
 /// x-coordinate error (`h` the larger box height; `L_y` likewise) plus `12u (1 + (A_B +

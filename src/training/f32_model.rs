@@ -14,7 +14,7 @@
 //! err(d_t)     = 3u |λ_t d_L|     (λ rounded, d_L rounded, one product)
 //! ```
 //!
-//! The per-term parts times [`SAFETY`]. No decision: `L` is linear in its inputs.
+//! The per-term parts times [`SAFETY`](crate::float32::SAFETY). No decision: `L` is linear in its inputs.
 
 use ndarray::{Array0, ArrayD};
 

@@ -13,7 +13,7 @@
 //! err(dx) = u |dx|, err(dy), err(dz), err(rot) likewise             (rounded constants)
 //! ```
 //!
-//! times [`SAFETY`]. No decision: the op has no input, every element is a closed form of
+//! times [`SAFETY`](crate::float32::SAFETY). No decision: the op has no input, every element is a closed form of
 //! the parameters.
 
 use ndarray::{ArrayD, IxDyn};

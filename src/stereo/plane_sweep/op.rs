@@ -16,7 +16,7 @@ use crate::{Error, Result};
 pub struct PlaneSweepOp;
 
 /// `f·L` used for paper-sized example inputs: a typical KITTI calibration,
-/// |P2[0,3] − P3[0,3]| ≈ 384.38 px (f ≈ 721.54 px, L ≈ 0.53 m).
+/// `|P2[0,3] − P3[0,3]|` ≈ 384.38 px (f ≈ 721.54 px, L ≈ 0.53 m).
 pub const KITTI_FOCAL_BASELINE: f64 = 384.38;
 
 /// The KITTI input size the paper trains with (crop of the upper part), image pixels.

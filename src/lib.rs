@@ -67,6 +67,7 @@ pub mod head2d;
 pub mod head3d;
 pub mod imitation;
 pub mod stereo;
+pub mod trace;
 pub mod training;
 pub mod volume;
 

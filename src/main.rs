@@ -12,8 +12,8 @@ use liga_ref::profile::Profile;
 use liga_ref::registry::{self, ExampleSize, Op, Role};
 use liga_ref::tensor::views_of;
 use liga_ref::verify::{
-    compare_results, compare_tensor_f32, render_compare, render_reports, verify, Precision,
-    VerifyOptions,
+    analyse_errors_f32, compare_results, compare_tensor_f32, render_compare, render_error_analysis,
+    render_reports, verify, Precision, VerifyOptions,
 };
 use liga_ref::{cases, fixtures, npz, Error};
 
@@ -66,6 +66,12 @@ impl From<PrecisionArg> for Precision {
 enum SizeArg {
     Toy,
     Paper,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum StepArg {
+    Train,
+    Inference,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -201,6 +207,12 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Traces: a whole recorded step judged op by op (`check`), or the oracle's own
+    /// trace of one step (`generate`); spec/trace.md.
+    Trace {
+        #[command(subcommand)]
+        command: TraceCommand,
+    },
     /// KITTI evaluation (AP for 2D, BEV and 3D boxes, and AOS) of a detection directory
     /// against a ground-truth directory of KITTI label files (spec/evaluation.md).
     Eval {
@@ -219,10 +231,57 @@ enum Command {
     },
 }
 
+/// `liga-ref trace …` (spec/trace.md).
+#[derive(Subcommand)]
+enum TraceCommand {
+    /// Judge a recorded step op by op: each op of the pipeline graph run on the trace's
+    /// own inputs to it, every recorded output and gradient judged as `compare` does;
+    /// the first divergent op and where its error sits.
+    Check {
+        /// The trace (.npz with a `__trace__` header; spec/trace.md).
+        trace: PathBuf,
+        /// The recording's precision: f32 judges with each op's float32 error model
+        /// (elements float32 can flip are exempt and counted).
+        #[arg(long, value_enum, default_value = "f64")]
+        precision: PrecisionArg,
+        /// Print the report as JSON.
+        #[arg(long)]
+        json: bool,
+        /// Also chain the oracle through the graph from the trace's cut tensors and
+        /// report each recorded tensor's distance from the chained value (drift).
+        #[arg(long)]
+        chain: bool,
+        /// Write an HTML report (table, heat maps, per-axis profiles) into this directory.
+        #[arg(long)]
+        report: Option<PathBuf>,
+    },
+    /// Write the oracle's complete trace of one step (cut tensors drawn from the seed).
+    Generate {
+        /// Toy (tens of KB) or paper size.
+        #[arg(long, value_enum, default_value = "toy")]
+        size: SizeArg,
+        /// The seed.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// The profile (graph variant and parameters).
+        #[arg(long, value_enum, default_value = "upstream")]
+        profile: ProfileArg,
+        /// Training or inference step.
+        #[arg(long, value_enum, default_value = "train")]
+        step: StepArg,
+        /// Where to write the trace.
+        #[arg(long)]
+        out: PathBuf,
+    },
+}
+
 /// What a command concluded, when it did not fail with an error.
 enum Verdict {
     Ok,
     Failed,
+    /// Bad input reported as a verdict (exit 2), e.g. a trace node whose inputs the op
+    /// refused.
+    BadInput,
 }
 
 fn load_params(
@@ -253,19 +312,41 @@ fn run_command(cli: Cli) -> liga_ref::Result<Verdict> {
         Command::Generate { out, check } => {
             let suite = cases::suite()?;
             let rendered = fixtures::render_suite(&suite);
+            let trace_bytes = liga_ref::trace::generate::toy_fixture_bytes()?;
+            let trace_path = out.join(liga_ref::trace::generate::TOY_FIXTURE);
             if check {
                 fixtures::check_suite(&out, &rendered)?;
+                match std::fs::read(&trace_path) {
+                    Ok(bytes) if bytes == trace_bytes => {}
+                    Ok(_) => {
+                        return Err(Error::Drift(format!(
+                            "{} differs from the generator's output",
+                            trace_path.display()
+                        )))
+                    }
+                    Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+                        return Err(Error::Drift(format!("{} is missing", trace_path.display())))
+                    }
+                    Err(e) => return Err(Error::io(&trace_path, e)),
+                }
                 println!(
                     "{}: {} files match the generator byte for byte",
                     out.display(),
-                    rendered.len()
+                    rendered.len() + 1
                 );
             } else {
                 fixtures::write_suite(&out, &rendered)?;
+                let tmp = out.join(format!(
+                    ".{}.tmp-{}",
+                    liga_ref::trace::generate::TOY_FIXTURE,
+                    std::process::id()
+                ));
+                std::fs::write(&tmp, &trace_bytes).map_err(|e| Error::io(&tmp, e))?;
+                std::fs::rename(&tmp, &trace_path).map_err(|e| Error::io(&trace_path, e))?;
                 let cases: usize = suite.iter().map(|f| f.number_of_cases).sum();
                 println!(
-                    "wrote {} files ({} cases) to {}",
-                    rendered.len(),
+                    "wrote {} files ({} cases, and the toy trace) to {}",
+                    rendered.len() + 1,
                     cases,
                     out.display()
                 );
@@ -400,6 +481,7 @@ fn run_command(cli: Cli) -> liga_ref::Result<Verdict> {
                 Verdict::Failed
             })
         }
+        Command::Trace { command } => run_trace(command),
         Command::Eval {
             gt,
             det,
@@ -460,6 +542,84 @@ fn run_command(cli: Cli) -> liga_ref::Result<Verdict> {
                 .map(|(k, v)| format!("{k} {:?}", v.shape()))
                 .collect();
             println!("wrote {} ({})", out.display(), names.join(", "));
+            Ok(Verdict::Ok)
+        }
+    }
+}
+
+/// `liga-ref trace check|generate`.
+fn run_trace(command: TraceCommand) -> liga_ref::Result<Verdict> {
+    use liga_ref::trace;
+    match command {
+        TraceCommand::Check {
+            trace: path,
+            precision,
+            json,
+            chain,
+            report,
+        } => {
+            let options = trace::CheckOptions {
+                precision: precision.into(),
+                chain,
+            };
+            let result = trace::check_file(&path, options)?;
+            if json {
+                println!(
+                    "{}",
+                    serde_json::to_string_pretty(&trace::render_json(&result))
+                        .map_err(|e| Error::param("json", e.to_string()))?
+                );
+            } else {
+                print!("{}", trace::render_text(&result));
+            }
+            if let Some(dir) = report {
+                trace::report::write_report(&dir, &result)?;
+                if !json {
+                    println!("report: {}", dir.join("index.html").display());
+                }
+            }
+            let (pass, fail, _, bad) = result.counts();
+            Ok(if bad > 0 || pass + fail == 0 {
+                if pass + fail + bad == 0 {
+                    eprintln!("liga-ref: no node of the trace could be checked");
+                }
+                Verdict::BadInput
+            } else if fail > 0 {
+                Verdict::Failed
+            } else {
+                Verdict::Ok
+            })
+        }
+        TraceCommand::Generate {
+            size,
+            seed,
+            profile,
+            step,
+            out,
+        } => {
+            let size = match size {
+                SizeArg::Toy => ExampleSize::Toy,
+                SizeArg::Paper => ExampleSize::Paper,
+            };
+            let step = match step {
+                StepArg::Train => trace::Step::Train,
+                StepArg::Inference => trace::Step::Inference,
+            };
+            let profile: Profile = profile.into();
+            let header = trace::generate::header(profile, step, size, seed);
+            let mut writer = trace::TraceWriter::create(&out, &header)?;
+            let mut count = 0usize;
+            trace::generate::generate(profile, step, size, seed, &mut |name, array| {
+                count += 1;
+                writer.add(name, array)
+            })?;
+            writer.finish()?;
+            println!(
+                "wrote {} ({} step, {} profile, {count} tensors)",
+                out.display(),
+                step.name(),
+                profile
+            );
             Ok(Verdict::Ok)
         }
     }
@@ -531,6 +691,7 @@ fn compare_results_f32(
     );
     let mut all = true;
     let mut exempt_total = 0usize;
+    let mut analyses = String::new();
     for (name, e) in expected {
         let role = role_of(op, name);
         let is_gradient = role == Some(Role::Gradient);
@@ -555,6 +716,14 @@ fn compare_results_f32(
         };
         exempt_total += exempt;
         all &= cmp.passed;
+        if !cmp.passed && cmp.problem.is_none() {
+            if let Some(a) = got
+                .get(name)
+                .and_then(|g| analyse_errors_f32(e, g, &j.allowed, &j.unstable))
+            {
+                analyses.push_str(&render_error_analysis(name, &a));
+            }
+        }
         let worst = match (&cmp.problem, &cmp.worst) {
             (Some(p), _) => p.clone(),
             (None, Some(w)) => format!(
@@ -574,6 +743,7 @@ fn compare_results_f32(
             worst
         );
     }
+    print!("{analyses}");
     println!(
         "tolerance: float32 error model of `{}` (spec: {}); {exempt_total} element(s) exempt as float32-unstable",
         op.id(),
@@ -627,6 +797,7 @@ fn main() -> ExitCode {
     match std::panic::catch_unwind(move || run_command(cli)) {
         Ok(Ok(Verdict::Ok)) => ExitCode::SUCCESS,
         Ok(Ok(Verdict::Failed)) => ExitCode::from(1),
+        Ok(Ok(Verdict::BadInput)) => ExitCode::from(2),
         Ok(Err(Error::Drift(msg))) => {
             eprintln!("liga-ref: fixture drift: {msg}");
             ExitCode::from(1)

@@ -700,6 +700,9 @@ pub struct CompareRow {
     pub is_gradient: bool,
     /// The comparison (`problem` says `missing from …` when the candidate lacks it).
     pub comparison: TensorComparison,
+    /// Where the errors sit, for a tensor that failed its comparison (not for a
+    /// missing or misshapen one).
+    pub analysis: Option<ErrorAnalysis>,
 }
 
 /// What `liga-ref compare` (and `liga_ref.compare` in Python) reports.
@@ -762,15 +765,27 @@ pub fn compare_results(
         } else {
             tolerance
         };
-        let comparison = match got.tensor(name) {
-            Some(g) => compare_tensor(name, e, &g, tol),
+        let (comparison, analysis) = match got.tensor(name) {
+            Some(g) => {
+                let cmp = compare_tensor(name, e, &g, tol);
+                let analysis = if cmp.passed || cmp.problem.is_some() {
+                    None
+                } else {
+                    analyse_errors_f64(e, &g, tol)
+                };
+                (cmp, analysis)
+            }
             None if role == Some(Role::Intermediate) => continue,
-            None => TensorComparison::problem(name, format!("missing from {candidate}")),
+            None => (
+                TensorComparison::problem(name, format!("missing from {candidate}")),
+                None,
+            ),
         };
         rows.push(CompareRow {
             shape: e.shape().to_vec(),
             is_gradient,
             comparison,
+            analysis,
         });
     }
     Ok(CompareReport {
@@ -806,6 +821,11 @@ pub fn render_compare(report: &CompareReport) -> String {
             worst
         );
     }
+    for row in &report.rows {
+        if let Some(a) = &row.analysis {
+            out.push_str(&render_error_analysis(&row.comparison.name, a));
+        }
+    }
     let _ = writeln!(
         out,
         "tolerance: outputs atol {:e} rtol {:e}; gradients atol {:e} rtol {:e}",
@@ -814,6 +834,229 @@ pub fn render_compare(report: &CompareReport) -> String {
         report.gradient_tolerance.atol,
         report.gradient_tolerance.rtol
     );
+    out
+}
+
+/// How many out-of-allowance elements [`analyse_errors`] lists.
+pub const FIRST_LISTED: usize = 8;
+
+/// One element out of its allowance, for listings.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ElementError {
+    /// Row-major multi-index.
+    pub index: Vec<usize>,
+    /// The oracle's value.
+    pub expected: f64,
+    /// The candidate's value.
+    pub got: f64,
+    /// What the tolerance allowed there.
+    pub allowed: f64,
+}
+
+/// Where the errors of one tensor sit (issue 22, shared by `liga-ref compare` and
+/// `liga-ref trace check`): the number of elements out of their allowance and exempt,
+/// the first few of them (row-major order), and for each axis the profile of
+/// `|err| / allowed` reduced by max over the other axes, so that a border column, one
+/// depth plane or one box shows without opening the data. Exempt elements count in
+/// `exempt` only; a non-finite expected value not matched exactly, or an error where
+/// nothing is allowed, has ratio `inf`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ErrorAnalysis {
+    /// The tensor's shape.
+    pub shape: Vec<usize>,
+    /// Elements out of their allowance.
+    pub out_of_allowance: usize,
+    /// Elements exempt (float32-unstable), not judged.
+    pub exempt: usize,
+    /// The first [`FIRST_LISTED`] elements out of allowance, in row-major order.
+    pub first: Vec<ElementError>,
+    /// `axis_profiles[k][i]`: the largest `|err| / allowed` over the elements whose
+    /// index on axis `k` is `i` (0 where every such element is exempt).
+    pub axis_profiles: Vec<Vec<f64>>,
+}
+
+/// The ratio `|got − expected| / allowed` of one element, as the comparison judges it
+/// (see [`compare_tensor`]): non-finite expected values must match exactly.
+pub fn error_ratio(expected: f64, got: f64, allowed: f64) -> f64 {
+    if !expected.is_finite() {
+        return if same_non_finite(expected, got) {
+            0.0
+        } else {
+            f64::INFINITY
+        };
+    }
+    let err = (got - expected).abs();
+    if err.is_nan() {
+        f64::INFINITY
+    } else if err == 0.0 {
+        0.0
+    } else if allowed > 0.0 {
+        err / allowed
+    } else {
+        f64::INFINITY
+    }
+}
+
+/// [`ErrorAnalysis`] of `got` against `expected`; `rule(flat, expected)` gives the
+/// allowance at a row-major position and whether it is exempt (as in the comparison).
+/// `None` when the shapes differ (the comparison reports that).
+pub fn analyse_errors<S: ndarray::Data<Elem = f64>>(
+    expected: &ArrayD<f64>,
+    got: &ndarray::ArrayBase<S, ndarray::IxDyn>,
+    rule: impl Fn(usize, f64) -> (f64, bool),
+) -> Option<ErrorAnalysis> {
+    if expected.shape() != got.shape() {
+        return None;
+    }
+    let shape = expected.shape().to_vec();
+    let mut a = ErrorAnalysis {
+        shape: shape.clone(),
+        out_of_allowance: 0,
+        exempt: 0,
+        first: Vec::new(),
+        axis_profiles: shape.iter().map(|&n| vec![0.0; n]).collect(),
+    };
+    let mut index = vec![0usize; shape.len()];
+    for (flat, (&e, &g)) in expected.iter().zip(got.iter()).enumerate() {
+        if flat > 0 {
+            // Row-major increment of the multi-index.
+            for k in (0..index.len()).rev() {
+                index[k] += 1;
+                if index[k] < shape[k] {
+                    break;
+                }
+                index[k] = 0;
+            }
+        }
+        let (allowed, exempt) = rule(flat, e);
+        if exempt {
+            a.exempt += 1;
+            continue;
+        }
+        let ratio = error_ratio(e, g, allowed);
+        for (k, &i) in index.iter().enumerate() {
+            let slot = &mut a.axis_profiles[k][i];
+            if ratio > *slot {
+                *slot = ratio;
+            }
+        }
+        if ratio > 1.0 {
+            a.out_of_allowance += 1;
+            if a.first.len() < FIRST_LISTED {
+                a.first.push(ElementError {
+                    index: index.clone(),
+                    expected: e,
+                    got: g,
+                    allowed,
+                });
+            }
+        }
+    }
+    Some(a)
+}
+
+/// [`analyse_errors`] under an f64 tolerance.
+pub fn analyse_errors_f64<S: ndarray::Data<Elem = f64>>(
+    expected: &ArrayD<f64>,
+    got: &ndarray::ArrayBase<S, ndarray::IxDyn>,
+    tol: Tolerance,
+) -> Option<ErrorAnalysis> {
+    analyse_errors(expected, got, |_, e| (tol.allowed(e), false))
+}
+
+/// [`analyse_errors`] under a float32 allowance with its exempt positions.
+pub fn analyse_errors_f32<S: ndarray::Data<Elem = f64>>(
+    expected: &ArrayD<f64>,
+    got: &ndarray::ArrayBase<S, ndarray::IxDyn>,
+    allowed: &Allowance,
+    unstable: &std::collections::BTreeSet<usize>,
+) -> Option<ErrorAnalysis> {
+    if let Allowance::PerElement(p) = allowed {
+        if p.shape() != expected.shape() {
+            return None;
+        }
+    }
+    let allowed = match allowed {
+        Allowance::PerElement(p) => Allowance::PerElement(p.as_standard_layout().into_owned()),
+        other => other.clone(),
+    };
+    analyse_errors(expected, got, |flat, _| {
+        (allowed.at(flat), unstable.contains(&flat))
+    })
+}
+
+/// The runs of consecutive indices where `profile` exceeds 1, as `a..=b` ranges (at
+/// most `max_runs`, then `…`).
+pub fn runs_over_one(profile: &[f64], max_runs: usize) -> String {
+    let mut runs: Vec<(usize, usize)> = Vec::new();
+    for (i, &r) in profile.iter().enumerate() {
+        if r > 1.0 {
+            match runs.last_mut() {
+                Some((_, b)) if *b + 1 == i => *b = i,
+                _ => runs.push((i, i)),
+            }
+        }
+    }
+    let mut parts: Vec<String> = runs
+        .iter()
+        .take(max_runs)
+        .map(|&(a, b)| {
+            if a == b {
+                format!("{a}")
+            } else {
+                format!("{a}..={b}")
+            }
+        })
+        .collect();
+    if runs.len() > max_runs {
+        parts.push("…".into());
+    }
+    parts.join(", ")
+}
+
+/// The text block `liga-ref compare` and `liga-ref trace check` print under a failing
+/// tensor: counts, the first elements out of allowance, and per axis where the ratio
+/// exceeds 1 and where it peaks.
+pub fn render_error_analysis(name: &str, a: &ErrorAnalysis) -> String {
+    let mut out = String::new();
+    let total: usize = a.shape.iter().product();
+    let _ = writeln!(
+        out,
+        "  {name} {:?}: {} of {} element(s) out of allowance, {} exempt",
+        a.shape, a.out_of_allowance, total, a.exempt
+    );
+    for e in &a.first {
+        let _ = writeln!(
+            out,
+            "    {name}{:?}: expected {:e}, got {:e}, |err| {:e}, allowed {:e}",
+            e.index,
+            e.expected,
+            e.got,
+            (e.got - e.expected).abs(),
+            e.allowed
+        );
+    }
+    if a.out_of_allowance > a.first.len() {
+        let _ = writeln!(out, "    … {} more", a.out_of_allowance - a.first.len());
+    }
+    for (k, p) in a.axis_profiles.iter().enumerate() {
+        let over = p.iter().filter(|&&r| r > 1.0).count();
+        let (peak_at, peak) =
+            p.iter().enumerate().fold(
+                (0, -1.0f64),
+                |(bi, b), (i, &r)| if r > b { (i, r) } else { (bi, b) },
+            );
+        let _ = writeln!(
+            out,
+            "    axis {k} (size {}): |err|/allowed > 1 at {} of {} [{}]; peak {:.3e} at {}",
+            p.len(),
+            over,
+            p.len(),
+            runs_over_one(p, 6),
+            peak.max(0.0),
+            peak_at
+        );
+    }
     out
 }
 

@@ -1,0 +1,26 @@
+//! Traces (issue 22, `spec/trace.md`): one recorded LIGA-Stereo step of another
+//! implementation, judged op by op.
+//!
+//! - [`graph`]: the pipeline graph of a training and an inference step, both profiles,
+//!   written once;
+//! - [`format`]: the `.npz` trace file (members `<node>/<tensor>`, header `__trace__`);
+//! - [`check`]: `liga-ref trace check` (each op on the trace's own inputs, judged as
+//!   `compare` judges; the first divergent op; where the error sits; `--chain`);
+//! - [`generate`]: `liga-ref trace generate`, the oracle's own complete trace;
+//! - [`report`]: the HTML report with heat maps and per-axis profiles.
+
+pub mod check;
+pub mod format;
+pub mod generate;
+pub mod graph;
+pub mod report;
+
+pub use check::{check_trace, render_json, render_text, CheckOptions, Status, TraceReport};
+pub use format::{read_trace, Header, Trace, TraceWriter};
+pub use graph::{graph, Graph, Node, Source, Step};
+
+/// Reads and checks the trace at `path` (see [`check_trace`]).
+pub fn check_file(path: &std::path::Path, options: CheckOptions) -> crate::Result<TraceReport> {
+    let trace = read_trace(path)?;
+    check_trace(&trace, &path.display().to_string(), options)
+}

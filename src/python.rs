@@ -398,6 +398,47 @@ fn fixtures<'py>(py: Python<'py>, op: &str) -> PyResult<Bound<'py, PyList>> {
     Ok(list)
 }
 
+/// Checks the trace file at `path` (`liga-ref trace check`, spec/trace.md): returns
+/// `(report, text)`, the report as a dict (what `trace check --json` prints) and the
+/// text `trace check` prints. `precision` is `"f64"` or `"f32"`; `chain=True` adds the
+/// drift from the oracle's chained values; `report_dir` also writes the HTML report.
+/// The Python wrapper `liga_ref.trace.check` calls this.
+#[pyfunction]
+#[pyo3(signature = (path, precision = "f64", chain = false, report_dir = None))]
+fn trace_check<'py>(
+    py: Python<'py>,
+    path: &str,
+    precision: &str,
+    chain: bool,
+    report_dir: Option<&str>,
+) -> PyResult<(Bound<'py, PyAny>, String)> {
+    let precision = match precision {
+        "f64" => crate::verify::Precision::F64,
+        "f32" => crate::verify::Precision::F32,
+        other => {
+            return Err(Error::new_err(format!(
+                "precision must be \"f64\" or \"f32\", got {other:?}"
+            )))
+        }
+    };
+    let path = std::path::PathBuf::from(path);
+    let report_dir = report_dir.map(std::path::PathBuf::from);
+    let (json, text) = py.detach(|| {
+        guarded(|| {
+            let options = crate::trace::CheckOptions { precision, chain };
+            let report = crate::trace::check_file(&path, options)?;
+            if let Some(dir) = &report_dir {
+                crate::trace::report::write_report(dir, &report)?;
+            }
+            Ok((
+                crate::trace::render_json(&report),
+                crate::trace::render_text(&report),
+            ))
+        })
+    })?;
+    Ok((py_of_json(py, &json)?, text))
+}
+
 /// The module.
 #[pymodule]
 fn liga_ref(m: &Bound<'_, PyModule>) -> PyResult<()> {
@@ -409,5 +450,6 @@ fn liga_ref(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(run, m)?)?;
     m.add_function(wrap_pyfunction!(compare, m)?)?;
     m.add_function(wrap_pyfunction!(fixtures, m)?)?;
+    m.add_function(wrap_pyfunction!(trace_check, m)?)?;
     Ok(())
 }

@@ -1,0 +1,542 @@
+"""One LIGA-Stereo step in NumPy, op by op, recorded as a `liga-ref` trace (issue 22).
+
+The step is built from the independent NumPy variants of every op that already live in
+python/ (python/*_numpy.py and the float32 variants of python/tests/f32_*.py and
+python/tests/test_float32.py, each written from its op's spec page and judged on every
+golden case by `liga-ref verify`). It is not a transcription of the Rust: the same code
+that the fixtures judge case by case here computes one whole step, every op fed by the
+tensors its predecessors produced.
+
+Precision: the float32 variants run as they are (`precision="f32"`: every input, parameter
+and intermediate float32). For `precision="f64"` the same source is executed with its
+working type `F32` bound to float64, so the float64 step is the same code at the other
+precision (`load_variants`).
+
+The network's own layers (feature extractor, cost aggregation, 3D convolution, BEV
+backbone, heads: the cut points of spec/trace.md) are toy stand-ins: seeded linear maps
+(1x1 convolutions), with their transposes in the backward, so that every cotangent in
+the trace is the true gradient of the step's total loss `L` through the toy network.
+
+`train_step(seed, precision, bug)` and `inference_step(...)` return a
+`liga_ref.trace.Recorder`; `BUGS` lists the planted bugs (one per stage), each a
+plausible porting mistake in one op, which `liga-ref trace check` must name as the first
+divergent op with no other op flagged (python/tests/test_trace.py; the measured table is
+in spec/trace.md).
+
+Profile: upstream (its toy parameters below). The upstream profile is the one in which
+every planted bug of the issue exists: the paper profile has no dw/dh clamp in L_2d.
+"""
+
+from __future__ import annotations
+
+import copy
+import importlib
+import importlib.util
+import math
+import sys
+import types
+from pathlib import Path
+from typing import Any, Callable, Dict, Optional, Tuple
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+TESTS = HERE / "tests"
+for _p in (HERE, TESTS):
+    if str(_p) not in sys.path:
+        sys.path.insert(0, str(_p))
+
+_TRACE_PATH = HERE / "liga_ref" / "trace.py"
+
+
+def trace_module():
+    """`liga_ref.trace` (the installed package's, else python/liga_ref/trace.py by path, so
+    the step runs without the native module)."""
+    try:
+        from liga_ref import trace  # type: ignore
+
+        return trace
+    except ImportError:
+        pass
+    name = "liga_ref_trace_standalone"
+    if name in sys.modules:
+        return sys.modules[name]
+    spec = importlib.util.spec_from_file_location(name, _TRACE_PATH)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+# ---------------------------------------------------------------- the variants, at either precision
+
+# op (snake case, as the fixtures) -> the file defining its runner
+_VARIANT_FILES = ["test_float32", "f32_stereo_depth", "f32_imitation_boxes", "f32_head2d_eval", "f32_head3d", "f32_iou"]
+_CACHE: Dict[str, Dict[str, Any]] = {}
+
+
+def _module_at(stem: str, precision: str):
+    if precision == "f32":
+        return importlib.import_module(stem)
+    name = f"{stem}__f64"
+    if name in sys.modules:
+        return sys.modules[name]
+    path = TESTS / f"{stem}.py"
+    src = path.read_text()
+    assert src.count("F32 = np.float32") == 1, f"{path}: expected one `F32 = np.float32` binding"
+    src = src.replace("F32 = np.float32", "F32 = np.float64")
+    mod = types.ModuleType(name)
+    mod.__file__ = str(path)
+    sys.modules[name] = mod
+    exec(compile(src, str(path), "exec"), mod.__dict__)
+    return mod
+
+
+def load_variants(precision: str) -> Dict[str, Any]:
+    """{op: runner factory} of every op's variants at `precision` ("f32" or "f64"), and the
+    modules under "_modules"."""
+    if precision in _CACHE:
+        return _CACHE[precision]
+    runners: Dict[str, Any] = {}
+    modules = {}
+    for stem in _VARIANT_FILES:
+        mod = _module_at(stem, precision)
+        modules[stem] = mod
+        own = getattr(mod, "RUNNERS")
+        for op, r in own.items():
+            # test_float32's RUNNERS also collects the float32 plugins: keep each op's own file's
+            if stem == "test_float32" and op not in ("plane_sweep", "depth_loss", "bev", "imitation_adapter"):
+                continue
+            runners[op] = r
+    runners["_modules"] = modules
+    _CACHE[precision] = runners
+    return runners
+
+
+class _Case:
+    def __init__(self, inputs, cotangents):
+        self.id = "trace"
+        self.name = "trace"
+        self.inputs = inputs
+        self.cotangents = cotangents
+        self.flags = []
+
+
+class _Group:
+    def __init__(self, params):
+        self.params = params
+        self.profile = params.get("profile", "upstream") if isinstance(params, dict) else "upstream"
+
+
+class _OneCase:
+    """A fixture of one case, the shape the variant runners iterate."""
+
+    def __init__(self, params, inputs, cotangents):
+        self.group = _Group(params)
+        self.case = _Case(inputs, cotangents)
+
+    def cases(self):
+        yield self.group, self.case
+
+
+def run_variant(runners, op: str, variant: str, params, inputs, cotangents=None):
+    """(outputs, gradients) of one op's variant on one set of inputs."""
+    (result,) = runners[op](variant)(_OneCase(copy.deepcopy(params), dict(inputs), dict(cotangents or {})))
+    return result["outputs"], result.get("gradients", {})
+
+
+# ---------------------------------------------------------------- toy parameters (upstream profile)
+
+# Image 16 x 32 px; LiDAR box x in [2, 6], y in [-2, 2], z in [-1, 1]; 0.5 m BEV cells
+# (dyadic: the target-assignment tie below is exact in f64 and float32).
+IMAGE = (16, 32)
+P2 = np.array([[16.0, 0.0, 16.0, 0.0], [0.0, 16.0, 8.0, 0.0], [0.0, 0.0, 1.0, 0.0]])
+FOCAL_BASELINE = 8.0  # f L in image pixels
+DEPTH_RANGE = (2.0, 6.8)
+ANCHOR_RANGE = [2.25, -1.75, -1.0, 5.75, 1.75, 1.0]  # corner-aligned anchors at the voxel centres
+CLASSES = [
+    {"name": "Car", "size": [1.5, 0.75, 0.5], "bottom_z": -0.5},
+    {"name": "Pedestrian", "size": [0.5, 0.5, 0.75], "bottom_z": -0.5},
+    {"name": "Cyclist", "size": [1.0, 0.5, 0.75], "bottom_z": -0.5},
+]
+CODER = {"profile": "upstream", "frame": "lidar", "wrap_angle": True, "size_floor": 1e-05}
+
+TRAIN_PARAMS: Dict[str, Dict[str, Any]] = {
+    "plane-sweep": {"profile": "upstream", "depth_bins": {"z_min": 2.0, "v_d": 0.8, "count": 6, "offset": 0.5}, "feature_stride": 1.0, "subsample": 4, "border": "upstream_cuda"},
+    "prob-volume": {"profile": "upstream", "scale": [4, 4, 4]},
+    "voxel-resample": {
+        "profile": "upstream",
+        "grid": {"frame": "lidar", "origin": [2.0, -2.0, -1.0], "voxel_size": [0.5, 0.5, 0.25], "shape": [8, 8, 8]},
+        "stereo": {"u": {"align_corners": {"lo": 0.0, "hi": 31.0}}, "v": {"align_corners": {"lo": 0.0, "hi": 15.0}}, "depth": {"align_corners": {"lo": 2.0, "hi": 6.8}}},
+        "semantic": {"u": {"align_corners": {"lo": 0.0, "hi": 31.0}}, "v": {"align_corners": {"lo": 0.0, "hi": 15.0}}},
+        "probability": {"u": {"align_corners": {"lo": 0.0, "hi": 31.0}}, "v": {"align_corners": {"lo": 0.0, "hi": 15.0}}, "depth": {"align_corners": {"lo": 2.0, "hi": 6.8}}},
+        "validity": {"upstream": {"width": 30.0, "height": 16.0, "z_lo": 2.0, "z_hi": 6.8}},
+    },
+    "bev": {"profile": "upstream", "vertical_axis": 2, "factor": 4},
+    "imitation-mask": {"profile": "upstream", "range": ANCHOR_RANGE, "grid": [8, 8], "positions": "anchor_grid", "height": "bev_only", "boundary": {"strict_with_margin": {"margin": 9.999999747378752e-06}}},
+    "imitation-scale-update:bev": {"momentum": 0.99, "min_cells": 10},
+    "imitation-scale-update:volume": {"momentum": 0.99, "min_cells": 10},
+    "imitation": {
+        pair: {"profile": "upstream", "relu": False, "norm": "half_mean_over_channels", "normaliser": {"clamped_count_over_batch": {"min_count": 10.0}}, "scale": "given"}
+        for pair in ("bev", "volume")
+    },
+    "anchors": {"profile": "upstream", "range": ANCHOR_RANGE, "grid": [8, 8], "positions": "corner_aligned", "classes": CLASSES, "rotations": [0.0, 1.57]},
+    "target-assign": {"profile": "upstream", "matched": [0.6, 0.5, 0.5], "unmatched": [0.45, 0.35, 0.35], "matching": "nearest_bev", "coder": CODER},
+    "det-loss": {
+        "profile": "upstream", "alpha": 0.25, "gamma": 2.0, "reg_loss": {"smooth_l1": {"beta": 1.0 / 9.0}}, "code_weights": [1.0] * 7,
+        "dir_offset": 0.78539, "normaliser": {"upstream": {"clamp": 10.0}}, "weights": {"cls": 1.0, "reg_l1": 0.5, "reg_iou": 1.0, "dir": 0.2},
+        "coder": CODER, "iou": {"profile": "upstream", "union_floor": 1e-06},
+    },
+    "targets-2d": {"profile": "upstream", "image_size": list(IMAGE), "extent": "grid", "grid_points": 7, "near_plane": 0.01, "division": "rect_depth"},
+    "anchors-2d": {"profile": "upstream", "image_size": list(IMAGE), "strides": [4, 8, 16, 32, 64], "anchor_scale": 16.0, "center_offset": 0.0},
+    "assign-2d": {"profile": "upstream", "topk": 9, "inside_margin": 0.01, "std_ddof": 1, "union_floor": 1e-06, "num_classes": 3},
+    "loss-2d": {
+        "profile": "upstream", "num_classes": 3, "alpha": 0.25, "gamma": 2.0, "cls_weight": 1.0, "bbox_weight": 2.0, "centerness_weight": 1.0,
+        "target_stds": [0.1, 0.1, 0.2, 0.2], "wh_ratio_clip": 0.016, "giou_eps": 1e-06, "centerness_sum_floor": 1e-12,
+    },
+    "depth-loss": {"profile": "upstream", "depth_bins": {"z_min": 2.0, "v_d": 0.2, "count": 24, "offset": 0.5}, "valid_min": 2.0, "valid_max": 6.8, "target": {"kind": "bilinear"}},
+    "total-loss": {"profile": "upstream", "assembly": "upstream", "lambda_depth": 1.0, "lambda_cls": 1.0, "lambda_reg_l1": 0.5, "lambda_reg_iou": 1.0, "lambda_dir": 0.2, "lambda_im": 1.0, "lambda_2d": 1.0},
+}
+
+INFERENCE_PARAMS: Dict[str, Dict[str, Any]] = {
+    "anchors": TRAIN_PARAMS["anchors"],
+    "decode-detections": {"profile": "upstream", "coder": CODER, "dir_offset": 0.78539, "dir_limit_offset": 0.0, "num_dir_bins": 2, "wrap_heading": False},
+    "nms-bev": {"profile": "upstream", "score_thresh": 0.1, "pre_max_size": 4096, "post_max_size": 500, "iou_thresh": 0.25, "union_floor": 1e-08},
+}
+
+# The pipeline order of the nodes (spec/trace.md's graph, training then inference).
+TRAIN_ORDER = [
+    "plane-sweep", "prob-volume", "voxel-resample", "bev", "imitation-mask", "imitation-scale-update:bev", "imitation-scale-update:volume",
+    "imitation", "anchors", "target-assign", "det-loss", "targets-2d", "anchors-2d", "assign-2d", "loss-2d", "depth-loss", "total-loss",
+]
+INFERENCE_ORDER = ["anchors", "decode-detections", "nms-bev"]
+
+# ---------------------------------------------------------------- planted bugs
+
+# name -> (node it is planted in, stage, what is wrong, {precision: None | reason the
+# bug is out of that precision's reach}). `train_step(bug=name)` plants it.
+BUGS: Dict[str, Tuple[str, str]] = {
+    "half_pixel_shift": ("plane-sweep", "Eq. 1: sample columns moved by half a pixel (pixel centres instead of corners)"),
+    "p_st_wrong_axis": ("prob-volume", "P_st: softmax over the image rows instead of the depth levels"),
+    "bev_merge_transposed": ("bev", "F_BEV: pooled heights merged height-major (h' C + c) instead of channel-major"),
+    "imitation_normaliser": ("imitation", "Eq. 4: normalised by N_pos instead of max(N_pos, 10) per batch"),
+    "assign_tie_flipped": ("target-assign", "target assignment: an anchor tied between two boxes takes the last instead of the first"),
+    "assign_no_forced": ("target-assign", "target assignment: the forced matches (each box's best anchors) left out"),
+    "l2d_missing_clamp": ("loss-2d", "L_2d: no dw/dh clamp (and no target widening) in DeltaXYWH"),
+    "depth_all_pixels": ("depth-loss", "L_depth: averaged over every pixel instead of the N_gt valid ones"),
+    "wrong_lambda": ("total-loss", "Eq. 5: lambda_reg^L1 and lambda_dir swapped (0.2 and 0.5)"),
+    "nms_threshold": ("nms-bev", "NMS: IoU threshold 0.5 instead of 0.25"),
+}
+INFERENCE_BUGS = {"nms_threshold"}
+
+
+def _last_argmax(a, axis=None):
+    """argmax that breaks ties by the LAST maximum (the planted tie bug)."""
+    flipped = np.flip(a, axis=axis)
+    return a.shape[axis] - 1 - np.argmax(flipped, axis=axis)
+
+
+# ---------------------------------------------------------------- the data and the toy network
+
+
+def _gt_boxes():
+    """LiDAR boxes [x, y, z, dx, dy, dz, heading] and classes 1..3. Two cars 0.5 m apart on
+    either side of the anchor at (3.25, 0.25): equal IoU with both (an exact tie)."""
+    boxes = np.array(
+        [
+            [3.0, 0.25, -0.25, 1.5, 0.75, 0.5, 0.0],
+            [3.5, 0.25, -0.25, 1.5, 0.75, 0.5, 0.0],
+            [4.75, -1.25, -0.125, 0.5, 0.5, 0.75, 0.3],
+            [5.1, 1.1, -0.125, 1.0, 0.5, 0.75, -0.2],  # best IoU 0.42 < 0.5: positive only as a forced match
+        ]
+    )
+    classes = np.array([1.0, 1.0, 2.0, 3.0])
+    return boxes, classes
+
+
+def _lidar_to_camera(p):
+    return np.stack([-p[..., 1], -p[..., 2], p[..., 0]], axis=-1)
+
+
+def _depth_gt(rng, boxes):
+    """A sparse LiDAR depth map (1, H, W): a ground plane and the boxes' fronts, ~40 % of
+    the pixels, a few beyond the valid range."""
+    h, w = IMAGE
+    d = np.zeros((1, h, w))
+    take = rng.random((h, w)) < 0.4
+    base = rng.uniform(2.1, 6.7, size=(h, w))
+    base[rng.random((h, w)) < 0.05] = 7.5  # out of range: not valid
+    d[0][take] = base[take]
+    return d
+
+
+class Toy:
+    """The seeded stand-ins for the network layers (cut points), all linear."""
+
+    def __init__(self, rng: np.random.Generator):
+        c_feat, c_agg, c_sem, c_3d, c7 = 2, 2, 2, 2, 4
+        self.c_feat, self.c_agg, self.c_sem, self.c_3d, self.c7 = c_feat, c_agg, c_sem, c_3d, c7
+        self.w_agg = rng.normal(size=(c_agg, 2 * c_feat)) * 0.5  # C2: cost aggregation, 1x1x1 conv
+        self.w_cost = rng.normal(size=(c_agg,))  # C3: cost head, 1 channel
+        self.w_3d = rng.normal(size=(c_3d, c_agg + c_sem)) * 0.5  # C6: 3D conv
+        self.w_bev = rng.normal(size=(c7, 2 * c_3d)) * 0.5  # C7: BEV backbone
+        n_anchor = 6
+        self.w_cls = rng.normal(size=(n_anchor * 3, c7)) * 0.5  # C8 heads, per anchor
+        self.b_cls = np.full(n_anchor * 3, -1.0)
+        self.w_box = rng.normal(size=(n_anchor * 7, c7)) * 0.1
+        self.w_dir = rng.normal(size=(n_anchor * 2, c7)) * 0.5
+
+
+def _head(w, bias, feat, k):
+    """(1, C7, Y, X) -> (1, Y X 6, k): 1x1 conv, anchor-major within a cell."""
+    n, c, y, x = feat.shape
+    out = np.einsum("oc,ncyx->nyxo", w, feat)
+    if bias is not None:
+        out = out + bias
+    return out.reshape(n, y * x * 6, k)
+
+
+def _head_backward(w, g, shape, k):
+    n, c, y, x = shape
+    g = g.reshape(n, y, x, 6 * k)
+    return np.einsum("oc,nyxo->ncyx", w, g)
+
+
+# ---------------------------------------------------------------- the training step
+
+
+def train_step(seed: int = 0, precision: str = "f64", bug: Optional[str] = None):
+    """One training step at toy size, every oracle op on the tensors of its predecessors;
+    returns the Recorder (inputs, cotangents, outputs and gradients of every node)."""
+    if bug is not None and bug not in BUGS:
+        raise KeyError(f"unknown planted bug {bug!r} (BUGS: {sorted(BUGS)})")
+    tr = trace_module()
+    v = load_variants(precision)
+    mods = v["_modules"]
+    dt = np.float32 if precision == "f32" else np.float64
+    cast = lambda a: np.asarray(a, dtype=dt)  # noqa: E731
+    rng = np.random.default_rng(seed)
+    toy = Toy(rng)
+    params = copy.deepcopy(TRAIN_PARAMS)
+    rec = tr.Recorder(profile="upstream", step="train", dtype="float32" if precision == "f32" else "float64")
+    for node, p in params.items():
+        rec.params(node, p)
+    h, w = IMAGE
+    boxes, classes = _gt_boxes()
+    m = len(boxes)
+
+    # ---- forward
+    # C1 (feature extractor, cut): stereo features at full resolution
+    feat_left = cast(rng.normal(size=(1, toy.c_feat, h, w)))
+    feat_right = cast(rng.normal(size=(1, toy.c_feat, h, w)))
+    fb = cast([FOCAL_BASELINE])
+    ps_in = {"feat_left": feat_left, "feat_right": feat_right, "focal_baseline": fb}
+    ps_variant = "half_pixel_shift" if bug == "half_pixel_shift" else "correct"
+    # the forward needs no cotangent; the backward is run below once d_volume is known
+    zero_cot = {"d_volume": cast(np.zeros((1, 2 * toy.c_feat, 6, h // 4, w // 4)))}
+    out, _ = run_variant(v, "plane_sweep", ps_variant, params["plane-sweep"], ps_in, zero_cot)
+    volume = cast(out["volume"])
+    # C2, C3 (cost aggregation and cost head, cut)
+    agg = cast(np.einsum("oc,ncdhw->nodhw", toy.w_agg, volume))
+    cost = cast(np.einsum("c,ncdhw->ndhw", toy.w_cost, agg))
+    # prob-volume: forward now (its cotangents come back from depth-loss and Eq. 2)
+    pv_variant = "softmax_over_height" if bug == "p_st_wrong_axis" else "correct"
+    up_shape = (1, 24, h, w)
+    out, _ = run_variant(v, "prob_volume", pv_variant, params["prob-volume"], {"cost": cost},
+                         {"d_upsampled_cost": cast(np.zeros(up_shape)), "d_depth_probability": cast(np.zeros(up_shape))})
+    upsampled, p_st = cast(out["upsampled_cost"]), cast(out["depth_probability"])
+    # C4 (semantic feature, cut)
+    sem = cast(rng.normal(size=(1, toy.c_sem, h // 4, w // 4)))
+    proj = cast(P2[None])
+    vr_in = {"stereo_volume": agg, "semantic_feature": sem, "depth_probability": p_st, "projection": proj}
+    vol_shape = (1, toy.c_agg + toy.c_sem, 8, 8, 8)
+    out, _ = run_variant(v, "voxel_resample", "correct", params["voxel-resample"], vr_in, {"d_volume_3d": cast(np.zeros(vol_shape))})
+    volume_3d = cast(out["volume_3d"])
+    # C6 (3D conv, cut)
+    v6 = cast(np.einsum("oc,nczyx->nozyx", toy.w_3d, volume_3d))
+    bev_variant = "swapped_axis" if bug == "bev_merge_transposed" else "correct"
+    out, _ = run_variant(v, "bev", bev_variant, params["bev"], {"volume": v6}, {"d_bev": cast(np.zeros((1, 2 * toy.c_3d, 8, 8)))})
+    bev = cast(out["bev"])
+    pooled = bev.reshape(1, toy.c_3d, 2, 8, 8)  # the view the volume pair imitates (channel c H' + h')
+    # C7 (BEV backbone, cut)
+    c7 = cast(np.einsum("oc,ncyx->noyx", toy.w_bev, bev))
+    # imitation: mask, running scales, loss
+    gt3 = cast(boxes[None])
+    out, _ = run_variant(v, "imitation_mask", "correct", params["imitation-mask"], {"boxes": gt3})
+    fg_bev = cast(out["fg_mask"])
+    fg_vol = cast(np.repeat(fg_bev[:, None], 2, axis=1))  # upstream: the BEV mask repeated over Z
+    lidar_bev = cast(rng.normal(size=(1, toy.c7, 8, 8)) * (rng.random((1, 1, 8, 8)) < 0.7))
+    lidar_vol = cast(rng.normal(size=(1, toy.c_3d, 2, 8, 8)) * (rng.random((1, 1, 2, 8, 8)) < 0.7))
+    scale_bev = cast(rng.uniform(0.5, 1.5, size=toy.c7))  # S1: the running scales before the step
+    scale_vol = cast(rng.uniform(0.5, 1.5, size=toy.c_3d))
+    su = {}
+    for pair, scale, lidar, fg in (("bev", scale_bev, lidar_bev, fg_bev), ("volume", scale_vol, lidar_vol, fg_vol)):
+        node = f"imitation-scale-update:{pair}"
+        out, _ = run_variant(v, "imitation_scale_update", "correct", params[node], {"scale": scale, "lidar": lidar, "fg_mask": fg})
+        su[pair] = ({"scale": scale, "lidar": lidar, "fg_mask": fg}, out)
+    weight_bev = cast(rng.normal(size=(toy.c7, toy.c7)) * 0.5)
+    bias_bev = cast(rng.normal(size=toy.c7) * 0.1)
+    weight_vol = cast(rng.normal(size=(toy.c_3d, toy.c_3d)) * 0.5)
+    bias_vol = cast(rng.normal(size=toy.c_3d) * 0.1)
+    im_in = {
+        "stereo_bev": c7, "weight_bev": weight_bev, "bias_bev": bias_bev, "lidar_bev": lidar_bev, "fg_mask_bev": fg_bev, "scale_bev": scale_bev,
+        "stereo_volume": pooled, "weight_volume": weight_vol, "bias_volume": bias_vol, "lidar_volume": lidar_vol, "fg_mask_volume": fg_vol, "scale_volume": scale_vol,
+    }
+    # 3D head: anchors, targets, loss
+    out, _ = run_variant(v, "anchors", "correct", params["anchors"], {})
+    anchors = cast(out["anchors"])
+    gt_cls = cast(classes[None])
+    ta_in = {"anchors": anchors, "gt_boxes": gt3, "gt_classes": gt_cls}
+    h3 = importlib.import_module("head3d_numpy")
+    rot_iou = mods["f32_head3d"].rotated_bev_iou32
+    if bug == "assign_no_forced":
+        ta, _ = run_variant(v, "target_assign", "no_forced_matches", params["target-assign"], ta_in)
+    else:
+        argmax = _last_argmax if bug == "assign_tie_flipped" else np.argmax
+        ta = h3.assign(params["target-assign"], anchors, gt3, gt_cls, argmax=argmax, dtype=dt, rotated_iou=rot_iou)
+    ta = {k: cast(x) for k, x in ta.items()}
+    cls_logits = cast(_head(toy.w_cls, toy.b_cls, c7, 3))
+    box_codes = cast(_head(toy.w_box, None, c7, 7))
+    dir_logits = cast(_head(toy.w_dir, None, c7, 2))
+    dl_in = {"cls_logits": cls_logits, "box_codes": box_codes, "dir_logits": dir_logits, "anchors": anchors, "labels": ta["labels"], "box_targets": ta["box_targets"]}
+    # 2D head: targets, anchors, assignment
+    out, _ = run_variant(v, "targets_2d", "correct", params["targets-2d"], {"gt_boxes": cast(boxes), "projection": cast(P2)})
+    t2d = {k: cast(x) for k, x in out.items()}
+    out, _ = run_variant(v, "anchors_2d", "correct", params["anchors-2d"], {})
+    anchors_2d, n_level = cast(out["anchors"]), cast(out["num_level_anchors"])
+    labels_2d = cast(classes - 1)
+    as_in = {"anchors": anchors_2d, "num_level_anchors": n_level, "gt_boxes_2d": t2d["boxes_2d"], "gt_centers_2d": t2d["centers_2d"], "gt_labels": labels_2d}
+    out, _ = run_variant(v, "assign_2d", "correct", params["assign-2d"], as_in)
+    as2 = {k: cast(x) for k, x in out.items()}
+    a2 = len(anchors_2d)
+    # C9 (2D head, cut); one positive anchor predicts a width beyond the dw clamp
+    cls2 = cast(rng.normal(size=(a2, 3)))
+    deltas2 = rng.normal(size=(a2, 4, 3)) * 0.5
+    pos2 = np.flatnonzero(as2["labels"] < 3)
+    if len(pos2):
+        a0 = pos2[0]
+        deltas2[a0, 2, int(as2["labels"][a0])] = 25.0  # dw = 25 x 0.2 = 5 > |ln 0.016|
+    deltas2 = cast(deltas2)
+    ctr2 = cast(rng.normal(size=a2))
+    l2_in = {"cls_logits": cls2, "box_deltas": deltas2, "centerness_logits": ctr2, "anchors": anchors_2d, "gt_boxes_2d": t2d["boxes_2d"], "labels": as2["labels"], "assigned_gt": as2["assigned_gt"]}
+    # depth loss on the upsampled cost
+    depth_gt = cast(_depth_gt(rng, boxes))
+    dp_in = {"cost": upsampled, "depth_gt": depth_gt}
+
+    # ---- the losses, forward and backward: the cotangents of the loss terms come from
+    # total-loss, which needs the terms first: run each loss op with unit cotangents,
+    # total-loss, then again with the true cotangents (the ops are linear in them).
+    im_variant = "missing_clamp" if bug == "imitation_normaliser" else "correct"
+    one = cast(1.0)
+    im_out, _ = run_variant(v, "imitation", im_variant, params["imitation"], im_in, {"d_loss": one})
+    dl_cot0 = {k: cast(0.0) for k in ("d_l_cls", "d_l_reg_l1", "d_l_reg_iou", "d_l_dir", "d_l_det")}
+    det_out, _ = run_variant(v, "det_loss", "correct", params["det-loss"], dl_in, dl_cot0)
+    l2_variant = "no_clamp" if bug == "l2d_missing_clamp" else "correct"
+    l2_cot0 = {k: cast(0.0) for k in ("d_loss_cls", "d_loss_bbox", "d_loss_centerness", "d_loss_2d")}
+    l2_out, _ = run_variant(v, "loss_2d", l2_variant, params["loss-2d"], l2_in, l2_cot0)
+    dp_variant = "wrong_normaliser" if bug == "depth_all_pixels" else "correct"
+    dp_out, _ = run_variant(v, "depth_loss", dp_variant, params["depth-loss"], dp_in, {"d_loss": one})
+    terms = {
+        "L_depth": dp_out["loss"], "L_cls": det_out["l_cls"], "L_reg_l1": det_out["l_reg_l1"], "L_reg_iou": det_out["l_reg_iou"], "L_dir": det_out["l_dir"],
+        "L_im_bev": im_out["loss_bev"], "L_im_volume": im_out["loss_volume"],
+        "L_2d_cls": l2_out["loss_cls"], "L_2d_bbox": l2_out["loss_bbox"], "L_2d_centerness": l2_out["loss_centerness"],
+    }
+    terms = {k: cast(x) for k, x in terms.items()}
+    tl_variant = "swapped_l1_dir_weights" if bug == "wrong_lambda" else "correct"
+    tl_out, tl_grad = run_variant(v, "total_loss", tl_variant, params["total-loss"], terms, {"d_L": one})
+    g = {k: cast(x) for k, x in tl_grad.items()}
+    assert g["d_L_im_bev"] == g["d_L_im_volume"], "one cotangent d_loss for both imitation pairs"
+
+    im_cot = {"d_loss": g["d_L_im_bev"]}
+    im_out, im_grad = run_variant(v, "imitation", im_variant, params["imitation"], im_in, im_cot)
+    dl_cot = {"d_l_cls": g["d_L_cls"], "d_l_reg_l1": g["d_L_reg_l1"], "d_l_reg_iou": g["d_L_reg_iou"], "d_l_dir": g["d_L_dir"], "d_l_det": cast(0.0)}
+    det_out, det_grad = run_variant(v, "det_loss", "correct", params["det-loss"], dl_in, dl_cot)
+    l2_cot = {"d_loss_cls": g["d_L_2d_cls"], "d_loss_bbox": g["d_L_2d_bbox"], "d_loss_centerness": g["d_L_2d_centerness"], "d_loss_2d": cast(0.0)}
+    l2_out, l2_grad = run_variant(v, "loss_2d", l2_variant, params["loss-2d"], l2_in, l2_cot)
+    dp_cot = {"d_loss": g["d_L_depth"]}
+    dp_out, dp_grad = run_variant(v, "depth_loss", dp_variant, params["depth-loss"], dp_in, dp_cot)
+
+    # ---- backward through the toy network and the oracle ops
+    d_c7 = _head_backward(toy.w_cls, det_grad["d_cls_logits"], c7.shape, 3)
+    d_c7 = d_c7 + _head_backward(toy.w_box, det_grad["d_box_codes"], c7.shape, 7)
+    d_c7 = d_c7 + _head_backward(toy.w_dir, det_grad["d_dir_logits"], c7.shape, 2)
+    d_c7 = d_c7 + im_grad["d_stereo_bev"]
+    d_bev = np.einsum("oc,noyx->ncyx", toy.w_bev, d_c7) + np.asarray(im_grad["d_stereo_volume"]).reshape(1, 2 * toy.c_3d, 8, 8)
+    d_bev = cast(d_bev)
+    _, bev_grad = run_variant(v, "bev", bev_variant, params["bev"], {"volume": v6}, {"d_bev": d_bev})
+    d_volume_3d = cast(np.einsum("oc,nozyx->nczyx", toy.w_3d, bev_grad["d_volume"]))
+    _, vr_grad = run_variant(v, "voxel_resample", "correct", params["voxel-resample"], vr_in, {"d_volume_3d": d_volume_3d})
+    pv_cot = {"d_upsampled_cost": cast(dp_grad["d_cost"]), "d_depth_probability": cast(vr_grad["d_depth_probability"])}
+    pv_out, pv_grad = run_variant(v, "prob_volume", pv_variant, params["prob-volume"], {"cost": cost}, pv_cot)
+    d_agg = vr_grad["d_stereo_volume"] + np.einsum("c,ndhw->ncdhw", toy.w_cost, pv_grad["d_cost"])
+    d_volume = cast(np.einsum("oc,nodhw->ncdhw", toy.w_agg, d_agg))
+    ps_out, ps_grad = run_variant(v, "plane_sweep", ps_variant, params["plane-sweep"], ps_in, {"d_volume": d_volume})
+
+    # ---- the trace, in pipeline order
+    rec.record("plane-sweep", **ps_in, d_volume=d_volume, **ps_out, **ps_grad)
+    rec.record("prob-volume", cost=cost, **pv_cot, **pv_out, **pv_grad)
+    rec.record("voxel-resample", **vr_in, d_volume_3d=d_volume_3d, volume_3d=volume_3d, **vr_grad)
+    rec.record("bev", volume=v6, d_bev=d_bev, bev=bev, **bev_grad)
+    rec.record("imitation-mask", boxes=gt3, fg_mask=fg_bev)
+    for pair in ("bev", "volume"):
+        inp, out = su[pair]
+        rec.record(f"imitation-scale-update:{pair}", **inp, **out)
+    rec.record("imitation", **im_in, **im_cot, **im_out, **im_grad)
+    rec.record("anchors", anchors=anchors)
+    rec.record("target-assign", **ta_in, **ta)
+    rec.record("det-loss", **dl_in, **dl_cot, **_pick(det_out, ("l_cls", "l_reg_l1", "l_reg_iou", "l_dir", "l_det", "num_pos", "dir_targets")), **det_grad)
+    rec.record("targets-2d", gt_boxes=cast(boxes), projection=cast(P2), **t2d)
+    rec.record("anchors-2d", anchors=anchors_2d, num_level_anchors=n_level)
+    rec.record("assign-2d", **as_in, **as2)
+    rec.record("loss-2d", **l2_in, **l2_cot, **l2_out, **l2_grad)
+    rec.record("depth-loss", **dp_in, **dp_cot, **_pick(dp_out, ("loss", "num_valid", "target", "log_prob")), **dp_grad)
+    rec.record("total-loss", **terms, d_L=one, **tl_out, **tl_grad)
+    return rec
+
+
+def _pick(d, names):
+    return {k: d[k] for k in names if k in d}
+
+
+# ---------------------------------------------------------------- the inference step
+
+
+def inference_step(seed: int = 0, precision: str = "f64", bug: Optional[str] = None):
+    """Decode, NMS on the toy head's outputs (the heads are a cut: seeded)."""
+    if bug is not None and bug not in BUGS:
+        raise KeyError(f"unknown planted bug {bug!r}")
+    tr = trace_module()
+    v = load_variants(precision)
+    dt = np.float32 if precision == "f32" else np.float64
+    cast = lambda a: np.asarray(a, dtype=dt)  # noqa: E731
+    rng = np.random.default_rng(1000 + seed)
+    params = copy.deepcopy(INFERENCE_PARAMS)
+    rec = tr.Recorder(profile="upstream", step="inference", dtype="float32" if precision == "f32" else "float64")
+    out, _ = run_variant(v, "anchors", "correct", params["anchors"], {})
+    anchors5 = cast(out["anchors"])
+    anchors = anchors5.reshape(-1, 7)
+    n = len(anchors)
+    codes = rng.normal(size=(n, 7)) * 0.3
+    dirl = rng.normal(size=(n, 2))
+    cls = rng.normal(size=(n, 3)) - 3.5  # ~10 % of the scores above the 0.1 threshold
+    de_in = {"anchors": anchors, "box_codes": cast(codes), "dir_logits": cast(dirl), "cls_logits": cast(cls)}
+    zeros = {"d_boxes": cast(np.zeros((n, 7))), "d_scores": cast(np.zeros((n, 3)))}
+    out, _ = run_variant(v, "decode_detections", "correct", params["decode-detections"], de_in, zeros)
+    de_out = {k: cast(x) for k, x in out.items()}
+    nms_params = copy.deepcopy(params["nms-bev"])
+    if bug == "nms_threshold":
+        nms_params["iou_thresh"] = 0.5
+    out, _ = run_variant(v, "nms_bev", "correct", nms_params, {"boxes": de_out["boxes"], "scores": de_out["scores"]})
+    for node, p in params.items():
+        rec.params(node, p)
+    rec.record("anchors", anchors=anchors5)
+    rec.record("decode-detections", **de_in, **de_out)
+    rec.record("nms-bev", boxes=de_out["boxes"], scores=de_out["scores"], **out)
+    return rec
+
+
+def step(seed: int = 0, precision: str = "f64", bug: Optional[str] = None):
+    """The step a bug lives in: training, or inference for the NMS bug."""
+    if bug in INFERENCE_BUGS:
+        return inference_step(seed, precision, bug)
+    return train_step(seed, precision, bug)

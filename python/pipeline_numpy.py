@@ -173,7 +173,8 @@ TRAIN_PARAMS: Dict[str, Dict[str, Any]] = {
         "validity": {"upstream": {"width": 30.0, "height": 16.0, "z_lo": 2.0, "z_hi": 6.8}},
     },
     "bev": {"profile": "upstream", "vertical_axis": 2, "factor": 4},
-    "imitation-mask": {"profile": "upstream", "range": ANCHOR_RANGE, "grid": [8, 8], "positions": "anchor_grid", "height": "bev_only", "boundary": {"strict_with_margin": {"margin": 9.999999747378752e-06}}},
+    "imitation-mask:bev": {"profile": "upstream", "range": ANCHOR_RANGE, "grid": [8, 8], "positions": "anchor_grid", "height": "bev_only", "boundary": {"strict_with_margin": {"margin": 9.999999747378752e-06}}},
+    "imitation-mask:volume": {"profile": "upstream", "range": ANCHOR_RANGE, "grid": [2, 8, 8], "positions": "anchor_grid", "height": "bev_only", "boundary": {"strict_with_margin": {"margin": 9.999999747378752e-06}}},
     "imitation-scale-update:bev": {"momentum": 0.99, "min_cells": 10},
     "imitation-scale-update:volume": {"momentum": 0.99, "min_cells": 10},
     "imitation": {
@@ -199,17 +200,24 @@ TRAIN_PARAMS: Dict[str, Dict[str, Any]] = {
 }
 
 INFERENCE_PARAMS: Dict[str, Dict[str, Any]] = {
+    "plane-sweep": TRAIN_PARAMS["plane-sweep"],
+    "prob-volume": TRAIN_PARAMS["prob-volume"],
+    "depth-estimate": {"profile": "upstream", "depth_bins": TRAIN_PARAMS["depth-loss"]["depth_bins"], "window": 5, "window_rule": "best_sum"},
+    "depth-metrics": {"profile": "upstream", "valid_min": 2.0, "valid_max": 6.8, "median": "lower", "box_min_points": 6},
+    "voxel-resample": TRAIN_PARAMS["voxel-resample"],
+    "bev": TRAIN_PARAMS["bev"],
     "anchors": TRAIN_PARAMS["anchors"],
     "decode-detections": {"profile": "upstream", "coder": CODER, "dir_offset": 0.78539, "dir_limit_offset": 0.0, "num_dir_bins": 2, "wrap_heading": False},
     "nms-bev": {"profile": "upstream", "score_thresh": 0.1, "pre_max_size": 4096, "post_max_size": 500, "iou_thresh": 0.25, "union_floor": 1e-08},
 }
 
-# The pipeline order of the nodes (spec/trace.md's graph, training then inference).
+# The pipeline order of the nodes (spec/trace.md's graph: the rows of `trace check`).
 TRAIN_ORDER = [
-    "plane-sweep", "prob-volume", "voxel-resample", "bev", "imitation-mask", "imitation-scale-update:bev", "imitation-scale-update:volume",
-    "imitation", "anchors", "target-assign", "det-loss", "targets-2d", "anchors-2d", "assign-2d", "loss-2d", "depth-loss", "total-loss",
+    "plane-sweep", "prob-volume", "depth-loss", "voxel-resample", "bev", "imitation-mask:bev", "imitation-mask:volume", "imitation",
+    "imitation-scale-update:bev", "imitation-scale-update:volume", "anchors", "target-assign", "det-loss", "targets-2d", "anchors-2d",
+    "assign-2d", "loss-2d", "total-loss",
 ]
-INFERENCE_ORDER = ["anchors", "decode-detections", "nms-bev"]
+INFERENCE_ORDER = ["plane-sweep", "prob-volume", "depth-estimate", "depth-metrics", "voxel-resample", "bev", "anchors", "decode-detections", "nms-bev"]
 
 # ---------------------------------------------------------------- planted bugs
 
@@ -362,9 +370,10 @@ def train_step(seed: int = 0, precision: str = "f64", bug: Optional[str] = None)
     c7 = cast(np.einsum("oc,ncyx->noyx", toy.w_bev, bev))
     # imitation: mask, running scales, loss
     gt3 = cast(boxes[None])
-    out, _ = run_variant(v, "imitation_mask", "correct", params["imitation-mask"], {"boxes": gt3})
+    out, _ = run_variant(v, "imitation_mask", "correct", params["imitation-mask:bev"], {"boxes": gt3})
     fg_bev = cast(out["fg_mask"])
-    fg_vol = cast(np.repeat(fg_bev[:, None], 2, axis=1))  # upstream: the BEV mask repeated over Z
+    out, _ = run_variant(v, "imitation_mask", "correct", params["imitation-mask:volume"], {"boxes": gt3})
+    fg_vol = cast(out["fg_mask"])  # upstream: the BEV mask repeated over Z
     lidar_bev = cast(rng.normal(size=(1, toy.c7, 8, 8)) * (rng.random((1, 1, 8, 8)) < 0.7))
     lidar_vol = cast(rng.normal(size=(1, toy.c_3d, 2, 8, 8)) * (rng.random((1, 1, 2, 8, 8)) < 0.7))
     scale_bev = cast(rng.uniform(0.5, 1.5, size=toy.c7))  # S1: the running scales before the step
@@ -466,7 +475,8 @@ def train_step(seed: int = 0, precision: str = "f64", bug: Optional[str] = None)
     _, bev_grad = run_variant(v, "bev", bev_variant, params["bev"], {"volume": v6}, {"d_bev": d_bev})
     d_volume_3d = cast(np.einsum("oc,nozyx->nczyx", toy.w_3d, bev_grad["d_volume"]))
     _, vr_grad = run_variant(v, "voxel_resample", "correct", params["voxel-resample"], vr_in, {"d_volume_3d": d_volume_3d})
-    pv_cot = {"d_upsampled_cost": cast(dp_grad["d_cost"]), "d_depth_probability": cast(vr_grad["d_depth_probability"])}
+    # upstream detaches P_st before Eq. 2: no gradient reaches the softmax
+    pv_cot = {"d_upsampled_cost": cast(dp_grad["d_cost"]), "d_depth_probability": cast(np.zeros(up_shape))}
     pv_out, pv_grad = run_variant(v, "prob_volume", pv_variant, params["prob-volume"], {"cost": cost}, pv_cot)
     d_agg = vr_grad["d_stereo_volume"] + np.einsum("c,ndhw->ncdhw", toy.w_cost, pv_grad["d_cost"])
     d_volume = cast(np.einsum("oc,nodhw->ncdhw", toy.w_agg, d_agg))
@@ -477,7 +487,8 @@ def train_step(seed: int = 0, precision: str = "f64", bug: Optional[str] = None)
     rec.record("prob-volume", cost=cost, **pv_cot, **pv_out, **pv_grad)
     rec.record("voxel-resample", **vr_in, d_volume_3d=d_volume_3d, volume_3d=volume_3d, **vr_grad)
     rec.record("bev", volume=v6, d_bev=d_bev, bev=bev, **bev_grad)
-    rec.record("imitation-mask", boxes=gt3, fg_mask=fg_bev)
+    rec.record("imitation-mask:bev", boxes=gt3, fg_mask=fg_bev)
+    rec.record("imitation-mask:volume", boxes=gt3, fg_mask=fg_vol)
     for pair in ("bev", "volume"):
         inp, out = su[pair]
         rec.record(f"imitation-scale-update:{pair}", **inp, **out)
@@ -502,7 +513,8 @@ def _pick(d, names):
 
 
 def inference_step(seed: int = 0, precision: str = "f64", bug: Optional[str] = None):
-    """Decode, NMS on the toy head's outputs (the heads are a cut: seeded)."""
+    """The inference step at toy size, forward only: the stereo ops, the depth estimate
+    and its metrics, Eq. 2 and the BEV, then decoding and NMS of the toy heads' outputs."""
     if bug is not None and bug not in BUGS:
         raise KeyError(f"unknown planted bug {bug!r}")
     tr = trace_module()
@@ -510,28 +522,62 @@ def inference_step(seed: int = 0, precision: str = "f64", bug: Optional[str] = N
     dt = np.float32 if precision == "f32" else np.float64
     cast = lambda a: np.asarray(a, dtype=dt)  # noqa: E731
     rng = np.random.default_rng(1000 + seed)
+    toy = Toy(rng)
     params = copy.deepcopy(INFERENCE_PARAMS)
     rec = tr.Recorder(profile="upstream", step="inference", dtype="float32" if precision == "f32" else "float64")
+    h, w = IMAGE
+    boxes, classes = _gt_boxes()
+    zeros = lambda shape: cast(np.zeros(shape))  # noqa: E731  (the runners read a cotangent; none is recorded)
+    ps_in = {"feat_left": cast(rng.normal(size=(1, toy.c_feat, h, w))), "feat_right": cast(rng.normal(size=(1, toy.c_feat, h, w))), "focal_baseline": cast([FOCAL_BASELINE])}
+    ps_out, _ = run_variant(v, "plane_sweep", "correct", params["plane-sweep"], ps_in, {"d_volume": zeros((1, 2 * toy.c_feat, 6, h // 4, w // 4))})
+    agg = cast(np.einsum("oc,ncdhw->nodhw", toy.w_agg, ps_out["volume"]))
+    cost = cast(np.einsum("c,ncdhw->ndhw", toy.w_cost, agg))
+    up_shape = (1, 24, h, w)
+    pv_out, _ = run_variant(v, "prob_volume", "correct", params["prob-volume"], {"cost": cost}, {"d_upsampled_cost": zeros(up_shape), "d_depth_probability": zeros(up_shape)})
+    pv_out = {k: cast(x) for k, x in pv_out.items()}
+    de_out, _ = run_variant(v, "depth_estimate", "correct", params["depth-estimate"], {"cost": pv_out["upsampled_cost"]}, {"d_depth_global": zeros((1, h, w))})
+    de_out = {k: cast(x) for k, x in de_out.items()}
+    depth_gt = cast(_depth_gt(rng, boxes))
+    box_id = np.zeros((1, h, w))
+    box_id[0, 4:10, 6:14] = 1.0  # two boxes' pixels (the second one partly hidden by the first)
+    box_id[0, 6:12, 12:22] = 2.0
+    box_id = cast(box_id)
+    dm_in = {"depth_pred": de_out["depth_local"], "depth_gt": depth_gt, "box_id": box_id}
+    dm_out, _ = run_variant(v, "depth_metrics", "correct", params["depth-metrics"], dm_in)
+    sem = cast(rng.normal(size=(1, toy.c_sem, h // 4, w // 4)))
+    vr_in = {"stereo_volume": agg, "semantic_feature": sem, "depth_probability": pv_out["depth_probability"], "projection": cast(P2[None])}
+    vr_out, _ = run_variant(v, "voxel_resample", "correct", params["voxel-resample"], vr_in, {"d_volume_3d": zeros((1, toy.c_agg + toy.c_sem, 8, 8, 8))})
+    v6 = cast(np.einsum("oc,nczyx->nozyx", toy.w_3d, vr_out["volume_3d"]))
+    bev_out, _ = run_variant(v, "bev", "correct", params["bev"], {"volume": v6}, {"d_bev": zeros((1, 2 * toy.c_3d, 8, 8))})
+    c7 = cast(np.einsum("oc,ncyx->noyx", toy.w_bev, bev_out["bev"]))
     out, _ = run_variant(v, "anchors", "correct", params["anchors"], {})
     anchors5 = cast(out["anchors"])
     anchors = anchors5.reshape(-1, 7)
     n = len(anchors)
-    codes = rng.normal(size=(n, 7)) * 0.3
-    dirl = rng.normal(size=(n, 2))
-    cls = rng.normal(size=(n, 3)) - 3.5  # ~10 % of the scores above the 0.1 threshold
-    de_in = {"anchors": anchors, "box_codes": cast(codes), "dir_logits": cast(dirl), "cls_logits": cast(cls)}
-    zeros = {"d_boxes": cast(np.zeros((n, 7))), "d_scores": cast(np.zeros((n, 3)))}
-    out, _ = run_variant(v, "decode_detections", "correct", params["decode-detections"], de_in, zeros)
-    de_out = {k: cast(x) for k, x in out.items()}
+    # C8 of the one sample; the class bias puts ~15 % of the scores above the 0.1 threshold
+    dc_in = {
+        "anchors": anchors,
+        "box_codes": cast(_head(toy.w_box, None, c7, 7)[0]),
+        "dir_logits": cast(_head(toy.w_dir, None, c7, 2)[0]),
+        "cls_logits": cast(_head(toy.w_cls, toy.b_cls - 2.0, c7, 3)[0]),
+    }
+    out, _ = run_variant(v, "decode_detections", "correct", params["decode-detections"], dc_in, {"d_boxes": zeros((n, 7)), "d_scores": zeros((n, 3))})
+    dc_out = {k: cast(x) for k, x in out.items()}
     nms_params = copy.deepcopy(params["nms-bev"])
     if bug == "nms_threshold":
         nms_params["iou_thresh"] = 0.5
-    out, _ = run_variant(v, "nms_bev", "correct", nms_params, {"boxes": de_out["boxes"], "scores": de_out["scores"]})
+    nms_out, _ = run_variant(v, "nms_bev", "correct", nms_params, {"boxes": dc_out["boxes"], "scores": dc_out["scores"]})
     for node, p in params.items():
         rec.params(node, p)
+    rec.record("plane-sweep", **ps_in, volume=ps_out["volume"])
+    rec.record("prob-volume", cost=cost, **pv_out)
+    rec.record("depth-estimate", cost=pv_out["upsampled_cost"], **de_out)
+    rec.record("depth-metrics", **dm_in, **dm_out)
+    rec.record("voxel-resample", **vr_in, volume_3d=vr_out["volume_3d"])
+    rec.record("bev", volume=v6, bev=bev_out["bev"])
     rec.record("anchors", anchors=anchors5)
-    rec.record("decode-detections", **de_in, **de_out)
-    rec.record("nms-bev", boxes=de_out["boxes"], scores=de_out["scores"], **out)
+    rec.record("decode-detections", **dc_in, **dc_out)
+    rec.record("nms-bev", boxes=dc_out["boxes"], scores=dc_out["scores"], **nms_out)
     return rec
 
 

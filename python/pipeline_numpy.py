@@ -221,8 +221,7 @@ INFERENCE_ORDER = ["plane-sweep", "prob-volume", "depth-estimate", "depth-metric
 
 # ---------------------------------------------------------------- planted bugs
 
-# name -> (node it is planted in, stage, what is wrong, {precision: None | reason the
-# bug is out of that precision's reach}). `train_step(bug=name)` plants it.
+# name -> (the node it is planted in, what is wrong). `step(bug=name)` plants it.
 BUGS: Dict[str, Tuple[str, str]] = {
     "half_pixel_shift": ("plane-sweep", "Eq. 1: sample columns moved by half a pixel (pixel centres instead of corners)"),
     "p_st_wrong_axis": ("prob-volume", "P_st: softmax over the image rows instead of the depth levels"),
@@ -236,6 +235,12 @@ BUGS: Dict[str, Tuple[str, str]] = {
     "nms_threshold": ("nms-bev", "NMS: IoU threshold 0.5 instead of 0.25"),
 }
 INFERENCE_BUGS = {"nms_threshold"}
+# Bugs that float32 cannot see, and why: the float32 model exempts what float32 may decide
+# either way, and an exact f64 tie is such a decision. `assign_no_forced` is the
+# target-assignment bug of the float32 rows.
+FLOAT32_INVISIBLE = {
+    "assign_tie_flipped": "an exact tie in f64 is within float32 error: the model exempts the tied anchors' assignment",
+}
 
 
 def _last_argmax(a, axis=None):

@@ -1,0 +1,376 @@
+"""Issue 22, the proof that a trace localises.
+
+`python/pipeline_numpy.py` computes one whole LIGA-Stereo step (upstream profile, toy
+size) with the independent NumPy variants of every op, at f64 and in float32, and records
+it with `liga_ref.trace.Recorder`. The clean trace must pass every node; each planted bug
+(one per stage, `pipeline_numpy.BUGS`) must make exactly its own node fail, no other
+node flagged, so the first divergent node is the planted one. Two judges:
+
+* `liga-ref compare`, node by node (`trace_by_compare.py`): needs only the per-op CLI;
+* `liga-ref trace check --json` (when the binary has the `trace` subcommand).
+
+The table "Planted bugs, measured" in spec/trace.md is this measurement;
+`LIGA_REF_WRITE_TRACE_TABLE=1 pytest python/tests/test_trace.py -k table` rewrites it
+(then review the diff), otherwise the test fails when the table differs.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import pipeline_numpy as pn
+import trace_by_compare as tc
+
+tr = pn.trace_module()
+PRECISIONS = ["f64", "f32"]
+CASES = [(bug, p) for bug in pn.BUGS for p in PRECISIONS]
+
+
+def expected_node(bug, precision):
+    """The node the bug must be localised to (None: float32 cannot see it, see
+    pipeline_numpy.FLOAT32_INVISIBLE)."""
+    if precision == "f32" and bug in pn.FLOAT32_INVISIBLE:
+        return None
+    return pn.BUGS[bug][0]
+
+
+def order_of(bug):
+    return pn.INFERENCE_ORDER if bug in pn.INFERENCE_BUGS else pn.TRAIN_ORDER
+
+
+# ---------------------------------------------------------------- the Recorder (no binary)
+
+
+def test_recorder_round_trip(tmp_path):
+    rec = tr.Recorder(profile="upstream", step="train")
+    rec.params("bev", {"profile": "upstream", "vertical_axis": 2, "factor": 4})
+    v = np.arange(24, dtype=np.float64).reshape(1, 2, 4, 3, 1)
+    rec.record("bev", volume=v, d_bev=[[[[1.0]]]])
+    rec.record("imitation-mask:bev", fg_mask=np.array([[True, False]]))
+    rec.tensor("anchors-2d", "num_level_anchors", np.array([4, 2], dtype=np.int32))
+    rec.tensor("bev", "bev", np.float32(2.5))
+    v[0, 0, 0, 0, 0] = -7.0  # a later in-place change of the caller's array does not reach the trace
+    path = rec.save(tmp_path / "t.npz")
+    header, tensors = tr.load(path)
+    assert header == {"format": "liga-ref-trace", "version": 1, "profile": "upstream", "step": "train", "params": {"bev": {"profile": "upstream", "vertical_axis": 2, "factor": 4}}}
+    assert sorted(tensors) == ["anchors-2d/num_level_anchors", "bev/bev", "bev/d_bev", "bev/volume", "imitation-mask:bev/fg_mask"]
+    assert tensors["bev/volume"][0, 0, 0, 0, 0] == 0.0 and tensors["bev/volume"].dtype == np.float64
+    assert tensors["bev/bev"].dtype == np.float32 and tensors["bev/bev"].shape == ()
+    assert tensors["anchors-2d/num_level_anchors"].dtype == np.int64
+    assert tensors["imitation-mask:bev/fg_mask"].dtype == np.bool_
+    with np.load(path) as z:  # the header member as the format says: 1-D uint8 UTF-8 JSON
+        raw = z["__trace__"]
+        assert raw.dtype == np.uint8 and raw.ndim == 1
+        assert json.loads(raw.tobytes().decode("utf-8"))["format"] == "liga-ref-trace"
+
+
+def test_recorder_casts_to_the_requested_precision(tmp_path):
+    rec = tr.Recorder(dtype="float32")
+    rec.record("depth-loss", cost=np.ones((1, 2, 1, 1)), depth_gt=np.ones((1, 1, 1), dtype=np.float32), d_loss=1.0)
+    rec.record("assign-2d", labels=np.array([0, 3]))
+    _, t = tr.load(rec.save(tmp_path / "t.npz"))
+    assert t["depth-loss/cost"].dtype == np.float32 and t["depth-loss/d_loss"].dtype == np.float32
+    assert t["assign-2d/labels"].dtype == np.int64
+
+
+class FakeTorchTensor:
+    """What the Recorder sees of a torch tensor: detach(), cpu(), numpy()."""
+
+    def __init__(self, a):
+        self.a = np.asarray(a)
+        self.calls = []
+
+    def detach(self):
+        self.calls.append("detach")
+        return self
+
+    def cpu(self):
+        self.calls.append("cpu")
+        return self
+
+    def numpy(self):
+        self.calls.append("numpy")
+        return self.a
+
+
+def test_recorder_takes_tensors_with_detach_and_hooks(tmp_path):
+    rec = tr.Recorder()
+    t = FakeTorchTensor(np.full((2, 3), 0.5, dtype=np.float32))
+    rec.record("box-decode", codes=t)
+    assert t.calls == ["detach", "cpu", "numpy"]
+    hook = rec.hook("box-decode", "d_codes")
+    assert hook(FakeTorchTensor(np.ones((2, 3)))) is None  # a tensor hook must not replace the gradient
+    assert rec["box-decode/d_codes"].shape == (2, 3)
+    assert "box-decode/codes" in rec and rec.nodes() == ["box-decode"]
+
+
+@pytest.mark.parametrize(
+    "action, message",
+    [
+        (lambda r: r.record("bev", volume=np.array([1.0, np.nan])), "bev/volume: 1 non-finite value(s), the first at index (1,)"),
+        (lambda r: r.record("bev", volume=np.array([np.inf])), "bev/volume: 1 non-finite value(s)"),
+        (lambda r: r.record("bev", volume=np.ones(2, dtype=np.float16)), "bev/volume: dtype float16 is not float32 or float64"),
+        (lambda r: r.record("bev", volume=np.array(["a"])), "bev/volume: dtype <U1 is not numeric"),
+        (lambda r: r.record("Bev", volume=1.0), "node 'Bev'"),
+        (lambda r: r.record("bev", **{"d-bev": 1.0}), "tensor name 'd-bev' is not an identifier"),
+        (lambda r: (r.record("bev", bev=1.0), r.record("bev", bev=2.0)), "bev/bev: recorded twice"),
+        (lambda r: r.params("bev", {"factor": float("nan")}), "bev: parameters are not plain JSON"),
+        (lambda r: r.params("bev", {"factor": object()}), "bev: parameters are not plain JSON"),
+    ],
+)
+def test_recorder_refuses_bad_input_naming_it(action, message):
+    with pytest.raises(tr.TraceError) as e:
+        action(tr.Recorder())
+    assert message in str(e.value)
+
+
+def test_recorder_refuses_unknown_profile_step_and_dtype():
+    for kw, msg in (({"profile": "kitti"}, "profile 'kitti'"), ({"step": "eval"}, "step 'eval'"), ({"dtype": "float16"}, "dtype 'float16'")):
+        with pytest.raises(tr.TraceError, match=re.escape(msg)):
+            tr.Recorder(**kw)
+
+
+def test_overwrite_replaces_a_recorded_tensor():
+    rec = tr.Recorder()
+    rec.record("bev", bev=1.0)
+    rec.record("bev", bev=2.0, overwrite=True)
+    assert rec["bev/bev"] == 2.0
+
+
+def test_load_refuses_foreign_files_and_unknown_versions(tmp_path):
+    np.savez(tmp_path / "plain.npz", x=np.ones(1))
+    with pytest.raises(tr.TraceError, match="no __trace__ member"):
+        tr.load(tmp_path / "plain.npz")
+    for header, msg in (({"format": "other", "version": 1}, "format 'other'"), ({"format": "liga-ref-trace", "version": 2}, "trace version 2 is not supported")):
+        np.savez(tmp_path / "h.npz", __trace__=np.frombuffer(json.dumps(header).encode(), dtype=np.uint8))
+        with pytest.raises(tr.TraceError, match=re.escape(msg)):
+            tr.load(tmp_path / "h.npz")
+    np.savez(tmp_path / "bad.npz", __trace__=np.frombuffer(b"\xff{", dtype=np.uint8))
+    with pytest.raises(tr.TraceError, match="not UTF-8 JSON"):
+        tr.load(tmp_path / "bad.npz")
+
+
+def test_the_step_is_reproducible_and_each_bug_changes_its_node_only():
+    a, b = pn.train_step(3, "f64"), pn.train_step(3, "f64")
+    assert sorted(a.tensors) == sorted(b.tensors)
+    assert all(np.array_equal(a.tensors[k], b.tensors[k]) for k in a.tensors)
+    nodes = {k.split("/")[0] for k in a.tensors}
+    assert nodes == set(pn.TRAIN_ORDER), "every node of the training graph is recorded"
+    inf = pn.inference_step(3, "f64")
+    assert {k.split("/")[0] for k in inf.tensors} == set(pn.INFERENCE_ORDER) - set()
+    f32 = pn.train_step(3, "f32")
+    assert all(v.dtype in (np.float32,) for v in f32.tensors.values()), "the float32 step records float32 tensors"
+
+
+# ---------------------------------------------------------------- judged node by node with `liga-ref compare`
+
+
+@pytest.fixture(scope="module")
+def measured(liga_ref_bin, tmp_path_factory):
+    """{(bug | None, precision): {node: (verdict, compare's output)}} and the recorders."""
+    out = {}
+    for precision in PRECISIONS:
+        for bug in [None, *pn.BUGS]:
+            rec = pn.step(0, precision, bug)
+            work = tmp_path_factory.mktemp(f"{bug}_{precision}")
+            out[(bug, precision)] = (rec, tc.check_trace(str(liga_ref_bin), rec.header(), rec.tensors, order_of(bug), precision, work))
+        rec = pn.inference_step(0, precision)
+        work = tmp_path_factory.mktemp(f"inference_{precision}")
+        out[("inference", precision)] = (rec, tc.check_trace(str(liga_ref_bin), rec.header(), rec.tensors, pn.INFERENCE_ORDER, precision, work))
+    return out
+
+
+@pytest.mark.parametrize("precision", PRECISIONS)
+@pytest.mark.parametrize("step", [None, "inference"])
+def test_the_clean_numpy_step_passes_every_node(measured, precision, step):
+    rec, verdicts = measured[(step, precision)]
+    order = pn.INFERENCE_ORDER if step else pn.TRAIN_ORDER
+    assert list(verdicts) == order, "every node of the graph recorded and judged"
+    bad = {n: text for n, (v, text) in verdicts.items() if v != "pass"}
+    assert not bad, "\n".join(f"{n}:\n{t}" for n, t in bad.items())
+
+
+@pytest.mark.parametrize("bug, precision", CASES)
+def test_each_planted_bug_fails_its_own_node_and_no_other(measured, bug, precision):
+    _, verdicts = measured[(bug, precision)]
+    assert all(v in ("pass", "fail") for v, _ in verdicts.values()), {n: t for n, (v, t) in verdicts.items() if v not in ("pass", "fail")}
+    failing = [n for n, (v, _) in verdicts.items() if v == "fail"]
+    want = expected_node(bug, precision)
+    assert failing == ([want] if want else []), f"{bug} ({precision}): failing {failing}, expected {want}"
+    if want is None:  # invisible in float32: the node passes only through its exemptions
+        node = pn.BUGS[bug][0]
+        assert exempt_count(verdicts[node][1]) > 0, verdicts[node][1]
+
+
+# ---------------------------------------------------------------- where the error sat
+
+
+def exempt_count(compare_text):
+    m = re.search(r"(\d+) element\(s\) exempt as float32-unstable", compare_text)
+    return int(m.group(1)) if m else 0
+
+
+def failing_tensors(compare_text):
+    """[(tensor, worst element)] of the rows `compare` marks NO."""
+    rows = []
+    for line in compare_text.splitlines():
+        m = re.match(r"^(\S+)\s+\[[^\]]*\]\s+\S+\s+\S+\s+NO\s+(?:\d+\s+)?(.*)$", line)
+        if not m:
+            continue
+        rest = m.group(2)
+        w = re.match(r"(\[[0-9, ]*\]): expected", rest)
+        rows.append((m.group(1), w.group(1) if w else rest.strip()))
+    return rows
+
+
+def _ranges(idx, size):
+    if len(idx) == size:
+        return "all"
+    parts, start = [], None
+    for k, i in enumerate(idx):
+        if start is None:
+            start = i
+        if k + 1 == len(idx) or idx[k + 1] != i + 1:
+            parts.append(f"{start}" if start == i else f"{start}-{i}")
+            start = None
+    return ",".join(parts)
+
+
+def error_profile(binary, node, params, tensors, compare_text, workdir):
+    """For each failing tensor: (tensor, elements out of their f64 allowance / size, the
+    indices along each axis where the worst |err| / allowed over the other axes exceeds 1),
+    from the oracle's own results (`liga-ref run`) and compare's f64 tolerances."""
+    op = node.split(":")[0]
+    roles = tc.roles(binary)[op]
+    tol = re.search(r"outputs atol (\S+) rtol (\S+); gradients atol (\S+) rtol (\S+)", compare_text)
+    assert tol, compare_text
+    atol_o, rtol_o, atol_g, rtol_g = (float(x) for x in tol.groups())
+    inputs = {k: np.asarray(v, dtype=np.float64) for k, v in tensors.items() if roles[k] in ("input", "cotangent")}
+    stem = node.replace(":", "_")
+    i_path, p_path, o_path = workdir / f"{stem}.in.npz", workdir / f"{stem}.p.json", workdir / f"{stem}.oracle.npz"
+    np.savez(i_path, **inputs)
+    p_path.write_text(json.dumps(params))
+    done = subprocess.run([binary, "run", op, "--inputs", str(i_path), "--params", str(p_path), "--out", str(o_path), "--all-outputs"], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    rows = []
+    with np.load(o_path) as oracle:
+        for name, where in failing_tensors(compare_text):
+            got = np.asarray(tensors[name], dtype=np.float64)
+            exp = oracle[name]
+            if got.shape != exp.shape:
+                rows.append(f"`{name}` {where}")
+                continue
+            atol, rtol = (atol_g, rtol_g) if roles[name] == "gradient" else (atol_o, rtol_o)
+            ratio = np.abs(got - exp) / (atol + rtol * np.abs(exp))
+            bad = ratio > 1
+            axes = []
+            for a in range(ratio.ndim):
+                others = tuple(b for b in range(ratio.ndim) if b != a)
+                idx = np.flatnonzero(bad.any(axis=others)) if others else np.flatnonzero(bad)
+                axes.append(_ranges(list(idx), ratio.shape[a]))
+            rows.append(f"`{name}` {int(bad.sum())}/{bad.size} at [{'; '.join(axes)}]")
+    return rows
+
+
+def table_rows(measured, binary, workdir):
+    rows = []
+    for bug, (node, what) in pn.BUGS.items():
+        for precision in PRECISIONS:
+            rec, verdicts = measured[(bug, precision)]
+            failing = [n for n, (v, _) in verdicts.items() if v == "fail"]
+            named = failing[0] if failing else "none"
+            if precision == "f64" and failing:
+                by_node = {k.split("/", 1)[1]: a for k, a in rec.tensors.items() if k.split("/", 1)[0] == named}
+                where = "; ".join(error_profile(binary, named, rec.header()["params"][named], by_node, verdicts[named][1], workdir))
+            elif failing:
+                text = verdicts[named][1]
+                where = "; ".join(f"`{t}` worst {w}" if w.startswith("[") else f"`{t}` {w}" for t, w in failing_tensors(text))
+                if exempt_count(text):
+                    where += f" ({exempt_count(text)} exempt)"
+            else:
+                text = verdicts[node][1]
+                where = f"not flagged: {exempt_count(text)} element(s) exempt as float32-unstable ({pn.FLOAT32_INVISIBLE.get(bug, '')})"
+            rows.append((f"`{bug}`", node, what, precision, f"`{named}`" if failing else "none", str(len(failing)), where))
+    return rows
+
+
+BEGIN, END = "<!-- planted bugs: begin -->", "<!-- planted bugs: end -->"
+HEAD = "| planted bug | stage (node) | what is wrong | precision | first divergent node | nodes flagged | where the error sat |\n|---|---|---|---|---|---|---|\n"
+
+
+def spec_rows(repo):
+    text = (repo / "spec" / "trace.md").read_text()
+    assert BEGIN in text and END in text, "spec/trace.md has no planted-bug table markers"
+    block = text.split(BEGIN)[1].split(END)[0]
+    return [tuple(c.strip() for c in line.strip()[1:-1].split(" | ")) for line in block.strip().splitlines()[2:]]
+
+
+def write_spec_rows(repo, rows):
+    path = repo / "spec" / "trace.md"
+    text = path.read_text()
+    before, rest = text.split(BEGIN)
+    after = rest.split(END)[1]
+    body = "".join("| " + " | ".join(r) + " |\n" for r in rows)
+    path.write_text(before + BEGIN + "\n" + HEAD + body + END + after)
+
+
+def test_the_planted_bug_table_in_the_spec_is_what_we_measure(measured, liga_ref_bin, tmp_path, repo):
+    rows = table_rows(measured, str(liga_ref_bin), tmp_path)
+    if os.environ.get("LIGA_REF_WRITE_TRACE_TABLE") == "1":
+        write_spec_rows(repo, rows)
+    assert spec_rows(repo) == rows, "\n".join(" | ".join(r) for r in rows)
+
+
+# ---------------------------------------------------------------- `liga-ref trace check`
+
+
+@pytest.fixture(scope="module")
+def trace_cli(liga_ref_bin):
+    done = subprocess.run([str(liga_ref_bin), "trace", "check", "--help"], capture_output=True, text=True)
+    if done.returncode != 0:
+        pytest.skip("this liga-ref binary has no `trace check` subcommand (issue 22, Rust side)")
+    return str(liga_ref_bin)
+
+
+def trace_check(binary, path, precision):
+    done = subprocess.run([binary, "trace", "check", str(path), "--precision", precision, "--json"], capture_output=True, text=True, timeout=600)
+    try:
+        report = json.loads(done.stdout)
+    except json.JSONDecodeError:
+        raise AssertionError(f"exit {done.returncode}, not JSON:\n{done.stdout}\n{done.stderr}") from None
+    return done.returncode, report
+
+
+def row_statuses(report):
+    """{node: status} of a `trace check --json` report."""
+    return {r["node"]: r["status"] for r in report["rows"]}
+
+
+@pytest.mark.parametrize("precision", PRECISIONS)
+@pytest.mark.parametrize("step", [None, "inference"])
+def test_trace_check_passes_the_clean_numpy_step(measured, trace_cli, tmp_path, precision, step):
+    rec, _ = measured[(step, precision)]
+    code, report = trace_check(trace_cli, rec.save(tmp_path / "clean.npz"), precision)
+    statuses = row_statuses(report)
+    recorded = pn.INFERENCE_ORDER if step else pn.TRAIN_ORDER
+    assert all(statuses[n] == "pass" for n in recorded), statuses
+    assert code == 0 and report.get("first_divergent") is None, report
+
+
+@pytest.mark.parametrize("bug, precision", CASES)
+def test_trace_check_names_the_planted_bug_first_and_flags_nothing_else(measured, trace_cli, tmp_path, bug, precision):
+    rec, _ = measured[(bug, precision)]
+    code, report = trace_check(trace_cli, rec.save(tmp_path / f"{bug}.npz"), precision)
+    statuses = row_statuses(report)
+    want = expected_node(bug, precision)
+    failing = [n for n, s in statuses.items() if s not in ("pass",) and not s.startswith("not checked")]
+    assert failing == ([want] if want else []), statuses
+    assert report.get("first_divergent") == want, report.get("first_divergent")
+    assert code == (1 if want else 0)

@@ -374,3 +374,21 @@ def test_trace_check_names_the_planted_bug_first_and_flags_nothing_else(measured
     assert failing == ([want] if want else []), statuses
     assert report.get("first_divergent") == want, report.get("first_divergent")
     assert code == (1 if want else 0)
+
+
+# ---------------------------------------------------------------- recording from PyTorch (python/examples/)
+
+
+def test_the_pytorch_hook_example_records_a_trace_that_localises(liga_ref_bin, tmp_path, repo):
+    torch = pytest.importorskip("torch", reason="torch is not installed (it is not a dependency; the example needs it)")
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("trace_torch_hooks", repo / "python" / "examples" / "trace_torch_hooks.py")
+    ex = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(ex)
+    for dtype, precision in ((torch.float64, "f64"), (torch.float32, "f32")):
+        for broken, verdict in ((False, "pass"), (True, "fail")):
+            rec = ex.record_bev_step(dtype=dtype, broken=broken)
+            assert sorted(rec.tensors) == ["bev/bev", "bev/d_bev", "bev/d_volume", "bev/volume"]
+            got = tc.check_trace(str(liga_ref_bin), rec.header(), rec.tensors, ["bev"], precision, tmp_path)
+            assert got["bev"][0] == verdict, (precision, broken, got["bev"][1])

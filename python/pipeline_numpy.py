@@ -23,8 +23,9 @@ plausible porting mistake in one op, which `liga-ref trace check` must name as t
 divergent op with no other op flagged (python/tests/test_trace.py; the measured table is
 in spec/trace.md).
 
-Profile: upstream (its toy parameters below). The upstream profile is the one in which
-every planted bug of the issue exists: the paper profile has no dw/dh clamp in L_2d.
+Both profiles (`profile="upstream"` or `"paper"`, toy parameters in `PARAMS`). Two bugs
+of the issue exist only upstream (the dw/dh clamp of L_2d, the max(N_pos, 10) of Eq. 4):
+in the paper profile another bug of the same stage stands in (`BUGS`).
 """
 
 from __future__ import annotations
@@ -145,99 +146,159 @@ def run_variant(runners, op: str, variant: str, params, inputs, cotangents=None)
     return result["outputs"], result.get("gradients", {})
 
 
-# ---------------------------------------------------------------- toy parameters (upstream profile)
+# ---------------------------------------------------------------- toy parameters, both profiles
 
-# Image 16 x 32 px; LiDAR box x in [2, 6], y in [-2, 2], z in [-1, 1]; 0.5 m BEV cells
-# (dyadic: the target-assignment tie below is exact in f64 and float32).
+# Image 16 x 32 px; LiDAR x in [2, 6], y in [-2, 2], z in [-1, 1]; 0.5 m BEV cells (dyadic:
+# the target-assignment tie below is exact in f64 and in float32). The camera frame is the
+# LiDAR frame rotated: camera (x, y, z) = LiDAR (-y, -z, x).
 IMAGE = (16, 32)
-P2 = np.array([[16.0, 0.0, 16.0, 0.0], [0.0, 16.0, 8.0, 0.0], [0.0, 0.0, 1.0, 0.0]])
-FOCAL_BASELINE = 8.0  # f L in image pixels
-DEPTH_RANGE = (2.0, 6.8)
-ANCHOR_RANGE = [2.25, -1.75, -1.0, 5.75, 1.75, 1.0]  # corner-aligned anchors at the voxel centres
+P2 = np.array([[16.0, 0.0, 16.0, 0.0], [0.0, 16.0, 8.0, 0.0], [0.0, 0.0, 1.0, 0.0]])  # image pixels
+K_F = np.array([[4.0, 0.0, 4.0, 0.0], [0.0, 4.0, 2.0, 0.0], [0.0, 0.0, 1.0, 0.0]])  # stride-4 feature pixels (paper's Eq. 2)
+FOCAL_BASELINE = {"upstream": 8.0, "paper": 16.0}  # f L in image pixels
+FEATURE_SIZE = {"upstream": IMAGE, "paper": (4, 8)}  # upstream: stride 1, volume subsampled by 4; paper: stride 4
+BOX_RANGE = [2.0, -2.0, -1.0, 6.0, 2.0, 1.0]
+ANCHOR_RANGE_UPSTREAM = [2.25, -1.75, -1.0, 5.75, 1.75, 1.0]  # corner-aligned anchors at the cell centres
 CLASSES = [
     {"name": "Car", "size": [1.5, 0.75, 0.5], "bottom_z": -0.5},
-    {"name": "Pedestrian", "size": [0.5, 0.5, 0.75], "bottom_z": -0.5},
+    {"name": "Pedestrian", "size": [0.5, 0.375, 0.75], "bottom_z": -0.5},
     {"name": "Cyclist", "size": [1.0, 0.5, 0.75], "bottom_z": -0.5},
 ]
-CODER = {"profile": "upstream", "frame": "lidar", "wrap_angle": True, "size_floor": 1e-05}
-
-TRAIN_PARAMS: Dict[str, Dict[str, Any]] = {
-    "plane-sweep": {"profile": "upstream", "depth_bins": {"z_min": 2.0, "v_d": 0.8, "count": 6, "offset": 0.5}, "feature_stride": 1.0, "subsample": 4, "border": "upstream_cuda"},
-    "prob-volume": {"profile": "upstream", "scale": [4, 4, 4]},
-    "voxel-resample": {
-        "profile": "upstream",
-        "grid": {"frame": "lidar", "origin": [2.0, -2.0, -1.0], "voxel_size": [0.5, 0.5, 0.25], "shape": [8, 8, 8]},
-        "stereo": {"u": {"align_corners": {"lo": 0.0, "hi": 31.0}}, "v": {"align_corners": {"lo": 0.0, "hi": 15.0}}, "depth": {"align_corners": {"lo": 2.0, "hi": 6.8}}},
-        "semantic": {"u": {"align_corners": {"lo": 0.0, "hi": 31.0}}, "v": {"align_corners": {"lo": 0.0, "hi": 15.0}}},
-        "probability": {"u": {"align_corners": {"lo": 0.0, "hi": 31.0}}, "v": {"align_corners": {"lo": 0.0, "hi": 15.0}}, "depth": {"align_corners": {"lo": 2.0, "hi": 6.8}}},
-        "validity": {"upstream": {"width": 30.0, "height": 16.0, "z_lo": 2.0, "z_hi": 6.8}},
-    },
-    "bev": {"profile": "upstream", "vertical_axis": 2, "factor": 4},
-    "imitation-mask:bev": {"profile": "upstream", "range": ANCHOR_RANGE, "grid": [8, 8], "positions": "anchor_grid", "height": "bev_only", "boundary": {"strict_with_margin": {"margin": 9.999999747378752e-06}}},
-    "imitation-mask:volume": {"profile": "upstream", "range": ANCHOR_RANGE, "grid": [2, 8, 8], "positions": "anchor_grid", "height": "bev_only", "boundary": {"strict_with_margin": {"margin": 9.999999747378752e-06}}},
-    "imitation-scale-update:bev": {"momentum": 0.99, "min_cells": 10},
-    "imitation-scale-update:volume": {"momentum": 0.99, "min_cells": 10},
-    "imitation": {
-        pair: {"profile": "upstream", "relu": False, "norm": "half_mean_over_channels", "normaliser": {"clamped_count_over_batch": {"min_count": 10.0}}, "scale": "given"}
-        for pair in ("bev", "volume")
-    },
-    "anchors": {"profile": "upstream", "range": ANCHOR_RANGE, "grid": [8, 8], "positions": "corner_aligned", "classes": CLASSES, "rotations": [0.0, 1.57]},
-    "target-assign": {"profile": "upstream", "matched": [0.6, 0.5, 0.5], "unmatched": [0.45, 0.35, 0.35], "matching": "nearest_bev", "coder": CODER},
-    "det-loss": {
-        "profile": "upstream", "alpha": 0.25, "gamma": 2.0, "reg_loss": {"smooth_l1": {"beta": 1.0 / 9.0}}, "code_weights": [1.0] * 7,
-        "dir_offset": 0.78539, "normaliser": {"upstream": {"clamp": 10.0}}, "weights": {"cls": 1.0, "reg_l1": 0.5, "reg_iou": 1.0, "dir": 0.2},
-        "coder": CODER, "iou": {"profile": "upstream", "union_floor": 1e-06},
-    },
-    "targets-2d": {"profile": "upstream", "image_size": list(IMAGE), "extent": "grid", "grid_points": 7, "near_plane": 0.01, "division": "rect_depth"},
-    "anchors-2d": {"profile": "upstream", "image_size": list(IMAGE), "strides": [4, 8, 16, 32, 64], "anchor_scale": 16.0, "center_offset": 0.0},
-    "assign-2d": {"profile": "upstream", "topk": 9, "inside_margin": 0.01, "std_ddof": 1, "union_floor": 1e-06, "num_classes": 3},
-    "loss-2d": {
-        "profile": "upstream", "num_classes": 3, "alpha": 0.25, "gamma": 2.0, "cls_weight": 1.0, "bbox_weight": 2.0, "centerness_weight": 1.0,
-        "target_stds": [0.1, 0.1, 0.2, 0.2], "wh_ratio_clip": 0.016, "giou_eps": 1e-06, "centerness_sum_floor": 1e-12,
-    },
-    "depth-loss": {"profile": "upstream", "depth_bins": {"z_min": 2.0, "v_d": 0.2, "count": 24, "offset": 0.5}, "valid_min": 2.0, "valid_max": 6.8, "target": {"kind": "bilinear"}},
-    "total-loss": {"profile": "upstream", "assembly": "upstream", "lambda_depth": 1.0, "lambda_cls": 1.0, "lambda_reg_l1": 0.5, "lambda_reg_iou": 1.0, "lambda_dir": 0.2, "lambda_im": 1.0, "lambda_2d": 1.0},
+CODER = {
+    "upstream": {"profile": "upstream", "frame": "lidar", "wrap_angle": True, "size_floor": 1e-05},
+    "paper": {"profile": "paper", "frame": "camera", "wrap_angle": False, "size_floor": 0.0},
 }
-
-INFERENCE_PARAMS: Dict[str, Dict[str, Any]] = {
-    "plane-sweep": TRAIN_PARAMS["plane-sweep"],
-    "prob-volume": TRAIN_PARAMS["prob-volume"],
-    "depth-estimate": {"profile": "upstream", "depth_bins": TRAIN_PARAMS["depth-loss"]["depth_bins"], "window": 5, "window_rule": "best_sum"},
-    "depth-metrics": {"profile": "upstream", "valid_min": 2.0, "valid_max": 6.8, "median": "lower", "box_min_points": 6},
-    "voxel-resample": TRAIN_PARAMS["voxel-resample"],
-    "bev": TRAIN_PARAMS["bev"],
-    "anchors": TRAIN_PARAMS["anchors"],
-    "decode-detections": {"profile": "upstream", "coder": CODER, "dir_offset": 0.78539, "dir_limit_offset": 0.0, "num_dir_bins": 2, "wrap_heading": False},
-    "nms-bev": {"profile": "upstream", "score_thresh": 0.1, "pre_max_size": 4096, "post_max_size": 500, "iou_thresh": 0.25, "union_floor": 1e-08},
+_MASK = {
+    "upstream": {"profile": "upstream", "range": ANCHOR_RANGE_UPSTREAM, "positions": "anchor_grid", "height": "bev_only", "boundary": {"strict_with_margin": {"margin": 9.999999747378752e-06}}},
+    "paper": {"profile": "paper", "range": BOX_RANGE, "positions": "voxel_centres", "height": "inside_3d", "boundary": "closed"},
 }
+_IMITATION_PAIR = {
+    "upstream": {"profile": "upstream", "relu": False, "norm": "half_mean_over_channels", "normaliser": {"clamped_count_over_batch": {"min_count": 10.0}}, "scale": "given"},
+    "paper": {"profile": "paper", "relu": False, "norm": "sum_of_squares", "normaliser": "positive_count", "scale": "non_zero_mean_abs"},
+}
+_ALIGN = lambda hi: {"align_corners": {"lo": 0.0, "hi": hi}}  # noqa: E731
+_AFFINE = lambda step: {"affine": {"origin": 0.0, "step": step}}  # noqa: E731
+
+PARAMS: Dict[str, Dict[str, Dict[str, Any]]] = {
+    "upstream": {
+        "plane-sweep": {"profile": "upstream", "depth_bins": {"z_min": 2.0, "v_d": 0.8, "count": 6, "offset": 0.5}, "feature_stride": 1.0, "subsample": 4, "border": "upstream_cuda"},
+        "prob-volume": {"profile": "upstream", "scale": [4, 4, 4]},
+        "depth-loss": {"profile": "upstream", "depth_bins": {"z_min": 2.0, "v_d": 0.2, "count": 24, "offset": 0.5}, "valid_min": 2.0, "valid_max": 6.8, "target": {"kind": "bilinear"}},
+        "voxel-resample": {
+            "profile": "upstream",
+            "grid": {"frame": "lidar", "origin": [2.0, -2.0, -1.0], "voxel_size": [0.5, 0.5, 0.25], "shape": [8, 8, 8]},
+            "stereo": {"u": _ALIGN(31.0), "v": _ALIGN(15.0), "depth": {"align_corners": {"lo": 2.0, "hi": 6.8}}},
+            "semantic": {"u": _ALIGN(31.0), "v": _ALIGN(15.0)},
+            "probability": {"u": _ALIGN(31.0), "v": _ALIGN(15.0), "depth": {"align_corners": {"lo": 2.0, "hi": 6.8}}},
+            "validity": {"upstream": {"width": 30.0, "height": 16.0, "z_lo": 2.0, "z_hi": 6.8}},
+        },
+        "bev": {"profile": "upstream", "vertical_axis": 2, "factor": 4},
+        "imitation-mask:bev": dict(_MASK["upstream"], grid=[8, 8]),
+        "imitation-mask:volume": dict(_MASK["upstream"], grid=[2, 8, 8]),
+        "imitation": {"bev": _IMITATION_PAIR["upstream"], "volume": _IMITATION_PAIR["upstream"]},
+        "imitation-scale-update:bev": {"momentum": 0.99, "min_cells": 10},
+        "imitation-scale-update:volume": {"momentum": 0.99, "min_cells": 10},
+        "anchors": {"profile": "upstream", "range": ANCHOR_RANGE_UPSTREAM, "grid": [8, 8], "positions": "corner_aligned", "classes": CLASSES, "rotations": [0.0, 1.57]},
+        "target-assign": {"profile": "upstream", "matched": [0.6, 0.5, 0.5], "unmatched": [0.45, 0.35, 0.35], "matching": "nearest_bev", "coder": CODER["upstream"]},
+        "det-loss": {
+            "profile": "upstream", "alpha": 0.25, "gamma": 2.0, "reg_loss": {"smooth_l1": {"beta": 1.0 / 9.0}}, "code_weights": [1.0] * 7,
+            "dir_offset": 0.78539, "normaliser": {"upstream": {"clamp": 10.0}}, "weights": {"cls": 1.0, "reg_l1": 0.5, "reg_iou": 1.0, "dir": 0.2},
+            "coder": CODER["upstream"], "iou": {"profile": "upstream", "union_floor": 1e-06},
+        },
+        "targets-2d": {"profile": "upstream", "image_size": list(IMAGE), "extent": "grid", "grid_points": 7, "near_plane": 0.01, "division": "rect_depth"},
+        "anchors-2d": {"profile": "upstream", "image_size": list(IMAGE), "strides": [4, 8, 16, 32, 64], "anchor_scale": 16.0, "center_offset": 0.0},
+        "assign-2d": {"profile": "upstream", "topk": 9, "inside_margin": 0.01, "std_ddof": 1, "union_floor": 1e-06, "num_classes": 3},
+        "loss-2d": {
+            "profile": "upstream", "num_classes": 3, "alpha": 0.25, "gamma": 2.0, "cls_weight": 1.0, "bbox_weight": 2.0, "centerness_weight": 1.0,
+            "target_stds": [0.1, 0.1, 0.2, 0.2], "wh_ratio_clip": 0.016, "giou_eps": 1e-06, "centerness_sum_floor": 1e-12,
+        },
+        "total-loss": {"profile": "upstream", "assembly": "upstream", "lambda_depth": 1.0, "lambda_cls": 1.0, "lambda_reg_l1": 0.5, "lambda_reg_iou": 1.0, "lambda_dir": 0.2, "lambda_im": 1.0, "lambda_2d": 1.0},
+        "depth-estimate": {"profile": "upstream", "depth_bins": {"z_min": 2.0, "v_d": 0.2, "count": 24, "offset": 0.5}, "window": 5, "window_rule": "best_sum"},
+        "depth-metrics": {"profile": "upstream", "valid_min": 2.0, "valid_max": 6.8, "median": "lower", "box_min_points": 6},
+        "decode-detections": {"profile": "upstream", "coder": CODER["upstream"], "dir_offset": 0.78539, "dir_limit_offset": 0.0, "num_dir_bins": 2, "wrap_heading": False},
+        "nms-bev": {"profile": "upstream", "score_thresh": 0.1, "pre_max_size": 4096, "post_max_size": 500, "iou_thresh": 0.25, "union_floor": 1e-08},
+    },
+    "paper": {
+        "plane-sweep": {"profile": "paper", "depth_bins": {"z_min": 2.0, "v_d": 0.8, "count": 6, "offset": 0.0}, "feature_stride": 4.0, "subsample": 1, "border": "zeros_padding"},
+        "prob-volume": {"profile": "paper", "scale": [4, 4, 4]},
+        "depth-loss": {"profile": "paper", "depth_bins": {"z_min": 2.0, "v_d": 0.2, "count": 24, "offset": 0.0}, "valid_min": 2.0, "valid_max": 6.8, "target": {"kind": "bilinear"}},
+        "voxel-resample": {
+            "profile": "paper",
+            "grid": {"frame": "camera", "origin": [-2.0, -1.0, 2.0], "voxel_size": [0.5, 0.25, 0.5], "shape": [8, 8, 8]},
+            "stereo": {"u": _AFFINE(1.0), "v": _AFFINE(1.0), "depth": {"bins": {"levels": {"z_min": 2.0, "v_d": 0.8, "count": 6, "offset": 0.0}}}},
+            "semantic": {"u": _AFFINE(1.0), "v": _AFFINE(1.0)},
+            "probability": {"u": _AFFINE(0.25), "v": _AFFINE(0.25), "depth": {"bins": {"levels": {"z_min": 2.0, "v_d": 0.2, "count": 24, "offset": 0.0}}}},
+            "validity": "all",
+        },
+        "bev": {"profile": "paper", "vertical_axis": 3, "factor": 4},
+        "imitation-mask:bev": dict(_MASK["paper"], grid=[8, 8]),
+        "imitation-mask:volume": dict(_MASK["paper"], grid=[2, 8, 8]),
+        "imitation": {"bev": _IMITATION_PAIR["paper"], "volume": _IMITATION_PAIR["paper"]},
+        "anchors": {"profile": "paper", "range": BOX_RANGE, "grid": [8, 8], "positions": "cell_centres", "classes": CLASSES, "rotations": [0.0, math.pi / 2]},
+        "target-assign": {"profile": "paper", "matched": [0.6, 0.5, 0.5], "unmatched": [0.45, 0.35, 0.35], "matching": "rotated_bev", "coder": CODER["paper"]},
+        "det-loss": {
+            "profile": "paper", "alpha": 0.25, "gamma": 2.0, "reg_loss": "l1", "code_weights": [1.0] * 7, "dir_offset": math.pi / 4,
+            "normaliser": "positives", "weights": {"cls": 1.0, "reg_l1": 0.5, "reg_iou": 1.0, "dir": 0.2}, "coder": CODER["paper"],
+            "iou": {"profile": "paper", "union_floor": 0.0},
+        },
+        "targets-2d": {"profile": "paper", "image_size": list(IMAGE), "extent": "corners_near_clip", "grid_points": 7, "near_plane": 0.01, "division": "homogeneous"},
+        "anchors-2d": {"profile": "paper", "image_size": list(IMAGE), "strides": [4, 8, 16, 32, 64], "anchor_scale": 8.0, "center_offset": 0.5},
+        "assign-2d": {"profile": "paper", "topk": 9, "inside_margin": 0.01, "std_ddof": 1, "union_floor": 1e-06, "num_classes": 3},
+        "loss-2d": {
+            "profile": "paper", "num_classes": 3, "alpha": 0.25, "gamma": 2.0, "cls_weight": 1.0, "bbox_weight": 2.0, "centerness_weight": 1.0,
+            "target_stds": [0.1, 0.1, 0.2, 0.2], "wh_ratio_clip": None, "giou_eps": 1e-06, "centerness_sum_floor": 1e-12,
+        },
+        "total-loss": {"profile": "paper", "assembly": "paper", "lambda_depth": 1.0, "lambda_cls": 1.0, "lambda_reg_l1": 0.5, "lambda_reg_iou": 1.0, "lambda_dir": 0.2, "lambda_im": 1.0, "lambda_2d": 1.0},
+        "depth-estimate": {"profile": "paper", "depth_bins": {"z_min": 2.0, "v_d": 0.2, "count": 24, "offset": 0.0}, "window": 5, "window_rule": "centred_on_argmax"},
+        "depth-metrics": {"profile": "paper", "valid_min": 2.0, "valid_max": 6.8, "median": "mean", "box_min_points": 5},
+        "decode-detections": {"profile": "paper", "coder": CODER["paper"], "dir_offset": math.pi / 4, "dir_limit_offset": 0.0, "num_dir_bins": 2, "wrap_heading": True},
+        "nms-bev": {"profile": "paper", "score_thresh": 0.1, "pre_max_size": 4096, "post_max_size": 500, "iou_thresh": 0.25, "union_floor": 0.0},
+    },
+}
+PROFILES = ("upstream", "paper")
 
 # The pipeline order of the nodes (spec/trace.md's graph: the rows of `trace check`).
-TRAIN_ORDER = [
+_TRAIN = [
     "plane-sweep", "prob-volume", "depth-loss", "voxel-resample", "bev", "imitation-mask:bev", "imitation-mask:volume", "imitation",
     "imitation-scale-update:bev", "imitation-scale-update:volume", "anchors", "target-assign", "det-loss", "targets-2d", "anchors-2d",
     "assign-2d", "loss-2d", "total-loss",
 ]
-INFERENCE_ORDER = ["plane-sweep", "prob-volume", "depth-estimate", "depth-metrics", "voxel-resample", "bev", "anchors", "decode-detections", "nms-bev"]
+TRAIN_ORDER = {"upstream": _TRAIN, "paper": [n for n in _TRAIN if not n.startswith("imitation-scale-update")]}
+_INFERENCE = ["plane-sweep", "prob-volume", "depth-estimate", "depth-metrics", "voxel-resample", "bev", "anchors", "decode-detections", "nms-bev"]
+INFERENCE_ORDER = {"upstream": _INFERENCE, "paper": _INFERENCE}
+
+
+def order(profile: str, step: str):
+    return (TRAIN_ORDER if step == "train" else INFERENCE_ORDER)[profile]
+
+
+def node_params(profile: str, step: str) -> Dict[str, Dict[str, Any]]:
+    return {n: copy.deepcopy(PARAMS[profile][n]) for n in order(profile, step) if n in PARAMS[profile]}
+
 
 # ---------------------------------------------------------------- planted bugs
 
-# name -> (the node it is planted in, what is wrong). `step(bug=name)` plants it.
-BUGS: Dict[str, Tuple[str, str]] = {
-    "half_pixel_shift": ("plane-sweep", "Eq. 1: sample columns moved by half a pixel (pixel centres instead of corners)"),
-    "p_st_wrong_axis": ("prob-volume", "P_st: softmax over the image rows instead of the depth levels"),
-    "bev_merge_transposed": ("bev", "F_BEV: pooled heights merged height-major (h' C + c) instead of channel-major"),
-    "imitation_normaliser": ("imitation", "Eq. 4: normalised by N_pos instead of max(N_pos, 10) per batch"),
-    "assign_tie_flipped": ("target-assign", "target assignment: an anchor tied between two boxes takes the last instead of the first"),
-    "assign_no_forced": ("target-assign", "target assignment: the forced matches (each box's best anchors) left out"),
-    "l2d_missing_clamp": ("loss-2d", "L_2d: no dw/dh clamp (and no target widening) in DeltaXYWH"),
-    "depth_all_pixels": ("depth-loss", "L_depth: averaged over every pixel instead of the N_gt valid ones"),
-    "wrong_lambda": ("total-loss", "Eq. 5: lambda_reg^L1 and lambda_dir swapped (0.2 and 0.5)"),
-    "nms_threshold": ("nms-bev", "NMS: IoU threshold 0.5 instead of 0.25"),
+# name -> (the node it is planted in, what is wrong, the profiles it exists in).
+# `step(bug=name, profile=...)` plants it. Where the paper profile has nothing to get
+# wrong (no clamp in its L_2d, no max(N_pos, 10) in its Eq. 4), another bug of the same
+# stage stands in.
+BUGS: Dict[str, Tuple[str, str, Tuple[str, ...]]] = {
+    "half_pixel_shift": ("plane-sweep", "Eq. 1: sample columns moved by half a pixel (pixel centres instead of corners)", PROFILES),
+    "p_st_wrong_axis": ("prob-volume", "P_st: softmax over the image rows instead of the depth levels", PROFILES),
+    "depth_all_pixels": ("depth-loss", "L_depth: averaged over every pixel instead of the N_gt valid ones", PROFILES),
+    "bev_merge_transposed": ("bev", "F_BEV: pooled heights merged height-major (h' C + c) instead of channel-major", PROFILES),
+    "imitation_normaliser": ("imitation", "Eq. 4: normalised by N_pos instead of max(N_pos, 10) per batch", ("upstream",)),
+    "imitation_scale_with_zeros": ("imitation", "Eq. 4: the target's scale the mean of abs(F_lidar) over every value, zeros included", ("paper",)),
+    "assign_tie_flipped": ("target-assign", "target assignment: an anchor tied between two boxes takes the last instead of the first", PROFILES),
+    "assign_no_forced": ("target-assign", "target assignment: the forced matches (each box's best anchors) left out", PROFILES),
+    "l2d_missing_clamp": ("loss-2d", "L_2d: no dw/dh clamp (and no target widening) in DeltaXYWH", ("upstream",)),
+    "l2d_bbox_weight": ("loss-2d", "L_2d: the GIoU term weighted 1 instead of 2", ("paper",)),
+    "wrong_lambda": ("total-loss", "Eq. 5: lambda_reg^L1 and lambda_dir swapped (0.2 and 0.5)", PROFILES),
+    "nms_threshold": ("nms-bev", "NMS: IoU threshold 0.5 instead of 0.25", PROFILES),
 }
 INFERENCE_BUGS = {"nms_threshold"}
 # Bugs that float32 cannot see, and why: the float32 model exempts what float32 may decide
 # either way, and an exact f64 tie is such a decision. `assign_no_forced` is the
-# target-assignment bug of the float32 rows.
+# target-assignment bug that float32 does see.
 FLOAT32_INVISIBLE = {
     "assign_tie_flipped": "an exact tie in f64 is within float32 error: the model exempts the tied anchors' assignment",
 }
@@ -259,7 +320,7 @@ def _gt_boxes():
         [
             [3.0, 0.25, -0.25, 1.5, 0.75, 0.5, 0.0],
             [3.5, 0.25, -0.25, 1.5, 0.75, 0.5, 0.0],
-            [4.75, -1.25, -0.125, 0.5, 0.5, 0.75, 0.3],
+            [4.75, -1.25, -0.125, 0.5, 0.375, 0.75, 0.3],
             [5.1, 1.1, -0.125, 1.0, 0.5, 0.75, -0.2],  # best IoU 0.42 < 0.5: positive only as a forced match
         ]
     )
@@ -315,14 +376,49 @@ def _head_backward(w, g, shape, k):
     return np.einsum("oc,nyxo->ncyx", w, g)
 
 
+# ---------------------------------------------------------------- the two layouts of the BEV
+
+
+def _bev_to_lidar(profile, bev):
+    """The BEV map in the anchors' layout (Y = LiDAR y, X = LiDAR x). Upstream's BEV is
+    laid out so already; the paper's camera-frame BEV is (Z_cam, X_cam): rows forward
+    (= LiDAR x), columns right (= -LiDAR y). Part of the toy backbone (a cut)."""
+    if profile == "upstream":
+        return bev
+    return np.flip(np.swapaxes(bev, 2, 3), axis=2)
+
+
+def _bev_to_lidar_backward(profile, g):
+    if profile == "upstream":
+        return g
+    return np.swapaxes(np.flip(g, axis=2), 2, 3)
+
+
+def _check_args(profile, step_kind, bug):
+    if profile not in PROFILES:
+        raise KeyError(f"unknown profile {profile!r} (one of {PROFILES})")
+    if bug is None:
+        return
+    if bug not in BUGS:
+        raise KeyError(f"unknown planted bug {bug!r} (BUGS: {sorted(BUGS)})")
+    if profile not in BUGS[bug][2]:
+        raise KeyError(f"planted bug {bug!r} does not exist in the {profile} profile")
+    if (bug in INFERENCE_BUGS) != (step_kind == "inference"):
+        raise KeyError(f"planted bug {bug!r} is not in the {step_kind} step")
+
+
+def bugs_of(profile: str):
+    return [b for b, (_, _, profiles) in BUGS.items() if profile in profiles]
+
+
 # ---------------------------------------------------------------- the training step
 
 
-def train_step(seed: int = 0, precision: str = "f64", bug: Optional[str] = None):
+def train_step(seed: int = 0, precision: str = "f64", bug: Optional[str] = None, profile: str = "upstream"):
     """One training step at toy size, every oracle op on the tensors of its predecessors;
     returns the Recorder (inputs, cotangents, outputs and gradients of every node)."""
-    if bug is not None and bug not in BUGS:
-        raise KeyError(f"unknown planted bug {bug!r} (BUGS: {sorted(BUGS)})")
+    _check_args(profile, "train", bug)
+    up = profile == "upstream"
     tr = trace_module()
     v = load_variants(precision)
     mods = v["_modules"]
@@ -330,25 +426,25 @@ def train_step(seed: int = 0, precision: str = "f64", bug: Optional[str] = None)
     cast = lambda a: np.asarray(a, dtype=dt)  # noqa: E731
     rng = np.random.default_rng(seed)
     toy = Toy(rng)
-    params = copy.deepcopy(TRAIN_PARAMS)
-    rec = tr.Recorder(profile="upstream", step="train", dtype="float32" if precision == "f32" else "float64")
+    params = node_params(profile, "train")
+    rec = tr.Recorder(profile=profile, step="train", dtype="float32" if precision == "f32" else "float64")
     for node, p in params.items():
         rec.params(node, p)
     h, w = IMAGE
+    fh, fw = FEATURE_SIZE[profile]
     boxes, classes = _gt_boxes()
-    m = len(boxes)
 
     # ---- forward
-    # C1 (feature extractor, cut): stereo features at full resolution
-    feat_left = cast(rng.normal(size=(1, toy.c_feat, h, w)))
-    feat_right = cast(rng.normal(size=(1, toy.c_feat, h, w)))
-    fb = cast([FOCAL_BASELINE])
-    ps_in = {"feat_left": feat_left, "feat_right": feat_right, "focal_baseline": fb}
+    # C1 (feature extractor, cut): the stereo features
+    feat_left = cast(rng.normal(size=(1, toy.c_feat, fh, fw)))
+    feat_right = cast(rng.normal(size=(1, toy.c_feat, fh, fw)))
+    ps_in = {"feat_left": feat_left, "feat_right": feat_right, "focal_baseline": cast([FOCAL_BASELINE[profile]])}
     ps_variant = "half_pixel_shift" if bug == "half_pixel_shift" else "correct"
+    vol_shape = (1, 2 * toy.c_feat, 6, 4, 8)
     # the forward needs no cotangent; the backward is run below once d_volume is known
-    zero_cot = {"d_volume": cast(np.zeros((1, 2 * toy.c_feat, 6, h // 4, w // 4)))}
-    out, _ = run_variant(v, "plane_sweep", ps_variant, params["plane-sweep"], ps_in, zero_cot)
+    out, _ = run_variant(v, "plane_sweep", ps_variant, params["plane-sweep"], ps_in, {"d_volume": cast(np.zeros(vol_shape))})
     volume = cast(out["volume"])
+    assert volume.shape == vol_shape, volume.shape
     # C2, C3 (cost aggregation and cost head, cut)
     agg = cast(np.einsum("oc,ncdhw->nodhw", toy.w_agg, volume))
     cost = cast(np.einsum("c,ncdhw->ndhw", toy.w_cost, agg))
@@ -358,56 +454,64 @@ def train_step(seed: int = 0, precision: str = "f64", bug: Optional[str] = None)
     out, _ = run_variant(v, "prob_volume", pv_variant, params["prob-volume"], {"cost": cost},
                          {"d_upsampled_cost": cast(np.zeros(up_shape)), "d_depth_probability": cast(np.zeros(up_shape))})
     upsampled, p_st = cast(out["upsampled_cost"]), cast(out["depth_probability"])
-    # C4 (semantic feature, cut)
-    sem = cast(rng.normal(size=(1, toy.c_sem, h // 4, w // 4)))
-    proj = cast(P2[None])
+    # C4 (semantic feature, cut), stride 4
+    sem = cast(rng.normal(size=(1, toy.c_sem, 4, 8)))
+    proj = cast((P2 if up else K_F)[None])
     vr_in = {"stereo_volume": agg, "semantic_feature": sem, "depth_probability": p_st, "projection": proj}
-    vol_shape = (1, toy.c_agg + toy.c_sem, 8, 8, 8)
-    out, _ = run_variant(v, "voxel_resample", "correct", params["voxel-resample"], vr_in, {"d_volume_3d": cast(np.zeros(vol_shape))})
+    v3_shape = (1, toy.c_agg + toy.c_sem, 8, 8, 8)
+    out, _ = run_variant(v, "voxel_resample", "correct", params["voxel-resample"], vr_in, {"d_volume_3d": cast(np.zeros(v3_shape))})
     volume_3d = cast(out["volume_3d"])
+    assert volume_3d.shape == v3_shape, volume_3d.shape
     # C6 (3D conv, cut)
     v6 = cast(np.einsum("oc,nczyx->nozyx", toy.w_3d, volume_3d))
     bev_variant = "swapped_axis" if bug == "bev_merge_transposed" else "correct"
     out, _ = run_variant(v, "bev", bev_variant, params["bev"], {"volume": v6}, {"d_bev": cast(np.zeros((1, 2 * toy.c_3d, 8, 8)))})
     bev = cast(out["bev"])
-    pooled = bev.reshape(1, toy.c_3d, 2, 8, 8)  # the view the volume pair imitates (channel c H' + h')
-    # C7 (BEV backbone, cut)
-    c7 = cast(np.einsum("oc,ncyx->noyx", toy.w_bev, bev))
-    # imitation: mask, running scales, loss
+    # C7 (BEV backbone, cut), in the anchors' layout
+    c7 = cast(np.einsum("oc,ncyx->noyx", toy.w_bev, _bev_to_lidar(profile, bev)))
+    # imitation: masks, (upstream) running scales, loss
     gt3 = cast(boxes[None])
     out, _ = run_variant(v, "imitation_mask", "correct", params["imitation-mask:bev"], {"boxes": gt3})
     fg_bev = cast(out["fg_mask"])
     out, _ = run_variant(v, "imitation_mask", "correct", params["imitation-mask:volume"], {"boxes": gt3})
-    fg_vol = cast(out["fg_mask"])  # upstream: the BEV mask repeated over Z
+    fg_vol = cast(out["fg_mask"])
     lidar_bev = cast(rng.normal(size=(1, toy.c7, 8, 8)) * (rng.random((1, 1, 8, 8)) < 0.7))
     lidar_vol = cast(rng.normal(size=(1, toy.c_3d, 2, 8, 8)) * (rng.random((1, 1, 2, 8, 8)) < 0.7))
-    scale_bev = cast(rng.uniform(0.5, 1.5, size=toy.c7))  # S1: the running scales before the step
-    scale_vol = cast(rng.uniform(0.5, 1.5, size=toy.c_3d))
-    su = {}
-    for pair, scale, lidar, fg in (("bev", scale_bev, lidar_bev, fg_bev), ("volume", scale_vol, lidar_vol, fg_vol)):
-        node = f"imitation-scale-update:{pair}"
-        out, _ = run_variant(v, "imitation_scale_update", "correct", params[node], {"scale": scale, "lidar": lidar, "fg_mask": fg})
-        su[pair] = ({"scale": scale, "lidar": lidar, "fg_mask": fg}, out)
     weight_bev = cast(rng.normal(size=(toy.c7, toy.c7)) * 0.5)
     bias_bev = cast(rng.normal(size=toy.c7) * 0.1)
     weight_vol = cast(rng.normal(size=(toy.c_3d, toy.c_3d)) * 0.5)
     bias_vol = cast(rng.normal(size=toy.c_3d) * 0.1)
+    if up:
+        # the volume pair imitates the pooled volume: a view of the BEV, channel c H' + h'
+        stereo_vol = bev.reshape(1, toy.c_3d, 2, 8, 8)
+    else:
+        # the paper profile's pooled volume is camera-frame (Z_cam, X_cam); the pair's
+        # LiDAR-layout volume is a cut
+        stereo_vol = cast(rng.normal(size=(1, toy.c_3d, 2, 8, 8)))
     im_in = {
-        "stereo_bev": c7, "weight_bev": weight_bev, "bias_bev": bias_bev, "lidar_bev": lidar_bev, "fg_mask_bev": fg_bev, "scale_bev": scale_bev,
-        "stereo_volume": pooled, "weight_volume": weight_vol, "bias_volume": bias_vol, "lidar_volume": lidar_vol, "fg_mask_volume": fg_vol, "scale_volume": scale_vol,
+        "stereo_bev": c7, "weight_bev": weight_bev, "bias_bev": bias_bev, "lidar_bev": lidar_bev, "fg_mask_bev": fg_bev,
+        "stereo_volume": stereo_vol, "weight_volume": weight_vol, "bias_volume": bias_vol, "lidar_volume": lidar_vol, "fg_mask_volume": fg_vol,
     }
+    su = {}
+    if up:
+        im_in["scale_bev"] = cast(rng.uniform(0.5, 1.5, size=toy.c7))  # S1: the running scales before the step
+        im_in["scale_volume"] = cast(rng.uniform(0.5, 1.5, size=toy.c_3d))
+        for pair in ("bev", "volume"):
+            node = f"imitation-scale-update:{pair}"
+            inp = {"scale": im_in[f"scale_{pair}"], "lidar": im_in[f"lidar_{pair}"], "fg_mask": im_in[f"fg_mask_{pair}"]}
+            out, _ = run_variant(v, "imitation_scale_update", "correct", params[node], inp)
+            su[node] = (inp, out)
     # 3D head: anchors, targets, loss
     out, _ = run_variant(v, "anchors", "correct", params["anchors"], {})
     anchors = cast(out["anchors"])
     gt_cls = cast(classes[None])
     ta_in = {"anchors": anchors, "gt_boxes": gt3, "gt_classes": gt_cls}
-    h3 = importlib.import_module("head3d_numpy")
-    rot_iou = mods["f32_head3d"].rotated_bev_iou32
     if bug == "assign_no_forced":
         ta, _ = run_variant(v, "target_assign", "no_forced_matches", params["target-assign"], ta_in)
     else:
+        h3 = importlib.import_module("head3d_numpy")
         argmax = _last_argmax if bug == "assign_tie_flipped" else np.argmax
-        ta = h3.assign(params["target-assign"], anchors, gt3, gt_cls, argmax=argmax, dtype=dt, rotated_iou=rot_iou)
+        ta = h3.assign(params["target-assign"], anchors, gt3, gt_cls, argmax=argmax, dtype=dt, rotated_iou=mods["f32_head3d"].rotated_bev_iou32)
     ta = {k: cast(x) for k, x in ta.items()}
     cls_logits = cast(_head(toy.w_cls, toy.b_cls, c7, 3))
     box_codes = cast(_head(toy.w_box, None, c7, 7))
@@ -418,16 +522,15 @@ def train_step(seed: int = 0, precision: str = "f64", bug: Optional[str] = None)
     t2d = {k: cast(x) for k, x in out.items()}
     out, _ = run_variant(v, "anchors_2d", "correct", params["anchors-2d"], {})
     anchors_2d, n_level = cast(out["anchors"]), cast(out["num_level_anchors"])
-    labels_2d = cast(classes - 1)
-    as_in = {"anchors": anchors_2d, "num_level_anchors": n_level, "gt_boxes_2d": t2d["boxes_2d"], "gt_centers_2d": t2d["centers_2d"], "gt_labels": labels_2d}
+    as_in = {"anchors": anchors_2d, "num_level_anchors": n_level, "gt_boxes_2d": t2d["boxes_2d"], "gt_centers_2d": t2d["centers_2d"], "gt_labels": cast(classes - 1)}
     out, _ = run_variant(v, "assign_2d", "correct", params["assign-2d"], as_in)
     as2 = {k: cast(x) for k, x in out.items()}
     a2 = len(anchors_2d)
-    # C9 (2D head, cut); one positive anchor predicts a width beyond the dw clamp
+    # C9 (2D head, cut); one positive anchor predicts a width beyond upstream's dw clamp
     cls2 = cast(rng.normal(size=(a2, 3)))
     deltas2 = rng.normal(size=(a2, 4, 3)) * 0.5
     pos2 = np.flatnonzero(as2["labels"] < 3)
-    if len(pos2):
+    if up and len(pos2):
         a0 = pos2[0]
         deltas2[a0, 2, int(as2["labels"][a0])] = 25.0  # dw = 25 x 0.2 = 5 > |ln 0.016|
     deltas2 = cast(deltas2)
@@ -438,16 +541,14 @@ def train_step(seed: int = 0, precision: str = "f64", bug: Optional[str] = None)
     dp_in = {"cost": upsampled, "depth_gt": depth_gt}
 
     # ---- the losses, forward and backward: the cotangents of the loss terms come from
-    # total-loss, which needs the terms first: run each loss op with unit cotangents,
-    # total-loss, then again with the true cotangents (the ops are linear in them).
-    im_variant = "missing_clamp" if bug == "imitation_normaliser" else "correct"
+    # total-loss, which needs the terms first: run each loss op with unit (or zero)
+    # cotangents, total-loss, then again with total-loss's gradients.
+    im_variant = {"imitation_normaliser": "missing_clamp", "imitation_scale_with_zeros": "scale_over_all_values"}.get(bug, "correct")
     one = cast(1.0)
     im_out, _ = run_variant(v, "imitation", im_variant, params["imitation"], im_in, {"d_loss": one})
-    dl_cot0 = {k: cast(0.0) for k in ("d_l_cls", "d_l_reg_l1", "d_l_reg_iou", "d_l_dir", "d_l_det")}
-    det_out, _ = run_variant(v, "det_loss", "correct", params["det-loss"], dl_in, dl_cot0)
-    l2_variant = "no_clamp" if bug == "l2d_missing_clamp" else "correct"
-    l2_cot0 = {k: cast(0.0) for k in ("d_loss_cls", "d_loss_bbox", "d_loss_centerness", "d_loss_2d")}
-    l2_out, _ = run_variant(v, "loss_2d", l2_variant, params["loss-2d"], l2_in, l2_cot0)
+    det_out, _ = run_variant(v, "det_loss", "correct", params["det-loss"], dl_in, {k: cast(0.0) for k in ("d_l_cls", "d_l_reg_l1", "d_l_reg_iou", "d_l_dir", "d_l_det")})
+    l2_variant = {"l2d_missing_clamp": "no_clamp", "l2d_bbox_weight": "bbox_weight_1"}.get(bug, "correct")
+    l2_out, _ = run_variant(v, "loss_2d", l2_variant, params["loss-2d"], l2_in, {k: cast(0.0) for k in ("d_loss_cls", "d_loss_bbox", "d_loss_centerness", "d_loss_2d")})
     dp_variant = "wrong_normaliser" if bug == "depth_all_pixels" else "correct"
     dp_out, _ = run_variant(v, "depth_loss", dp_variant, params["depth-loss"], dp_in, {"d_loss": one})
     terms = {
@@ -475,13 +576,17 @@ def train_step(seed: int = 0, precision: str = "f64", bug: Optional[str] = None)
     d_c7 = d_c7 + _head_backward(toy.w_box, det_grad["d_box_codes"], c7.shape, 7)
     d_c7 = d_c7 + _head_backward(toy.w_dir, det_grad["d_dir_logits"], c7.shape, 2)
     d_c7 = d_c7 + im_grad["d_stereo_bev"]
-    d_bev = np.einsum("oc,noyx->ncyx", toy.w_bev, d_c7) + np.asarray(im_grad["d_stereo_volume"]).reshape(1, 2 * toy.c_3d, 8, 8)
+    d_bev = _bev_to_lidar_backward(profile, np.einsum("oc,noyx->ncyx", toy.w_bev, d_c7))
+    if up:  # the pooled volume is a view of the BEV: its imitation gradient joins d_bev
+        d_bev = d_bev + np.asarray(im_grad["d_stereo_volume"]).reshape(1, 2 * toy.c_3d, 8, 8)
     d_bev = cast(d_bev)
     _, bev_grad = run_variant(v, "bev", bev_variant, params["bev"], {"volume": v6}, {"d_bev": d_bev})
     d_volume_3d = cast(np.einsum("oc,nozyx->nczyx", toy.w_3d, bev_grad["d_volume"]))
     _, vr_grad = run_variant(v, "voxel_resample", "correct", params["voxel-resample"], vr_in, {"d_volume_3d": d_volume_3d})
-    # upstream detaches P_st before Eq. 2: no gradient reaches the softmax
-    pv_cot = {"d_upsampled_cost": cast(dp_grad["d_cost"]), "d_depth_probability": cast(np.zeros(up_shape))}
+    # upstream detaches P_st before Eq. 2 (no gradient reaches the softmax); the paper's
+    # P_st takes Eq. 2's gradient
+    d_p = cast(vr_grad["d_depth_probability"]) if not up else cast(np.zeros(up_shape))
+    pv_cot = {"d_upsampled_cost": cast(dp_grad["d_cost"]), "d_depth_probability": d_p}
     pv_out, pv_grad = run_variant(v, "prob_volume", pv_variant, params["prob-volume"], {"cost": cost}, pv_cot)
     d_agg = vr_grad["d_stereo_volume"] + np.einsum("c,ndhw->ncdhw", toy.w_cost, pv_grad["d_cost"])
     d_volume = cast(np.einsum("oc,nodhw->ncdhw", toy.w_agg, d_agg))
@@ -490,14 +595,14 @@ def train_step(seed: int = 0, precision: str = "f64", bug: Optional[str] = None)
     # ---- the trace, in pipeline order
     rec.record("plane-sweep", **ps_in, d_volume=d_volume, **ps_out, **ps_grad)
     rec.record("prob-volume", cost=cost, **pv_cot, **pv_out, **pv_grad)
+    rec.record("depth-loss", **dp_in, **dp_cot, **_pick(dp_out, ("loss", "num_valid", "target", "log_prob")), **dp_grad)
     rec.record("voxel-resample", **vr_in, d_volume_3d=d_volume_3d, volume_3d=volume_3d, **vr_grad)
     rec.record("bev", volume=v6, d_bev=d_bev, bev=bev, **bev_grad)
     rec.record("imitation-mask:bev", boxes=gt3, fg_mask=fg_bev)
     rec.record("imitation-mask:volume", boxes=gt3, fg_mask=fg_vol)
-    for pair in ("bev", "volume"):
-        inp, out = su[pair]
-        rec.record(f"imitation-scale-update:{pair}", **inp, **out)
     rec.record("imitation", **im_in, **im_cot, **im_out, **im_grad)
+    for node, (inp, out) in su.items():
+        rec.record(node, **inp, **out)
     rec.record("anchors", anchors=anchors)
     rec.record("target-assign", **ta_in, **ta)
     rec.record("det-loss", **dl_in, **dl_cot, **_pick(det_out, ("l_cls", "l_reg_l1", "l_reg_iou", "l_dir", "l_det", "num_pos", "dir_targets")), **det_grad)
@@ -505,7 +610,6 @@ def train_step(seed: int = 0, precision: str = "f64", bug: Optional[str] = None)
     rec.record("anchors-2d", anchors=anchors_2d, num_level_anchors=n_level)
     rec.record("assign-2d", **as_in, **as2)
     rec.record("loss-2d", **l2_in, **l2_cot, **l2_out, **l2_grad)
-    rec.record("depth-loss", **dp_in, **dp_cot, **_pick(dp_out, ("loss", "num_valid", "target", "log_prob")), **dp_grad)
     rec.record("total-loss", **terms, d_L=one, **tl_out, **tl_grad)
     return rec
 
@@ -517,24 +621,25 @@ def _pick(d, names):
 # ---------------------------------------------------------------- the inference step
 
 
-def inference_step(seed: int = 0, precision: str = "f64", bug: Optional[str] = None):
+def inference_step(seed: int = 0, precision: str = "f64", bug: Optional[str] = None, profile: str = "upstream"):
     """The inference step at toy size, forward only: the stereo ops, the depth estimate
     and its metrics, Eq. 2 and the BEV, then decoding and NMS of the toy heads' outputs."""
-    if bug is not None and bug not in BUGS:
-        raise KeyError(f"unknown planted bug {bug!r}")
+    _check_args(profile, "inference", bug)
+    up = profile == "upstream"
     tr = trace_module()
     v = load_variants(precision)
     dt = np.float32 if precision == "f32" else np.float64
     cast = lambda a: np.asarray(a, dtype=dt)  # noqa: E731
     rng = np.random.default_rng(1000 + seed)
     toy = Toy(rng)
-    params = copy.deepcopy(INFERENCE_PARAMS)
-    rec = tr.Recorder(profile="upstream", step="inference", dtype="float32" if precision == "f32" else "float64")
+    params = node_params(profile, "inference")
+    rec = tr.Recorder(profile=profile, step="inference", dtype="float32" if precision == "f32" else "float64")
     h, w = IMAGE
-    boxes, classes = _gt_boxes()
+    fh, fw = FEATURE_SIZE[profile]
+    boxes, _ = _gt_boxes()
     zeros = lambda shape: cast(np.zeros(shape))  # noqa: E731  (the runners read a cotangent; none is recorded)
-    ps_in = {"feat_left": cast(rng.normal(size=(1, toy.c_feat, h, w))), "feat_right": cast(rng.normal(size=(1, toy.c_feat, h, w))), "focal_baseline": cast([FOCAL_BASELINE])}
-    ps_out, _ = run_variant(v, "plane_sweep", "correct", params["plane-sweep"], ps_in, {"d_volume": zeros((1, 2 * toy.c_feat, 6, h // 4, w // 4))})
+    ps_in = {"feat_left": cast(rng.normal(size=(1, toy.c_feat, fh, fw))), "feat_right": cast(rng.normal(size=(1, toy.c_feat, fh, fw))), "focal_baseline": cast([FOCAL_BASELINE[profile]])}
+    ps_out, _ = run_variant(v, "plane_sweep", "correct", params["plane-sweep"], ps_in, {"d_volume": zeros((1, 2 * toy.c_feat, 6, 4, 8))})
     agg = cast(np.einsum("oc,ncdhw->nodhw", toy.w_agg, ps_out["volume"]))
     cost = cast(np.einsum("c,ncdhw->ndhw", toy.w_cost, agg))
     up_shape = (1, 24, h, w)
@@ -549,22 +654,23 @@ def inference_step(seed: int = 0, precision: str = "f64", bug: Optional[str] = N
     box_id = cast(box_id)
     dm_in = {"depth_pred": de_out["depth_local"], "depth_gt": depth_gt, "box_id": box_id}
     dm_out, _ = run_variant(v, "depth_metrics", "correct", params["depth-metrics"], dm_in)
-    sem = cast(rng.normal(size=(1, toy.c_sem, h // 4, w // 4)))
-    vr_in = {"stereo_volume": agg, "semantic_feature": sem, "depth_probability": pv_out["depth_probability"], "projection": cast(P2[None])}
+    sem = cast(rng.normal(size=(1, toy.c_sem, 4, 8)))
+    vr_in = {"stereo_volume": agg, "semantic_feature": sem, "depth_probability": pv_out["depth_probability"], "projection": cast((P2 if up else K_F)[None])}
     vr_out, _ = run_variant(v, "voxel_resample", "correct", params["voxel-resample"], vr_in, {"d_volume_3d": zeros((1, toy.c_agg + toy.c_sem, 8, 8, 8))})
     v6 = cast(np.einsum("oc,nczyx->nozyx", toy.w_3d, vr_out["volume_3d"]))
     bev_out, _ = run_variant(v, "bev", "correct", params["bev"], {"volume": v6}, {"d_bev": zeros((1, 2 * toy.c_3d, 8, 8))})
-    c7 = cast(np.einsum("oc,ncyx->noyx", toy.w_bev, bev_out["bev"]))
+    c7 = cast(np.einsum("oc,ncyx->noyx", toy.w_bev, _bev_to_lidar(profile, bev_out["bev"])))
     out, _ = run_variant(v, "anchors", "correct", params["anchors"], {})
     anchors5 = cast(out["anchors"])
     anchors = anchors5.reshape(-1, 7)
     n = len(anchors)
-    # C8 of the one sample; the class bias puts ~15 % of the scores above the 0.1 threshold
+    # C8 of the one sample: the box and direction heads on C7; class logits drawn with a
+    # bias that leaves ~16 % of the scores (~60 per class) above the 0.1 threshold
     dc_in = {
         "anchors": anchors,
         "box_codes": cast(_head(toy.w_box, None, c7, 7)[0]),
         "dir_logits": cast(_head(toy.w_dir, None, c7, 2)[0]),
-        "cls_logits": cast(_head(toy.w_cls, toy.b_cls - 2.0, c7, 3)[0]),
+        "cls_logits": cast(rng.normal(size=(n, 3)) - 3.2),
     }
     out, _ = run_variant(v, "decode_detections", "correct", params["decode-detections"], dc_in, {"d_boxes": zeros((n, 7)), "d_scores": zeros((n, 3))})
     dc_out = {k: cast(x) for k, x in out.items()}
@@ -586,8 +692,8 @@ def inference_step(seed: int = 0, precision: str = "f64", bug: Optional[str] = N
     return rec
 
 
-def step(seed: int = 0, precision: str = "f64", bug: Optional[str] = None):
+def step(seed: int = 0, precision: str = "f64", bug: Optional[str] = None, profile: str = "upstream"):
     """The step a bug lives in: training, or inference for the NMS bug."""
     if bug in INFERENCE_BUGS:
-        return inference_step(seed, precision, bug)
-    return train_step(seed, precision, bug)
+        return inference_step(seed, precision, bug, profile)
+    return train_step(seed, precision, bug, profile)

@@ -30,7 +30,7 @@ import trace_by_compare as tc
 
 tr = pn.trace_module()
 PRECISIONS = ["f64", "f32"]
-CASES = [(bug, p) for bug in pn.BUGS for p in PRECISIONS]
+CASES = [(profile, bug, p) for profile in pn.PROFILES for bug in pn.bugs_of(profile) for p in PRECISIONS]
 
 
 def expected_node(bug, precision):
@@ -41,8 +41,8 @@ def expected_node(bug, precision):
     return pn.BUGS[bug][0]
 
 
-def order_of(bug):
-    return pn.INFERENCE_ORDER if bug in pn.INFERENCE_BUGS else pn.TRAIN_ORDER
+def order_of(profile, bug):
+    return pn.order(profile, "inference" if bug in pn.INFERENCE_BUGS else "train")
 
 
 # ---------------------------------------------------------------- the Recorder (no binary)
@@ -157,16 +157,27 @@ def test_load_refuses_foreign_files_and_unknown_versions(tmp_path):
         tr.load(tmp_path / "bad.npz")
 
 
-def test_the_step_is_reproducible_and_each_bug_changes_its_node_only():
-    a, b = pn.train_step(3, "f64"), pn.train_step(3, "f64")
+@pytest.mark.parametrize("profile", pn.PROFILES)
+def test_the_step_is_reproducible_and_records_every_node(profile):
+    a, b = pn.train_step(3, "f64", profile=profile), pn.train_step(3, "f64", profile=profile)
     assert sorted(a.tensors) == sorted(b.tensors)
     assert all(np.array_equal(a.tensors[k], b.tensors[k]) for k in a.tensors)
-    nodes = {k.split("/")[0] for k in a.tensors}
-    assert nodes == set(pn.TRAIN_ORDER), "every node of the training graph is recorded"
-    inf = pn.inference_step(3, "f64")
-    assert {k.split("/")[0] for k in inf.tensors} == set(pn.INFERENCE_ORDER) - set()
-    f32 = pn.train_step(3, "f32")
-    assert all(v.dtype in (np.float32,) for v in f32.tensors.values()), "the float32 step records float32 tensors"
+    assert {k.split("/")[0] for k in a.tensors} == set(pn.TRAIN_ORDER[profile]), "every node of the training graph is recorded"
+    assert set(a.header()["params"]) == set(pn.TRAIN_ORDER[profile])
+    inf = pn.inference_step(3, "f64", profile=profile)
+    assert {k.split("/")[0] for k in inf.tensors} == set(pn.INFERENCE_ORDER[profile])
+    assert not any(k.split("/")[1].startswith("d_") for k in inf.tensors), "no gradient in an inference trace"
+    f32 = pn.train_step(3, "f32", profile=profile)
+    assert all(v.dtype == np.float32 for v in f32.tensors.values()), "the float32 step records float32 tensors"
+
+
+def test_a_bug_outside_its_profile_or_step_is_refused():
+    with pytest.raises(KeyError, match="does not exist in the paper profile"):
+        pn.step(0, "f64", "l2d_missing_clamp", "paper")
+    with pytest.raises(KeyError, match="not in the train step"):
+        pn.train_step(0, "f64", "nms_threshold")
+    with pytest.raises(KeyError, match="unknown planted bug"):
+        pn.step(0, "f64", "no_such_bug")
 
 
 # ---------------------------------------------------------------- judged node by node with `liga-ref compare`
@@ -176,30 +187,32 @@ def test_the_step_is_reproducible_and_each_bug_changes_its_node_only():
 def measured(liga_ref_bin, tmp_path_factory):
     """{(bug | None, precision): {node: (verdict, compare's output)}} and the recorders."""
     out = {}
-    for precision in PRECISIONS:
-        for bug in [None, *pn.BUGS]:
-            rec = pn.step(0, precision, bug)
-            work = tmp_path_factory.mktemp(f"{bug}_{precision}")
-            out[(bug, precision)] = (rec, tc.check_trace(str(liga_ref_bin), rec.header(), rec.tensors, order_of(bug), precision, work))
-        rec = pn.inference_step(0, precision)
-        work = tmp_path_factory.mktemp(f"inference_{precision}")
-        out[("inference", precision)] = (rec, tc.check_trace(str(liga_ref_bin), rec.header(), rec.tensors, pn.INFERENCE_ORDER, precision, work))
+    for profile in pn.PROFILES:
+        for precision in PRECISIONS:
+            for bug in [None, *pn.bugs_of(profile)]:
+                rec = pn.step(0, precision, bug, profile)
+                work = tmp_path_factory.mktemp(f"{profile}_{bug}_{precision}")
+                out[(profile, bug, precision)] = (rec, tc.check_trace(str(liga_ref_bin), rec.header(), rec.tensors, order_of(profile, bug), precision, work))
+            rec = pn.inference_step(0, precision, profile=profile)
+            work = tmp_path_factory.mktemp(f"{profile}_inference_{precision}")
+            out[(profile, "inference", precision)] = (rec, tc.check_trace(str(liga_ref_bin), rec.header(), rec.tensors, pn.order(profile, "inference"), precision, work))
     return out
 
 
 @pytest.mark.parametrize("precision", PRECISIONS)
 @pytest.mark.parametrize("step", [None, "inference"])
-def test_the_clean_numpy_step_passes_every_node(measured, precision, step):
-    rec, verdicts = measured[(step, precision)]
-    order = pn.INFERENCE_ORDER if step else pn.TRAIN_ORDER
+@pytest.mark.parametrize("profile", pn.PROFILES)
+def test_the_clean_numpy_step_passes_every_node(measured, profile, precision, step):
+    rec, verdicts = measured[(profile, step, precision)]
+    order = pn.order(profile, "inference" if step else "train")
     assert list(verdicts) == order, "every node of the graph recorded and judged"
     bad = {n: text for n, (v, text) in verdicts.items() if v != "pass"}
     assert not bad, "\n".join(f"{n}:\n{t}" for n, t in bad.items())
 
 
-@pytest.mark.parametrize("bug, precision", CASES)
-def test_each_planted_bug_fails_its_own_node_and_no_other(measured, bug, precision):
-    _, verdicts = measured[(bug, precision)]
+@pytest.mark.parametrize("profile, bug, precision", CASES)
+def test_each_planted_bug_fails_its_own_node_and_no_other(measured, profile, bug, precision):
+    _, verdicts = measured[(profile, bug, precision)]
     assert all(v in ("pass", "fail") for v, _ in verdicts.values()), {n: t for n, (v, t) in verdicts.items() if v not in ("pass", "fail")}
     failing = [n for n, (v, _) in verdicts.items() if v == "fail"]
     want = expected_node(bug, precision)
@@ -275,34 +288,34 @@ def error_profile(binary, node, params, tensors, compare_text, workdir):
                 others = tuple(b for b in range(ratio.ndim) if b != a)
                 idx = np.flatnonzero(bad.any(axis=others)) if others else np.flatnonzero(bad)
                 axes.append(_ranges(list(idx), ratio.shape[a]))
-            rows.append(f"`{name}` {int(bad.sum())}/{bad.size} at [{'; '.join(axes)}]")
+            rows.append(f"`{name}`" if ratio.ndim == 0 else f"`{name}` {int(bad.sum())}/{bad.size} at [{'; '.join(axes)}]")
     return rows
 
 
 def table_rows(measured, binary, workdir):
     rows = []
-    for bug, (node, what) in pn.BUGS.items():
-        for precision in PRECISIONS:
-            rec, verdicts = measured[(bug, precision)]
-            failing = [n for n, (v, _) in verdicts.items() if v == "fail"]
-            named = failing[0] if failing else "none"
-            if precision == "f64" and failing:
-                by_node = {k.split("/", 1)[1]: a for k, a in rec.tensors.items() if k.split("/", 1)[0] == named}
-                where = "; ".join(error_profile(binary, named, rec.header()["params"][named], by_node, verdicts[named][1], workdir))
-            elif failing:
-                text = verdicts[named][1]
-                where = "; ".join(f"`{t}` worst {w}" if w.startswith("[") else f"`{t}` {w}" for t, w in failing_tensors(text))
-                if exempt_count(text):
-                    where += f" ({exempt_count(text)} exempt)"
-            else:
-                text = verdicts[node][1]
-                where = f"not flagged: {exempt_count(text)} element(s) exempt as float32-unstable ({pn.FLOAT32_INVISIBLE.get(bug, '')})"
-            rows.append((f"`{bug}`", node, what, precision, f"`{named}`" if failing else "none", str(len(failing)), where))
+    for profile, bug, precision in CASES:
+        node, what, _ = pn.BUGS[bug]
+        rec, verdicts = measured[(profile, bug, precision)]
+        failing = [n for n, (v, _) in verdicts.items() if v == "fail"]
+        named = failing[0] if failing else "none"
+        if precision == "f64" and failing:
+            by_node = {k.split("/", 1)[1]: a for k, a in rec.tensors.items() if k.split("/", 1)[0] == named}
+            where = "; ".join(error_profile(binary, named, rec.header()["params"][named], by_node, verdicts[named][1], workdir))
+        elif failing:
+            text = verdicts[named][1]
+            where = "; ".join(f"`{t}`" if w == "[]" else f"`{t}` worst {w}" if w.startswith("[") else f"`{t}` {w}" for t, w in failing_tensors(text))
+            if exempt_count(text):
+                where += f" ({exempt_count(text)} exempt)"
+        else:
+            text = verdicts[node][1]
+            where = f"not flagged: {exempt_count(text)} element(s) exempt as float32-unstable ({pn.FLOAT32_INVISIBLE.get(bug, '')})"
+        rows.append((profile, f"`{bug}`", node, what, precision, f"`{named}`" if failing else "none", str(len(failing)), where))
     return rows
 
 
 BEGIN, END = "<!-- planted bugs: begin -->", "<!-- planted bugs: end -->"
-HEAD = "| planted bug | stage (node) | what is wrong | precision | first divergent node | nodes flagged | where the error sat |\n|---|---|---|---|---|---|---|\n"
+HEAD = "| profile | planted bug | stage (node) | what is wrong | precision | first divergent node | nodes flagged | where the error sat |\n|---|---|---|---|---|---|---|---|\n"
 
 
 def spec_rows(repo):
@@ -355,18 +368,19 @@ def row_statuses(report):
 
 @pytest.mark.parametrize("precision", PRECISIONS)
 @pytest.mark.parametrize("step", [None, "inference"])
-def test_trace_check_passes_the_clean_numpy_step(measured, trace_cli, tmp_path, precision, step):
-    rec, _ = measured[(step, precision)]
+@pytest.mark.parametrize("profile", pn.PROFILES)
+def test_trace_check_passes_the_clean_numpy_step(measured, trace_cli, tmp_path, profile, precision, step):
+    rec, _ = measured[(profile, step, precision)]
     code, report = trace_check(trace_cli, rec.save(tmp_path / "clean.npz"), precision)
     statuses = row_statuses(report)
-    recorded = pn.INFERENCE_ORDER if step else pn.TRAIN_ORDER
+    recorded = pn.order(profile, "inference" if step else "train")
     assert all(statuses[n] == "pass" for n in recorded), statuses
     assert code == 0 and report.get("first_divergent") is None, report
 
 
-@pytest.mark.parametrize("bug, precision", CASES)
-def test_trace_check_names_the_planted_bug_first_and_flags_nothing_else(measured, trace_cli, tmp_path, bug, precision):
-    rec, _ = measured[(bug, precision)]
+@pytest.mark.parametrize("profile, bug, precision", CASES)
+def test_trace_check_names_the_planted_bug_first_and_flags_nothing_else(measured, trace_cli, tmp_path, profile, bug, precision):
+    rec, _ = measured[(profile, bug, precision)]
     code, report = trace_check(trace_cli, rec.save(tmp_path / f"{bug}.npz"), precision)
     statuses = row_statuses(report)
     want = expected_node(bug, precision)

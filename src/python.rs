@@ -1,5 +1,8 @@
-//! The Python module `liga_ref` (cargo feature `python`; built by maturin from
-//! `pyproject.toml`): the oracle in process, NumPy arrays in and out.
+//! The native extension `liga_ref._liga_ref` of the Python package `liga_ref` (cargo
+//! feature `python`; built by maturin from `pyproject.toml`, whose `python-source` is
+//! `python/`): the oracle in process, NumPy arrays in and out. The package
+//! (`python/liga_ref/__init__.py`) re-exports these functions and adds
+//! `liga_ref.testing`.
 //!
 //! ```python
 //! import numpy as np, liga_ref
@@ -398,9 +401,11 @@ fn fixtures<'py>(py: Python<'py>, op: &str) -> PyResult<Bound<'py, PyList>> {
     Ok(list)
 }
 
-/// The module.
+/// The native extension `liga_ref._liga_ref`; the package `liga_ref`
+/// (python/liga_ref/__init__.py) re-exports its names.
 #[pymodule]
-fn liga_ref(m: &Bound<'_, PyModule>) -> PyResult<()> {
+#[pyo3(name = "_liga_ref")]
+fn native_module(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("Error", m.py().get_type::<Error>())?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add_function(wrap_pyfunction!(ops, m)?)?;

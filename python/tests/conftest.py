@@ -8,7 +8,10 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(REPO / "python"))
+# Appended, not prepended: python/ also holds the source of the package `liga_ref`
+# (python/liga_ref/, without its compiled extension unless `maturin develop` put it
+# there), which must not shadow a `liga_ref` installed by `pip install .`.
+sys.path.append(str(REPO / "python"))
 
 
 @pytest.fixture(scope="session")

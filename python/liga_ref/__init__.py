@@ -1,0 +1,59 @@
+"""liga_ref: the deterministic float64 reference implementation ("oracle") of the
+LIGA-Stereo equations (Guo, Shi, Wang, Li, "LIGA-Stereo: Learning LiDAR Geometry Aware
+Representations for Stereo-based 3D Detector", ICCV 2021), in process from Python.
+
+Every op of the paper (plane sweep, Eq. 2 voxel resampling, the depth loss, rotated IoU,
+the heads, the losses, the evaluation) runs forward and, given the cotangents, backward,
+exact to float64 rounding and the same bits on every machine; NumPy arrays in and out.
+The golden cases, the float32 error models and the judging are the ones of the
+`liga-ref` command line, so a check in process and a check through `.npz` files agree.
+
+Functions
+---------
+ops()                              the op names, in paper order
+params(op, profile="paper")        an op's full default parameters (a dict)
+tensors(op)                        the tensors an op reads and writes (name, layout,
+                                   role, meaning, kind)
+run(op, params, tensors, outputs=None)
+                                   the oracle's results (outputs; gradients when the
+                                   cotangents are given)
+compare(op, params, tensors, candidate, precision="f64", ...)
+                                   judge a candidate's results against the oracle's
+fixtures(op)                       the golden cases, as dicts of arrays
+Error                              every error of the oracle (a ValueError)
+
+Submodules
+----------
+liga_ref.testing                   `check` / `assert_conforms` for pytest: golden and
+                                   seeded random cases, float32 judging, shrinking
+
+Example
+-------
+>>> import numpy as np, liga_ref
+>>> x = {"feat_left": np.zeros((1, 2, 3, 8)), "feat_right": np.zeros((1, 2, 3, 8)),
+...      "focal_baseline": np.array([37.5])}
+>>> liga_ref.run("plane-sweep", "paper", x)["volume"].shape
+(1, 4, 72, 3, 8)
+"""
+
+from ._liga_ref import (
+    Error,
+    __version__,
+    compare,
+    fixtures,
+    ops,
+    params,
+    run,
+    tensors,
+)
+
+__all__ = [
+    "Error",
+    "__version__",
+    "compare",
+    "fixtures",
+    "ops",
+    "params",
+    "run",
+    "tensors",
+]

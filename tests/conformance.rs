@@ -115,7 +115,13 @@ fn the_broken_plane_sweep_is_caught_on_random_cases_and_shrunk() {
 fn every_strategy_generates_valid_cases_for_both_profiles() {
     for s in STRATEGIES {
         let op = by_name(s.op()).unwrap();
-        let strategy = s.cases();
+        let strategy = liga_ref::conformance::strategies::cases(
+            s.op(),
+            None,
+            None,
+            liga_ref::conformance::Sizes::default(),
+        )
+        .unwrap();
         let mut runner = runner(1);
         let mut seen = [false; 2];
         for _ in 0..60 {

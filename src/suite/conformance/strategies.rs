@@ -1,39 +1,44 @@
 //! proptest strategies of valid random cases, per op, for differential testing
-//! (cargo feature `conformance`).
+//! (cargo feature `conformance`), and the random half of [`super::check`].
 //!
-//! Each [`OpStrategy`] draws a profile (both are covered), the op's parameters for it
-//! with small extents, and inputs (with cotangents) of small random shapes, with
-//! values chosen to land on the op's edge positions often: samples exactly on pixel
-//! columns and at the borders (plane sweep), ground truth exactly on depth levels and
-//! at the valid range's ends (depth loss), identical, touching and disjoint boxes
-//! (IoU), anchors equal to the box (box encoding). Shrinking reduces the shapes first
-//! (they are drawn first), then the values.
+//! Each op's [`OpStrategy`] draws, nested in this order: a profile (both are covered),
+//! the op's parameters for it with small extents ([`OpStrategy::params`]), then the
+//! shapes of the inputs and their values for those parameters
+//! ([`OpStrategy::inputs`]), cotangents included. Values land on the op's edge
+//! positions often: border columns, exact depth levels, ties (dyadic values, exact in
+//! f64), identical, touching and disjoint boxes, thresholds. proptest shrinks the
+//! nesting's outer draws with the inner ones: a failure ends on small shapes with
+//! simple values. Given fixed parameters ([`cases`] with `params`), only the inputs
+//! are drawn. [`super::check`] runs these strategies for a Rust closure and for a
+//! Python function alike.
 //!
 //! ```
 //! use liga_ref::conformance::strategies;
 //! use proptest::strategy::{Strategy, ValueTree};
-//! use proptest::test_runner::TestRunner;
 //!
 //! let op = liga_ref::registry::by_name("plane-sweep").unwrap();
-//! let mut runner = TestRunner::deterministic();
+//! let mut runner = strategies::runner(7);
 //! let case = strategies::for_op("plane-sweep").unwrap()
 //!     .new_tree(&mut runner).unwrap().current();
 //! // Every generated case is valid input for the oracle.
 //! op.run(&case.params, &case.inputs, "generated").unwrap();
 //! ```
 //!
-//! To add an op: implement [`OpStrategy`] (in this module or beside the op) and add it
-//! to [`STRATEGIES`].
+//! To add an op: implement [`OpStrategy`] and add it to [`STRATEGIES`]
+//! (`tests/conformance.rs` requires one per registered op).
 
 use ndarray::ArrayD;
 use proptest::collection::vec;
 use proptest::prelude::*;
+use proptest::test_runner::{Config, RngAlgorithm, TestRng, TestRunner};
 
+use super::Sizes;
 use crate::depth_loss::{DepthLossParams, Target};
 use crate::plane_sweep::PlaneSweepParams;
 use crate::profile::Profile;
-use crate::registry::Op;
+use crate::registry::{parse_params, Op};
 use crate::tensor::TensorMap;
+use crate::{Error, Result};
 
 /// One generated call of an op: its parameters and its inputs, cotangents included.
 #[derive(Clone, Debug)]
@@ -50,11 +55,24 @@ pub struct RandomCase {
 pub trait OpStrategy: Sync {
     /// The op's command-line name (e.g. `plane-sweep`).
     fn op(&self) -> &'static str;
-    /// Valid random cases, both profiles, small shapes, edge positions included.
-    fn cases(&self) -> BoxedStrategy<RandomCase>;
+    /// Random parameters for `profile` with small extents; the default is the
+    /// profile's own parameters.
+    fn params(&self, profile: Profile, sizes: Sizes) -> BoxedStrategy<serde_json::Value> {
+        let _ = sizes;
+        Just(
+            crate::registry::by_name(self.op())
+                .expect("registered op")
+                .default_params(profile),
+        )
+        .boxed()
+    }
+    /// Valid random inputs, cotangents included, for `params` (the op's full
+    /// parameters): shapes drawn first, then values. `Err` if `params` are not valid
+    /// parameters of the op.
+    fn inputs(&self, params: &serde_json::Value, sizes: Sizes) -> Result<BoxedStrategy<TensorMap>>;
 }
 
-/// Every op that has a strategy.
+/// Every op's strategy, in registry order.
 pub static STRATEGIES: &[&dyn OpStrategy] = &[
     &PlaneSweepStrategy,
     &DepthLossStrategy,
@@ -62,13 +80,77 @@ pub static STRATEGIES: &[&dyn OpStrategy] = &[
     &BoxEncodeStrategy,
 ];
 
-/// The strategy of the op called `name` (CLI name or id), if it has one.
-pub fn for_op(name: &str) -> Option<BoxedStrategy<RandomCase>> {
-    let op = crate::registry::by_name(name).ok()?;
+/// The strategy of the op called `name` (CLI name or id).
+pub fn strategy_of(name: &str) -> Result<&'static dyn OpStrategy> {
+    let op = crate::registry::by_name(name)?;
     STRATEGIES
         .iter()
+        .copied()
         .find(|s| s.op() == op.name())
-        .map(|s| s.cases())
+        .ok_or_else(|| Error::param("op", format!("`{}` has no random-case strategy", op.name())))
+}
+
+/// Random cases of `name`: of `profile` (both if `None`), with exactly the parameters
+/// `params` if given (then `profile` names their profile, paper if `None`), else
+/// random parameters; extents by `sizes`.
+pub fn cases(
+    name: &str,
+    profile: Option<Profile>,
+    params: Option<&serde_json::Value>,
+    sizes: Sizes,
+) -> Result<BoxedStrategy<RandomCase>> {
+    let s = strategy_of(name)?;
+    if let Some(params) = params {
+        let profile = profile.unwrap_or(Profile::Paper);
+        let params = params.clone();
+        let inputs = s.inputs(&params, sizes)?;
+        return Ok(inputs
+            .prop_map(move |inputs| RandomCase {
+                profile,
+                params: params.clone(),
+                inputs,
+            })
+            .boxed());
+    }
+    let profiles = match profile {
+        Some(p) => Just(p).boxed(),
+        None => self::profile().boxed(),
+    };
+    Ok(profiles
+        .prop_flat_map(move |p| (Just(p), s.params(p, sizes)))
+        .prop_flat_map(move |(p, params)| {
+            let inputs = s
+                .inputs(&params, sizes)
+                .expect("a strategy's own parameters are valid");
+            (Just(p), Just(params), inputs)
+        })
+        .prop_map(|(profile, params, inputs)| RandomCase {
+            profile,
+            params,
+            inputs,
+        })
+        .boxed())
+}
+
+/// The strategy of the op called `name` (CLI name or id), both profiles, default
+/// sizes, if it has one.
+pub fn for_op(name: &str) -> Option<BoxedStrategy<RandomCase>> {
+    cases(name, None, None, Sizes::default()).ok()
+}
+
+/// The runner [`super::check`] draws case `seed` with: proptest's ChaCha generator
+/// seeded by `seed` (little-endian in the first 8 of its 32 seed bytes), no
+/// regression files.
+pub fn runner(seed: u64) -> TestRunner {
+    let mut bytes = [0u8; 32];
+    bytes[..8].copy_from_slice(&seed.to_le_bytes());
+    TestRunner::new_with_rng(
+        Config {
+            failure_persistence: None,
+            ..Config::default()
+        },
+        TestRng::from_seed(RngAlgorithm::ChaCha, &bytes),
+    )
 }
 
 /// Either profile.
@@ -98,18 +180,27 @@ impl OpStrategy for PlaneSweepStrategy {
     fn op(&self) -> &'static str {
         "plane-sweep"
     }
-    fn cases(&self) -> BoxedStrategy<RandomCase> {
-        (
-            profile(),
-            1usize..=2,
-            1usize..=2,
-            1usize..=4,
-            1usize..=2,
-            2usize..=6,
-        )
-            .prop_flat_map(|(profile, n, c, d, rows, cols)| {
+    fn params(&self, profile: Profile, sizes: Sizes) -> BoxedStrategy<serde_json::Value> {
+        sizes
+            .extent(1, 4)
+            .prop_map(move |d| {
                 let mut p = PlaneSweepParams::for_profile(profile);
                 p.depth_bins.count = d;
+                params_json(&p)
+            })
+            .boxed()
+    }
+    fn inputs(&self, params: &serde_json::Value, sizes: Sizes) -> Result<BoxedStrategy<TensorMap>> {
+        let p: PlaneSweepParams = parse_params(params, "params")?;
+        p.validate()?;
+        let d = p.depth_bins.count;
+        Ok((
+            sizes.extent(1, 2),
+            sizes.extent(1, 2),
+            sizes.extent(1, 2),
+            sizes.extent(2, 6),
+        )
+            .prop_flat_map(move |(n, c, rows, cols)| {
                 let k = p.subsample;
                 let (h, w) = (rows * k, cols * k);
                 // Level 0 is the nearest, hence the largest disparity.
@@ -119,15 +210,13 @@ impl OpStrategy for PlaneSweepStrategy {
                     (1usize..=w + 1).prop_map(move |m| m as f64 * unit),
                 ];
                 (
-                    Just(profile),
-                    Just(p),
                     tensor(vec![n, c, h, w], -1.0, 1.0),
                     tensor(vec![n, c, h, w], -1.0, 1.0),
                     vec(fl, n),
                     tensor(vec![n, 2 * c, d, rows, cols], -1.0, 1.0),
                 )
             })
-            .prop_map(|(profile, p, left, right, fl, d_volume)| {
+            .prop_map(|(left, right, fl, d_volume)| {
                 let mut inputs = TensorMap::new();
                 inputs.insert("feat_left".into(), left);
                 inputs.insert("feat_right".into(), right);
@@ -136,13 +225,9 @@ impl OpStrategy for PlaneSweepStrategy {
                     ndarray::Array1::from(fl).into_dyn(),
                 );
                 inputs.insert("d_volume".into(), d_volume);
-                RandomCase {
-                    profile,
-                    params: params_json(&p),
-                    inputs,
-                }
+                inputs
             })
-            .boxed()
+            .boxed())
     }
 }
 
@@ -155,16 +240,9 @@ impl OpStrategy for DepthLossStrategy {
     fn op(&self) -> &'static str {
         "depth-loss"
     }
-    fn cases(&self) -> BoxedStrategy<RandomCase> {
-        (
-            profile(),
-            1usize..=2,
-            2usize..=6,
-            1usize..=3,
-            1usize..=3,
-            0usize..4,
-        )
-            .prop_flat_map(|(profile, n, d, h, w, target)| {
+    fn params(&self, profile: Profile, sizes: Sizes) -> BoxedStrategy<serde_json::Value> {
+        (sizes.extent(2, 6), 0usize..4)
+            .prop_map(move |(d, target)| {
                 let mut p = DepthLossParams::for_profile(profile);
                 p.depth_bins.count = d;
                 p.depth_bins.v_d = 1.0;
@@ -176,26 +254,34 @@ impl OpStrategy for DepthLossStrategy {
                     2 => Target::gaussian(profile, 0.7),
                     _ => Target::laplacian(profile, 0.7),
                 };
-                let bins = p.depth_bins;
-                let (lo, hi) = (p.valid_min, p.valid_max);
+                params_json(&p)
+            })
+            .boxed()
+    }
+    fn inputs(&self, params: &serde_json::Value, sizes: Sizes) -> Result<BoxedStrategy<TensorMap>> {
+        let p: DepthLossParams = parse_params(params, "params")?;
+        p.validate()?;
+        let d = p.depth_bins.count;
+        let bins = p.depth_bins;
+        let (lo, hi) = (p.valid_min, p.valid_max);
+        Ok((sizes.extent(1, 2), sizes.extent(1, 3), sizes.extent(1, 3))
+            .prop_flat_map(move |(n, h, w)| {
                 let gt = prop_oneof![
                     Just(0.0),
                     (0..d).prop_map(move |i| bins.depth(i)),
-                    (0..d - 1).prop_map(move |i| bins.depth(i) + 0.5 * bins.v_d),
+                    (0..d.max(2) - 1).prop_map(move |i| bins.depth(i) + 0.5 * bins.v_d),
                     Just(lo),
                     Just(hi),
                     (lo..hi),
                 ];
                 (
-                    Just(profile),
-                    Just(p),
                     tensor(vec![n, d, h, w], -4.0, 4.0),
                     vec(gt, n * h * w),
                     -2.0..2.0,
                     Just((n, h, w)),
                 )
             })
-            .prop_map(|(profile, p, cost, gt, d_loss, (n, h, w))| {
+            .prop_map(|(cost, gt, d_loss, (n, h, w))| {
                 let mut inputs = TensorMap::new();
                 inputs.insert("cost".into(), cost);
                 inputs.insert(
@@ -203,13 +289,9 @@ impl OpStrategy for DepthLossStrategy {
                     ArrayD::from_shape_vec(ndarray::IxDyn(&[n, h, w]), gt).expect("shape"),
                 );
                 inputs.insert("d_loss".into(), ndarray::arr0(d_loss).into_dyn());
-                RandomCase {
-                    profile,
-                    params: params_json(&p),
-                    inputs,
-                }
+                inputs
             })
-            .boxed()
+            .boxed())
     }
 }
 
@@ -247,12 +329,6 @@ fn boxes(rows: Vec<[f64; 7]>) -> ArrayD<f64> {
     .expect("shape")
 }
 
-fn box_op_params(op: &str, profile: Profile) -> serde_json::Value {
-    crate::registry::by_name(op)
-        .expect("registered op")
-        .default_params(profile)
-}
-
 /// Supp. Eq. S2, elementwise: 1–3 pairs of boxes, independent, identical, touching
 /// or disjoint.
 pub struct Iou3dElementwiseStrategy;
@@ -261,28 +337,25 @@ impl OpStrategy for Iou3dElementwiseStrategy {
     fn op(&self) -> &'static str {
         "iou3d-elementwise"
     }
-    fn cases(&self) -> BoxedStrategy<RandomCase> {
-        (
-            profile(),
-            vec(a_box().prop_flat_map(|a| (Just(a), a_partner(a))), 1..=3),
-        )
-            .prop_flat_map(|(profile, pairs)| {
-                let n = pairs.len();
-                (Just(profile), Just(pairs), vec(-1.0..1.0f64, n))
+    fn inputs(&self, params: &serde_json::Value, sizes: Sizes) -> Result<BoxedStrategy<TensorMap>> {
+        check_params(self.op(), params)?;
+        Ok(sizes
+            .extent(1, 3)
+            .prop_flat_map(|n| {
+                (
+                    vec(a_box().prop_flat_map(|a| (Just(a), a_partner(a))), n),
+                    vec(-1.0..1.0f64, n),
+                )
             })
-            .prop_map(|(profile, pairs, d_iou)| {
+            .prop_map(|(pairs, d_iou)| {
                 let (a, b): (Vec<_>, Vec<_>) = pairs.into_iter().unzip();
                 let mut inputs = TensorMap::new();
                 inputs.insert("boxes_a".into(), boxes(a));
                 inputs.insert("boxes_b".into(), boxes(b));
                 inputs.insert("d_iou".into(), ndarray::Array1::from(d_iou).into_dyn());
-                RandomCase {
-                    profile,
-                    params: box_op_params("iou3d-elementwise", profile),
-                    inputs,
-                }
+                inputs
             })
-            .boxed()
+            .boxed())
     }
 }
 
@@ -294,19 +367,20 @@ impl OpStrategy for BoxEncodeStrategy {
     fn op(&self) -> &'static str {
         "box-encode"
     }
-    fn cases(&self) -> BoxedStrategy<RandomCase> {
-        (
-            profile(),
-            vec(
-                a_box().prop_flat_map(|b| (Just(b), prop_oneof![a_box(), Just(b)])),
-                1..=3,
-            ),
-        )
-            .prop_flat_map(|(profile, pairs)| {
-                let n = pairs.len();
-                (Just(profile), Just(pairs), vec(-1.0..1.0f64, n * 7))
+    fn inputs(&self, params: &serde_json::Value, sizes: Sizes) -> Result<BoxedStrategy<TensorMap>> {
+        check_params(self.op(), params)?;
+        Ok(sizes
+            .extent(1, 3)
+            .prop_flat_map(|n| {
+                (
+                    vec(
+                        a_box().prop_flat_map(|b| (Just(b), prop_oneof![a_box(), Just(b)])),
+                        n,
+                    ),
+                    vec(-1.0..1.0f64, n * 7),
+                )
             })
-            .prop_map(|(profile, pairs, d_codes)| {
+            .prop_map(|(pairs, d_codes)| {
                 let n = pairs.len();
                 let (b, a): (Vec<_>, Vec<_>) = pairs.into_iter().unzip();
                 let mut inputs = TensorMap::new();
@@ -316,20 +390,28 @@ impl OpStrategy for BoxEncodeStrategy {
                     "d_codes".into(),
                     ArrayD::from_shape_vec(ndarray::IxDyn(&[n, 7]), d_codes).expect("shape"),
                 );
-                RandomCase {
-                    profile,
-                    params: box_op_params("box-encode", profile),
-                    inputs,
-                }
+                inputs
             })
-            .boxed()
+            .boxed())
     }
+}
+
+/// Checks that `params` parse and validate as `op`'s parameters, by running the op's
+/// own example-input generator on them (it parses and validates first).
+fn check_params(op: &str, params: &serde_json::Value) -> Result<()> {
+    crate::registry::by_name(op)?
+        .example_inputs(params, crate::registry::ExampleSize::Toy, 0, false)
+        .map(|_| ())
 }
 
 /// Runs `op` (the oracle) and `candidate` on `case` and compares the primary results
 /// with the op's default f64 tolerances: `Err(description)` if they differ, for
 /// `prop_assert!`-style use (`.map_err(TestCaseError::fail)?`).
-pub fn differential<F>(op: &dyn Op, case: &RandomCase, candidate: F) -> Result<(), String>
+pub fn differential<F>(
+    op: &dyn Op,
+    case: &RandomCase,
+    candidate: F,
+) -> std::result::Result<(), String>
 where
     F: FnOnce(&RandomCase) -> crate::Result<TensorMap>,
 {

@@ -17,7 +17,7 @@ backbone, heads: the cut points of spec/trace.md) are toy stand-ins: seeded line
 (1x1 convolutions), with their transposes in the backward, so that every cotangent in
 the trace is the true gradient of the step's total loss `L` through the toy network.
 
-`train_step(seed, precision, bug)` and `inference_step(...)` return a
+`train_step(seed, precision, bug, profile)` and `inference_step(...)` return a
 `liga_ref.trace.Recorder`; `BUGS` lists the planted bugs (one per stage), each a
 plausible porting mistake in one op, which `liga-ref trace check` must name as the first
 divergent op with no other op flagged (python/tests/test_trace.py; the measured table is
@@ -37,7 +37,7 @@ import math
 import sys
 import types
 from pathlib import Path
-from typing import Any, Callable, Dict, Optional, Tuple
+from typing import Any, Dict, Optional, Tuple
 
 import numpy as np
 
@@ -321,20 +321,16 @@ def _gt_boxes():
             [3.0, 0.25, -0.25, 1.5, 0.75, 0.5, 0.0],
             [3.5, 0.25, -0.25, 1.5, 0.75, 0.5, 0.0],
             [4.75, -1.25, -0.125, 0.5, 0.375, 0.75, 0.3],
-            [5.1, 1.1, -0.125, 1.0, 0.5, 0.75, -0.2],  # best IoU 0.42 < 0.5: positive only as a forced match
+            [5.1, 1.1, -0.125, 1.0, 0.5, 0.75, -0.2],  # best IoU < 0.5 (0.42 nearest-BEV): positive only as a forced match
         ]
     )
     classes = np.array([1.0, 1.0, 2.0, 3.0])
     return boxes, classes
 
 
-def _lidar_to_camera(p):
-    return np.stack([-p[..., 1], -p[..., 2], p[..., 0]], axis=-1)
-
-
 def _depth_gt(rng, boxes):
-    """A sparse LiDAR depth map (1, H, W): a ground plane and the boxes' fronts, ~40 % of
-    the pixels, a few beyond the valid range."""
+    """A sparse LiDAR depth map (1, H, W): random depths in the valid range at ~40 % of
+    the pixels (0 elsewhere = no point), ~5 % of those beyond the valid range."""
     h, w = IMAGE
     d = np.zeros((1, h, w))
     take = rng.random((h, w)) < 0.4
@@ -697,3 +693,32 @@ def step(seed: int = 0, precision: str = "f64", bug: Optional[str] = None, profi
     if bug in INFERENCE_BUGS:
         return inference_step(seed, precision, bug, profile)
     return train_step(seed, precision, bug, profile)
+
+
+def main(argv=None) -> int:
+    """`python3 python/pipeline_numpy.py --out step.npz [--profile P] [--precision f64|f32]
+    [--step train|inference] [--bug NAME] [--seed N]`: write the NumPy step's trace (with a
+    planted bug, to see what `liga-ref trace check` says about it)."""
+    import argparse
+
+    ap = argparse.ArgumentParser(description="Write the trace of the NumPy LIGA-Stereo step (toy size).")
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--profile", choices=PROFILES, default="upstream")
+    ap.add_argument("--precision", choices=("f64", "f32"), default="f64")
+    ap.add_argument("--step", choices=("train", "inference"), default=None, help="default: train, or inference for the NMS bug")
+    ap.add_argument("--bug", choices=sorted(BUGS), default=None)
+    ap.add_argument("--seed", type=int, default=0)
+    a = ap.parse_args(argv)
+    kind = a.step or ("inference" if a.bug in INFERENCE_BUGS else "train")
+    try:
+        fn = inference_step if kind == "inference" else train_step
+        rec = fn(a.seed, a.precision, a.bug, a.profile)
+    except KeyError as e:
+        print(f"pipeline_numpy: {e.args[0]}", file=sys.stderr)
+        return 2
+    print(rec.save(a.out))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

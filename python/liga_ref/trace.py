@@ -26,7 +26,6 @@ gradient captured by a tensor hook). Nothing here imports torch or the native mo
 from __future__ import annotations
 
 import json
-import math
 import os
 import re
 import tempfile
@@ -175,6 +174,9 @@ class Recorder:
         try:
             with os.fdopen(fd, "wb") as f:
                 np.savez(f, **members)
+            umask = os.umask(0)
+            os.umask(umask)
+            os.chmod(tmp, 0o666 & ~umask)  # mkstemp's 0600 is not what a saved file should have
             os.replace(tmp, path)
         except BaseException:
             if os.path.exists(tmp):
@@ -240,10 +242,6 @@ def _unpack(result: Any) -> Tuple[Dict[str, Any], str]:
 
 
 def first_divergent(report: Mapping[str, Any]) -> Optional[str]:
-    """The node the report names as the first divergent one (None if every checked node
-    passes)."""
+    """The node a `check` report names as the first divergent one (None if every checked
+    node passed)."""
     return report.get("first_divergent")
-
-
-def finite(x: float) -> bool:
-    return math.isfinite(x)

@@ -20,7 +20,6 @@ import json
 import os
 import re
 import subprocess
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -169,6 +168,16 @@ def test_the_step_is_reproducible_and_records_every_node(profile):
     assert not any(k.split("/")[1].startswith("d_") for k in inf.tensors), "no gradient in an inference trace"
     f32 = pn.train_step(3, "f32", profile=profile)
     assert all(v.dtype == np.float32 for v in f32.tensors.values()), "the float32 step records float32 tensors"
+
+
+def test_the_command_line_writes_a_trace_and_refuses_a_bug_outside_its_profile(tmp_path, capsys):
+    out = tmp_path / "step.npz"
+    assert pn.main(["--out", str(out), "--bug", "nms_threshold", "--precision", "f32", "--profile", "paper"]) == 0
+    header, tensors = tr.load(out)
+    assert header["step"] == "inference" and header["profile"] == "paper" and "nms-bev/kept_index" in tensors
+    assert tensors["nms-bev/kept_index"].dtype == np.float32
+    assert pn.main(["--out", str(out), "--bug", "l2d_missing_clamp", "--profile", "paper"]) == 2
+    assert "does not exist in the paper profile" in capsys.readouterr().err
 
 
 def test_a_bug_outside_its_profile_or_step_is_refused():

@@ -371,8 +371,13 @@ def trace_check(binary, path, precision):
 
 
 def row_statuses(report):
-    """{node: status} of a `trace check --json` report."""
-    return {r["node"]: r["status"] for r in report["rows"]}
+    """{node: status} of a `trace check --json` report (statuses: pass, fail, missing,
+    nothing_recorded, bad_input)."""
+    return {r["node"]: r["status"] for r in report["nodes"]}
+
+
+def edge_notes(report):
+    return {r["node"]: [n for n in r.get("notes") or [] if "edge mismatch" in str(n)] for r in report["nodes"] if any("edge mismatch" in str(n) for n in r.get("notes") or [])}
 
 
 @pytest.mark.parametrize("precision", PRECISIONS)
@@ -383,7 +388,8 @@ def test_trace_check_passes_the_clean_numpy_step(measured, trace_cli, tmp_path, 
     code, report = trace_check(trace_cli, rec.save(tmp_path / "clean.npz"), precision)
     statuses = row_statuses(report)
     recorded = pn.order(profile, "inference" if step else "train")
-    assert all(statuses[n] == "pass" for n in recorded), statuses
+    assert {n: statuses.get(n) for n in recorded} == {n: "pass" for n in recorded}, statuses
+    assert not edge_notes(report), f"the NumPy step wires a tensor the graph does not: {edge_notes(report)}"
     assert code == 0 and report.get("first_divergent") is None, report
 
 
@@ -393,8 +399,9 @@ def test_trace_check_names_the_planted_bug_first_and_flags_nothing_else(measured
     code, report = trace_check(trace_cli, rec.save(tmp_path / f"{bug}.npz"), precision)
     statuses = row_statuses(report)
     want = expected_node(bug, precision)
-    failing = [n for n, s in statuses.items() if s not in ("pass",) and not s.startswith("not checked")]
+    failing = [n for n, st in statuses.items() if st in ("fail", "bad_input")]
     assert failing == ([want] if want else []), statuses
+    assert all(statuses[n] == "pass" for n in order_of(profile, bug) if n != want), statuses
     assert report.get("first_divergent") == want, report.get("first_divergent")
     assert code == (1 if want else 0)
 

@@ -43,9 +43,11 @@ import numpy as np
 
 HERE = Path(__file__).resolve().parent
 TESTS = HERE / "tests"
+# Appended, not prepended (as python/tests/conftest.py does): python/ also holds the source
+# of the package `liga_ref`, which must not shadow an installed `liga_ref`.
 for _p in (HERE, TESTS):
     if str(_p) not in sys.path:
-        sys.path.insert(0, str(_p))
+        sys.path.append(str(_p))
 
 _TRACE_PATH = HERE / "liga_ref" / "trace.py"
 

@@ -205,28 +205,48 @@ def load(path: "os.PathLike[str] | str") -> Tuple[Dict[str, Any], Dict[str, np.n
     return header, tensors
 
 
-def check(trace: Any, precision: str = "f64", chain: bool = False) -> Tuple[Dict[str, Any], str]:
+def check(trace: Any, precision: str = "f64", chain: bool = False, binary: Optional[str] = None) -> Tuple[Dict[str, Any], str]:
     """Judge a trace with the oracle: `(report, text)`, the report as a dict (the JSON of
-    `liga-ref trace check --json`) and its text (what the CLI prints).
+    `liga-ref trace check --json`: `report["nodes"]`, one row per node with its
+    `status`, and `report["first_divergent"]`) and its text (what the CLI prints).
 
-    `trace` is a path or a `Recorder` (saved to a temporary file first). Needs the
-    native module (`liga_ref._liga_ref.trace_check`)."""
+    `trace` is a path or a `Recorder` (saved to a temporary file first). The judge is the
+    compiled module's `trace_check` (`liga_ref._liga_ref`); without it, the `liga-ref`
+    binary named by `binary` or by the environment variable LIGA_REF_BIN. Both are the
+    same Rust code."""
     if precision not in ("f64", "f32"):
         raise TraceError(f"precision {precision!r}: expected 'f64' or 'f32'")
-    try:
-        from liga_ref import _liga_ref as native  # the mixed package
-    except ImportError:
-        try:
-            import liga_ref as native  # a build before the package split
-        except ImportError as e:
-            raise ImportError("liga_ref.trace.check needs the native module (pip install . from a clone)") from e
-    if not hasattr(native, "trace_check"):
-        raise ImportError("this build of the native module has no trace_check (rebuild it)")
     if isinstance(trace, Recorder):
         with tempfile.TemporaryDirectory() as d:
-            path = trace.save(os.path.join(d, "trace.npz"))
-            return _unpack(native.trace_check(path, precision=precision, chain=chain))
-    return _unpack(native.trace_check(os.fspath(trace), precision=precision, chain=chain))
+            return check(trace.save(os.path.join(d, "trace.npz")), precision=precision, chain=chain, binary=binary)
+    path = os.fspath(trace)
+    native = None
+    if binary is None:
+        try:
+            from liga_ref import _liga_ref as native  # the compiled module
+        except ImportError:
+            native = None
+        if native is not None and not hasattr(native, "trace_check"):
+            native = None
+    if native is not None:
+        return _unpack(native.trace_check(path, precision=precision, chain=chain))
+    binary = binary or os.environ.get("LIGA_REF_BIN")
+    if not binary:
+        raise ImportError("liga_ref.trace.check needs the compiled module (`pip install .` from a clone) or a liga-ref binary (binary=... or LIGA_REF_BIN)")
+    return _check_with_cli(binary, path, precision, chain)
+
+
+def _check_with_cli(binary: str, path: str, precision: str, chain: bool) -> Tuple[Dict[str, Any], str]:
+    import subprocess
+
+    args = [binary, "trace", "check", path, "--precision", precision] + (["--chain"] if chain else [])
+    done = subprocess.run(args + ["--json"], capture_output=True, text=True)
+    try:
+        report = json.loads(done.stdout)
+    except json.JSONDecodeError:
+        raise TraceError(f"liga-ref trace check (exit {done.returncode}): {done.stderr.strip() or done.stdout.strip()}") from None
+    text = subprocess.run(args, capture_output=True, text=True).stdout
+    return report, text
 
 
 def _unpack(result: Any) -> Tuple[Dict[str, Any], str]:

@@ -383,7 +383,7 @@ def edge_notes(report):
 @pytest.mark.parametrize("precision", PRECISIONS)
 @pytest.mark.parametrize("step", [None, "inference"])
 @pytest.mark.parametrize("profile", pn.PROFILES)
-def test_trace_check_passes_the_clean_numpy_step(measured, trace_cli, tmp_path, profile, precision, step):
+def test_trace_check_passes_the_clean_numpy_step(trace_cli, measured, tmp_path, profile, precision, step):
     rec, _ = measured[(profile, step, precision)]
     code, report = trace_check(trace_cli, rec.save(tmp_path / "clean.npz"), precision)
     statuses = row_statuses(report)
@@ -394,7 +394,7 @@ def test_trace_check_passes_the_clean_numpy_step(measured, trace_cli, tmp_path, 
 
 
 @pytest.mark.parametrize("profile, bug, precision", CASES)
-def test_trace_check_names_the_planted_bug_first_and_flags_nothing_else(measured, trace_cli, tmp_path, profile, bug, precision):
+def test_trace_check_names_the_planted_bug_first_and_flags_nothing_else(trace_cli, measured, tmp_path, profile, bug, precision):
     rec, _ = measured[(profile, bug, precision)]
     code, report = trace_check(trace_cli, rec.save(tmp_path / f"{bug}.npz"), precision)
     statuses = row_statuses(report)
@@ -422,3 +422,25 @@ def test_the_pytorch_hook_example_records_a_trace_that_localises(liga_ref_bin, t
             assert sorted(rec.tensors) == ["bev/bev", "bev/d_bev", "bev/d_volume", "bev/volume"]
             got = tc.check_trace(str(liga_ref_bin), rec.header(), rec.tensors, ["bev"], precision, tmp_path)
             assert got["bev"][0] == verdict, (precision, broken, got["bev"][1])
+
+
+def test_python_check_names_the_planted_bug_like_the_cli(trace_cli, measured, tmp_path):
+    rec, _ = measured[("upstream", "bev_merge_transposed", "f64")]
+    report, text = tr.check(rec, precision="f64", binary=trace_cli)
+    assert report["first_divergent"] == "bev" and tr.first_divergent(report) == "bev"
+    assert "bev" in text
+    report, _ = tr.check(rec.save(tmp_path / "t.npz"), precision="f32", binary=trace_cli)
+    assert report["first_divergent"] == "bev"
+
+
+def test_python_check_without_a_judge_says_what_it_needs(monkeypatch, tmp_path):
+    try:
+        from liga_ref import _liga_ref  # noqa: F401
+        pytest.skip("the compiled module is installed: check uses it")
+    except ImportError:
+        pass
+    monkeypatch.delenv("LIGA_REF_BIN", raising=False)
+    with pytest.raises(ImportError, match="needs the compiled module"):
+        tr.check(tmp_path / "t.npz")
+    with pytest.raises(tr.TraceError, match="precision 'f16'"):
+        tr.check(tmp_path / "t.npz", precision="f16")

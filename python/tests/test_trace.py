@@ -194,7 +194,7 @@ def test_a_bug_outside_its_profile_or_step_is_refused():
 
 @pytest.fixture(scope="module")
 def measured(liga_ref_bin, tmp_path_factory):
-    """{(bug | None, precision): {node: (verdict, compare's output)}} and the recorders."""
+    """{(profile, bug | None | "inference", precision): (recorder, {node: (verdict, compare's output)})}."""
     out = {}
     for profile in pn.PROFILES:
         for precision in PRECISIONS:
@@ -221,13 +221,16 @@ def test_the_clean_numpy_step_passes_every_node(measured, profile, precision, st
 
 @pytest.mark.parametrize("profile, bug, precision", CASES)
 def test_each_planted_bug_fails_its_own_node_and_no_other(measured, profile, bug, precision):
-    _, verdicts = measured[(profile, bug, precision)]
+    rec, verdicts = measured[(profile, bug, precision)]
     assert all(v in ("pass", "fail") for v, _ in verdicts.values()), {n: t for n, (v, t) in verdicts.items() if v not in ("pass", "fail")}
     failing = [n for n, (v, _) in verdicts.items() if v == "fail"]
     want = expected_node(bug, precision)
     assert failing == ([want] if want else []), f"{bug} ({precision}): failing {failing}, expected {want}"
-    if want is None:  # invisible in float32: the node passes only through its exemptions
+    if want is None:  # invisible in float32: the bug did change the node's results, and they pass through the exemptions
         node = pn.BUGS[bug][0]
+        clean, _ = measured[(profile, None, precision)]
+        changed = [k for k in rec.tensors if k.startswith(node + "/") and not np.array_equal(rec.tensors[k], clean.tensors[k])]
+        assert changed, f"{bug} changed nothing in {node}"
         assert exempt_count(verdicts[node][1]) > 0, verdicts[node][1]
 
 

@@ -218,6 +218,7 @@ PARAMS: Dict[str, Dict[str, Dict[str, Any]]] = {
         "depth-metrics": {"profile": "upstream", "valid_min": 2.0, "valid_max": 6.8, "median": "lower", "box_min_points": 6},
         "decode-detections": {"profile": "upstream", "coder": CODER["upstream"], "dir_offset": 0.78539, "dir_limit_offset": 0.0, "num_dir_bins": 2, "wrap_heading": False},
         "nms-bev": {"profile": "upstream", "score_thresh": 0.1, "pre_max_size": 4096, "post_max_size": 500, "iou_thresh": 0.25, "union_floor": 1e-08},
+        "kitti-eval": {"profile": "upstream", "classes": ["Car", "Pedestrian", "Cyclist"], "metrics": ["bbox", "bev", "3d"], "overlap_sets": ["strict", "loose"]},
     },
     "paper": {
         "plane-sweep": {"profile": "paper", "depth_bins": {"z_min": 2.0, "v_d": 0.8, "count": 6, "offset": 0.0}, "feature_stride": 4.0, "subsample": 1, "border": "zeros_padding"},
@@ -254,6 +255,7 @@ PARAMS: Dict[str, Dict[str, Dict[str, Any]]] = {
         "depth-metrics": {"profile": "paper", "valid_min": 2.0, "valid_max": 6.8, "median": "mean", "box_min_points": 5},
         "decode-detections": {"profile": "paper", "coder": CODER["paper"], "dir_offset": math.pi / 4, "dir_limit_offset": 0.0, "num_dir_bins": 2, "wrap_heading": True},
         "nms-bev": {"profile": "paper", "score_thresh": 0.1, "pre_max_size": 4096, "post_max_size": 500, "iou_thresh": 0.25, "union_floor": 0.0},
+        "kitti-eval": {"profile": "paper", "classes": ["Car", "Pedestrian", "Cyclist"], "metrics": ["bbox", "bev", "3d"], "overlap_sets": ["strict", "loose"]},
     },
 }
 PROFILES = ("upstream", "paper")
@@ -265,7 +267,7 @@ _TRAIN = [
     "assign-2d", "loss-2d", "total-loss",
 ]
 TRAIN_ORDER = {"upstream": _TRAIN, "paper": [n for n in _TRAIN if not n.startswith("imitation-scale-update")]}
-_INFERENCE = ["plane-sweep", "prob-volume", "depth-estimate", "depth-metrics", "voxel-resample", "bev", "anchors", "decode-detections", "nms-bev"]
+_INFERENCE = ["plane-sweep", "prob-volume", "depth-estimate", "depth-metrics", "voxel-resample", "bev", "anchors", "decode-detections", "nms-bev", "kitti-eval"]
 INFERENCE_ORDER = {"upstream": _INFERENCE, "paper": _INFERENCE}
 
 
@@ -328,6 +330,40 @@ def _gt_boxes():
     )
     classes = np.array([1.0, 1.0, 2.0, 3.0])
     return boxes, classes
+
+
+# KITTI label rows for kitti-eval (the conversion is not an op: a cut). The 2D boxes come
+# from a KITTI-sized camera (f = 720 px) so that the objects clear the difficulty
+# levels' minimum heights (25 / 40 px); the toy image is too small for that.
+P_KITTI = np.array([[720.0, 0.0, 600.0, 0.0], [0.0, 720.0, 180.0, 0.0], [0.0, 0.0, 1.0, 0.0]])
+
+
+def _kitti_rows(boxes, labels, scores=None):
+    """(G, 16) or, with scores, (D, 17) rows [frame, class, truncated, occluded, alpha,
+    x1, y1, x2, y2, h, w, l, x, y, z, ry (, score)] of LiDAR boxes, frame 0; class codes
+    0 Car, 1 Pedestrian, 2 Cyclist (labels 1..3)."""
+    rows = []
+    for k, b in enumerate(np.asarray(boxes, dtype=np.float64)):
+        x, y, z, dx, dy, dz, heading = b
+        cx, cy, cz = -y, -(z - dz / 2), x  # camera frame, bottom centre
+        ry = -heading - np.pi / 2
+        corners = []
+        for sx in (-0.5, 0.5):
+            for sy in (-0.5, 0.5):
+                for sz in (0.0, 1.0):
+                    lx, ly = sx * dx, sy * dy
+                    px = x + lx * np.cos(heading) - ly * np.sin(heading)
+                    py = y + lx * np.sin(heading) + ly * np.cos(heading)
+                    pz = z - dz / 2 + sz * dz
+                    corners.append([-py, -pz, px])
+        c = np.array(corners)
+        h = c @ P_KITTI[:, :3].T + P_KITTI[:, 3]
+        u, v = h[:, 0] / h[:, 2], h[:, 1] / h[:, 2]
+        row = [0.0, float(labels[k]) - 1.0, 0.0, 0.0, ry - np.arctan2(cx, cz), u.min(), v.min(), u.max(), v.max(), dz, dy, dx, cx, cy, cz, ry]
+        if scores is not None:
+            row.append(float(scores[k]))
+        rows.append(row)
+    return np.array(rows).reshape(-1, 16 if scores is None else 17)
 
 
 def _depth_gt(rng, boxes):
@@ -621,7 +657,8 @@ def _pick(d, names):
 
 def inference_step(seed: int = 0, precision: str = "f64", bug: Optional[str] = None, profile: str = "upstream"):
     """The inference step at toy size, forward only: the stereo ops, the depth estimate
-    and its metrics, Eq. 2 and the BEV, then decoding and NMS of the toy heads' outputs."""
+    and its metrics, Eq. 2 and the BEV, decoding and NMS of the toy heads' outputs, and
+    the KITTI evaluation of the kept boxes (one frame)."""
     _check_args(profile, "inference", bug)
     up = profile == "upstream"
     tr = trace_module()
@@ -634,7 +671,7 @@ def inference_step(seed: int = 0, precision: str = "f64", bug: Optional[str] = N
     rec = tr.Recorder(profile=profile, step="inference", dtype="float32" if precision == "f32" else "float64")
     h, w = IMAGE
     fh, fw = FEATURE_SIZE[profile]
-    boxes, _ = _gt_boxes()
+    boxes, classes = _gt_boxes()
     zeros = lambda shape: cast(np.zeros(shape))  # noqa: E731  (the runners read a cotangent; none is recorded)
     ps_in = {"feat_left": cast(rng.normal(size=(1, toy.c_feat, fh, fw))), "feat_right": cast(rng.normal(size=(1, toy.c_feat, fh, fw))), "focal_baseline": cast([FOCAL_BASELINE[profile]])}
     ps_out, _ = run_variant(v, "plane_sweep", "correct", params["plane-sweep"], ps_in, {"d_volume": zeros((1, 2 * toy.c_feat, 6, 4, 8))})
@@ -676,6 +713,16 @@ def inference_step(seed: int = 0, precision: str = "f64", bug: Optional[str] = N
     if bug == "nms_threshold":
         nms_params["iou_thresh"] = 0.5
     nms_out, _ = run_variant(v, "nms_bev", "correct", nms_params, {"boxes": dc_out["boxes"], "scores": dc_out["scores"]})
+    # kitti-eval of the one frame: the kept boxes converted to KITTI rows (a cut). The toy
+    # heads are random, so three jittered copies of ground-truth boxes join them as
+    # confident detections, and the one-frame AP is not trivially 0.
+    kept = np.asarray(nms_out["kept_index"]).astype(int)
+    jitter = boxes[:3] + rng.normal(size=(3, 7)) * np.array([0.1, 0.1, 0.05, 0.05, 0.05, 0.05, 0.05])
+    det_boxes = np.concatenate([np.asarray(dc_out["boxes"], dtype=np.float64)[kept], jitter])
+    det_labels = np.concatenate([np.asarray(nms_out["kept_label"], dtype=np.float64), classes[:3]])
+    det_scores = np.concatenate([np.asarray(nms_out["kept_score"], dtype=np.float64), [0.9, 0.8, 0.7]])
+    ke_in = {"gt": cast(_kitti_rows(boxes, classes)), "det": cast(_kitti_rows(det_boxes, det_labels, det_scores))}
+    ke_out, _ = run_variant(v, "kitti_eval", "correct", params["kitti-eval"], ke_in)
     for node, p in params.items():
         rec.params(node, p)
     rec.record("plane-sweep", **ps_in, volume=ps_out["volume"])
@@ -687,6 +734,7 @@ def inference_step(seed: int = 0, precision: str = "f64", bug: Optional[str] = N
     rec.record("anchors", anchors=anchors5)
     rec.record("decode-detections", **dc_in, **dc_out)
     rec.record("nms-bev", boxes=dc_out["boxes"], scores=dc_out["scores"], **nms_out)
+    rec.record("kitti-eval", **ke_in, **ke_out)
     return rec
 
 

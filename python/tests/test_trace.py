@@ -447,3 +447,22 @@ def test_python_check_without_a_judge_says_what_it_needs(monkeypatch, tmp_path):
         tr.check(tmp_path / "t.npz")
     with pytest.raises(tr.TraceError, match="precision 'f16'"):
         tr.check(tmp_path / "t.npz", precision="f16")
+
+
+def test_trace_check_chain_carries_a_bug_downstream_along_the_graph_edges_only(trace_cli, measured, tmp_path):
+    """`--chain` feeds the oracle's own values forward: the transposed BEV merge, judged
+    locally only at `bev`, drifts into the imitation volume pair (whose stereo input is the
+    BEV's view in the upstream graph) and the total loss, but not into anything before
+    `bev` nor into the BEV pair (its stereo input is the backbone's output, a cut)."""
+    rec, _ = measured[("upstream", "bev_merge_transposed", "f64")]
+    path = rec.save(tmp_path / "bev.npz")
+    done = subprocess.run([trace_cli, "trace", "check", str(path), "--chain", "--json"], capture_output=True, text=True, timeout=600)
+    report = json.loads(done.stdout)
+    assert report["first_divergent"] == "bev" and done.returncode == 1
+    drift = {(n["node"], t["tensor"]): (t.get("drift") or {}).get("out_of_allowance", 0) for n in report["nodes"] for t in n["tensors"]}
+    drifted = {k for k, v in drift.items() if v}
+    order = pn.order("upstream", "train")
+    assert not {k for k in drifted if order.index(k[0]) < order.index("bev")}, drifted
+    assert ("bev", "bev") in drifted and ("imitation", "loss_volume") in drifted and ("total-loss", "L") in drifted
+    assert ("imitation", "loss_bev") not in drifted
+    assert {n["node"]: n["status"] for n in report["nodes"]} == {n: ("fail" if n == "bev" else "pass") for n in order}

@@ -11,9 +11,9 @@ plus a member `__trace__`: the UTF-8 bytes of a JSON header
 
 `Recorder` names tensors as a step computes them: NumPy arrays or anything
 `numpy.asarray` takes (a list, a scalar, a PyTorch tensor after `.detach().cpu()`, a
-gradient captured by a tensor hook). Nothing here imports torch or the native module;
-`check` calls the native `trace_check` of `liga_ref` (the same judge as
-`liga-ref trace check`).
+gradient captured by a tensor hook). Nothing here imports torch; `check` calls the
+compiled module's `trace_check` (or the `liga-ref` binary): the same judge as
+`liga-ref trace check`.
 
     >>> rec = Recorder(profile="paper", step="train")
     >>> rec.params("bev", {"profile": "paper", "vertical_axis": 3, "factor": 4})
@@ -47,34 +47,34 @@ class TraceError(ValueError):
     """A tensor or a parameter set that cannot go into a trace (the message names it)."""
 
 
-def _as_array(value: Any, where: str, dtype: Optional[str]) -> np.ndarray:
+def _as_array(value: Any, where: str, allow_nonfinite: bool = False) -> np.ndarray:
     """`value` as a NumPy array of float64 / float32 / int64 / bool, a copy (so a later
     in-place change of the caller's tensor does not reach the trace)."""
-    if hasattr(value, "detach") and callable(value.detach):  # a torch tensor, without importing torch
-        value = value.detach()
-        if hasattr(value, "cpu"):
-            value = value.cpu()
-        if hasattr(value, "numpy"):
-            value = value.numpy()
     try:
+        if hasattr(value, "detach") and callable(value.detach):  # a torch tensor, without importing torch
+            value = value.detach()
+            if hasattr(value, "cpu"):
+                value = value.cpu()
+            if hasattr(value, "numpy"):
+                value = value.numpy()
         a = np.array(value, copy=True)
     except Exception as e:  # noqa: BLE001 - any conversion failure is bad input
-        raise TraceError(f"{where}: cannot be read as an array ({e})") from None
-    if dtype is not None:
-        a = a.astype(dtype)
-    elif a.dtype == np.bool_:
+        raise TraceError(f"{where}: cannot be read as an array ({type(e).__name__}: {e})") from None
+    if a.dtype == np.bool_ or a.dtype in (np.float64, np.float32):
         pass
     elif np.issubdtype(a.dtype, np.integer):
+        if a.size and np.issubdtype(a.dtype, np.unsignedinteger) and int(a.max()) > np.iinfo(np.int64).max:
+            raise TraceError(f"{where}: integer values beyond int64")
         a = a.astype(np.int64)
-    elif a.dtype in (np.float64, np.float32):
-        pass
-    elif a.dtype == np.float16 or (np.issubdtype(a.dtype, np.floating) and a.dtype.itemsize > 8):
+    elif np.issubdtype(a.dtype, np.floating):
         raise TraceError(f"{where}: dtype {a.dtype} is not float32 or float64 (cast it first)")
     else:
-        raise TraceError(f"{where}: dtype {a.dtype} is not numeric")
-    if np.issubdtype(a.dtype, np.floating) and not np.all(np.isfinite(a)):
+        raise TraceError(f"{where}: dtype {a.dtype} is not a real float, integer or bool type")
+    if not allow_nonfinite and np.issubdtype(a.dtype, np.floating) and not np.all(np.isfinite(a)):
         bad = np.argwhere(~np.isfinite(a))
-        raise TraceError(f"{where}: {len(bad)} non-finite value(s), the first at index {tuple(int(i) for i in bad[0])}")
+        first = tuple(int(i) for i in bad[0]) if a.ndim else ()
+        raise TraceError(f"{where}: {len(bad) if a.ndim else 1} non-finite value(s), the first at index {first} "
+                         "(Recorder(allow_nonfinite=True) records it and lets `trace check` report the node)")
     return a
 
 
@@ -84,9 +84,11 @@ class Recorder:
     `dtype`: None keeps each array's own dtype (float64, float32, int64, bool); "float32"
     or "float64" casts every floating array on the way in (integers and masks stay).
     Recording a name twice is an error unless `overwrite=True` (a step that computes a
-    tensor twice is usually a bug in the recording)."""
+    tensor twice is usually a bug in the recording). A NaN or infinity is refused, naming
+    the tensor and the index, unless `allow_nonfinite=True` (then `trace check` reports
+    the node that reads it as bad input)."""
 
-    def __init__(self, profile: str = "paper", step: str = "train", dtype: Optional[str] = None):
+    def __init__(self, profile: str = "paper", step: str = "train", dtype: Optional[str] = None, allow_nonfinite: bool = False):
         if profile not in PROFILES:
             raise TraceError(f"profile {profile!r}: expected one of {PROFILES}")
         if step not in STEPS:
@@ -96,6 +98,7 @@ class Recorder:
         self.profile = profile
         self.step = step
         self.dtype = dtype
+        self.allow_nonfinite = allow_nonfinite
         self.tensors: Dict[str, np.ndarray] = {}
         self.node_params: Dict[str, Dict[str, Any]] = {}
 
@@ -117,7 +120,7 @@ class Recorder:
         key = f"{node}/{name}"
         if key in self.tensors and not overwrite:
             raise TraceError(f"{key}: recorded twice (pass overwrite=True to replace it)")
-        a = _as_array(value, key, None)
+        a = _as_array(value, key, self.allow_nonfinite)
         if self.dtype is not None and np.issubdtype(a.dtype, np.floating):
             a = a.astype(self.dtype)
         self.tensors[key] = a

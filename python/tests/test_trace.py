@@ -82,8 +82,9 @@ def test_recorder_casts_to_the_requested_precision(tmp_path):
 class FakeTorchTensor:
     """What the Recorder sees of a torch tensor: detach(), cpu(), numpy()."""
 
-    def __init__(self, a):
+    def __init__(self, a, fail=False):
         self.a = np.asarray(a)
+        self.fail = fail
         self.calls = []
 
     def detach(self):
@@ -96,6 +97,8 @@ class FakeTorchTensor:
 
     def numpy(self):
         self.calls.append("numpy")
+        if self.fail:  # what torch says for a dtype NumPy lacks
+            raise TypeError("bfloat16 is not supported by numpy()")
         return self.a
 
 
@@ -116,7 +119,11 @@ def test_recorder_takes_tensors_with_detach_and_hooks(tmp_path):
         (lambda r: r.record("bev", volume=np.array([1.0, np.nan])), "bev/volume: 1 non-finite value(s), the first at index (1,)"),
         (lambda r: r.record("bev", volume=np.array([np.inf])), "bev/volume: 1 non-finite value(s)"),
         (lambda r: r.record("bev", volume=np.ones(2, dtype=np.float16)), "bev/volume: dtype float16 is not float32 or float64"),
-        (lambda r: r.record("bev", volume=np.array(["a"])), "bev/volume: dtype <U1 is not numeric"),
+        (lambda r: r.record("bev", volume=np.array(["a"])), "bev/volume: dtype <U1 is not a real float, integer or bool type"),
+        (lambda r: r.record("bev", volume=np.array([1j])), "bev/volume: dtype complex128 is not a real float"),
+        (lambda r: r.record("bev", volume=np.array([2**63], dtype=np.uint64)), "bev/volume: integer values beyond int64"),
+        (lambda r: r.record("bev", volume=np.float64("nan")), "bev/volume: 1 non-finite value(s), the first at index ()"),
+        (lambda r: r.record("bev", volume=FakeTorchTensor(None, fail=True)), "bev/volume: cannot be read as an array (TypeError: bfloat16"),
         (lambda r: r.record("Bev", volume=1.0), "node 'Bev'"),
         (lambda r: r.record("bev", **{"d-bev": 1.0}), "tensor name 'd-bev' is not an identifier"),
         (lambda r: (r.record("bev", bev=1.0), r.record("bev", bev=2.0)), "bev/bev: recorded twice"),
@@ -134,6 +141,13 @@ def test_recorder_refuses_unknown_profile_step_and_dtype():
     for kw, msg in (({"profile": "kitti"}, "profile 'kitti'"), ({"step": "eval"}, "step 'eval'"), ({"dtype": "float16"}, "dtype 'float16'")):
         with pytest.raises(tr.TraceError, match=re.escape(msg)):
             tr.Recorder(**kw)
+
+
+def test_allow_nonfinite_records_a_nan_for_the_checker_to_report(tmp_path):
+    rec = tr.Recorder(allow_nonfinite=True)
+    rec.record("bev", volume=np.array([1.0, np.nan, np.inf]))
+    _, t = tr.load(rec.save(tmp_path / "t.npz"))
+    assert np.isnan(t["bev/volume"][1]) and np.isinf(t["bev/volume"][2])
 
 
 def test_overwrite_replaces_a_recorded_tensor():
@@ -466,3 +480,16 @@ def test_trace_check_chain_carries_a_bug_downstream_along_the_graph_edges_only(t
     assert ("bev", "bev") in drifted and ("imitation", "loss_volume") in drifted and ("total-loss", "L") in drifted
     assert ("imitation", "loss_bev") not in drifted
     assert {n["node"]: n["status"] for n in report["nodes"]} == {n: ("fail" if n == "bev" else "pass") for n in order}
+
+
+def test_a_nan_recorded_into_one_input_is_bad_input_at_that_node_only(trace_cli, tmp_path):
+    rec = pn.train_step(0, "f64")
+    rec.allow_nonfinite = True
+    a = rec["voxel-resample/semantic_feature"].copy()
+    a[0, 1, 2, 3] = np.nan
+    rec.tensor("voxel-resample", "semantic_feature", a, overwrite=True)
+    code, report = trace_check(trace_cli, rec.save(tmp_path / "nan.npz"), "f64")
+    bad = {r["node"]: r for r in report["nodes"] if r["status"] != "pass"}
+    assert list(bad) == ["voxel-resample"] and bad["voxel-resample"]["status"] == "bad_input", bad
+    assert "semantic_feature" in bad["voxel-resample"]["status_text"] and "[0, 1, 2, 3]" in bad["voxel-resample"]["status_text"]
+    assert code == 2

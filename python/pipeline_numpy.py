@@ -308,6 +308,11 @@ FLOAT32_INVISIBLE = {
 }
 
 
+def _implementation(precision, bug):
+    what = f"python/pipeline_numpy.py, NumPy {'float32' if precision == 'f32' else 'f64'}"
+    return what + (f", planted bug {bug}" if bug else "")
+
+
 def _last_argmax(a, axis=None):
     """argmax that breaks ties by the LAST maximum (the planted tie bug)."""
     flipped = np.flip(a, axis=axis)
@@ -461,7 +466,7 @@ def train_step(seed: int = 0, precision: str = "f64", bug: Optional[str] = None,
     rng = np.random.default_rng(seed)
     toy = Toy(rng)
     params = node_params(profile, "train")
-    rec = tr.Recorder(profile=profile, step="train", dtype="float32" if precision == "f32" else "float64")
+    rec = tr.Recorder(profile=profile, step="train", dtype="float32" if precision == "f32" else "float64", implementation=_implementation(precision, bug))
     for node, p in params.items():
         rec.params(node, p)
     h, w = IMAGE
@@ -668,7 +673,7 @@ def inference_step(seed: int = 0, precision: str = "f64", bug: Optional[str] = N
     rng = np.random.default_rng(1000 + seed)
     toy = Toy(rng)
     params = node_params(profile, "inference")
-    rec = tr.Recorder(profile=profile, step="inference", dtype="float32" if precision == "f32" else "float64")
+    rec = tr.Recorder(profile=profile, step="inference", dtype="float32" if precision == "f32" else "float64", implementation=_implementation(precision, bug))
     h, w = IMAGE
     fh, fw = FEATURE_SIZE[profile]
     boxes, classes = _gt_boxes()

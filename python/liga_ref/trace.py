@@ -84,11 +84,13 @@ class Recorder:
     `dtype`: None keeps each array's own dtype (float64, float32, int64, bool); "float32"
     or "float64" casts every floating array on the way in (integers and masks stay).
     Recording a name twice is an error unless `overwrite=True` (a step that computes a
-    tensor twice is usually a bug in the recording). A NaN or infinity is refused, naming
+    tensor twice is usually a bug in the recording). `implementation` (free text) names
+    what was recorded in the report. A NaN or infinity is refused, naming
     the tensor and the index, unless `allow_nonfinite=True` (then `trace check` reports
     the node that reads it as bad input)."""
 
-    def __init__(self, profile: str = "paper", step: str = "train", dtype: Optional[str] = None, allow_nonfinite: bool = False):
+    def __init__(self, profile: str = "paper", step: str = "train", dtype: Optional[str] = None, allow_nonfinite: bool = False,
+                 implementation: Optional[str] = None):
         if profile not in PROFILES:
             raise TraceError(f"profile {profile!r}: expected one of {PROFILES}")
         if step not in STEPS:
@@ -99,6 +101,7 @@ class Recorder:
         self.step = step
         self.dtype = dtype
         self.allow_nonfinite = allow_nonfinite
+        self.implementation = implementation
         self.tensors: Dict[str, np.ndarray] = {}
         self.node_params: Dict[str, Dict[str, Any]] = {}
 
@@ -164,7 +167,10 @@ class Recorder:
     # ---------------------------------------------------------------- the file
 
     def header(self) -> Dict[str, Any]:
-        return {"format": FORMAT, "version": VERSION, "profile": self.profile, "step": self.step, "params": self.node_params}
+        h = {"format": FORMAT, "version": VERSION, "profile": self.profile, "step": self.step, "params": self.node_params}
+        if self.implementation is not None:
+            h["implementation"] = str(self.implementation)  # free text, shown in the report
+        return h
 
     def save(self, path: "os.PathLike[str] | str") -> str:
         """Write the trace (uncompressed `.npz`, atomically: a temporary file renamed)."""

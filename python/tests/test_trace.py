@@ -70,6 +70,22 @@ def test_recorder_round_trip(tmp_path):
         assert json.loads(raw.tobytes().decode("utf-8"))["format"] == "liga-ref-trace"
 
 
+def test_the_golden_toy_trace_reads_and_records_back_unchanged(repo, tmp_path):
+    """The oracle's own toy trace (`liga-ref trace generate`, fixtures/) read by `load` and
+    written again by a Recorder: the same header and the same arrays."""
+    header, tensors = tr.load(repo / "fixtures" / "trace_toy_train_upstream.npz")
+    assert header["step"] == "train" and header["profile"] == "upstream"
+    rec = tr.Recorder(profile=header["profile"], step=header["step"], implementation=header.get("implementation"))
+    for node, p in header["params"].items():
+        rec.params(node, p)
+    for key, a in tensors.items():
+        node, name = key.split("/", 1)
+        rec.tensor(node, name, a)
+    again_header, again = tr.load(rec.save(tmp_path / "again.npz"))
+    assert again_header == header
+    assert sorted(again) == sorted(tensors) and all(np.array_equal(again[k], tensors[k]) and again[k].dtype == tensors[k].dtype for k in tensors)
+
+
 def test_recorder_casts_to_the_requested_precision(tmp_path):
     rec = tr.Recorder(dtype="float32")
     rec.record("depth-loss", cost=np.ones((1, 2, 1, 1)), depth_gt=np.ones((1, 1, 1), dtype=np.float32), d_loss=1.0)

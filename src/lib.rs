@@ -70,7 +70,7 @@ pub mod stereo;
 pub mod training;
 pub mod volume;
 
-pub use common::{error, gradcheck, profile, rng, tensor};
+pub use common::{domain, error, gradcheck, profile, rng, tensor};
 pub use suite::{cases, conformance, fixtures, float32, npz, registry, verify};
 
 pub use boxes::{box_coder, iou3d, iou_loss};

@@ -312,14 +312,14 @@ fn run_command(cli: Cli) -> liga_ref::Result<Verdict> {
                 || outputs
                     .iter()
                     .any(|name| role_of(op, name) == Some(Role::Intermediate));
-            let results = op
-                .run_views_selected(
-                    &params,
-                    &views_of(&tensors),
-                    &inputs.display().to_string(),
-                    intermediates,
-                )
-                .map_err(|e| registry::name_parameters_source(e, &params_source))?;
+            let results = registry::run_checked(
+                op,
+                &params,
+                &views_of(&tensors),
+                &inputs.display().to_string(),
+                intermediates,
+            )
+            .map_err(|e| registry::name_parameters_source(e, &params_source))?;
             drop(tensors);
             let chosen = choose_results(op, &results, &outputs, all_outputs)?;
             let durability = if sync {
@@ -354,14 +354,14 @@ fn run_command(cli: Cli) -> liga_ref::Result<Verdict> {
                 .iter()
                 .any(|name| role_of(op, name) == Some(Role::Intermediate));
             let tensors = npz::read_npz(&inputs)?;
-            let expected = op
-                .run_views_selected(
-                    &params,
-                    &views_of(&tensors),
-                    &inputs.display().to_string(),
-                    intermediates,
-                )
-                .map_err(|e| registry::name_parameters_source(e, &params_source))?;
+            let expected = registry::run_checked(
+                op,
+                &params,
+                &views_of(&tensors),
+                &inputs.display().to_string(),
+                intermediates,
+            )
+            .map_err(|e| registry::name_parameters_source(e, &params_source))?;
             // The float32 model reads the inputs, so it is derived before they are freed.
             let judgement = if precision == PrecisionArg::F32 {
                 let judgement = op.f32_model(&params, &tensors, &expected)?.ok_or_else(|| {

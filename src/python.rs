@@ -230,7 +230,7 @@ fn run_oracle(
     let arrays = arrays_of(py, tensors, "tensors")?;
     let borrowed = readonly(&arrays)?;
     let inputs = views(&borrowed);
-    py.detach(|| guarded(|| op.run_views_selected(params, &inputs, "tensors", intermediates)))
+    py.detach(|| guarded(|| registry::run_checked(op, params, &inputs, "tensors", intermediates)))
 }
 
 /// Whether any of `names` is one of `op`'s intermediate results.

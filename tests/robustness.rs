@@ -219,3 +219,101 @@ fn set_path(v: &mut serde_json::Value, path: &[String], x: f64) {
         .map(serde_json::Value::Number)
         .unwrap_or_else(|| "NaN".into());
 }
+
+/// Every numeric leaf of the parameters (object fields and array elements), as a path of
+/// keys (array elements by their index).
+fn numeric_leaves(v: &serde_json::Value, prefix: &mut Vec<String>, out: &mut Vec<Vec<String>>) {
+    match v {
+        serde_json::Value::Number(_) => out.push(prefix.clone()),
+        serde_json::Value::Object(map) => {
+            for (k, child) in map {
+                prefix.push(k.clone());
+                numeric_leaves(child, prefix, out);
+                prefix.pop();
+            }
+        }
+        serde_json::Value::Array(items) => {
+            for (i, child) in items.iter().enumerate() {
+                prefix.push(i.to_string());
+                numeric_leaves(child, prefix, out);
+                prefix.pop();
+            }
+        }
+        _ => {}
+    }
+}
+
+/// Sets the leaf at `path` to `x`: as a JSON integer when the leaf holds an integer and
+/// `x` is one (a count set to 0 or −1 is probed as a count), else as a float.
+fn set_leaf(v: &mut serde_json::Value, path: &[String], x: f64) {
+    let mut cur = v;
+    for k in path {
+        cur = match cur {
+            serde_json::Value::Array(items) => &mut items[k.parse::<usize>().unwrap()],
+            other => other.get_mut(k).expect("path exists"),
+        };
+    }
+    let integer_leaf = cur.as_i64().is_some() || cur.as_u64().is_some();
+    *cur = if integer_leaf && (x == 0.0 || x == -1.0) {
+        serde_json::Value::from(x as i64)
+    } else {
+        serde_json::Value::Number(serde_json::Number::from_f64(x).unwrap())
+    };
+}
+
+/// The parameter probe (issue 20): every numeric parameter leaf of every op, both
+/// profiles, set in turn to ±1e308, −1, 0 and 1e-300, on the op's smallest golden case.
+/// Each run either passes with finite results (the registry's last guard,
+/// `registry::run_checked`, refuses any other) or is refused with a parameter error that
+/// names the parameter — never a result that only the last guard stopped, never a panic.
+#[test]
+fn parameter_probe_never_yields_non_finite_results() {
+    let mut runs = 0;
+    let mut refused = 0;
+    let mut failures = Vec::new();
+    for op in registry::all() {
+        for profile in Profile::ALL {
+            let (params, inputs) = small_inputs_for(op, profile);
+            let mut paths = Vec::new();
+            numeric_leaves(&params, &mut Vec::new(), &mut paths);
+            for path in &paths {
+                for v in [1e308, -1e308, -1.0, 0.0, 1e-300] {
+                    let mut p = params.clone();
+                    set_leaf(&mut p, path, v);
+                    let what = format!("{} ({profile}) {} = {v:e}", op.name(), path.join("."));
+                    let r = catch_unwind(AssertUnwindSafe(|| {
+                        registry::run_checked_owned(op, &p, &inputs, &what)
+                    }));
+                    runs += 1;
+                    let leaf = path
+                        .iter()
+                        .rev()
+                        .find(|k| k.parse::<usize>().is_err())
+                        .unwrap();
+                    match r {
+                        Err(_) => failures.push(format!("{what}: panicked")),
+                        Ok(Ok(_)) => {}
+                        Ok(Err(liga_ref::Error::Param { name, reason })) => {
+                            refused += 1;
+                            if !name.contains(leaf.as_str()) && !reason.contains(leaf.as_str()) {
+                                failures.push(format!(
+                                    "{what}: refused without naming `{leaf}`: `{name}`: {reason}"
+                                ));
+                            }
+                        }
+                        Ok(Err(e)) => failures.push(format!("{what}: not a parameter error: {e}")),
+                    }
+                }
+            }
+        }
+    }
+    assert!(
+        failures.is_empty(),
+        "{} of {runs} probe runs failed:\n{}",
+        failures.len(),
+        failures.join("\n")
+    );
+    assert!(runs > 1500, "only {runs} probe runs");
+    assert!(refused > 0, "no probe run was refused");
+    eprintln!("parameter probe: {runs} runs, {refused} refused with a parameter error");
+}

@@ -32,6 +32,24 @@ pub enum Error {
         value: f64,
     },
 
+    /// A result of an op holds a NaN or an infinity: the inputs and parameters passed
+    /// their domains but their combination leaves the f64 range (the registry's last
+    /// guard, `registry::ensure_finite_results`).
+    #[error(
+        "op `{op}` produced the non-finite value {value} in `{output}` at index {index:?}: \
+         its inputs or parameters take the result out of the f64 range"
+    )]
+    NonFiniteResult {
+        /// The op's command-line name.
+        op: String,
+        /// The result's documented name.
+        output: String,
+        /// Multi-index of the first offending element, row-major.
+        index: Vec<usize>,
+        /// The value found.
+        value: f64,
+    },
+
     /// A parameter is outside its domain.
     #[error("invalid parameter `{name}`: {reason}")]
     Param {

@@ -82,6 +82,9 @@ pub enum HardRule {
     Threshold,
 }
 
+/// The smallest σ or λ, metres (`spec/depth_loss.md`, "Parameter domains").
+pub const MIN_TARGET_WIDTH: f64 = 1e-6;
+
 /// How the Gaussian and Laplacian weights `e_w` are turned into `p*_w`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -159,13 +162,9 @@ impl Target {
             Target::Laplacian { lambda, .. } => ("target.lambda", lambda),
             _ => return Ok(()),
         };
-        if !(value.is_finite() && value > 0.0) {
-            return Err(Error::param(
-                name,
-                format!("must be finite and > 0, got {value}"),
-            ));
-        }
-        Ok(())
+        // A width in metres: from a micrometre (so that the exponents |d* − d(w)|² / σ²
+        // of depth levels within a million metres stay finite) to a million metres.
+        crate::domain::closed(name, value, MIN_TARGET_WIDTH, crate::domain::MAX_EXTENT)
     }
 }
 

@@ -86,9 +86,11 @@ impl DecodeParams {
     /// Checks every field.
     pub fn validate(&self) -> Result<()> {
         self.coder.validate()?;
-        if !self.dir_offset.is_finite() || !self.dir_limit_offset.is_finite() {
-            return Err(Error::param("dir_offset", "offsets must be finite"));
-        }
+        // Offsets within their period: `θ_0` within one turn, `ρ` a fraction of the
+        // bin period (`limit_period`'s offset).
+        let two_pi = 2.0 * core::f64::consts::PI;
+        crate::domain::closed("dir_offset", self.dir_offset, -two_pi, two_pi)?;
+        crate::domain::closed("dir_limit_offset", self.dir_limit_offset, 0.0, 1.0)?;
         if self.num_dir_bins == 0 {
             return Err(Error::param("num_dir_bins", "must be >= 1"));
         }

@@ -83,9 +83,11 @@ impl AnchorParams {
                 ));
             }
         }
-        if !(self.anchor_scale.is_finite() && self.anchor_scale > 0.0) {
-            return Err(Error::param("anchor_scale", "must be finite and > 0"));
-        }
+        crate::domain::positive_at_most(
+            "anchor_scale",
+            self.anchor_scale,
+            crate::domain::MAX_EXTENT,
+        )?;
         if !(0.0..=1.0).contains(&self.center_offset) {
             return Err(Error::param("center_offset", "must lie in [0, 1]"));
         }

@@ -121,6 +121,13 @@ impl Loss2dParams {
                 ));
             }
         }
+        for (name, v) in [
+            ("cls_weight", self.cls_weight),
+            ("bbox_weight", self.bbox_weight),
+            ("centerness_weight", self.centerness_weight),
+        ] {
+            crate::domain::weight(name, v)?;
+        }
         if self.alpha > 1.0 {
             return Err(Error::param("alpha", "must lie in [0, 1]"));
         }

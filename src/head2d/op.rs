@@ -438,6 +438,10 @@ impl Op for Assign2dOp {
     fn default_params(&self, profile: Profile) -> serde_json::Value {
         serde_json::to_value(AssignParams::for_profile(profile)).expect("params serialize")
     }
+    fn nan_results(&self) -> &'static [&'static str] {
+        // One candidate: the unbiased std, hence the threshold, is NaN (upstream's outcome).
+        &["iou_threshold"]
+    }
     fn default_tolerance(&self) -> (Tolerance, Tolerance) {
         (TOLERANCE, GRADIENT_TOLERANCE)
     }

@@ -250,7 +250,10 @@ pub fn target_of_box(
     if us.is_empty() {
         return Err(Error::param(
             name.to_string(),
-            "no point of the box is in front of the camera",
+            format!(
+                "no point of the box is in front of the camera (beyond near_plane = {:?})",
+                params.near_plane
+            ),
         ));
     }
     let mut lo = [f64::INFINITY; 2];

@@ -202,9 +202,11 @@ impl DetLossParams {
             }
         }
         for (k, &w) in self.code_weights.iter().enumerate() {
-            finite(&format!("code_weights[{k}]"), w)?;
+            crate::domain::weight(&format!("code_weights[{k}]"), w)?;
         }
-        finite("dir_offset", self.dir_offset)?;
+        // An offset within its period: the bins repeat every 2π.
+        let two_pi = 2.0 * core::f64::consts::PI;
+        crate::domain::closed("dir_offset", self.dir_offset, -two_pi, two_pi)?;
         if let Normaliser::Upstream { clamp } = self.normaliser {
             if !(clamp.is_finite() && clamp > 0.0) {
                 return Err(Error::param(
@@ -220,7 +222,7 @@ impl DetLossParams {
             ("weights.reg_iou", w.reg_iou),
             ("weights.dir", w.dir),
         ] {
-            finite(name, v)?;
+            crate::domain::weight(name, v)?;
         }
         Ok(())
     }

@@ -60,30 +60,26 @@ impl DepthBins {
 
     /// Checks the parameters; `field` prefixes error names (e.g. `depth_bins`).
     ///
-    /// Requires finite `z_min`, `v_d > 0`, finite `offset`, `count >= 1`, and every
-    /// level `d(w)` strictly positive (Eq. 1 divides by it).
+    /// Requires `|z_min| <= 1e6`, `0 < v_d <= 1e6`, `|offset| <= 1e6`, `count >= 1`, and
+    /// every level `d(w)` in `(0, 1e6]` m (Eq. 1 divides by it).
     pub fn validate(&self, field: &str) -> Result<()> {
-        if !self.z_min.is_finite() {
-            return Err(Error::param(format!("{field}.z_min"), "must be finite"));
-        }
-        if !(self.v_d.is_finite() && self.v_d > 0.0) {
-            return Err(Error::param(
-                format!("{field}.v_d"),
-                format!("must be finite and > 0, got {}", self.v_d),
-            ));
-        }
-        if !self.offset.is_finite() {
-            return Err(Error::param(format!("{field}.offset"), "must be finite"));
-        }
+        let max = crate::domain::MAX_EXTENT;
+        crate::domain::closed(&format!("{field}.z_min"), self.z_min, -max, max)?;
+        crate::domain::positive_at_most(&format!("{field}.v_d"), self.v_d, max)?;
+        crate::domain::closed(&format!("{field}.offset"), self.offset, -max, max)?;
         if self.count == 0 {
             return Err(Error::param(format!("{field}.count"), "must be at least 1"));
         }
         let first = self.depth(0);
         let last = self.depth(self.count - 1);
-        if !(first > 0.0 && last.is_finite()) {
+        if !(first > 0.0 && last <= max) {
             return Err(Error::param(
                 field.to_string(),
-                format!("every level d(w) must be finite and > 0; d(0) = {first}, d(D-1) = {last}"),
+                format!(
+                    "every level d(w) = (w + offset) * v_d + z_min must lie in (0, {max:?}]; \
+                     with z_min = {:?}, v_d = {:?}, offset = {:?}: d(0) = {first:?}, d(D-1) = {last:?}",
+                    self.z_min, self.v_d, self.offset
+                ),
             ));
         }
         Ok(())

@@ -101,7 +101,12 @@ pub fn build_fixture(
                 ));
             }
         }
-        let results = op.run(&spec.params, &spec.inputs, &format!("case `{}`", spec.name))?;
+        let results = crate::registry::run_checked_owned(
+            op,
+            &spec.params,
+            &spec.inputs,
+            &format!("case `{}`", spec.name),
+        )?;
         let mut inputs = TensorMap::new();
         let mut cotangents = TensorMap::new();
         for (name, t) in &spec.inputs {

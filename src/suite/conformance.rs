@@ -201,7 +201,7 @@ pub fn check_against_oracle(
     inputs: &TensorMap,
     candidate_results: &TensorMap,
 ) -> Result<Option<String>> {
-    let expected = op.run(params, inputs, "generated case")?;
+    let expected = crate::registry::run_checked_owned(op, params, inputs, "generated case")?;
     let (out_tol, grad_tol) = op.default_tolerance();
     let mut problems = Vec::new();
     for (name, e) in &expected {

@@ -265,6 +265,13 @@ pub trait Op: Sync {
         let _ = (params, inputs, results);
         Ok(None)
     }
+    /// Results in which NaN is a documented value rather than an overflow (e.g. the ATSS
+    /// threshold of a ground truth with one candidate, whose unbiased std is undefined).
+    /// The last guard, [`ensure_finite_results`], lets NaN (never an infinity) through in
+    /// these and nowhere else. The default is none.
+    fn nan_results(&self) -> &'static [&'static str] {
+        &[]
+    }
     /// How the fixture reproducibility check treats this op's cases (`spec/fixtures.md`,
     /// "Reproducibility"). The default perturbs every case; override it only to exempt
     /// cases flagged as sitting exactly at a decision, or inputs that are exact data.
@@ -445,7 +452,46 @@ pub fn by_name(name: &str) -> Result<&'static dyn Op> {
 /// [`name_parameters_source`]); `_source` is where the inputs came from, which a
 /// parameter error is not about.
 pub fn parse_params<T: DeserializeOwned>(params: &serde_json::Value, _source: &str) -> Result<T> {
-    serde_json::from_value(params.clone()).map_err(|e| Error::param("parameters", e.to_string()))
+    serde_json::from_value(params.clone()).map_err(|e| {
+        let message = e.to_string();
+        match number_field_of(params, &message) {
+            Some(path) => Error::param(path, message.replace("usize", "an integer >= 0")),
+            None => Error::param("parameters", message),
+        }
+    })
+}
+
+/// The field a JSON parse error is about, when it is a number of the wrong type (e.g.
+/// `1e308` or `-1` for a count): serde's message names the value, not the field, so the
+/// field is the numeric leaf of `params` holding that value written the same way (a
+/// float or an integer), the first in document order when several do.
+fn number_field_of(params: &serde_json::Value, message: &str) -> Option<String> {
+    let (is_float, rest) = [(true, "floating point `"), (false, "integer `")]
+        .iter()
+        .find_map(|&(is_float, kind)| message.split(kind).nth(1).map(|rest| (is_float, rest)))?;
+    let value: f64 = rest.split('`').next()?.parse().ok()?;
+    let key = (is_float, value);
+    fn find(v: &serde_json::Value, key: (bool, f64), path: &mut Vec<String>) -> Option<String> {
+        match v {
+            serde_json::Value::Number(n) if (n.is_f64(), n.as_f64()) == (key.0, Some(key.1)) => {
+                Some(path.join("."))
+            }
+            serde_json::Value::Object(map) => map.iter().find_map(|(k, child)| {
+                path.push(k.clone());
+                let found = find(child, key, path);
+                path.pop();
+                found
+            }),
+            serde_json::Value::Array(items) => items.iter().enumerate().find_map(|(i, child)| {
+                path.push(i.to_string());
+                let found = find(child, key, path);
+                path.pop();
+                found
+            }),
+            _ => None,
+        }
+    }
+    find(params, key, &mut Vec::new())
 }
 
 /// Names the parameters' source (a file, or `paper defaults`) in an error about the
@@ -489,4 +535,64 @@ pub fn reject_unknown_inputs<T>(
         }
     }
     Ok(())
+}
+
+/// Runs `op` through [`Op::run_views_selected`] and applies the last guard,
+/// [`ensure_finite_results`]. Every way in (the command line's `run` and `compare`, the
+/// fixture generator, the Python module) runs an op through here, so that no result with
+/// an infinity or a NaN is ever handed back as a value.
+pub fn run_checked(
+    op: &dyn Op,
+    params: &serde_json::Value,
+    inputs: &TensorViews,
+    source: &str,
+    intermediates: bool,
+) -> Result<TensorMap> {
+    let results = op.run_views_selected(params, inputs, source, intermediates)?;
+    ensure_finite_results(op, &results)?;
+    Ok(results)
+}
+
+/// [`run_checked`] on owned tensors, with every intermediate built.
+pub fn run_checked_owned(
+    op: &dyn Op,
+    params: &serde_json::Value,
+    inputs: &TensorMap,
+    source: &str,
+) -> Result<TensorMap> {
+    let results = op.run(params, inputs, source)?;
+    ensure_finite_results(op, &results)?;
+    Ok(results)
+}
+
+/// The last guard: every element of every result is finite. Each op validates its inputs
+/// and parameters against stated domains first (its spec page, "Parameter domains"); this
+/// catches what those domains let through (e.g. finite inputs whose product overflows),
+/// with an error naming the op, the result and its first non-finite index in row-major
+/// order. Results are checked in name order. NaN is let through only in the results an op
+/// documents it in ([`Op::nan_results`]).
+pub fn ensure_finite_results(op: &dyn Op, results: &TensorMap) -> Result<()> {
+    for (name, tensor) in results {
+        let nan_documented = op.nan_results().contains(&name.as_str());
+        let bad = |v: &f64| !v.is_finite() && !(nan_documented && v.is_nan());
+        if let Some((flat, value)) = tensor.iter().enumerate().find(|(_, v)| bad(v)) {
+            return Err(Error::NonFiniteResult {
+                op: op.name().to_string(),
+                output: name.clone(),
+                index: unravel(flat, tensor.shape()),
+                value: *value,
+            });
+        }
+    }
+    Ok(())
+}
+
+/// The multi-index of row-major position `flat` in `shape`.
+fn unravel(mut flat: usize, shape: &[usize]) -> Vec<usize> {
+    let mut index = vec![0; shape.len()];
+    for axis in (0..shape.len()).rev() {
+        index[axis] = flat % shape[axis];
+        flat /= shape[axis];
+    }
+    index
 }

@@ -97,12 +97,7 @@ impl TotalLossParams {
             ("lambda_im", self.lambda_im),
             ("lambda_2d", self.lambda_2d),
         ] {
-            if !(v.is_finite() && v >= 0.0) {
-                return Err(Error::param(
-                    name,
-                    format!("must be finite and >= 0, got {v}"),
-                ));
-            }
+            crate::domain::weight(name, v)?;
         }
         Ok(())
     }

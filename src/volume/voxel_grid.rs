@@ -92,23 +92,23 @@ impl VoxelGrid {
         }
     }
 
-    /// Checks the fields: finite origin, sizes finite and > 0, every extent >= 1.
+    /// Checks the fields: origin in `[−1e6, 1e6]` m, sizes in `(0, 1e6]` m, every
+    /// extent >= 1.
     pub fn validate(&self, field: &str) -> Result<()> {
+        let max = crate::domain::MAX_EXTENT;
         for axis in 0..3 {
             let name = ["x", "y", "z"][axis];
-            if !self.origin[axis].is_finite() {
-                return Err(Error::param(
-                    format!("{field}.origin[{axis}]"),
-                    format!("{name}_min must be finite"),
-                ));
-            }
-            let s = self.voxel_size[axis];
-            if !(s.is_finite() && s > 0.0) {
-                return Err(Error::param(
-                    format!("{field}.voxel_size[{axis}]"),
-                    format!("must be finite and > 0, got {s}"),
-                ));
-            }
+            crate::domain::closed(
+                &format!("{field}.origin[{axis}]"),
+                self.origin[axis],
+                -max,
+                max,
+            )?;
+            crate::domain::positive_at_most(
+                &format!("{field}.voxel_size[{axis}]"),
+                self.voxel_size[axis],
+                max,
+            )?;
             if self.shape[axis] == 0 {
                 return Err(Error::param(
                     format!("{field}.shape[{axis}]"),
@@ -226,7 +226,9 @@ pub fn project_grid(
                     return Err(Error::param(
                         field.to_string(),
                         format!(
-                            "voxel (i, j, k) = ({i}, {j}, {k}) projects with h2 = {} (must be > 0)",
+                            "voxel (i, j, k) = ({i}, {j}, {k}) projects with h2 = {} (must be > 0: \
+                             every voxel centre, placed by grid.origin and grid.voxel_size, must \
+                             lie in front of the camera)",
                             q.h2
                         ),
                     ));

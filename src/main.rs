@@ -113,9 +113,10 @@ enum Command {
     Run {
         /// The op (see `liga-ref list`).
         op: String,
-        /// Input tensors, named as `liga-ref list` shows.
+        /// Input tensors, named as `liga-ref list` shows; may be left out for an op that
+        /// reads no tensors (`anchors`).
         #[arg(long)]
-        inputs: PathBuf,
+        inputs: Option<PathBuf>,
         /// A JSON file with the op's full parameters (see `liga-ref params`).
         #[arg(long, conflicts_with = "profile")]
         params: Option<PathBuf>,
@@ -144,7 +145,7 @@ enum Command {
         op: String,
         /// Input tensors.
         #[arg(long)]
-        inputs: PathBuf,
+        inputs: Option<PathBuf>,
         /// A JSON file with the op's full parameters.
         #[arg(long, conflicts_with = "profile")]
         params: Option<PathBuf>,
@@ -210,9 +211,14 @@ enum Command {
         /// Detections, one `<frame>.txt` per frame (16 fields: the label + score).
         #[arg(long)]
         det: PathBuf,
-        /// Which average to report: 40 recall positions (the paper's tables) or 11.
-        #[arg(long, value_enum, default_value = "r40")]
-        metric: AverageArg,
+        /// Evaluate exactly the frames of this list (one name per line, as KITTI's
+        /// `ImageSets/val.txt`); default: every ground-truth file.
+        #[arg(long)]
+        frames: Option<PathBuf>,
+        /// Which average to report: 40 recall positions (the paper's tables) or 11
+        /// (`--metric` is an older name for it).
+        #[arg(long, visible_alias = "metric", value_enum, default_value = "r40")]
+        average: AverageArg,
         /// Print JSON instead of the devkit's table.
         #[arg(long)]
         json: bool,
@@ -223,6 +229,36 @@ enum Command {
 enum Verdict {
     Ok,
     Failed,
+}
+
+/// Whether `op` reads no tensor at all (no input, no cotangent): `run` then needs no
+/// `--inputs`.
+fn reads_no_tensors(op: &dyn Op) -> bool {
+    op.tensors().iter().all(|t| {
+        !matches!(
+            t.role,
+            Role::Input | Role::NonDifferentiableInput | Role::Cotangent
+        )
+    })
+}
+
+/// The `--inputs` file's tensors and its name for messages; without `--inputs`, none,
+/// for an op that reads no tensors.
+fn read_inputs(
+    op: &dyn Op,
+    inputs: Option<PathBuf>,
+) -> liga_ref::Result<(liga_ref::tensor::TensorMap, String)> {
+    match inputs {
+        Some(path) => Ok((npz::read_npz(&path)?, path.display().to_string())),
+        None if reads_no_tensors(op) => Ok((Default::default(), "no inputs".to_string())),
+        None => Err(Error::param(
+            "inputs",
+            format!(
+                "op `{}` reads tensors: give --inputs FILE.npz (see `liga-ref list`)",
+                op.name()
+            ),
+        )),
+    }
 }
 
 fn load_params(
@@ -306,20 +342,15 @@ fn run_command(cli: Cli) -> liga_ref::Result<Verdict> {
         } => {
             let op = registry::by_name(&op)?;
             let (params, params_source) = load_params(op, &params, profile)?;
-            let tensors = npz::read_npz(&inputs)?;
+            let (tensors, inputs) = read_inputs(op, inputs)?;
             // Intermediates are built only when some will be written.
             let intermediates = all_outputs
                 || outputs
                     .iter()
                     .any(|name| role_of(op, name) == Some(Role::Intermediate));
-            let results = registry::run_checked(
-                op,
-                &params,
-                &views_of(&tensors),
-                &inputs.display().to_string(),
-                intermediates,
-            )
-            .map_err(|e| registry::name_parameters_source(e, &params_source))?;
+            let results =
+                registry::run_checked(op, &params, &views_of(&tensors), &inputs, intermediates)
+                    .map_err(|e| registry::name_parameters_source(e, &params_source))?;
             drop(tensors);
             let chosen = choose_results(op, &results, &outputs, all_outputs)?;
             let durability = if sync {
@@ -353,15 +384,10 @@ fn run_command(cli: Cli) -> liga_ref::Result<Verdict> {
             let intermediates = npz::names(&candidate)?
                 .iter()
                 .any(|name| role_of(op, name) == Some(Role::Intermediate));
-            let tensors = npz::read_npz(&inputs)?;
-            let expected = registry::run_checked(
-                op,
-                &params,
-                &views_of(&tensors),
-                &inputs.display().to_string(),
-                intermediates,
-            )
-            .map_err(|e| registry::name_parameters_source(e, &params_source))?;
+            let (tensors, inputs) = read_inputs(op, inputs)?;
+            let expected =
+                registry::run_checked(op, &params, &views_of(&tensors), &inputs, intermediates)
+                    .map_err(|e| registry::name_parameters_source(e, &params_source))?;
             // The float32 model reads the inputs, so it is derived before they are freed.
             let judgement = if precision == PrecisionArg::F32 {
                 let judgement = op.f32_model(&params, &tensors, &expected)?.ok_or_else(|| {
@@ -403,13 +429,18 @@ fn run_command(cli: Cli) -> liga_ref::Result<Verdict> {
         Command::Eval {
             gt,
             det,
-            metric,
+            frames,
+            average,
             json,
         } => {
-            let loaded = report::read_dirs(&gt, &det)?;
+            let list = frames.as_deref().map(report::read_frame_list).transpose()?;
+            let loaded = report::read_dirs(&gt, &det, list.as_deref())?;
+            for warning in loaded.warnings() {
+                eprintln!("liga-ref: warning: {warning}");
+            }
             let params = kitti_eval::EvalParams::for_profile(Profile::Upstream);
             let result = kitti_eval::evaluate(&params, &loaded.frames)?;
-            let avg = match metric {
+            let avg = match average {
                 AverageArg::R40 => report::Average::R40,
                 AverageArg::R11 => report::Average::R11,
             };
@@ -417,10 +448,10 @@ fn run_command(cli: Cli) -> liga_ref::Result<Verdict> {
                 print!("{}", report::render_json(&result, avg, Some(&loaded)));
             } else {
                 println!(
-                    "{} frames ({} without ground truth: their detections are false positives; {} without detections)",
+                    "{} frames ({} without detections; {} detection files of no frame ignored)",
                     loaded.frames.len(),
-                    loaded.without_gt.len(),
-                    loaded.without_det.len()
+                    loaded.without_det.len(),
+                    loaded.unused_det.len()
                 );
                 print!("{}", report::render_text(&result, avg));
             }

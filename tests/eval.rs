@@ -60,7 +60,7 @@ fn one_class(class: EvalClass) -> EvalParams {
 #[test]
 fn hand_computed_ap_r11_and_r40() {
     let hand = sample_dir().join("hand");
-    let loaded = read_dirs(&hand.join("label_2"), &hand.join("det")).unwrap();
+    let loaded = read_dirs(&hand.join("label_2"), &hand.join("det"), None).unwrap();
     let r = evaluate(&one_class(EvalClass::Car), &loaded.frames).unwrap();
     let r11 = 1.0 / 11.0 * 100.0;
     let r40 = (2.0 / 3.0) / 40.0 * 100.0;
@@ -378,9 +378,9 @@ fn sample_calibration_reads_and_projects() {
 #[test]
 fn sample_evaluates_with_every_class_present() {
     let root = sample_dir();
-    let loaded = read_dirs(&root.join("label_2"), &root.join("det")).unwrap();
+    let loaded = read_dirs(&root.join("label_2"), &root.join("det"), None).unwrap();
     assert_eq!(loaded.frames.len(), 4);
-    assert!(loaded.without_gt.is_empty() && loaded.without_det.is_empty());
+    assert!(loaded.unused_det.is_empty() && loaded.without_det.is_empty());
     let r = evaluate(&EvalParams::for_profile(Profile::Upstream), &loaded.frames).unwrap();
     assert!(r.aos);
     // Car moderate, strict, 3D: some TP (the perturbation keeps most cars above 0.7 in
@@ -436,7 +436,7 @@ fn eval_command_on_the_sample_prints_the_devkit_table_and_json() {
     assert_eq!(v["average"], "R11");
     assert_eq!(v["results"].as_array().unwrap().len(), 6);
     // The JSON carries the same numbers as the library.
-    let loaded = read_dirs(&gt, &det).unwrap();
+    let loaded = read_dirs(&gt, &det, None).unwrap();
     let r = evaluate(&EvalParams::for_profile(Profile::Upstream), &loaded.frames).unwrap();
     let car_3d_hard = v["results"][0]["3d"][2].as_f64().unwrap();
     assert_eq!(car_3d_hard, r.get(0, 2, 2, 0).ap_r11);
@@ -519,10 +519,12 @@ fn bad_input_is_exit_2_naming_file_and_line() {
     let _ = std::fs::remove_dir_all(&d);
 }
 
-/// A detection file for a frame without a GT file: a frame with no ground truth, whose
-/// detections are all false positives; a GT file without a detection file: no detections.
+/// The frames are exactly the ground-truth frames, as the devkit and the authors'
+/// `eval.py` count: a detection file for a frame without a GT file is not a frame (it
+/// used to be read as a frame of pure false positives); a GT file without a detection
+/// file is a frame with no detections.
 #[test]
-fn detections_without_ground_truth_are_false_positives() {
+fn only_ground_truth_frames_are_evaluated() {
     let d = temp_dir("nogt");
     std::fs::write(d.join("gt/000000.txt"), format!("{GT_LINE}\n")).unwrap();
     std::fs::write(d.join("det/000000.txt"), format!("{GT_LINE} 0.5\n")).unwrap();
@@ -532,16 +534,132 @@ fn detections_without_ground_truth_are_false_positives() {
     )
     .unwrap();
     std::fs::write(d.join("gt/000002.txt"), format!("{GT_LINE}\n")).unwrap();
-    let loaded = read_dirs(&d.join("gt"), &d.join("det")).unwrap();
-    assert_eq!(loaded.names, vec!["000000", "000001", "000002"]);
-    assert_eq!(loaded.without_gt, vec!["000001"]);
+    let loaded = read_dirs(&d.join("gt"), &d.join("det"), None).unwrap();
+    assert_eq!(loaded.names, vec!["000000", "000002"]);
+    assert_eq!(loaded.unused_det, vec!["000001"]);
     assert_eq!(loaded.without_det, vec!["000002"]);
     let r = evaluate(&one_class(EvalClass::Car), &loaded.frames).unwrap();
-    // Two counted GTs, one TP (0.5), two FPs above it: precision 1/3 at the threshold.
+    // Two counted GTs, one TP (0.5), no FP: the unused file's two detections do not count.
     let c = r.get(0, 1, 0, 0);
     assert_eq!(c.thresholds, vec![0.5]);
-    assert_eq!(c.counts, vec![[1, 2, 1]]);
+    assert_eq!(c.counts, vec![[1, 0, 1]]);
+    // The command warns about both, with the count and the names, on stderr.
+    let (code, out, err) = run(&[
+        "eval",
+        "--gt",
+        d.join("gt").to_str().unwrap(),
+        "--det",
+        d.join("det").to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        err.contains("1 detection file(s) belong to no evaluated frame") && err.contains("000001"),
+        "{err}"
+    );
+    assert!(
+        err.contains("1 frame(s) have no detection file") && err.contains("000002"),
+        "{err}"
+    );
+    assert!(out.starts_with("2 frames"), "{out}");
+    // With the list, exactly the listed frames; a listed frame without GT is an error.
+    std::fs::write(d.join("val.txt"), "000002\n\n000000\n").unwrap();
+    let listed: Vec<String> = vec!["000002".into(), "000000".into()];
+    let loaded = read_dirs(&d.join("gt"), &d.join("det"), Some(&listed)).unwrap();
+    assert_eq!(loaded.names, vec!["000000", "000002"]);
+    let only: Vec<String> = vec!["000002".into()];
+    let loaded = read_dirs(&d.join("gt"), &d.join("det"), Some(&only)).unwrap();
+    assert_eq!(loaded.names, vec!["000002"]);
+    assert_eq!(loaded.unused_det, vec!["000000", "000001"]);
+    let (code, out, err) = run(&[
+        "eval",
+        "--gt",
+        d.join("gt").to_str().unwrap(),
+        "--det",
+        d.join("det").to_str().unwrap(),
+        "--frames",
+        d.join("val.txt").to_str().unwrap(),
+        "--json",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["frames"], 2);
+    assert_eq!(v["unused_detection_files"], serde_json::json!(["000001"]));
+    assert_eq!(v["frames_without_det"], serde_json::json!(["000002"]));
+    std::fs::write(d.join("bad.txt"), "000000\n000003\n").unwrap();
+    let (code, _, err) = run(&[
+        "eval",
+        "--gt",
+        d.join("gt").to_str().unwrap(),
+        "--det",
+        d.join("det").to_str().unwrap(),
+        "--frames",
+        d.join("bad.txt").to_str().unwrap(),
+    ]);
+    assert_eq!(code, 2);
+    assert!(
+        err.contains("000003.txt") && err.contains("--frames"),
+        "{err}"
+    );
+    std::fs::write(d.join("twice.txt"), "000000\n000000\n").unwrap();
+    let e = liga_ref::eval::report::read_frame_list(&d.join("twice.txt"))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("line 2") && e.contains("twice"), "{e}");
     let _ = std::fs::remove_dir_all(&d);
+}
+
+/// Frame order is numeric where every name is a number, by name otherwise.
+#[test]
+fn frames_are_ordered_numerically_when_names_are_numbers() {
+    use liga_ref::eval::report::frame_order;
+    let mut n: Vec<String> = ["10", "9", "000011", "0100", "2"]
+        .map(String::from)
+        .to_vec();
+    frame_order(&mut n);
+    assert_eq!(n, ["2", "9", "10", "000011", "0100"]);
+    let mut m: Vec<String> = ["10", "9", "a"].map(String::from).to_vec();
+    frame_order(&mut m);
+    assert_eq!(m, ["10", "9", "a"]);
+}
+
+/// `--average` chooses the average (`--metric` still works); the text report prints both
+/// overlap sets of every class, as the authors' report does.
+#[test]
+fn average_flag_and_both_overlap_sets_in_the_text_report() {
+    let root = sample_dir();
+    let gt = root.join("label_2");
+    let det = root.join("det");
+    let args = |flag: &str, avg: &str| {
+        run(&[
+            "eval",
+            "--gt",
+            gt.to_str().unwrap(),
+            "--det",
+            det.to_str().unwrap(),
+            flag,
+            avg,
+        ])
+    };
+    let (code, by_average, err) = args("--average", "r11");
+    assert_eq!(code, 0, "{err}");
+    let (code, by_metric, _) = args("--metric", "r11");
+    assert_eq!(code, 0);
+    assert_eq!(by_average, by_metric);
+    for header in [
+        "Car AP@0.70, 0.70, 0.70:",
+        "Car AP@0.70, 0.50, 0.50:",
+        "Pedestrian AP@0.50, 0.50, 0.50:",
+        "Pedestrian AP@0.50, 0.25, 0.25:",
+        "Cyclist AP@0.50, 0.50, 0.50:",
+        "Cyclist AP@0.50, 0.25, 0.25:",
+    ] {
+        assert!(
+            by_average.contains(header),
+            "{header} missing:\n{by_average}"
+        );
+    }
+    let (_, r40, _) = args("--average", "r40");
+    assert!(r40.contains("Car AP_R40@0.70, 0.50, 0.50:"), "{r40}");
 }
 
 // ---------------------------------------------------------------- decoding and NMS
@@ -731,5 +849,35 @@ fn decode_backward_matches_central_differences_and_adjoint() {
             Tolerance::new(1e-9, 1e-8),
         )
         .unwrap();
+    }
+}
+
+/// Zero anchors decode to zero detections, as `nms-bev` and `kitti-eval` accept empty
+/// inputs: every output (and gradient) has extent 0 on its first axis.
+#[test]
+fn decode_detections_accepts_zero_anchors() {
+    let op = liga_ref::registry::by_name("decode-detections").unwrap();
+    for profile in Profile::ALL {
+        let params = op.default_params(profile);
+        let mut inputs = liga_ref::tensor::TensorMap::new();
+        let empty = |cols: usize| ndarray::ArrayD::<f64>::zeros(ndarray::IxDyn(&[0, cols]));
+        inputs.insert("anchors".into(), empty(7));
+        inputs.insert("box_codes".into(), empty(7));
+        inputs.insert("dir_logits".into(), empty(2));
+        inputs.insert("cls_logits".into(), empty(3));
+        let out = liga_ref::registry::run_checked_owned(op, &params, &inputs, "empty").unwrap();
+        assert_eq!(out["boxes"].shape(), [0, 7]);
+        assert_eq!(out["dir_bins"].shape(), [0]);
+        assert_eq!(out["scores"].shape(), [0, 3]);
+        inputs.insert("d_boxes".into(), empty(7));
+        inputs.insert("d_scores".into(), empty(3));
+        let out = liga_ref::registry::run_checked_owned(op, &params, &inputs, "empty").unwrap();
+        assert_eq!(out["d_box_codes"].shape(), [0, 7]);
+        assert_eq!(out["d_cls_logits"].shape(), [0, 3]);
+        // A class count still has to be given: (0, 0) logits are refused.
+        inputs.insert("cls_logits".into(), empty(0));
+        inputs.remove("d_scores");
+        inputs.remove("d_boxes");
+        assert!(liga_ref::registry::run_checked_owned(op, &params, &inputs, "no C").is_err());
     }
 }

@@ -199,10 +199,17 @@ pub fn decode_detections(
             &[dir_logits.len()],
         ));
     }
-    if n == 0 || cls_logits.len() % n != 0 || cls_logits.is_empty() {
+    // Zero anchors decode to zero detections (as `nms-bev` and `kitti-eval` accept empty
+    // inputs); otherwise C = len / N must be a whole number >= 1.
+    let classes_fit = if n == 0 {
+        cls_logits.is_empty()
+    } else {
+        !cls_logits.is_empty() && cls_logits.len() % n == 0
+    };
+    if !classes_fit {
         return Err(Error::shape(
             "cls_logits",
-            format!("(N, C) with N = {n} >= 1, C >= 1"),
+            format!("(N, C) with N = {n}, C >= 1"),
             &[cls_logits.len()],
         ));
     }

@@ -12,6 +12,10 @@ use crate::{Error, Result};
 /// The JSON schema name of `liga-ref eval --json`.
 pub const EVAL_SCHEMA: &str = "liga-ref-eval";
 
+/// Its version: 2 since the frames are exactly the ground-truth (or listed) frames
+/// (`unused_detection_files` replaced version 1's `frames_without_gt`).
+pub const EVAL_SCHEMA_VERSION: u32 = 2;
+
 /// Which average to report.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Average {
@@ -24,15 +28,49 @@ pub enum Average {
 /// What was read.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Loaded {
-    /// Frame names (file stems), sorted.
+    /// Frame names: the ground-truth file stems (or the `--frames` list), in frame order
+    /// ([`frame_order`]).
     pub names: Vec<String>,
     /// The frames, same order.
     pub frames: Vec<Frame>,
-    /// Frames with a detection file and no ground-truth file (their detections are all
-    /// false positives).
-    pub without_gt: Vec<String>,
-    /// Frames with a ground-truth file and no detection file (no detections).
+    /// Detection files whose stem is no frame: not evaluated (the devkit and the authors'
+    /// `eval.py` evaluate exactly the ground-truth or split-list frames).
+    pub unused_det: Vec<String>,
+    /// Frames without a detection file: evaluated with no detections.
     pub without_det: Vec<String>,
+}
+
+impl Loaded {
+    /// The warnings `liga-ref eval` prints on stderr (none when every frame has a
+    /// detection file and every detection file is a frame): the count and the first
+    /// names of each kind.
+    pub fn warnings(&self) -> Vec<String> {
+        let first = |names: &[String]| {
+            let shown: Vec<&str> = names.iter().take(5).map(String::as_str).collect();
+            let more = if names.len() > shown.len() {
+                ", …"
+            } else {
+                ""
+            };
+            format!("{}{more}", shown.join(", "))
+        };
+        let mut out = Vec::new();
+        if !self.unused_det.is_empty() {
+            out.push(format!(
+                "{} detection file(s) belong to no evaluated frame and are ignored: {}",
+                self.unused_det.len(),
+                first(&self.unused_det)
+            ));
+        }
+        if !self.without_det.is_empty() {
+            out.push(format!(
+                "{} frame(s) have no detection file and count as frames without detections: {}",
+                self.without_det.len(),
+                first(&self.without_det)
+            ));
+        }
+        out
+    }
 }
 
 fn stems(dir: &Path) -> Result<Vec<String>> {
@@ -50,45 +88,110 @@ fn stems(dir: &Path) -> Result<Vec<String>> {
             }
         }
     }
-    out.sort();
+    frame_order(&mut out);
     Ok(out)
 }
 
-/// Reads `gt_dir/<frame>.txt` and `det_dir/<frame>.txt` for the union of the stems, in
-/// sorted order. Errors: a directory missing or not a directory, no `.txt` file in
-/// `gt_dir`, a ground-truth line with a score, a detection line without one, and every
-/// error of [`read_label_file`] (naming the file and line).
-pub fn read_dirs(gt_dir: &Path, det_dir: &Path) -> Result<Loaded> {
+/// Sorts frame names: by number when every name is a decimal number (`000009` before
+/// `000010`, and `9` before `10`; equal numbers by name), else by name.
+pub fn frame_order(names: &mut [String]) {
+    let numeric = !names.is_empty()
+        && names
+            .iter()
+            .all(|n| !n.is_empty() && n.bytes().all(|b| b.is_ascii_digit()));
+    if numeric {
+        // Compare as numbers without parsing (names may be longer than any integer):
+        // leading zeros stripped, then the shorter is the smaller, then digit by digit.
+        names.sort_by(|a, b| {
+            let (ta, tb) = (a.trim_start_matches('0'), b.trim_start_matches('0'));
+            ta.len()
+                .cmp(&tb.len())
+                .then_with(|| ta.cmp(tb))
+                .then_with(|| a.cmp(b))
+        });
+    } else {
+        names.sort();
+    }
+}
+
+/// Reads an `ImageSets/val.txt`-style frame list: one frame name per line, surrounding
+/// white space ignored, blank lines skipped. Errors: the file unreadable, empty, or a
+/// name repeated (naming the line).
+pub fn read_frame_list(path: &Path) -> Result<Vec<String>> {
+    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    let mut names: Vec<String> = Vec::new();
+    let mut seen = std::collections::BTreeSet::new();
+    for (i, line) in text.lines().enumerate() {
+        let name = line.trim();
+        if name.is_empty() {
+            continue;
+        }
+        if !seen.insert(name.to_string()) {
+            return Err(Error::format(
+                path,
+                format!("line {}: frame `{name}` is listed twice", i + 1),
+            ));
+        }
+        names.push(name.to_string());
+    }
+    if names.is_empty() {
+        return Err(Error::format(path, "the frame list names no frame"));
+    }
+    Ok(names)
+}
+
+/// Reads the frames to evaluate: every `gt_dir/<frame>.txt`, or, when `frames` is given,
+/// exactly the listed frames (each must have a ground-truth file), in frame order
+/// ([`frame_order`]); each frame's detections from `det_dir/<frame>.txt` when that file
+/// exists, else none. Detection files of no frame are not read (see [`Loaded`]).
+/// Errors: a directory missing or not a directory, no `.txt` file in `gt_dir`, a listed
+/// frame without a ground-truth file, a ground-truth line with a score, a detection line
+/// without one, and every error of [`read_label_file`] (naming the file and line).
+pub fn read_dirs(gt_dir: &Path, det_dir: &Path, frames: Option<&[String]>) -> Result<Loaded> {
     let g = stems(gt_dir)?;
     let d = stems(det_dir)?;
     if g.is_empty() {
         return Err(Error::format(gt_dir, "no ground-truth label files (*.txt)"));
     }
-    let mut names: Vec<String> = g.iter().chain(d.iter()).cloned().collect();
-    names.sort();
-    names.dedup();
+    let gt_set: std::collections::BTreeSet<&str> = g.iter().map(String::as_str).collect();
+    let det_set: std::collections::BTreeSet<&str> = d.iter().map(String::as_str).collect();
+    let names: Vec<String> = match frames {
+        None => g.clone(),
+        Some(list) => {
+            if let Some(missing) = list.iter().find(|n| !gt_set.contains(n.as_str())) {
+                return Err(Error::format(
+                    gt_dir.join(format!("{missing}.txt")),
+                    "a frame of the --frames list has no ground-truth file",
+                ));
+            }
+            let mut names = list.to_vec();
+            frame_order(&mut names);
+            names
+        }
+    };
+    let name_set: std::collections::BTreeSet<&str> = names.iter().map(String::as_str).collect();
     let mut loaded = Loaded {
         names: names.clone(),
         frames: Vec::with_capacity(names.len()),
-        without_gt: Vec::new(),
+        unused_det: d
+            .iter()
+            .filter(|n| !name_set.contains(n.as_str()))
+            .cloned()
+            .collect(),
         without_det: Vec::new(),
     };
     for name in &names {
         let mut frame = Frame::default();
         let gp: PathBuf = gt_dir.join(format!("{name}.txt"));
-        if g.binary_search(name).is_ok() {
-            frame.gt = read_label_file(&gp)?;
-            if let Some(i) = frame.gt.iter().position(|o| o.score.is_some()) {
-                return Err(Error::format(
-                    &gp,
-                    format!("line {}: a ground-truth line has 15 fields, got 16", i + 1),
-                ));
-            }
-        } else {
-            loaded.without_gt.push(name.clone());
+        frame.gt = read_label_file(&gp)?;
+        if let Some(i) = frame.gt.iter().position(|o| o.score.is_some()) {
+            return Err(Error::format(
+                &gp,
+                format!("line {}: a ground-truth line has 15 fields, got 16", i + 1),
+            ));
         }
         let dp = det_dir.join(format!("{name}.txt"));
-        if d.binary_search(name).is_ok() {
+        if det_set.contains(name.as_str()) {
             frame.det = read_label_file(&dp)?;
             if let Some(i) = frame.det.iter().position(|o| o.score.is_none()) {
                 return Err(Error::format(
@@ -167,7 +270,7 @@ pub fn render_text(r: &EvalResult, avg: Average) -> String {
     s
 }
 
-/// The same numbers as JSON (schema [`EVAL_SCHEMA`] version 1).
+/// The same numbers as JSON (schema [`EVAL_SCHEMA`] version [`EVAL_SCHEMA_VERSION`]).
 pub fn render_json(r: &EvalResult, avg: Average, loaded: Option<&Loaded>) -> String {
     let mut results = Vec::new();
     for (c, class) in r.params.classes.iter().enumerate() {
@@ -201,7 +304,7 @@ pub fn render_json(r: &EvalResult, avg: Average, loaded: Option<&Loaded>) -> Str
     }
     let mut top = serde_json::Map::new();
     top.insert("schema".into(), EVAL_SCHEMA.into());
-    top.insert("schema_version".into(), 1.into());
+    top.insert("schema_version".into(), EVAL_SCHEMA_VERSION.into());
     top.insert(
         "average".into(),
         match avg {
@@ -213,7 +316,10 @@ pub fn render_json(r: &EvalResult, avg: Average, loaded: Option<&Loaded>) -> Str
     top.insert("difficulties".into(), serde_json::json!(DIFFICULTIES));
     top.insert("frames".into(), r.num_frames.into());
     if let Some(l) = loaded {
-        top.insert("frames_without_gt".into(), serde_json::json!(l.without_gt));
+        top.insert(
+            "unused_detection_files".into(),
+            serde_json::json!(l.unused_det),
+        );
         top.insert(
             "frames_without_det".into(),
             serde_json::json!(l.without_det),

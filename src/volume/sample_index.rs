@@ -26,6 +26,13 @@ pub const UPSTREAM_IMAGE_SIZE: (usize, usize) = (320, 1248);
 /// its validity test.
 pub const UPSTREAM_VALID_WIDTH: f64 = 1242.0;
 
+/// The original height of most KITTI images, 375 rows: upstream's `image_shape[0]`, the
+/// other bound of its validity test. The KITTI loader overwrites `image_shape` with the
+/// original image size after the 320-row crop (`liga/datasets/kitti/stereo_kitti_dataset.py`
+/// L384, `data_dict['image_shape'] = img_shape`, read at L308 from the frame's info), so
+/// voxels projecting into crop rows 320 to 375 count as valid.
+pub const UPSTREAM_VALID_HEIGHT: f64 = 375.0;
+
 /// The upstream depth range `[CV_DEPTH_MIN, CV_DEPTH_MAX]`, metres (`POINT_CLOUD_RANGE`
 /// x limits in the LiDAR frame).
 pub const UPSTREAM_DEPTH_RANGE: (f64, f64) = (2.0, 59.6);
@@ -183,13 +190,15 @@ pub struct VolumeIndex {
 pub enum Validity {
     /// Every voxel counts: Eq. 2 has no mask; zero padding alone handles the outside.
     All,
-    /// Upstream (`liga_backbone.py`, `forward`): `0 <= u <= width`, `0 <= v <= height`
-    /// (closed at both ends, in the projection's pixel units) and `−1 <= z_n <= 1` with
-    /// `z_n = ((z − z_lo)/(z_hi − z_lo))·2 − 1`.
+    /// Upstream (`liga/models/backbones_3d_stereo/liga_backbone.py` L331-334, `forward`):
+    /// `0 <= u <= width`, `0 <= v <= height` (closed at both ends, in the projection's
+    /// pixel units) and `−1 <= z_n <= 1` with `z_n = ((z − z_lo)/(z_hi − z_lo))·2 − 1`.
+    /// `(height, width)` is `image_shape`, the original image size (e.g. 375 × 1242), not
+    /// the 320-row crop.
     Upstream {
-        /// `image_shape[1]`, the unpadded image width (pixels).
+        /// `image_shape[1]`, the original image width (pixels).
         width: f64,
-        /// `image_shape[0]`, the unpadded image height.
+        /// `image_shape[0]`, the original image height (before the crop).
         height: f64,
         /// `CV_DEPTH_MIN`.
         z_lo: f64,

@@ -43,7 +43,7 @@ use crate::{Error, Result};
 
 pub use crate::sample_index::{
     normalise, unnormalise_align_corners, AxisRule, DepthRule, PixelIndex, Validity, VolumeIndex,
-    UPSTREAM_DEPTH_RANGE, UPSTREAM_IMAGE_SIZE, UPSTREAM_VALID_WIDTH,
+    UPSTREAM_DEPTH_RANGE, UPSTREAM_IMAGE_SIZE, UPSTREAM_VALID_HEIGHT, UPSTREAM_VALID_WIDTH,
 };
 
 /// Parameters of Eq. 2. [`VoxelResampleParams::for_profile`] gives each profile's
@@ -74,7 +74,8 @@ impl VoxelResampleParams {
     ///   (288 levels); every voxel counts.
     /// * Upstream: LiDAR-frame grid; the projection is P2 (image pixels); every tensor is
     ///   indexed through `align_corners=True` with `u ∈ [0, 1247]`, `v ∈ [0, 319]`,
-    ///   `z ∈ [2, 59.6]`; validity `0 <= u <= 1242`, `0 <= v <= 320`, `2 <= z <= 59.6`.
+    ///   `z ∈ [2, 59.6]`; validity `0 <= u <= 1242`, `0 <= v <= 375` (the original image size, not the
+    ///   crop), `2 <= z <= 59.6`.
     pub fn for_profile(profile: Profile) -> Self {
         let grid = VoxelGrid::for_profile(profile);
         match profile {
@@ -133,7 +134,7 @@ impl VoxelResampleParams {
                     probability: VolumeIndex { u, v, depth },
                     validity: Validity::Upstream {
                         width: UPSTREAM_VALID_WIDTH,
-                        height: h_img as f64,
+                        height: UPSTREAM_VALID_HEIGHT,
                         z_lo,
                         z_hi,
                     },

@@ -348,11 +348,35 @@ pub fn upstream_defaults_kitti_subgrid() -> CaseSpec {
     };
     case(
         "upstream_defaults_kitti_subgrid",
-        "Upstream defaults (normalised by 1248 x 320 and [2, 59.6] m, valid u <= 1242) with KITTI P2 cropped by 55 rows, first 3 depth voxels (2.1, 2.3, 2.5 m)",
+        "Upstream defaults (normalised by 1248 x 320 and [2, 59.6] m, valid u <= 1242, v <= 375) with KITTI P2 cropped by 55 rows, first 3 depth voxels (2.1, 2.3, 2.5 m)",
         &["upstream_profile", "default_rules", "kitti_calibration", "generic_values"],
         "upstream-defaults",
         p,
         Shapes { stereo: [1, 3, 2, 4], semantic: [1, 2, 4], probability: [4, 2, 4] },
+        &[cropped_p2(KITTI_CROP_TOP)],
+        Values::Generic,
+    )
+}
+
+/// The upstream defaults below the crop: voxels projecting into crop rows 314 to 378,
+/// valid up to row 375 (the original image height upstream's `image_shape` carries), with
+/// the stereo volume and the semantic feature at quarter resolution (80 rows): in the band
+/// 320 < v < 319 · 80/79 the bilinear sample still reaches their last row.
+pub fn upstream_band_below_row_320() -> CaseSpec {
+    let mut p = VoxelResampleParams::for_profile(Profile::Upstream);
+    p.grid = VoxelGrid {
+        frame: Frame::Lidar,
+        origin: [10.0, -0.2, -3.7],
+        voxel_size: [0.2, 0.2, 0.1],
+        shape: [1, 2, 10],
+    };
+    case(
+        "upstream_band_below_row_320",
+        "Upstream defaults with KITTI P2 cropped by 55 rows, voxels at 10.1 m projecting to crop rows v = 314 .. 378: valid for v <= 375 (original image height), invalid beyond; the 80-row tensors are still reached at v = 321.4",
+        &["upstream_profile", "default_rules", "kitti_calibration", "valid_outside_image", "invalid_voxels", "border_partial", "outside", "generic_values"],
+        "upstream-band-below-crop",
+        p,
+        Shapes { stereo: [2, 2, 80, 4], semantic: [2, 80, 4], probability: [4, 2, 4] },
         &[cropped_p2(KITTI_CROP_TOP)],
         Values::Generic,
     )
@@ -393,6 +417,7 @@ pub fn all_cases() -> Vec<CaseSpec> {
         upstream_exactly_on_validity_limits(),
         upstream_every_voxel_invalid(),
         upstream_defaults_kitti_subgrid(),
+        upstream_band_below_row_320(),
     ]
 }
 

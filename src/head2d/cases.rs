@@ -57,6 +57,7 @@ pub const TARGETS_NOTES: &[(&str, &str)] = &[
     ("partly_behind", "Some corner of a 3D box is behind the camera (or the near plane); its centre is in front."),
     ("partly_outside", "The projection of a box is partly outside the image: clipping moves a side."),
     ("fully_outside", "A box projects entirely outside the image: its clipped box has zero width or height (degenerate = 1)."),
+    ("right_edge", "Boxes at the right edge of the 1242-wide frame: one crosses it (clipped at W0 - 1 = 1241), one lies between columns 1241 and 1247, outside the frame though inside the padded 1248-wide batch (degenerate)."),
 ];
 
 fn targets_case(
@@ -149,6 +150,26 @@ pub fn targets_edges_upstream() -> CaseSpec {
     targets_case("targets_edges_upstream", "A box partly behind the camera, one partly outside the image, one fully outside, one in view", &[], Profile::Upstream, edge_boxes())
 }
 
+fn right_edge_boxes() -> Vec<Box3d> {
+    vec![
+        // 12 m ahead, 10 m to the right: projects to u in [1088, 1389], clipped at 1241.
+        Box3d::from_array([12.0, -10.0, -0.9, 3.9, 1.6, 1.5, 0.0]),
+        // 20 m ahead, 20.05 m to the right: u >= 1244.2, right of the frame's last column
+        // 1241 but left of the padded batch's 1247.
+        Box3d::from_array([20.0, -20.05, -0.9, 3.9, 1.6, 1.5, 0.0]),
+    ]
+}
+
+/// A right-truncated box and one between the frame and the padding (paper profile).
+pub fn targets_right_edge_paper() -> CaseSpec {
+    targets_case("targets_right_edge_paper", "A box crossing the right edge of the 1242-wide frame (clipped at 1241), one between columns 1241 and 1247 (degenerate)", &["right_edge"], Profile::Paper, right_edge_boxes())
+}
+
+/// A right-truncated box and one between the frame and the padding (upstream profile).
+pub fn targets_right_edge_upstream() -> CaseSpec {
+    targets_case("targets_right_edge_upstream", "A box crossing the right edge of the 1242-wide frame (clipped at 1241), one between columns 1241 and 1247 (degenerate)", &["right_edge"], Profile::Upstream, right_edge_boxes())
+}
+
 /// `fixtures/targets_2d.json`.
 pub fn targets_fixture() -> Result<FixtureFile> {
     build_fixture(
@@ -161,6 +182,8 @@ pub fn targets_fixture() -> Result<FixtureFile> {
             targets_generic_upstream(),
             targets_edges_paper(),
             targets_edges_upstream(),
+            targets_right_edge_paper(),
+            targets_right_edge_upstream(),
         ],
     )
 }

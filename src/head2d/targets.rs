@@ -67,8 +67,13 @@ pub enum Division {
 pub struct TargetParams {
     /// Provenance of the values.
     pub profile: Profile,
-    /// The image `(H, W)` the boxes are clipped to (upstream: the cropped image before
-    /// batch padding, e.g. 320 × 1241 for a 1241-wide KITTI frame).
+    /// The image `(H, W)` the boxes are clipped to, per frame: the cropped image before
+    /// batch padding (`H = 320` rows, `W = W0` the frame's own width, 1224 to 1242 in
+    /// KITTI), so a box is clipped at column `W0 − 1`. Upstream takes it from the cropped
+    /// left image (`liga/datasets/stereo_dataset_template.py` L183, `image_shape =
+    /// data_dict['left_img'].shape[:2]`, before `collate_batch` pads to 1248) and clips to
+    /// `image_shape[1] − 1` (`liga/utils/box_utils.py` L342-345). Default: the common
+    /// 320 × 1242 frame.
     pub image_size: [usize; 2],
     /// Which points span the box.
     pub extent: Extent,
@@ -83,7 +88,7 @@ pub struct TargetParams {
 }
 
 impl TargetParams {
-    /// The profile's values for a 320 × 1248 image.
+    /// The profile's values for the common KITTI frame, cropped to 320 × 1242.
     pub fn for_profile(profile: Profile) -> Self {
         let (extent, division) = match profile {
             Profile::Paper => (Extent::CornersNearClip, Division::Homogeneous),
@@ -91,7 +96,7 @@ impl TargetParams {
         };
         TargetParams {
             profile,
-            image_size: [320, 1248],
+            image_size: [320, 1242],
             extent,
             grid_points: 7,
             near_plane: 0.01,

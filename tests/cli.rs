@@ -440,3 +440,93 @@ fn a_parameter_error_names_the_parameters_file_and_one_imitation_pair_is_enough(
     assert!(msg.contains("no `bev` entry"), "{msg}");
     assert_no_panic(&o);
 }
+
+/// Issue 20: a parameter outside its domain is exit 2 naming it; a result that leaves the
+/// f64 range is exit 2 naming the op, the result and the index (the registry's last
+/// guard), never exit 0; `run anchors` needs no `--inputs`.
+#[test]
+fn parameter_domains_and_the_last_guard_on_the_command_line() {
+    let dir = scratch("domains");
+    let (params, out) = (dir.join("p.json"), dir.join("o.npz"));
+    for (op, field, value) in [
+        ("anchors-2d", "anchor_scale", 1e308),
+        ("total-loss", "lambda_im", 1e308),
+        ("decode-detections", "dir_limit_offset", -1e308),
+    ] {
+        let mut p: serde_json::Value =
+            serde_json::from_slice(&run(&["params", op, "--profile", "upstream"]).stdout).unwrap();
+        p[field] = serde_json::json!(value);
+        fs::write(&params, p.to_string()).unwrap();
+        let inputs = dir.join(format!("{op}.npz"));
+        let o = run(&["inputs", op, "--profile", "upstream", "--out", s(&inputs)]);
+        assert!(o.status.success(), "{}", text(&o));
+        let o = run(&[
+            "run",
+            op,
+            "--params",
+            s(&params),
+            "--inputs",
+            s(&inputs),
+            "--out",
+            s(&out),
+        ]);
+        assert_no_panic(&o);
+        assert_eq!(o.status.code(), Some(2), "{op}: {}", text(&o));
+        let t = text(&o);
+        assert!(
+            t.contains(field) && t.contains("outside its domain"),
+            "{op}: {t}"
+        );
+    }
+    // Finite terms whose weighted sum overflows: only the last guard can stop it.
+    let inputs = dir.join("total.npz");
+    let o = run(&[
+        "inputs",
+        "total-loss",
+        "--profile",
+        "paper",
+        "--out",
+        s(&inputs),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let mut terms = read_npz(&inputs).unwrap();
+    for t in terms.values_mut() {
+        t.fill(1.5e308);
+    }
+    write_npz(&inputs, &terms).unwrap();
+    let o = run(&[
+        "run",
+        "total-loss",
+        "--profile",
+        "paper",
+        "--inputs",
+        s(&inputs),
+        "--out",
+        s(&out),
+    ]);
+    assert_no_panic(&o);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    let t = text(&o);
+    assert!(
+        t.contains("op `total-loss` produced the non-finite value inf"),
+        "{t}"
+    );
+    assert!(t.contains("at index"), "{t}");
+    // An op without input tensors runs without --inputs; one with them says what to give.
+    let o = run(&["run", "anchors", "--profile", "paper", "--out", s(&out)]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(read_npz(&out).unwrap().contains_key("anchors"));
+    let o = run(&[
+        "compare",
+        "anchors",
+        "--profile",
+        "paper",
+        "--candidate",
+        s(&out),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let o = run(&["run", "bev", "--profile", "paper", "--out", s(&out)]);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(text(&o).contains("give --inputs"), "{}", text(&o));
+    let _ = fs::remove_dir_all(&dir);
+}

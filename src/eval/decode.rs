@@ -86,9 +86,11 @@ impl DecodeParams {
     /// Checks every field.
     pub fn validate(&self) -> Result<()> {
         self.coder.validate()?;
-        if !self.dir_offset.is_finite() || !self.dir_limit_offset.is_finite() {
-            return Err(Error::param("dir_offset", "offsets must be finite"));
-        }
+        // Offsets within their period: `θ_0` within one turn, `ρ` a fraction of the
+        // bin period (`limit_period`'s offset).
+        let two_pi = 2.0 * core::f64::consts::PI;
+        crate::domain::closed("dir_offset", self.dir_offset, -two_pi, two_pi)?;
+        crate::domain::closed("dir_limit_offset", self.dir_limit_offset, 0.0, 1.0)?;
         if self.num_dir_bins == 0 {
             return Err(Error::param("num_dir_bins", "must be >= 1"));
         }
@@ -197,10 +199,17 @@ pub fn decode_detections(
             &[dir_logits.len()],
         ));
     }
-    if n == 0 || cls_logits.len() % n != 0 || cls_logits.is_empty() {
+    // Zero anchors decode to zero detections (as `nms-bev` and `kitti-eval` accept empty
+    // inputs); otherwise C = len / N must be a whole number >= 1.
+    let classes_fit = if n == 0 {
+        cls_logits.is_empty()
+    } else {
+        !cls_logits.is_empty() && cls_logits.len() % n == 0
+    };
+    if !classes_fit {
         return Err(Error::shape(
             "cls_logits",
-            format!("(N, C) with N = {n} >= 1, C >= 1"),
+            format!("(N, C) with N = {n}, C >= 1"),
             &[cls_logits.len()],
         ));
     }

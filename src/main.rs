@@ -306,7 +306,7 @@ fn run_command(cli: Cli) -> liga_ref::Result<Verdict> {
         } => {
             let op = registry::by_name(&op)?;
             let (params, params_source) = load_params(op, &params, profile)?;
-            let tensors = npz::read_npz(&inputs)?;
+            let tensors = npz::read_npz_for(&inputs, op.tensors())?;
             // Intermediates are built only when some will be written.
             let intermediates = all_outputs
                 || outputs
@@ -327,8 +327,9 @@ fn run_command(cli: Cli) -> liga_ref::Result<Verdict> {
             } else {
                 npz::Durability::Atomic
             };
-            npz::write_arrays(
+            npz::write_results(
                 &out,
+                op.tensors(),
                 chosen.iter().map(|&name| (name, &results[name])),
                 durability,
             )?;
@@ -353,7 +354,7 @@ fn run_command(cli: Cli) -> liga_ref::Result<Verdict> {
             let intermediates = npz::names(&candidate)?
                 .iter()
                 .any(|name| role_of(op, name) == Some(Role::Intermediate));
-            let tensors = npz::read_npz(&inputs)?;
+            let tensors = npz::read_npz_for(&inputs, op.tensors())?;
             let expected = op
                 .run_views_selected(
                     &params,

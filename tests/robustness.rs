@@ -6,7 +6,7 @@ use std::panic::{catch_unwind, AssertUnwindSafe};
 
 use liga_ref::fixtures::tensors_from_json;
 use liga_ref::profile::Profile;
-use liga_ref::registry::{self, ExampleSize, Op, Role};
+use liga_ref::registry::{self, ElementKind, ExampleSize, Op, Role};
 use liga_ref::tensor::TensorMap;
 use ndarray::{ArrayD, IxDyn};
 
@@ -79,6 +79,22 @@ fn example_inputs_run_cleanly_in_both_profiles() {
                     t.iter().all(|v| v.is_finite()),
                     "{} ({profile}): non-finite value in {name}",
                     op.name()
+                );
+            }
+            // The table's element kinds hold: what it calls integer or mask is integral
+            // (what `liga-ref run` writes as int64), a mask is 0 or 1.
+            for (name, t) in inputs.iter().chain(&out) {
+                let kind = op.tensors().iter().find(|d| d.name == name).map(|d| d.kind);
+                let ok = |v: f64| match kind {
+                    Some(ElementKind::Integer) => v.fract() == 0.0,
+                    Some(ElementKind::Mask) => v == 0.0 || v == 1.0,
+                    _ => true,
+                };
+                assert!(
+                    t.iter().all(|&v| ok(v)),
+                    "{} ({profile}): {name} is a {:?} tensor but holds other values",
+                    op.name(),
+                    kind
                 );
             }
         }

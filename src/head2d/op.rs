@@ -116,7 +116,8 @@ const TARGETS_TENSORS: &[TensorDoc] = &[
         "degenerate",
         "(M)",
         "1 if the clipped box has zero width or height (outside the image)",
-    ),
+    )
+    .mask(),
 ];
 
 impl Op for Targets2dOp {
@@ -256,7 +257,7 @@ const ANCHORS_TENSORS: &[TensorDoc] = &[
         "(A, 4) [x1, y1, x2, y2]",
         "one square anchor per location and level, level-major, row-major",
     ),
-    TensorDoc::output("num_level_anchors", "(L)", "anchors per level"),
+    TensorDoc::output("num_level_anchors", "(L)", "anchors per level").integer(),
 ];
 
 impl Op for Anchors2dOp {
@@ -328,7 +329,7 @@ pub struct Assign2dOp;
 
 const ASSIGN_TENSORS: &[TensorDoc] = &[
     TensorDoc::fixed_input("anchors", "(A, 4) [x1, y1, x2, y2]", "anchors (anchors-2d)"),
-    TensorDoc::fixed_input("num_level_anchors", "(L)", "anchors per level, each > 0"),
+    TensorDoc::fixed_input("num_level_anchors", "(L)", "anchors per level, each > 0").integer(),
     TensorDoc::fixed_input(
         "gt_boxes_2d",
         "(M, 4) [x1, y1, x2, y2]",
@@ -339,17 +340,19 @@ const ASSIGN_TENSORS: &[TensorDoc] = &[
         "(M, 2) [u, v]",
         "projected 3D centres (targets-2d's centers_2d)",
     ),
-    TensorDoc::fixed_input("gt_labels", "(M)", "class 0..K-1 of each ground truth"),
+    TensorDoc::fixed_input("gt_labels", "(M)", "class 0..K-1 of each ground truth").integer(),
     TensorDoc::output(
         "labels",
         "(A)",
         "class of the assigned ground truth, K = background",
-    ),
+    )
+    .integer(),
     TensorDoc::output(
         "assigned_gt",
         "(A)",
         "index of the assigned ground truth, -1 = background",
-    ),
+    )
+    .integer(),
     TensorDoc::output(
         "iou_threshold",
         "(M)",
@@ -607,12 +610,14 @@ const LOSS_TENSORS: &[TensorDoc] = &[
         "labels",
         "(A)",
         "class per anchor, K = background (assign-2d)",
-    ),
+    )
+    .integer(),
     TensorDoc::fixed_input(
         "assigned_gt",
         "(A)",
         "ground-truth index per anchor, -1 = background (assign-2d)",
-    ),
+    )
+    .integer(),
     TensorDoc::cotangent("d_loss_cls", "()", "seed gradient of loss_cls"),
     TensorDoc::cotangent("d_loss_bbox", "()", "seed gradient of loss_bbox"),
     TensorDoc::cotangent(
@@ -633,7 +638,7 @@ const LOSS_TENSORS: &[TensorDoc] = &[
         "centerness BCE term (rpn2d_loss_centerness)",
     ),
     TensorDoc::output("loss_2d", "()", "L_2d, the sum of the three (loss_rpn2d)"),
-    TensorDoc::output("num_pos", "()", "N = max(number of positives, 1)"),
+    TensorDoc::output("num_pos", "()", "N = max(number of positives, 1)").integer(),
     TensorDoc::output(
         "centerness_sum",
         "()",

@@ -294,7 +294,7 @@ const IMITATION_MASK_TENSORS: &[TensorDoc] = &[
         "(N, M, 7)",
         "LiDAR-frame [x, y, z, dx, dy, dz, heading] per sample; all-zero rows are padding",
     ),
-    TensorDoc::output("fg_mask", "(N, Y, X) or (N, Z, Y, X)", "M_fg, 0 or 1"),
+    TensorDoc::output("fg_mask", "(N, Y, X) or (N, Z, Y, X)", "M_fg, 0 or 1").mask(),
 ];
 
 impl Op for ImitationMaskOp {
@@ -425,15 +425,16 @@ const IMITATION_LOSS_TENSORS: &[TensorDoc] = &[
         "fg_mask_bev",
         "(N, Y, X)",
         "M_fg, 0 or 1 (see imitation-mask)",
-    ),
+    )
+    .mask(),
     TensorDoc::fixed_input(
         "scale_bev",
         "(C_out)",
         "running scale (scale rule `given` only)",
     ),
     TensorDoc::output("loss_bev", "()", "the pair's loss term"),
-    TensorDoc::output("n_pos_bev", "()", "N_pos = sum of positive_mask"),
-    TensorDoc::output("positive_mask_bev", "(N, Y, X)", "M_fg * M_sp"),
+    TensorDoc::output("n_pos_bev", "()", "N_pos = sum of positive_mask").integer(),
+    TensorDoc::output("positive_mask_bev", "(N, Y, X)", "M_fg * M_sp").mask(),
     TensorDoc::output("scale_used_bev", "(C_out)", "the scale sigma used"),
     TensorDoc::gradient("d_stereo_bev", "(N, C_in, Y, X)", "dL/dF"),
     TensorDoc::gradient("d_weight_bev", "(C_out, C_in)", "dL/dW"),
@@ -454,15 +455,16 @@ const IMITATION_LOSS_TENSORS: &[TensorDoc] = &[
         "fg_mask_volume",
         "(N, Z, Y, X)",
         "M_fg, 0 or 1 (see imitation-mask)",
-    ),
+    )
+    .mask(),
     TensorDoc::fixed_input(
         "scale_volume",
         "(C_out)",
         "running scale (scale rule `given` only)",
     ),
     TensorDoc::output("loss_volume", "()", "the pair's loss term"),
-    TensorDoc::output("n_pos_volume", "()", "N_pos = sum of positive_mask"),
-    TensorDoc::output("positive_mask_volume", "(N, Z, Y, X)", "M_fg * M_sp"),
+    TensorDoc::output("n_pos_volume", "()", "N_pos = sum of positive_mask").integer(),
+    TensorDoc::output("positive_mask_volume", "(N, Z, Y, X)", "M_fg * M_sp").mask(),
     TensorDoc::output("scale_used_volume", "(C_out)", "the scale sigma used"),
     TensorDoc::gradient("d_stereo_volume", "(N, C_in, Z, Y, X)", "dL/dF"),
     TensorDoc::gradient("d_weight_volume", "(C_out, C_in)", "dL/dW"),
@@ -723,15 +725,15 @@ pub struct ImitationScaleUpdateOp;
 const IMITATION_SCALE_UPDATE_TENSORS: &[TensorDoc] = &[
     TensorDoc::fixed_input("scale", "(C)", "running scale before the step"),
     TensorDoc::fixed_input("lidar", "(N, C, Y, X) or (N, C, Z, Y, X)", "LiDAR feature"),
-    TensorDoc::fixed_input("fg_mask", "(N, Y, X) or (N, Z, Y, X)", "M_fg, 0 or 1"),
+    TensorDoc::fixed_input("fg_mask", "(N, Y, X) or (N, Z, Y, X)", "M_fg, 0 or 1").mask(),
     TensorDoc::output("new_scale", "(C)", "running scale after the step"),
     TensorDoc::output(
         "batch_scale",
         "(C)",
         "mean |F^lidar| over the positive cells (0 if no update)",
     ),
-    TensorDoc::output("positive_cells", "()", "number of positive cells"),
-    TensorDoc::output("updated", "()", "1 if positive_cells > min_cells, else 0"),
+    TensorDoc::output("positive_cells", "()", "number of positive cells").integer(),
+    TensorDoc::output("updated", "()", "1 if positive_cells > min_cells, else 0").mask(),
 ];
 
 impl Op for ImitationScaleUpdateOp {

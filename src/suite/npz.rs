@@ -2,14 +2,24 @@
 //! `numpy.savez_compressed`.
 //!
 //! Reading accepts `float64` and `float32` arrays (float32 is widened to f64, which is
-//! exact), C or Fortran order, any rank. Any other dtype is an error naming the array.
-//! A C-order float64 array is read straight into the buffer the op then borrows: no
-//! copy beyond the one from the file into memory (Fortran order and float32 cost one
+//! exact), integer arrays of any width, signed or not, and `bool` arrays; C or Fortran
+//! order, any rank. Every array becomes f64 (the oracle computes in f64), exactly: an
+//! integer array is accepted only if every element has |x| ≤ 2^53 (beyond that f64 does
+//! not hold every integer), `bool` becomes 0 and 1. Read against an op's table
+//! ([`read_npz_for`]), the element kind ([`ElementKind`]) decides what is accepted: a
+//! `bool` array only for a mask tensor; float and integer arrays for every tensor (an
+//! integer array for a real tensor is exact data like any other). Any other dtype
+//! (complex, strings, objects, float16) is an error naming the array. A C-order float64
+//! array is read straight into the buffer the op then borrows: no copy beyond the one
+//! from the file into memory (Fortran order, float32, integers and bools cost one
 //! conversion pass each).
 //!
-//! Writing produces uncompressed `float64` arrays in C order, one per name, each
-//! written from the op's own buffer (no staging copy), to a temporary file in the same
-//! directory that is renamed into place only when complete.
+//! Writing produces uncompressed arrays in C order, one per name, each written from
+//! the op's own buffer (no staging copy), to a temporary file in the same directory that
+//! is renamed into place only when complete. Arrays are `float64`, except that
+//! [`write_results`] writes the results whose table kind is integer or mask as `int64`
+//! (each value checked to be an integer of magnitude ≤ 2^53 first; a copy per such
+//! result).
 //!
 //! Durability: the rename makes a write atomic. A reader (or a crashed or killed
 //! `liga-ref`) never sees a partial file under the final name: the file is either the
@@ -25,10 +35,23 @@ use std::io::{BufReader, BufWriter, Write};
 use std::path::Path;
 
 use ndarray::{ArrayD, IxDyn, OwnedRepr};
-use ndarray_npy::{NpzReader, NpzWriter, ReadNpzError};
+use ndarray_npy::{NpzReader, NpzWriter, ReadNpzError, ReadableElement};
 
+use crate::gradcheck::unravel;
+use crate::registry::{ElementKind, TensorDoc};
 use crate::tensor::TensorMap;
 use crate::{Error, Result};
+
+/// The largest integer magnitude below which f64 holds every integer: 2^53.
+pub const MAX_EXACT_INTEGER: u64 = 1 << 53;
+
+/// The element type an array had in the file.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum StoredAs {
+    Float,
+    Integer,
+    Bool,
+}
 
 /// Opens an `.npz` archive (reads its directory only).
 fn open_npz(path: &Path) -> Result<NpzReader<BufReader<File>>> {
@@ -45,27 +68,82 @@ pub fn names(path: &Path) -> Result<Vec<String>> {
         .map_err(|e| Error::format(path, e.to_string()))
 }
 
-/// Reads every array of an `.npz` file.
+/// Reads every array of an `.npz` file (any float, integer or bool dtype; see the
+/// module doc), with no table to check element kinds against.
 pub fn read_npz(path: &Path) -> Result<TensorMap> {
+    Ok(read_stored(path)?
+        .into_iter()
+        .map(|(name, array, _)| (name, array))
+        .collect())
+}
+
+/// Reads every array of an `.npz` file of inputs for the op whose tensors are `tensors`:
+/// like [`read_npz`], and a `bool` array is accepted only for a tensor the table calls a
+/// mask. Names the table does not have are read as they are (the op rejects them).
+pub fn read_npz_for(path: &Path, tensors: &[TensorDoc]) -> Result<TensorMap> {
+    let mut map = TensorMap::new();
+    for (name, array, stored) in read_stored(path)? {
+        let kind = tensors.iter().find(|t| t.name == name).map(|t| t.kind);
+        if stored == StoredAs::Bool && kind.is_some_and(|k| k != ElementKind::Mask) {
+            return Err(Error::format(
+                path,
+                format!(
+                    "array `{name}`: dtype bool, but `{name}` is a {} tensor (bool is accepted for masks only)",
+                    kind.map_or("real", ElementKind::label)
+                ),
+            ));
+        }
+        map.insert(name, array);
+    }
+    Ok(map)
+}
+
+/// Reads an array of element type `T`, or `None` if the array has another dtype.
+fn read_as<T: ReadableElement>(
+    reader: &mut NpzReader<BufReader<File>>,
+    name: &str,
+    path: &Path,
+) -> Result<Option<ArrayD<T>>> {
+    match reader.by_name::<OwnedRepr<T>, IxDyn>(name) {
+        Ok(a) => Ok(Some(a)),
+        Err(ReadNpzError::Npy(ndarray_npy::ReadNpyError::WrongDescriptor(_))) => Ok(None),
+        Err(e) => Err(Error::format(path, format!("array `{name}`: {e}"))),
+    }
+}
+
+/// Widens an integer array to f64, exactly: errors at the first element beyond ±2^53.
+fn integers_to_f64<T: Copy + Into<i128>>(
+    a: ArrayD<T>,
+    name: &str,
+    path: &Path,
+) -> Result<ArrayD<f64>> {
+    let limit = i128::from(MAX_EXACT_INTEGER);
+    if let Some((flat, x)) = a
+        .iter()
+        .map(|&x| x.into())
+        .enumerate()
+        .find(|&(_, x)| x.abs() > limit)
+    {
+        return Err(Error::format(
+            path,
+            format!(
+                "array `{name}`: integer {x} at index {:?} is beyond ±2^53, where float64 stops holding every integer",
+                unravel(flat, a.shape())
+            ),
+        ));
+    }
+    Ok(a.mapv(|x| x.into() as f64))
+}
+
+/// Reads every array with the type it had in the file.
+fn read_stored(path: &Path) -> Result<Vec<(String, ArrayD<f64>, StoredAs)>> {
     let mut reader = open_npz(path)?;
     let names = reader
         .names()
         .map_err(|e| Error::format(path, e.to_string()))?;
-    let mut map = TensorMap::new();
+    let mut arrays = Vec::with_capacity(names.len());
     for name in names {
-        let array: ArrayD<f64> = match reader.by_name::<OwnedRepr<f64>, IxDyn>(&name) {
-            Ok(a) => a,
-            Err(ReadNpzError::Npy(ndarray_npy::ReadNpyError::WrongDescriptor(_))) => {
-                let a: ArrayD<f32> = reader.by_name(&name).map_err(|e| {
-                    Error::format(
-                        path,
-                        format!("array `{name}`: expected dtype float64 or float32 ({e})"),
-                    )
-                })?;
-                a.mapv(f64::from)
-            }
-            Err(e) => return Err(Error::format(path, format!("array `{name}`: {e}"))),
-        };
+        let (array, stored) = read_one(&mut reader, &name, path)?;
         // C order (what NumPy writes by default) is kept as read; Fortran order is
         // rewritten once, since every op indexes row-major memory.
         let array = if array.is_standard_layout() {
@@ -73,9 +151,56 @@ pub fn read_npz(path: &Path) -> Result<TensorMap> {
         } else {
             array.as_standard_layout().into_owned()
         };
-        map.insert(name, array);
+        arrays.push((name, array, stored));
     }
-    Ok(map)
+    Ok(arrays)
+}
+
+/// Reads one array as f64, trying float64 first (the common case, read without a
+/// conversion), then float32, the integer widths and bool.
+fn read_one(
+    reader: &mut NpzReader<BufReader<File>>,
+    name: &str,
+    path: &Path,
+) -> Result<(ArrayD<f64>, StoredAs)> {
+    use StoredAs::{Bool, Float, Integer};
+    if let Some(a) = read_as::<f64>(reader, name, path)? {
+        return Ok((a, Float));
+    }
+    if let Some(a) = read_as::<f32>(reader, name, path)? {
+        return Ok((a.mapv(f64::from), Float));
+    }
+    if let Some(a) = read_as::<i64>(reader, name, path)? {
+        return Ok((integers_to_f64(a, name, path)?, Integer));
+    }
+    if let Some(a) = read_as::<u64>(reader, name, path)? {
+        return Ok((integers_to_f64(a, name, path)?, Integer));
+    }
+    if let Some(a) = read_as::<i32>(reader, name, path)? {
+        return Ok((a.mapv(f64::from), Integer));
+    }
+    if let Some(a) = read_as::<u32>(reader, name, path)? {
+        return Ok((a.mapv(f64::from), Integer));
+    }
+    if let Some(a) = read_as::<i16>(reader, name, path)? {
+        return Ok((a.mapv(f64::from), Integer));
+    }
+    if let Some(a) = read_as::<u16>(reader, name, path)? {
+        return Ok((a.mapv(f64::from), Integer));
+    }
+    if let Some(a) = read_as::<i8>(reader, name, path)? {
+        return Ok((a.mapv(f64::from), Integer));
+    }
+    if let Some(a) = read_as::<u8>(reader, name, path)? {
+        return Ok((a.mapv(f64::from), Integer));
+    }
+    if let Some(a) = read_as::<bool>(reader, name, path)? {
+        return Ok((a.mapv(|b| if b { 1.0 } else { 0.0 }), Bool));
+    }
+    Err(Error::format(
+        path,
+        format!("array `{name}`: expected dtype float64, float32, an integer type or bool"),
+    ))
 }
 
 /// What a write promises once it returns `Ok` (see the module doc).
@@ -105,6 +230,63 @@ pub fn write_arrays<'a>(
     arrays: impl IntoIterator<Item = (&'a str, &'a ArrayD<f64>)>,
     durability: Durability,
 ) -> Result<()> {
+    write_kinds(
+        path,
+        arrays
+            .into_iter()
+            .map(|(name, a)| (name, a, ElementKind::Real)),
+        durability,
+    )
+}
+
+/// Writes an op's results like [`write_arrays`], each by its kind in the op's table
+/// `tensors`: integer and mask results as `int64`, the rest (and names the table does
+/// not have) as `float64`. An integer or mask result holding a value that is not an
+/// integer of magnitude ≤ 2^53 is an error naming it (and nothing is written).
+pub fn write_results<'a>(
+    path: &Path,
+    tensors: &[TensorDoc],
+    arrays: impl IntoIterator<Item = (&'a str, &'a ArrayD<f64>)>,
+    durability: Durability,
+) -> Result<()> {
+    let kind_of = |name: &str| {
+        tensors
+            .iter()
+            .find(|t| t.name == name)
+            .map_or(ElementKind::Real, |t| t.kind)
+    };
+    write_kinds(
+        path,
+        arrays.into_iter().map(|(name, a)| (name, a, kind_of(name))),
+        durability,
+    )
+}
+
+/// The int64 copy of an integer-valued result, or an error at its first element that
+/// is not an integer of magnitude ≤ 2^53.
+fn to_int64(name: &str, a: &ArrayD<f64>) -> Result<ArrayD<i64>> {
+    let limit = MAX_EXACT_INTEGER as f64;
+    if let Some((flat, &x)) = a
+        .iter()
+        .enumerate()
+        .find(|&(_, &x)| !(x.fract() == 0.0 && x.abs() <= limit))
+    {
+        return Err(Error::param(
+            name,
+            format!(
+                "an integer result, holds {x} at index {:?} (not an integer of magnitude <= 2^53)",
+                unravel(flat, a.shape())
+            ),
+        ));
+    }
+    Ok(a.mapv(|x| x as i64))
+}
+
+fn write_kinds<'a>(
+    path: &Path,
+    arrays: impl IntoIterator<Item = (&'a str, &'a ArrayD<f64>, ElementKind)>,
+    durability: Durability,
+) -> Result<()> {
     let file_name = path
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
@@ -113,10 +295,13 @@ pub fn write_arrays<'a>(
     let result = (|| -> Result<()> {
         let file = File::create(&tmp).map_err(|e| Error::io(&tmp, e))?;
         let mut writer = NpzWriter::new(BufWriter::new(file));
-        for (name, array) in arrays {
-            writer
-                .add_array(name, array)
-                .map_err(|e| Error::format(&tmp, format!("writing `{name}`: {e}")))?;
+        for (name, array, kind) in arrays {
+            let written = if kind.is_integral() {
+                writer.add_array(name, &to_int64(name, array)?)
+            } else {
+                writer.add_array(name, array)
+            };
+            written.map_err(|e| Error::format(&tmp, format!("writing `{name}`: {e}")))?;
         }
         let mut buffered = writer
             .finish()
@@ -145,4 +330,95 @@ pub fn write_arrays<'a>(
             .map_err(|e| Error::io(dir, e))?;
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ndarray::ArrayD;
+    use ndarray_npy::WritableElement;
+
+    fn scratch(name: &str) -> std::path::PathBuf {
+        let dir = std::env::temp_dir().join(format!("liga-ref-npz-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        dir.join(name)
+    }
+
+    fn write_one<T: WritableElement>(path: &Path, name: &str, a: &ArrayD<T>) {
+        let mut w = NpzWriter::new(File::create(path).unwrap());
+        w.add_array(name, a).unwrap();
+        w.finish().unwrap();
+    }
+
+    const TABLE: &[TensorDoc] = &[
+        TensorDoc::fixed_input("weights", "(N)", "real"),
+        TensorDoc::fixed_input("labels", "(N)", "integer").integer(),
+        TensorDoc::fixed_input("fg_mask", "(N)", "mask").mask(),
+        TensorDoc::output("count", "()", "integer").integer(),
+        TensorDoc::output("loss", "()", "real"),
+    ];
+
+    #[test]
+    fn integer_arrays_are_read_exactly_up_to_two_to_the_53() {
+        let path = scratch("ints.npz");
+        let big = 1i64 << 53;
+        let a = ArrayD::from_shape_vec(vec![3], vec![-big, 0, big]).unwrap();
+        write_one(&path, "labels", &a);
+        let m = read_npz_for(&path, TABLE).unwrap();
+        assert_eq!(
+            m["labels"].as_slice().unwrap(),
+            &[-(big as f64), 0.0, big as f64]
+        );
+        // An integer array for a real tensor is accepted too.
+        write_one(&path, "weights", &ArrayD::from_elem(vec![2], 3u8));
+        assert_eq!(read_npz_for(&path, TABLE).unwrap()["weights"][[1]], 3.0);
+        // One past 2^53 is refused, naming the array and the index.
+        let a = ArrayD::from_shape_vec(vec![2], vec![1, big + 1]).unwrap();
+        write_one(&path, "labels", &a);
+        let e = read_npz_for(&path, TABLE).unwrap_err().to_string();
+        assert!(
+            e.contains("`labels`") && e.contains("[1]") && e.contains("2^53"),
+            "{e}"
+        );
+        let a = ArrayD::from_elem(vec![1], u64::MAX);
+        write_one(&path, "labels", &a);
+        assert!(read_npz(&path).is_err());
+    }
+
+    #[test]
+    fn bool_arrays_are_read_for_masks_only() {
+        let path = scratch("bools.npz");
+        let a = ArrayD::from_shape_vec(vec![3], vec![true, false, true]).unwrap();
+        write_one(&path, "fg_mask", &a);
+        let m = read_npz_for(&path, TABLE).unwrap();
+        assert_eq!(m["fg_mask"].as_slice().unwrap(), &[1.0, 0.0, 1.0]);
+        write_one(&path, "weights", &a);
+        let e = read_npz_for(&path, TABLE).unwrap_err().to_string();
+        assert!(e.contains("`weights`") && e.contains("masks only"), "{e}");
+        // Without a table, bool is read like any 0/1 data.
+        assert_eq!(read_npz(&path).unwrap()["weights"][[0]], 1.0);
+    }
+
+    #[test]
+    fn integer_results_are_written_as_int64() {
+        let path = scratch("results.npz");
+        let count = ArrayD::from_elem(vec![], 7.0);
+        let loss = ArrayD::from_elem(vec![], 0.25);
+        let arrays = [("count", &count), ("loss", &loss)];
+        write_results(&path, TABLE, arrays, Durability::Atomic).unwrap();
+        let mut r = NpzReader::new(File::open(&path).unwrap()).unwrap();
+        let c: ArrayD<i64> = r.by_name("count").unwrap();
+        let l: ArrayD<f64> = r.by_name("loss").unwrap();
+        assert_eq!((c[[]], l[[]]), (7, 0.25));
+        // Read back as f64 by the ordinary reader.
+        assert_eq!(read_npz(&path).unwrap()["count"][[]], 7.0);
+        // A non-integer in an integer result is an error, and nothing is written.
+        let other = scratch("results-bad.npz");
+        let half = ArrayD::from_elem(vec![], 7.5);
+        let e = write_results(&other, TABLE, [("count", &half)], Durability::Atomic)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("count") && e.contains("7.5"), "{e}");
+        assert!(!other.exists());
+    }
 }

@@ -73,17 +73,75 @@ impl Role {
     }
 }
 
+/// What the elements of a tensor are. Every tensor is held as `f64`; the kind says which
+/// values it takes, so that the `.npz` boundary ([`crate::npz`]) and the Python module
+/// can accept integer and boolean arrays for it and hand integer results back as
+/// integers (`spec/fixtures.md`, "Element kinds").
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ElementKind {
+    /// Real numbers (the default).
+    Real,
+    /// Integer values: class ids, labels, indices, counts (exact in f64 up to 2^53).
+    Integer,
+    /// A 0/1 mask or flag.
+    Mask,
+}
+
+impl ElementKind {
+    /// A word for tables.
+    pub fn label(self) -> &'static str {
+        match self {
+            ElementKind::Real => "real",
+            ElementKind::Integer => "integer",
+            ElementKind::Mask => "mask",
+        }
+    }
+
+    /// Whether results of this kind are written as int64 by `liga-ref run`.
+    pub fn is_integral(self) -> bool {
+        matches!(self, ElementKind::Integer | ElementKind::Mask)
+    }
+}
+
 /// One tensor of an op's interface.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct TensorDoc {
     /// The name in `.npz` files and fixtures.
     pub name: &'static str,
-    /// Its layout, e.g. `(N, C, H, W)`.
+    /// Its layout, e.g. `(N, C, H, W)`. It is the contract: the rank and the named axes
+    /// checked across tensors are read from it ([`TensorDoc::layout_axes`]).
     pub layout: &'static str,
     /// Its role.
     pub role: Role,
+    /// What its elements are (real unless the table says [`TensorDoc::integer`] or
+    /// [`TensorDoc::mask`]).
+    pub kind: ElementKind,
     /// One line on its meaning.
     pub meaning: &'static str,
+}
+
+/// The axes of a layout string, as [`TensorDoc::layout_axes`] reads them.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum LayoutAxes {
+    /// One or more alternative axis lists (`(N, Y, X) or (N, Z, Y, X)`); an axis `...`
+    /// stands for any number of trailing axes.
+    Axes(Vec<Vec<&'static str>>),
+    /// The layout names no axes of its own (e.g. `layout of feature`): the adapter
+    /// checks it against the tensor it names.
+    Free,
+}
+
+impl LayoutAxes {
+    /// Whether a tensor of rank `ndim` fits one of the alternatives.
+    pub fn accepts_rank(&self, ndim: usize) -> bool {
+        match self {
+            LayoutAxes::Free => true,
+            LayoutAxes::Axes(alts) => alts.iter().any(|axes| match axes.last() {
+                Some(&"...") => ndim + 1 >= axes.len(),
+                _ => ndim == axes.len(),
+            }),
+        }
+    }
 }
 
 impl TensorDoc {
@@ -133,8 +191,47 @@ impl TensorDoc {
             name,
             layout,
             role,
+            kind: ElementKind::Real,
             meaning,
         }
+    }
+    /// The same tensor, integer-valued (labels, indices, counts).
+    pub const fn integer(self) -> Self {
+        TensorDoc {
+            kind: ElementKind::Integer,
+            ..self
+        }
+    }
+    /// The same tensor, a 0/1 mask or flag.
+    pub const fn mask(self) -> Self {
+        TensorDoc {
+            kind: ElementKind::Mask,
+            ..self
+        }
+    }
+    /// The axes of the layout, derived from the layout string: the first parenthesised
+    /// list, split at commas (`(N, 2C, D, H/k, W/k)` has five axes, `()` none), with
+    /// ` or ` separating alternatives; text after the list (`(A, 4) [x1, y1, x2, y2]`) is
+    /// commentary. A layout that does not start with `(` is [`LayoutAxes::Free`].
+    pub fn layout_axes(&self) -> LayoutAxes {
+        let mut alts = Vec::new();
+        for alt in self.layout.split(" or ") {
+            let alt = alt.trim_start();
+            let Some(rest) = alt.strip_prefix('(') else {
+                return LayoutAxes::Free;
+            };
+            let Some(end) = rest.find(')') else {
+                return LayoutAxes::Free;
+            };
+            let inner = rest[..end].trim();
+            let axes: Vec<&'static str> = if inner.is_empty() {
+                Vec::new()
+            } else {
+                inner.split(',').map(str::trim).collect()
+            };
+            alts.push(axes);
+        }
+        LayoutAxes::Axes(alts)
     }
 }
 

@@ -124,7 +124,8 @@ const IOU3D_ELEMENTWISE_TENSORS: &[TensorDoc] = &[
         "nondifferentiable",
         "(N)",
         "1 where the IoU is not differentiable (spec/iou3d.md), else 0",
-    ),
+    )
+    .mask(),
     TensorDoc::gradient("d_boxes_a", "(N, 7)", "dL/dboxes_a"),
     TensorDoc::gradient("d_boxes_b", "(N, 7)", "dL/dboxes_b"),
 ];

@@ -43,7 +43,8 @@ const DEPTH_ESTIMATE_TENSORS: &[TensorDoc] = &[
         "window_start",
         "(N, H, W)",
         "first level of the local window",
-    ),
+    )
+    .integer(),
     TensorDoc::gradient(
         "d_cost",
         "(N, D, H, W)",

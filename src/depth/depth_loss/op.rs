@@ -59,7 +59,7 @@ const DEPTH_LOSS_TENSORS: &[TensorDoc] = &[
     ),
     TensorDoc::cotangent("d_loss", "()", "seed gradient of loss"),
     TensorDoc::output("loss", "()", "L_depth"),
-    TensorDoc::output("num_valid", "()", "N_gt, the number of valid pixels"),
+    TensorDoc::output("num_valid", "()", "N_gt, the number of valid pixels").integer(),
     TensorDoc::intermediate("target", "(N, D, H, W)", "p*, 0 at invalid pixels"),
     TensorDoc::intermediate("log_prob", "(N, D, H, W)", "log P_st at every pixel"),
     TensorDoc::gradient("d_cost", "(N, D, H, W)", "dL/dcost"),

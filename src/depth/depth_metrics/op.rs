@@ -30,7 +30,7 @@ const DEPTH_METRICS_TENSORS: &[TensorDoc] = &[
         "(N, H, W)",
         "LiDAR depth d*, metres; 0 = no point",
     ),
-    TensorDoc::fixed_input("box_id", "(N, H, W)", "0 = background, b + 1 = box b"),
+    TensorDoc::fixed_input("box_id", "(N, H, W)", "0 = background, b + 1 = box b").integer(),
     TensorDoc::output(
         "all_stats",
         "(N, 6)",

@@ -39,7 +39,7 @@ const TENSORS: &[TensorDoc] = &[
     TensorDoc::cotangent("d_boxes", "(N, 7)", "seed gradient of boxes"),
     TensorDoc::cotangent("d_scores", "(N, C)", "seed gradient of scores"),
     TensorDoc::output("boxes", "(N, 7)", "decoded boxes, direction-fixed heading"),
-    TensorDoc::output("dir_bins", "(N)", "argmax direction bin (ties: lowest)"),
+    TensorDoc::output("dir_bins", "(N)", "argmax direction bin (ties: lowest)").integer(),
     TensorDoc::output("scores", "(N, C)", "sigmoid class scores"),
     TensorDoc::gradient(
         "d_box_codes",

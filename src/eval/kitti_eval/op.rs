@@ -56,7 +56,8 @@ const TENSORS: &[TensorDoc] = &[
         "num_thresholds",
         "(C, 3, M, K)",
         "number of score thresholds (<= 41)",
-    ),
+    )
+    .integer(),
     TensorDoc::output(
         "precision",
         "(C, 3, M, K, 41)",
@@ -77,7 +78,8 @@ const TENSORS: &[TensorDoc] = &[
         "aos_computed",
         "(1)",
         "1 if AOS was computed (alpha != -10 and bbox listed)",
-    ),
+    )
+    .mask(),
 ];
 
 /// The class code of a name (6 for any name outside the list).

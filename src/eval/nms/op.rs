@@ -28,8 +28,9 @@ const TENSORS: &[TensorDoc] = &[
         "kept_index",
         "(K)",
         "input index of each kept box, in output order",
-    ),
-    TensorDoc::output("kept_label", "(K)", "its class label 1..C"),
+    )
+    .integer(),
+    TensorDoc::output("kept_label", "(K)", "its class label 1..C").integer(),
     TensorDoc::output("kept_score", "(K)", "its score for that class"),
 ];
 

@@ -45,7 +45,8 @@ const TENSORS: &[TensorDoc] = &[
         "labels",
         "(B, A)",
         "-1 ignored, 0 negative, 1..=K positive (op `target-assign`)",
-    ),
+    )
+    .integer(),
     TensorDoc::fixed_input(
         "box_targets",
         "(B, A, 7)",
@@ -69,12 +70,13 @@ const TENSORS: &[TensorDoc] = &[
     ),
     TensorDoc::output("l_dir", "()", "L_dir, normalised, before lambda_dir"),
     TensorDoc::output("l_det", "()", "L_det = sum of lambda_t L_t (Eq. 5)"),
-    TensorDoc::output("num_pos", "(B)", "positive anchors per sample N_b"),
+    TensorDoc::output("num_pos", "(B)", "positive anchors per sample N_b").integer(),
     TensorDoc::output(
         "dir_targets",
         "(B, A)",
         "direction bin of each positive, -1 elsewhere",
-    ),
+    )
+    .integer(),
     TensorDoc::gradient("d_cls_logits", "(B, A, K)", "d(sum_t d_t L_t)/dx"),
     TensorDoc::gradient("d_box_codes", "(B, A, 7)", "d(sum_t d_t L_t)/d delta_p"),
     TensorDoc::gradient("d_dir_logits", "(B, A, 2)", "d(sum_t d_t L_t)/d logits"),

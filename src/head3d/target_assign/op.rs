@@ -31,13 +31,15 @@ const TENSORS: &[TensorDoc] = &[
         "gt_classes",
         "(B, M)",
         "class id 1..=C per row, 0 = padding",
-    ),
-    TensorDoc::output("labels", "(B, A)", "-1 ignored, 0 negative, 1..=C positive"),
+    )
+    .integer(),
+    TensorDoc::output("labels", "(B, A)", "-1 ignored, 0 negative, 1..=C positive").integer(),
     TensorDoc::output(
         "gt_index",
         "(B, A)",
         "row of gt_boxes[b] matched by a positive anchor, -1 elsewhere",
-    ),
+    )
+    .integer(),
     TensorDoc::output(
         "box_targets",
         "(B, A, 7)",
@@ -48,7 +50,7 @@ const TENSORS: &[TensorDoc] = &[
         "(B, A)",
         "the anchor's best BEV IoU with a box of its class",
     ),
-    TensorDoc::output("forced", "(B, A)", "1 where the anchor is a forced match"),
+    TensorDoc::output("forced", "(B, A)", "1 where the anchor is a forced match").mask(),
 ];
 
 impl Op for TargetAssignOp {

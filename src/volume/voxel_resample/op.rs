@@ -104,7 +104,8 @@ const VOXEL_RESAMPLE_TENSORS: &[TensorDoc] = &[
         "valid",
         "(N, n_z, n_y, n_x)",
         "1 where the voxel counts, else 0",
-    ),
+    )
+    .mask(),
     TensorDoc::gradient("d_stereo_volume", "(N, C_st, D_st, H_st, W_st)", "dL/dV_st"),
     TensorDoc::gradient(
         "d_semantic_feature",

@@ -235,3 +235,36 @@ fn set_path(v: &mut serde_json::Value, path: &[String], x: f64) {
         .map(serde_json::Value::Number)
         .unwrap_or_else(|| "NaN".into());
 }
+
+/// A rank-0 tensor given as a one-element vector (what NumPy's `ascontiguousarray`
+/// makes of a scalar) is read as the scalar, by every op that reads its inputs through
+/// its table (`registry::Inputs`): the results are bit for bit those of the rank-0
+/// input. A two-element vector stays an error.
+#[test]
+fn a_scalar_may_be_given_as_a_one_element_vector() {
+    let mut checked = 0;
+    for op in registry::all() {
+        let (params, inputs) = small_inputs_for(op, Profile::Upstream);
+        let Ok(expected) = op.run(&params, &inputs, "scalar") else {
+            panic!("{}: the small inputs fail", op.name());
+        };
+        for (name, t) in &inputs {
+            if t.ndim() != 0 || matches!(op.name(), "loss-2d" | "imitation" | "imitation-adapter")
+            {
+                continue;
+            }
+            let mut m = inputs.clone();
+            m.insert(name.clone(), t.clone().into_shape_clone(IxDyn(&[1])).unwrap());
+            let got = op
+                .run(&params, &m, "scalar as (1,)")
+                .unwrap_or_else(|e| panic!("{}: {name} as shape (1,): {e}", op.name()));
+            assert_eq!(got, expected, "{}: {name} as shape (1,)", op.name());
+            let mut m = inputs.clone();
+            m.insert(name.clone(), ArrayD::from_elem(IxDyn(&[2]), t[[]]));
+            let e = op.run(&params, &m, "scalar as (2,)").unwrap_err().to_string();
+            assert!(e.contains(name.as_str()) && e.contains("scalar"), "{}: {e}", op.name());
+            checked += 1;
+        }
+    }
+    assert!(checked >= 10, "only {checked} scalars checked");
+}

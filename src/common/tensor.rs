@@ -29,17 +29,25 @@ pub fn views_of(map: &TensorMap) -> TensorViews<'_> {
 pub trait TensorSource {
     /// The tensor called `name`, borrowed.
     fn tensor(&self, name: &str) -> Option<ArrayViewD<'_, f64>>;
+    /// The names of the tensors, in order.
+    fn names(&self) -> Vec<&str>;
 }
 
 impl TensorSource for TensorMap {
     fn tensor(&self, name: &str) -> Option<ArrayViewD<'_, f64>> {
         self.get(name).map(|t| t.view())
     }
+    fn names(&self) -> Vec<&str> {
+        self.keys().map(String::as_str).collect()
+    }
 }
 
 impl TensorSource for TensorViews<'_> {
     fn tensor(&self, name: &str) -> Option<ArrayViewD<'_, f64>> {
         self.get(name).map(|t| t.view())
+    }
+    fn names(&self) -> Vec<&str> {
+        self.keys().map(String::as_str).collect()
     }
 }
 

@@ -15,13 +15,16 @@
 //! is called `d_x`. `run` returns the outputs, plus the gradients of every
 //! differentiable input when every cotangent is given.
 
+use std::cell::RefCell;
+
+use ndarray::{ArrayView, Dimension, Ix0, IxDyn};
 use serde::de::DeserializeOwned;
 
 use crate::fixtures::FixtureFile;
 use crate::float32::F32Judgement;
 use crate::gradcheck::Tolerance;
 use crate::profile::Profile;
-use crate::tensor::{TensorMap, TensorViews};
+use crate::tensor::{ensure_finite, TensorMap, TensorSource, TensorViews};
 use crate::{
     anchors, bev, box_coder, depth_estimate, depth_loss, depth_metrics, det_loss, eval, imitation,
     iou3d, iou_loss, plane_sweep, prob_volume, target_assign, voxel_resample,
@@ -136,11 +139,16 @@ impl LayoutAxes {
     pub fn accepts_rank(&self, ndim: usize) -> bool {
         match self {
             LayoutAxes::Free => true,
-            LayoutAxes::Axes(alts) => alts.iter().any(|axes| match axes.last() {
-                Some(&"...") => ndim + 1 >= axes.len(),
-                _ => ndim == axes.len(),
-            }),
+            LayoutAxes::Axes(alts) => alts.iter().any(|axes| fits_rank(axes, ndim)),
         }
+    }
+}
+
+/// Whether rank `ndim` fits one axis list (a last axis `...` stands for any number).
+fn fits_rank(axes: &[&str], ndim: usize) -> bool {
+    match axes.last() {
+        Some(&"...") => ndim + 1 >= axes.len(),
+        _ => ndim == axes.len(),
     }
 }
 
@@ -562,19 +570,30 @@ pub fn reject_unknown_inputs<T>(
     inputs: &std::collections::BTreeMap<String, T>,
     source: &str,
 ) -> Result<()> {
+    reject_unknown_names(op, inputs.keys().map(String::as_str), source)
+}
+
+/// Whether a tensor of this role is read by `run` (an input or a cotangent).
+fn is_read(role: Role) -> bool {
+    matches!(
+        role,
+        Role::Input | Role::NonDifferentiableInput | Role::Cotangent
+    )
+}
+
+fn reject_unknown_names<'n>(
+    op: &dyn Op,
+    names: impl IntoIterator<Item = &'n str>,
+    source: &str,
+) -> Result<()> {
     let known: Vec<&str> = op
         .tensors()
         .iter()
-        .filter(|t| {
-            matches!(
-                t.role,
-                Role::Input | Role::NonDifferentiableInput | Role::Cotangent
-            )
-        })
+        .filter(|t| is_read(t.role))
         .map(|t| t.name)
         .collect();
-    for name in inputs.keys() {
-        if !known.contains(&name.as_str()) {
+    for name in names {
+        if !known.contains(&name) {
             return Err(Error::format(
                 source,
                 format!(
@@ -586,4 +605,240 @@ pub fn reject_unknown_inputs<T>(
         }
     }
     Ok(())
+}
+
+/// An op's inputs read through its table: the one place an adapter takes its tensors
+/// from. [`Inputs::of`] rejects names the table does not list (a typo guard); each read
+/// ([`Inputs::get`], [`Inputs::optional`], [`Inputs::scalar`]) checks, from the table
+/// row of the name, that the tensor is present, has the layout's rank, that its named
+/// axes agree with the tensors read before it (`N` of `(N, C, H, W)` is the `N` of every
+/// other input that has one; an axis written as a number, the `4` of `(A, 4)`, must
+/// have that extent; compound axes such as `2C` or `H/k` are left to the op), and that
+/// every element is finite. The tensors are borrowed, never copied, from a
+/// [`TensorMap`] or from [`crate::tensor::TensorViews`] (the Python module's zero-copy
+/// path). A rank-0 tensor may be given as a one-element vector (shape `(1,)`, what
+/// NumPy's `ascontiguousarray` makes of a scalar).
+pub struct Inputs<'a, S: TensorSource> {
+    op: &'static str,
+    tensors: &'static [TensorDoc],
+    map: &'a S,
+    source: &'a str,
+    /// The named axes bound so far: axis, extent, the tensor that bound it.
+    axes: RefCell<Vec<(&'static str, usize, &'static str)>>,
+    /// Whether each read checks that every element is finite.
+    check_finite: bool,
+}
+
+impl<'a, S: TensorSource> Inputs<'a, S> {
+    /// The inputs of `op` in `map` (from `source`, named in errors); errors on a name
+    /// the op's table does not list as an input or cotangent.
+    pub fn of(op: &dyn Op, map: &'a S, source: &'a str) -> Result<Self> {
+        reject_unknown_names(op, map.names(), source)?;
+        Ok(Inputs {
+            op: op.name(),
+            tensors: op.tensors(),
+            map,
+            source,
+            axes: RefCell::new(Vec::new()),
+            check_finite: true,
+        })
+    }
+
+    /// The same inputs, read without the finiteness check, for an op whose math
+    /// function checks every element of the tensors it is given itself (its `forward`
+    /// and `backward` are public and check on their own): the adapter then does not
+    /// make a second pass over paper-sized data. The error is the same
+    /// ([`Error::NonFinite`], naming the tensor and the index).
+    pub fn finiteness_checked_by_math(self) -> Self {
+        Inputs {
+            check_finite: false,
+            ..self
+        }
+    }
+
+    /// The same inputs with no axis bound yet: for a group of tensors whose axes are
+    /// their own (each pair of the imitation loss has its own `C_in`, `Y`, `X`).
+    pub fn fresh_axes(&self) -> Self {
+        Inputs {
+            op: self.op,
+            tensors: self.tensors,
+            map: self.map,
+            source: self.source,
+            axes: RefCell::new(Vec::new()),
+            check_finite: self.check_finite,
+        }
+    }
+
+    /// Whether the tensor called `name` was given.
+    pub fn has(&self, name: &str) -> bool {
+        self.map.tensor(name).is_some()
+    }
+
+    /// The required tensor `name` as a view of rank `D`, checked against its table row.
+    pub fn get<D: Dimension>(&self, name: &str) -> Result<ArrayView<'a, f64, D>> {
+        self.optional(name)?.ok_or_else(|| Error::MissingTensor {
+            name: name.to_string(),
+            file: self.source.to_string(),
+        })
+    }
+
+    /// The cotangent `name`, `None` when not given (cotangents are optional).
+    pub fn cotangent<D: Dimension>(&self, name: &str) -> Result<Option<ArrayView<'a, f64, D>>> {
+        self.optional(name)
+    }
+
+    /// The tensor `name` if given (a cotangent or an optional input), checked like
+    /// [`Inputs::get`].
+    pub fn optional<D: Dimension>(&self, name: &str) -> Result<Option<ArrayView<'a, f64, D>>> {
+        let doc = self.doc(name)?;
+        let Some(t) = self.map.tensor(name) else {
+            return Ok(None);
+        };
+        let shape = t.shape().to_vec();
+        let axes = doc.layout_axes();
+        // A scalar given as a one-element vector.
+        let t = if matches!(&axes, LayoutAxes::Axes(alts) if alts == &[Vec::<&str>::new()])
+            && shape == [1]
+        {
+            t.into_shape_with_order(IxDyn(&[]))
+                .map_err(|e| Error::shape(name, e.to_string(), &shape))?
+        } else {
+            t
+        };
+        let rank = D::NDIM.unwrap_or(t.ndim());
+        if t.ndim() != rank || !axes.accepts_rank(t.ndim()) {
+            let rank = match (&axes, D::NDIM) {
+                (_, Some(r)) => r.to_string(),
+                (LayoutAxes::Axes(alts), None) => alts
+                    .iter()
+                    .map(|a| a.len().to_string())
+                    .collect::<Vec<_>>()
+                    .join(" or "),
+                (LayoutAxes::Free, None) => "any".to_string(),
+            };
+            let hint = if rank == "0" {
+                " (a scalar: a 0-d array, or a 1-element vector)"
+            } else {
+                ""
+            };
+            return Err(Error::shape(
+                name,
+                format!("rank {rank}: {}{hint}", doc.layout),
+                &shape,
+            ));
+        }
+        if let LayoutAxes::Axes(alts) = &axes {
+            if let Some(names) = alts.iter().find(|a| fits_rank(a, t.ndim())) {
+                self.check_axes(doc, names, t.shape())?;
+            }
+        }
+        if self.check_finite {
+            ensure_finite(name, &t)?;
+        }
+        let t = t
+            .into_dimensionality::<D>()
+            .map_err(|_| Error::shape(name, doc.layout.to_string(), &shape))?;
+        Ok(Some(t))
+    }
+
+    /// The rank-0 tensor `name` as a number.
+    pub fn scalar(&self, name: &str) -> Result<f64> {
+        Ok(self.get::<Ix0>(name)?.into_scalar().to_owned())
+    }
+
+    /// The rank-0 tensor `name` as a number, `None` when not given.
+    pub fn optional_scalar(&self, name: &str) -> Result<Option<f64>> {
+        Ok(self.optional::<Ix0>(name)?.map(|t| *t.into_scalar()))
+    }
+
+    /// The table row of `name` (an input or a cotangent).
+    fn doc(&self, name: &str) -> Result<&'static TensorDoc> {
+        self.tensors
+            .iter()
+            .find(|t| t.name == name && is_read(t.role))
+            .ok_or_else(|| {
+                Error::format(
+                    self.source,
+                    format!("op `{}` reads no tensor `{name}`", self.op),
+                )
+            })
+    }
+
+    /// Binds the plain named axes of `names` (and checks the numeric ones) against the
+    /// extents `shape` of the tensor `doc`.
+    fn check_axes(&self, doc: &TensorDoc, names: &[&'static str], shape: &[usize]) -> Result<()> {
+        let mut bound = self.axes.borrow_mut();
+        for (&axis, &extent) in names.iter().zip(shape) {
+            if let Ok(fixed) = axis.parse::<usize>() {
+                if fixed != extent {
+                    return Err(Error::shape(
+                        doc.name,
+                        format!("{} with {axis} at that axis", doc.layout),
+                        shape,
+                    ));
+                }
+            } else if is_plain_axis(axis) {
+                match bound.iter().find(|(a, _, _)| *a == axis) {
+                    Some(&(_, size, from)) if size != extent => {
+                        return Err(Error::shape(
+                            doc.name,
+                            format!(
+                                "{} with {axis} = {size} (the {axis} of `{from}`)",
+                                doc.layout
+                            ),
+                            shape,
+                        ));
+                    }
+                    Some(_) => {}
+                    None => bound.push((axis, extent, doc.name)),
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// An axis name that is a plain identifier (`N`, `C_in`, `n_y`, `A2`): shared by every
+/// tensor that has it. Compound axes (`2C`, `H/k`, `C*H'`, `C_st + C_sem`) are not.
+fn is_plain_axis(axis: &str) -> bool {
+    let mut chars = axis.chars();
+    chars.next().is_some_and(|c| c.is_ascii_alphabetic())
+        && chars.all(|c| c.is_ascii_alphanumeric() || c == '_')
+}
+
+/// The result `name` of `op` (an output, gradient or intermediate that [`Op::run`]
+/// returned in `results`), as a view of rank `D`, its rank checked against the table
+/// (what the float32 models read). Its values are not checked: a result may be NaN by
+/// definition (e.g. `assign-2d`'s `iou_threshold`).
+pub fn result<'a, D: Dimension>(
+    op: &dyn Op,
+    results: &'a TensorMap,
+    name: &str,
+) -> Result<ArrayView<'a, f64, D>> {
+    let source = "the oracle's results";
+    let doc = op
+        .tensors()
+        .iter()
+        .find(|t| t.name == name && t.role.is_result())
+        .ok_or_else(|| {
+            Error::format(
+                source,
+                format!("op `{}` returns no tensor `{name}`", op.name()),
+            )
+        })?;
+    let t = results.get(name).ok_or_else(|| Error::MissingTensor {
+        name: name.to_string(),
+        file: source.to_string(),
+    })?;
+    let rank = D::NDIM.unwrap_or(t.ndim());
+    if t.ndim() != rank || !doc.layout_axes().accepts_rank(t.ndim()) {
+        return Err(Error::shape(
+            name,
+            format!("rank {rank}: {}", doc.layout),
+            t.shape(),
+        ));
+    }
+    t.view()
+        .into_dimensionality::<D>()
+        .map_err(|_| Error::shape(name, doc.layout.to_string(), t.shape()))
 }

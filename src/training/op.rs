@@ -5,9 +5,9 @@ use ndarray::{Array0, Ix0};
 use crate::float32::F32Judgement;
 use crate::gradcheck::Tolerance;
 use crate::profile::Profile;
-use crate::registry::{parse_params, reject_unknown_inputs, ExampleSize, Op, OpInfo, TensorDoc};
+use crate::registry::{parse_params, ExampleSize, Inputs, Op, OpInfo, TensorDoc};
 use crate::rng::SeededRng;
-use crate::tensor::{ensure_finite, take, to_dyn, TensorMap};
+use crate::tensor::{to_dyn, TensorMap};
 use crate::training::total_loss::{
     forward, gradient, Terms, TotalLossParams, LOG_KEYS, TERM_NAMES,
 };
@@ -139,11 +139,10 @@ impl Op for TotalLossOp {
         source: &str,
     ) -> Result<TensorMap> {
         let p: TotalLossParams = parse_params(params, source)?;
-        reject_unknown_inputs(self, inputs, source)?;
+        let x = Inputs::of(self, inputs, source)?;
         let mut v = [0.0; 10];
         for (i, name) in TERM_NAMES.iter().enumerate() {
-            let t = take::<Ix0>(inputs, name, "()", source)?;
-            ensure_finite(name, &t)?;
+            let t = x.get::<Ix0>(name)?;
             v[i] = t[()];
         }
         let r = forward(&p, &Terms::from_array(v))?;
@@ -159,8 +158,7 @@ impl Op for TotalLossOp {
             out.insert(format!("log_{key}"), scalar(value));
         }
         if inputs.contains_key("d_L") {
-            let d = take::<Ix0>(inputs, "d_L", "()", source)?;
-            ensure_finite("d_L", &d)?;
+            let d = x.get::<Ix0>("d_L")?;
             for (name, l) in TERM_NAMES.iter().zip(gradient(&p)) {
                 out.insert(format!("d_{name}"), scalar(l * d[()]));
             }
@@ -195,15 +193,14 @@ impl Op for TotalLossOp {
         let source = "float32 model";
         let p: TotalLossParams = parse_params(params, source)?;
         p.validate()?;
-        reject_unknown_inputs(self, inputs, source)?;
+        let x = Inputs::of(self, inputs, source)?;
         let mut v = [0.0; 10];
         for (i, name) in TERM_NAMES.iter().enumerate() {
-            let t = take::<Ix0>(inputs, name, "()", source)?;
-            ensure_finite(name, &t)?;
+            let t = x.get::<Ix0>(name)?;
             v[i] = t[()];
         }
         let d_l = match inputs.contains_key("d_L") {
-            true => Some(take::<Ix0>(inputs, "d_L", "()", source)?[()]),
+            true => Some(x.get::<Ix0>("d_L")?[()]),
             false => None,
         };
         Ok(Some(crate::training::f32_model::judge(&p, &v, d_l)))

@@ -10,11 +10,9 @@ use crate::boxes::{boxes_from_rows, boxes_to_rows, Box3d};
 use crate::float32::F32Judgement;
 use crate::gradcheck::Tolerance;
 use crate::profile::Profile;
-use crate::registry::{
-    parse_params, reject_unknown_inputs, ExampleSize, Op, OpInfo, Reproducibility, TensorDoc,
-};
+use crate::registry::{parse_params, ExampleSize, Inputs, Op, OpInfo, Reproducibility, TensorDoc};
 use crate::rng::SeededRng;
-use crate::tensor::{take, to_dyn, TensorMap};
+use crate::tensor::{to_dyn, TensorMap};
 use crate::Result;
 
 /// Tolerance for f64 candidates: each code is one subtraction and one division (or a
@@ -109,19 +107,13 @@ impl Op for BoxEncodeOp {
         source: &str,
     ) -> Result<TensorMap> {
         let p: BoxCoderParams = parse_params(params, source)?;
-        reject_unknown_inputs(self, inputs, source)?;
-        let boxes = boxes_from_rows(
-            "boxes",
-            take::<Ix2>(inputs, "boxes", BOX_LAYOUT, source)?.view(),
-        )?;
-        let anchors = boxes_from_rows(
-            "anchors",
-            take::<Ix2>(inputs, "anchors", BOX_LAYOUT, source)?.view(),
-        )?;
+        let x = Inputs::of(self, inputs, source)?;
+        let boxes = boxes_from_rows("boxes", x.get::<Ix2>("boxes")?.view())?;
+        let anchors = boxes_from_rows("anchors", x.get::<Ix2>("anchors")?.view())?;
         let mut out = TensorMap::new();
         out.insert("codes".into(), rows(encode(&p, &boxes, &anchors)?));
         if inputs.contains_key("d_codes") {
-            let d = take::<Ix2>(inputs, "d_codes", "(N, 7)", source)?;
+            let d = x.get::<Ix2>("d_codes")?;
             out.insert(
                 "d_boxes".into(),
                 rows(encode_backward(&p, &boxes, &anchors, d.view())?),
@@ -164,17 +156,12 @@ impl Op for BoxEncodeOp {
         _results: &TensorMap,
     ) -> Result<Option<F32Judgement>> {
         let source = "float32 model";
+        let x = Inputs::of(self, inputs, source)?;
         let p: BoxCoderParams = parse_params(params, source)?;
-        let boxes = boxes_from_rows(
-            "boxes",
-            take::<Ix2>(inputs, "boxes", BOX_LAYOUT, source)?.view(),
-        )?;
-        let anchors = boxes_from_rows(
-            "anchors",
-            take::<Ix2>(inputs, "anchors", BOX_LAYOUT, source)?.view(),
-        )?;
+        let boxes = boxes_from_rows("boxes", x.get::<Ix2>("boxes")?.view())?;
+        let anchors = boxes_from_rows("anchors", x.get::<Ix2>("anchors")?.view())?;
         let d = if inputs.contains_key("d_codes") {
-            Some(take::<Ix2>(inputs, "d_codes", "(N, 7)", source)?)
+            Some(x.get::<Ix2>("d_codes")?)
         } else {
             None
         };
@@ -232,19 +219,16 @@ impl Op for BoxDecodeOp {
         source: &str,
     ) -> Result<TensorMap> {
         let p: BoxCoderParams = parse_params(params, source)?;
-        reject_unknown_inputs(self, inputs, source)?;
-        let codes = take::<Ix2>(inputs, "codes", "(N, 7)", source)?;
-        let anchors = boxes_from_rows(
-            "anchors",
-            take::<Ix2>(inputs, "anchors", BOX_LAYOUT, source)?.view(),
-        )?;
+        let x = Inputs::of(self, inputs, source)?;
+        let codes = x.get::<Ix2>("codes")?;
+        let anchors = boxes_from_rows("anchors", x.get::<Ix2>("anchors")?.view())?;
         let mut out = TensorMap::new();
         out.insert(
             "boxes".into(),
             rows(boxes_to_rows(&decode(&p, codes.view(), &anchors)?)),
         );
         if inputs.contains_key("d_boxes") {
-            let d = take::<Ix2>(inputs, "d_boxes", "(N, 7)", source)?;
+            let d = x.get::<Ix2>("d_boxes")?;
             out.insert(
                 "d_codes".into(),
                 rows(decode_backward(&p, codes.view(), &anchors, d.view())?),
@@ -287,14 +271,12 @@ impl Op for BoxDecodeOp {
         _results: &TensorMap,
     ) -> Result<Option<F32Judgement>> {
         let source = "float32 model";
+        let x = Inputs::of(self, inputs, source)?;
         let p: BoxCoderParams = parse_params(params, source)?;
-        let codes = take::<Ix2>(inputs, "codes", "(N, 7)", source)?;
-        let anchors = boxes_from_rows(
-            "anchors",
-            take::<Ix2>(inputs, "anchors", BOX_LAYOUT, source)?.view(),
-        )?;
+        let codes = x.get::<Ix2>("codes")?;
+        let anchors = boxes_from_rows("anchors", x.get::<Ix2>("anchors")?.view())?;
         let d = if inputs.contains_key("d_boxes") {
-            Some(take::<Ix2>(inputs, "d_boxes", "(N, 7)", source)?)
+            Some(x.get::<Ix2>("d_boxes")?)
         } else {
             None
         };

@@ -12,9 +12,9 @@ use crate::iou3d::{
     Iou3dParams,
 };
 use crate::profile::Profile;
-use crate::registry::{parse_params, reject_unknown_inputs, ExampleSize, Op, OpInfo, TensorDoc};
+use crate::registry::{parse_params, ExampleSize, Inputs, Op, OpInfo, TensorDoc};
 use crate::rng::SeededRng;
-use crate::tensor::{take, to_dyn, TensorMap};
+use crate::tensor::{to_dyn, TensorMap};
 use crate::Result;
 
 /// Tolerance for f64 candidates. The overlap of a careful f64 clipper agrees with this
@@ -81,20 +81,10 @@ fn params_of(params: &serde_json::Value, source: &str) -> Result<Iou3dParams> {
     Ok(p)
 }
 
-/// `boxes_a` (`BOX_LAYOUT_N`) and `boxes_b` (`layout_b`) of `inputs` as boxes.
-fn box_inputs(
-    inputs: &TensorMap,
-    layout_b: &str,
-    source: &str,
-) -> Result<(Vec<Box3d>, Vec<Box3d>)> {
-    let a = boxes_from_rows(
-        "boxes_a",
-        take::<Ix2>(inputs, "boxes_a", BOX_LAYOUT_N, source)?.view(),
-    )?;
-    let b = boxes_from_rows(
-        "boxes_b",
-        take::<Ix2>(inputs, "boxes_b", layout_b, source)?.view(),
-    )?;
+/// `boxes_a` and `boxes_b` of `x` as boxes.
+fn box_inputs(x: &Inputs<'_, TensorMap>) -> Result<(Vec<Box3d>, Vec<Box3d>)> {
+    let a = boxes_from_rows("boxes_a", x.get::<Ix2>("boxes_a")?)?;
+    let b = boxes_from_rows("boxes_b", x.get::<Ix2>("boxes_b")?)?;
     Ok((a, b))
 }
 
@@ -155,12 +145,12 @@ impl Op for Iou3dPairwiseOp {
         source: &str,
     ) -> Result<TensorMap> {
         let p = params_of(params, source)?;
-        reject_unknown_inputs(self, inputs, source)?;
-        let (a, b) = box_inputs(inputs, BOX_LAYOUT_M, source)?;
+        let x = Inputs::of(self, inputs, source)?;
+        let (a, b) = box_inputs(&x)?;
         let mut out = TensorMap::new();
         out.insert("iou".into(), to_dyn(iou_pairwise(&p, &a, &b)?));
         if inputs.contains_key("d_iou") {
-            let d = take::<Ix2>(inputs, "d_iou", "(N, M)", source)?;
+            let d = x.get::<Ix2>("d_iou")?;
             let (da, db) = iou_pairwise_backward(&p, &a, &b, d.view())?;
             out.insert("d_boxes_a".into(), to_dyn(da));
             out.insert("d_boxes_b".into(), to_dyn(db));
@@ -205,10 +195,11 @@ impl Op for Iou3dPairwiseOp {
         _results: &TensorMap,
     ) -> Result<Option<F32Judgement>> {
         let source = "float32 model";
+        let x = Inputs::of(self, inputs, source)?;
         let p = params_of(params, source)?;
-        let (a, b) = box_inputs(inputs, BOX_LAYOUT_M, source)?;
+        let (a, b) = box_inputs(&x)?;
         let d = match inputs.contains_key("d_iou") {
-            true => Some(take::<Ix2>(inputs, "d_iou", "(N, M)", source)?),
+            true => Some(x.get::<Ix2>("d_iou")?),
             false => None,
         };
         let flat: Option<Vec<f64>> = d.map(|d| d.iter().copied().collect());
@@ -241,8 +232,8 @@ impl Op for Iou3dElementwiseOp {
         source: &str,
     ) -> Result<TensorMap> {
         let p = params_of(params, source)?;
-        reject_unknown_inputs(self, inputs, source)?;
-        let (a, b) = box_inputs(inputs, BOX_LAYOUT_N, source)?;
+        let x = Inputs::of(self, inputs, source)?;
+        let (a, b) = box_inputs(&x)?;
         let iou = iou_elementwise(&p, &a, &b)?;
         let details: Vec<_> = a.iter().zip(&b).map(|(x, y)| iou_pair(&p, x, y)).collect();
         let mut out = TensorMap::new();
@@ -275,7 +266,7 @@ impl Op for Iou3dElementwiseOp {
             ),
         );
         if inputs.contains_key("d_iou") {
-            let d = take::<Ix1>(inputs, "d_iou", "(N)", source)?;
+            let d = x.get::<Ix1>("d_iou")?;
             let (da, db) =
                 iou_elementwise_backward(&p, &a, &b, d.as_slice().expect("standard layout"))?;
             out.insert("d_boxes_a".into(), to_dyn(da));
@@ -316,10 +307,11 @@ impl Op for Iou3dElementwiseOp {
         _results: &TensorMap,
     ) -> Result<Option<F32Judgement>> {
         let source = "float32 model";
+        let x = Inputs::of(self, inputs, source)?;
         let p = params_of(params, source)?;
-        let (a, b) = box_inputs(inputs, BOX_LAYOUT_N, source)?;
+        let (a, b) = box_inputs(&x)?;
         let d = match inputs.contains_key("d_iou") {
-            true => Some(take::<Ix1>(inputs, "d_iou", "(N)", source)?),
+            true => Some(x.get::<Ix1>("d_iou")?),
             false => None,
         };
         let flat: Option<Vec<f64>> = d.map(|d| d.iter().copied().collect());

@@ -8,11 +8,9 @@ use crate::gradcheck::Tolerance;
 use crate::iou3d::op::{GRADIENT_TOLERANCE, TOLERANCE};
 use crate::iou_loss::{backward, forward, IouLossParams};
 use crate::profile::Profile;
-use crate::registry::{
-    parse_params, reject_unknown_inputs, ExampleSize, Op, OpInfo, Reproducibility, TensorDoc,
-};
+use crate::registry::{parse_params, ExampleSize, Inputs, Op, OpInfo, Reproducibility, TensorDoc};
 use crate::rng::SeededRng;
-use crate::tensor::{take, to_dyn, TensorMap};
+use crate::tensor::{to_dyn, TensorMap};
 use crate::Result;
 
 /// Eq. S2 in the registry.
@@ -59,17 +57,11 @@ impl Op for IouLossOp {
         source: &str,
     ) -> Result<TensorMap> {
         let p: IouLossParams = parse_params(params, source)?;
-        reject_unknown_inputs(self, inputs, source)?;
-        let deltas = take::<Ix2>(inputs, "deltas", "(N, 7)", source)?;
-        let anchors = boxes_from_rows(
-            "anchors",
-            take::<Ix2>(inputs, "anchors", BOX_LAYOUT, source)?.view(),
-        )?;
-        let gt = boxes_from_rows(
-            "gt_boxes",
-            take::<Ix2>(inputs, "gt_boxes", BOX_LAYOUT, source)?.view(),
-        )?;
-        let w = take::<Ix1>(inputs, "weights", "(N)", source)?;
+        let x = Inputs::of(self, inputs, source)?;
+        let deltas = x.get::<Ix2>("deltas")?;
+        let anchors = boxes_from_rows("anchors", x.get::<Ix2>("anchors")?.view())?;
+        let gt = boxes_from_rows("gt_boxes", x.get::<Ix2>("gt_boxes")?.view())?;
+        let w = x.get::<Ix1>("weights")?;
         let w = w.as_slice().expect("standard layout");
         let f = forward(&p, deltas.view(), &anchors, &gt, w)?;
         let mut out = TensorMap::new();
@@ -77,7 +69,7 @@ impl Op for IouLossOp {
         out.insert("iou".into(), to_dyn(f.iou));
         out.insert("pred_boxes".into(), to_dyn(f.pred_boxes));
         if inputs.contains_key("d_loss") {
-            let d = take::<Ix1>(inputs, "d_loss", "(N)", source)?;
+            let d = x.get::<Ix1>("d_loss")?;
             let g = backward(
                 &p,
                 deltas.view(),
@@ -150,24 +142,19 @@ impl Op for IouLossOp {
         _results: &TensorMap,
     ) -> Result<Option<crate::float32::F32Judgement>> {
         let source = "float32 model";
+        let x = Inputs::of(self, inputs, source)?;
         let p: IouLossParams = parse_params(params, source)?;
-        let deltas = take::<Ix2>(inputs, "deltas", "(N, 7)", source)?;
-        let anchors = boxes_from_rows(
-            "anchors",
-            take::<Ix2>(inputs, "anchors", BOX_LAYOUT, source)?.view(),
-        )?;
-        let gt = boxes_from_rows(
-            "gt_boxes",
-            take::<Ix2>(inputs, "gt_boxes", BOX_LAYOUT, source)?.view(),
-        )?;
-        let w = take::<Ix1>(inputs, "weights", "(N)", source)?;
+        let deltas = x.get::<Ix2>("deltas")?;
+        let anchors = boxes_from_rows("anchors", x.get::<Ix2>("anchors")?.view())?;
+        let gt = boxes_from_rows("gt_boxes", x.get::<Ix2>("gt_boxes")?.view())?;
+        let w = x.get::<Ix1>("weights")?;
         let rows: Vec<[f64; 7]> = deltas
             .rows()
             .into_iter()
             .map(|r| core::array::from_fn(|k| r[k]))
             .collect();
         let d = match inputs.contains_key("d_loss") {
-            true => Some(take::<Ix1>(inputs, "d_loss", "(N)", source)?.to_vec()),
+            true => Some(x.get::<Ix1>("d_loss")?.to_vec()),
             false => None,
         };
         let w = w.to_vec();

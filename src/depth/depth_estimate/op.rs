@@ -8,9 +8,9 @@ use crate::depth_loss::op::PAPER_DEPTH_SIZE;
 use crate::float32::F32Judgement;
 use crate::gradcheck::Tolerance;
 use crate::profile::Profile;
-use crate::registry::{parse_params, reject_unknown_inputs, ExampleSize, Op, OpInfo, TensorDoc};
+use crate::registry::{parse_params, result, ExampleSize, Inputs, Op, OpInfo, TensorDoc};
 use crate::rng::SeededRng;
-use crate::tensor::{take, to_dyn, TensorMap};
+use crate::tensor::{to_dyn, TensorMap};
 use crate::Result;
 
 /// The depth estimates in the registry.
@@ -77,12 +77,12 @@ impl Op for DepthEstimateOp {
         source: &str,
     ) -> Result<TensorMap> {
         let p: DepthEstimateParams = parse_params(params, source)?;
-        reject_unknown_inputs(self, inputs, source)?;
-        let cost = take::<Ix4>(inputs, "cost", "(N, D, H, W)", source)?;
+        let x = Inputs::of(self, inputs, source)?.finiteness_checked_by_math();
+        let cost = x.get::<Ix4>("cost")?;
         let e = forward(cost.view(), &p)?;
         let mut map = TensorMap::new();
         if inputs.contains_key("d_depth_global") {
-            let g = take::<Ix3>(inputs, "d_depth_global", "(N, H, W)", source)?;
+            let g = x.get::<Ix3>("d_depth_global")?;
             map.insert(
                 "d_cost".into(),
                 to_dyn(backward(cost.view(), &p, g.view())?),
@@ -100,11 +100,12 @@ impl Op for DepthEstimateOp {
         results: &TensorMap,
     ) -> Result<Option<F32Judgement>> {
         let source = "float32 model";
+        let x = Inputs::of(self, inputs, source)?.finiteness_checked_by_math();
         let p: DepthEstimateParams = parse_params(params, source)?;
-        let cost = take::<Ix4>(inputs, "cost", "(N, D, H, W)", source)?;
-        let start = take::<Ix3>(results, "window_start", "(N, H, W)", source)?;
+        let cost = x.get::<Ix4>("cost")?;
+        let start = result::<Ix3>(self, results, "window_start")?;
         let g = match inputs.contains_key("d_depth_global") {
-            true => Some(take::<Ix3>(inputs, "d_depth_global", "(N, H, W)", source)?),
+            true => Some(x.get::<Ix3>("d_depth_global")?),
             false => None,
         };
         Ok(Some(f32_model::judge(

@@ -9,9 +9,9 @@ use crate::depth_loss::{
 use crate::float32::F32Judgement;
 use crate::gradcheck::Tolerance;
 use crate::profile::Profile;
-use crate::registry::{parse_params, reject_unknown_inputs, ExampleSize, Op, OpInfo, TensorDoc};
+use crate::registry::{parse_params, result, ExampleSize, Inputs, Op, OpInfo, TensorDoc};
 use crate::rng::SeededRng;
-use crate::tensor::{take, to_dyn, view, views_of, TensorMap, TensorViews};
+use crate::tensor::{to_dyn, views_of, TensorMap, TensorViews};
 use crate::Result;
 
 /// The depth loss in the registry.
@@ -107,11 +107,11 @@ impl Op for DepthLossOp {
         intermediates: bool,
     ) -> Result<TensorMap> {
         let p: DepthLossParams = parse_params(params, source)?;
-        reject_unknown_inputs(self, inputs, source)?;
-        let cost = view::<Ix4>(inputs, "cost", "(N, D, H, W)", source)?;
-        let gt = view::<Ix3>(inputs, "depth_gt", "(N, H, W)", source)?;
+        let x = Inputs::of(self, inputs, source)?.finiteness_checked_by_math();
+        let cost = x.get::<Ix4>("cost")?;
+        let gt = x.get::<Ix3>("depth_gt")?;
         let d_loss = match inputs.contains_key("d_loss") {
-            true => Some(view::<Ix0>(inputs, "d_loss", "()", source)?[()]),
+            true => Some(x.get::<Ix0>("d_loss")?[()]),
             false => None,
         };
         // Loss and gradient in one pass (the same bits as `forward` then `backward`).
@@ -183,14 +183,15 @@ impl Op for DepthLossOp {
         results: &TensorMap,
     ) -> Result<Option<F32Judgement>> {
         let source = "float32 model";
+        let x = Inputs::of(self, inputs, source)?.finiteness_checked_by_math();
         let p: DepthLossParams = parse_params(params, source)?;
-        let cost = take::<Ix4>(inputs, "cost", "(N, D, H, W)", source)?;
-        let gt = take::<Ix3>(inputs, "depth_gt", "(N, H, W)", source)?;
+        let cost = x.get::<Ix4>("cost")?;
+        let gt = x.get::<Ix3>("depth_gt")?;
         let d_loss = match inputs.contains_key("d_loss") {
-            true => Some(take::<Ix0>(inputs, "d_loss", "()", source)?[()]),
+            true => Some(x.get::<Ix0>("d_loss")?[()]),
             false => None,
         };
-        let loss = take::<Ix0>(results, "loss", "()", source)?[()];
+        let loss = result::<Ix0>(self, results, "loss")?[()];
         Ok(Some(f32_model::judge(
             &p,
             cost.view(),

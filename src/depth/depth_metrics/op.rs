@@ -9,10 +9,10 @@ use crate::float32::F32Judgement;
 use crate::gradcheck::Tolerance;
 use crate::profile::Profile;
 use crate::registry::{
-    parse_params, reject_unknown_inputs, ExampleSize, Op, OpInfo, Reproducibility, TensorDoc,
+    parse_params, result, ExampleSize, Inputs, Op, OpInfo, Reproducibility, TensorDoc,
 };
 use crate::rng::SeededRng;
-use crate::tensor::{take, to_dyn, TensorMap};
+use crate::tensor::{to_dyn, TensorMap};
 use crate::Result;
 
 /// The depth metrics in the registry.
@@ -78,10 +78,10 @@ impl Op for DepthMetricsOp {
         source: &str,
     ) -> Result<TensorMap> {
         let p: DepthMetricsParams = parse_params(params, source)?;
-        reject_unknown_inputs(self, inputs, source)?;
-        let pred = take::<Ix3>(inputs, "depth_pred", "(N, H, W)", source)?;
-        let gt = take::<Ix3>(inputs, "depth_gt", "(N, H, W)", source)?;
-        let ids = take::<Ix3>(inputs, "box_id", "(N, H, W)", source)?;
+        let x = Inputs::of(self, inputs, source)?;
+        let pred = x.get::<Ix3>("depth_pred")?;
+        let gt = x.get::<Ix3>("depth_gt")?;
+        let ids = x.get::<Ix3>("box_id")?;
         let m = forward(pred.view(), gt.view(), ids.view(), &p)?;
         let mut map = TensorMap::new();
         map.insert("all_stats".into(), to_dyn(m.all_stats));
@@ -97,14 +97,15 @@ impl Op for DepthMetricsOp {
         results: &TensorMap,
     ) -> Result<Option<F32Judgement>> {
         let source = "float32 model";
+        let x = Inputs::of(self, inputs, source)?;
         let p: DepthMetricsParams = parse_params(params, source)?;
-        let pred = take::<Ix3>(inputs, "depth_pred", "(N, H, W)", source)?;
-        let gt = take::<Ix3>(inputs, "depth_gt", "(N, H, W)", source)?;
-        let ids = take::<Ix3>(inputs, "box_id", "(N, H, W)", source)?;
-        let all = take::<Ix2>(results, "all_stats", "(N, 6)", source)?;
-        let fg = take::<Ix2>(results, "fg_stats", "(N, 6)", source)?;
-        let boxes = take::<Ix3>(results, "box_stats", "(N, B, 8)", source)?;
-        let mean = take::<Ix1>(results, "box_mean", "(6)", source)?;
+        let pred = x.get::<Ix3>("depth_pred")?;
+        let gt = x.get::<Ix3>("depth_gt")?;
+        let ids = x.get::<Ix3>("box_id")?;
+        let all = result::<Ix2>(self, results, "all_stats")?;
+        let fg = result::<Ix2>(self, results, "fg_stats")?;
+        let boxes = result::<Ix3>(self, results, "box_stats")?;
+        let mean = result::<Ix1>(self, results, "box_mean")?;
         let oracle = OracleStats {
             all_stats: all.view(),
             fg_stats: fg.view(),

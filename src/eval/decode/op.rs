@@ -7,9 +7,9 @@ use crate::eval::decode::{decode_detections, decode_detections_backward, DecodeP
 use crate::float32::F32Judgement;
 use crate::gradcheck::Tolerance;
 use crate::profile::Profile;
-use crate::registry::{parse_params, reject_unknown_inputs, ExampleSize, Op, OpInfo, TensorDoc};
+use crate::registry::{parse_params, result, ExampleSize, Inputs, Op, OpInfo, TensorDoc};
 use crate::rng::SeededRng;
-use crate::tensor::{ensure_finite, take, to_dyn, TensorMap};
+use crate::tensor::{to_dyn, TensorMap};
 use crate::Result;
 
 /// Tolerance for f64 candidates: Eq. S1's decoding (an `exp` per size) and one
@@ -121,19 +121,11 @@ impl Op for DecodeDetectionsOp {
         source: &str,
     ) -> Result<TensorMap> {
         let p = params_of(params, source)?;
-        reject_unknown_inputs(self, inputs, source)?;
-        let anchors = take::<Ix2>(inputs, "anchors", "(N, 7)", source)?;
-        let codes = take::<Ix2>(inputs, "box_codes", "(N, 7)", source)?;
-        let dir = take::<Ix2>(inputs, "dir_logits", "(N, n_bins)", source)?;
-        let cls = take::<Ix2>(inputs, "cls_logits", "(N, C)", source)?;
-        for (name, t) in [
-            ("anchors", &anchors),
-            ("box_codes", &codes),
-            ("dir_logits", &dir),
-            ("cls_logits", &cls),
-        ] {
-            ensure_finite(name, t)?;
-        }
+        let x = Inputs::of(self, inputs, source)?;
+        let anchors = x.get::<Ix2>("anchors")?;
+        let codes = x.get::<Ix2>("box_codes")?;
+        let dir = x.get::<Ix2>("dir_logits")?;
+        let cls = x.get::<Ix2>("cls_logits")?;
         let n = anchors.nrows();
         if codes.shape() != [n, 7] {
             return Err(crate::Error::shape(
@@ -167,10 +159,8 @@ impl Op for DecodeDetectionsOp {
             to_dyn(Array1::from_iter(d.dir_bins.iter().map(|&b| b as f64))),
         );
         if inputs.contains_key("d_boxes") || inputs.contains_key("d_scores") {
-            let db = take::<Ix2>(inputs, "d_boxes", "(N, 7)", source)?;
-            let ds = take::<Ix2>(inputs, "d_scores", "(N, C)", source)?;
-            ensure_finite("d_boxes", &db)?;
-            ensure_finite("d_scores", &ds)?;
+            let db = x.get::<Ix2>("d_boxes")?;
+            let ds = x.get::<Ix2>("d_scores")?;
             if db.shape() != [n, 7] {
                 return Err(crate::Error::shape(
                     "d_boxes",
@@ -228,18 +218,16 @@ impl Op for DecodeDetectionsOp {
         results: &TensorMap,
     ) -> Result<Option<F32Judgement>> {
         let source = "float32 model";
+        let x = Inputs::of(self, inputs, source)?;
         let p = params_of(params, source)?;
-        let anchors = take::<Ix2>(inputs, "anchors", "(N, 7)", source)?;
-        let codes = take::<Ix2>(inputs, "box_codes", "(N, 7)", source)?;
-        let dir = take::<Ix2>(inputs, "dir_logits", "(N, n_bins)", source)?;
-        let cls = take::<Ix2>(inputs, "cls_logits", "(N, C)", source)?;
-        let boxes = take::<Ix2>(results, "boxes", "(N, 7)", source)?;
+        let anchors = x.get::<Ix2>("anchors")?;
+        let codes = x.get::<Ix2>("box_codes")?;
+        let dir = x.get::<Ix2>("dir_logits")?;
+        let cls = x.get::<Ix2>("cls_logits")?;
+        let boxes = result::<Ix2>(self, results, "boxes")?;
         let a = boxes_from_rows("anchors", anchors.view())?;
         let cot = if inputs.contains_key("d_boxes") {
-            Some((
-                take::<Ix2>(inputs, "d_boxes", "(N, 7)", source)?,
-                take::<Ix2>(inputs, "d_scores", "(N, C)", source)?,
-            ))
+            Some((x.get::<Ix2>("d_boxes")?, x.get::<Ix2>("d_scores")?))
         } else {
             None
         };

@@ -11,9 +11,9 @@ use crate::eval::kitti_label::{alpha_of, image_box, Calib, KittiObject};
 use crate::eval::overlap::Metric;
 use crate::gradcheck::Tolerance;
 use crate::profile::Profile;
-use crate::registry::{parse_params, reject_unknown_inputs, ExampleSize, Op, OpInfo, TensorDoc};
+use crate::registry::{parse_params, ExampleSize, Inputs, Op, OpInfo, TensorDoc};
 use crate::rng::SeededRng;
-use crate::tensor::{take, to_dyn, TensorMap};
+use crate::tensor::{to_dyn, TensorMap};
 use crate::Result;
 
 /// Tolerance for f64 candidates: APs are sums of at most 41 ratios of integers; an
@@ -434,9 +434,9 @@ impl Op for KittiEvalOp {
         source: &str,
     ) -> Result<TensorMap> {
         let p = params_of(params, source)?;
-        reject_unknown_inputs(self, inputs, source)?;
-        let gt = take::<Ix2>(inputs, "gt", "(G, 16)", source)?;
-        let det = take::<Ix2>(inputs, "det", "(D, 17)", source)?;
+        let x = Inputs::of(self, inputs, source)?;
+        let gt = x.get::<Ix2>("gt")?;
+        let det = x.get::<Ix2>("det")?;
         let frames = frames_from_rows(gt.view(), det.view())?;
         result_tensors(&evaluate(&p, &frames)?)
     }
@@ -447,9 +447,10 @@ impl Op for KittiEvalOp {
         _results: &TensorMap,
     ) -> Result<Option<crate::float32::F32Judgement>> {
         let source = "float32 model";
+        let x = Inputs::of(self, inputs, source)?;
         let p = params_of(params, source)?;
-        let gt = take::<Ix2>(inputs, "gt", "(G, 16)", source)?;
-        let det = take::<Ix2>(inputs, "det", "(D, 17)", source)?;
+        let gt = x.get::<Ix2>("gt")?;
+        let det = x.get::<Ix2>("det")?;
         let frames = frames_from_rows(gt.view(), det.view())?;
         Ok(Some(super::f32_model::judge(&p, &frames)?))
     }

@@ -6,9 +6,9 @@ use crate::boxes::{boxes_from_rows, boxes_to_rows, Box3d};
 use crate::eval::nms::{nms_bev, NmsParams};
 use crate::gradcheck::Tolerance;
 use crate::profile::Profile;
-use crate::registry::{parse_params, reject_unknown_inputs, ExampleSize, Op, OpInfo, TensorDoc};
+use crate::registry::{parse_params, result, ExampleSize, Inputs, Op, OpInfo, TensorDoc};
 use crate::rng::SeededRng;
-use crate::tensor::{ensure_finite, take, to_dyn, TensorMap};
+use crate::tensor::{to_dyn, TensorMap};
 use crate::Result;
 
 /// Tolerance: the outputs are indices, labels and copied scores, exact.
@@ -88,11 +88,9 @@ impl Op for NmsBevOp {
         source: &str,
     ) -> Result<TensorMap> {
         let p = params_of(params, source)?;
-        reject_unknown_inputs(self, inputs, source)?;
-        let rows = take::<Ix2>(inputs, "boxes", "(N, 7)", source)?;
-        let scores = take::<Ix2>(inputs, "scores", "(N, C)", source)?;
-        ensure_finite("boxes", &rows)?;
-        ensure_finite("scores", &scores)?;
+        let x = Inputs::of(self, inputs, source)?;
+        let rows = x.get::<Ix2>("boxes")?;
+        let scores = x.get::<Ix2>("scores")?;
         if scores.nrows() != rows.nrows() || scores.ncols() == 0 {
             return Err(crate::Error::shape(
                 "scores",
@@ -147,12 +145,13 @@ impl Op for NmsBevOp {
         results: &TensorMap,
     ) -> Result<Option<crate::float32::F32Judgement>> {
         let source = "float32 model";
+        let x = Inputs::of(self, inputs, source)?;
         let p = params_of(params, source)?;
-        let rows = take::<Ix2>(inputs, "boxes", "(N, 7)", source)?;
-        let scores = take::<Ix2>(inputs, "scores", "(N, C)", source)?;
+        let rows = x.get::<Ix2>("boxes")?;
+        let scores = x.get::<Ix2>("scores")?;
         let boxes = boxes_from_rows("boxes", rows.view())?;
         let flat: Vec<f64> = scores.iter().copied().collect();
-        let kept = take::<Ix1>(results, "kept_score", "(K)", source)?;
+        let kept = result::<Ix1>(self, results, "kept_score")?;
         let kept: Vec<f64> = kept.iter().copied().collect();
         Ok(Some(crate::eval::nms::f32_model::judge(
             &p,

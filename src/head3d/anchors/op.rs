@@ -4,7 +4,7 @@ use crate::float32::F32Judgement;
 use crate::gradcheck::Tolerance;
 use crate::head3d::anchors::{f32_model, generate, AnchorParams};
 use crate::profile::Profile;
-use crate::registry::{parse_params, reject_unknown_inputs, ExampleSize, Op, OpInfo, TensorDoc};
+use crate::registry::{parse_params, ExampleSize, Inputs, Op, OpInfo, TensorDoc};
 use crate::tensor::{to_dyn, TensorMap};
 use crate::Result;
 
@@ -45,7 +45,7 @@ impl Op for AnchorsOp {
         source: &str,
     ) -> Result<TensorMap> {
         let p: AnchorParams = parse_params(params, source)?;
-        reject_unknown_inputs(self, inputs, source)?;
+        Inputs::of(self, inputs, source)?;
         let mut out = TensorMap::new();
         out.insert("anchors".into(), to_dyn(generate(&p)?));
         Ok(out)
@@ -70,7 +70,7 @@ impl Op for AnchorsOp {
     ) -> Result<Option<F32Judgement>> {
         let source = "float32 model";
         let p: AnchorParams = parse_params(params, source)?;
-        reject_unknown_inputs(self, inputs, source)?;
+        Inputs::of(self, inputs, source)?;
         p.validate()?;
         let anchors = results
             .get("anchors")

@@ -1,6 +1,6 @@
 //! Registry adapter for `L_det` ([`crate::head3d::det_loss`]).
 
-use ndarray::{Array0, Array1, Array3, ArrayD, Ix0, Ix2, Ix3, Ix5};
+use ndarray::{Array0, Array1, Array3, ArrayD, Ix2, Ix3, Ix5};
 
 use crate::float32::F32Judgement;
 use crate::gradcheck::Tolerance;
@@ -9,9 +9,9 @@ use crate::head3d::det_loss::{backward, forward, DetLossCotangents, DetLossInput
 use crate::head3d::target_assign::op::random_gt;
 use crate::head3d::target_assign::{assign, gt_from_tensors, TargetAssignParams};
 use crate::profile::Profile;
-use crate::registry::{parse_params, reject_unknown_inputs, ExampleSize, Op, OpInfo, TensorDoc};
+use crate::registry::{parse_params, ExampleSize, Inputs, Op, OpInfo, TensorDoc};
 use crate::rng::SeededRng;
-use crate::tensor::{take, to_dyn, TensorMap};
+use crate::tensor::{to_dyn, TensorMap};
 use crate::{Error, Result};
 
 /// `L_det` in the registry.
@@ -111,13 +111,13 @@ impl Op for DetLossOp {
         source: &str,
     ) -> Result<TensorMap> {
         let p: DetLossParams = parse_params(params, source)?;
-        reject_unknown_inputs(self, inputs, source)?;
-        let cls = take::<Ix3>(inputs, "cls_logits", "(B, A, K)", source)?;
-        let codes = take::<Ix3>(inputs, "box_codes", "(B, A, 7)", source)?;
-        let dir = take::<Ix3>(inputs, "dir_logits", "(B, A, 2)", source)?;
-        let anchors = take::<Ix5>(inputs, "anchors", ANCHOR_LAYOUT, source)?;
-        let labels = take::<Ix2>(inputs, "labels", "(B, A)", source)?;
-        let targets = take::<Ix3>(inputs, "box_targets", "(B, A, 7)", source)?;
+        let xs = Inputs::of(self, inputs, source)?;
+        let cls = xs.get::<Ix3>("cls_logits")?;
+        let codes = xs.get::<Ix3>("box_codes")?;
+        let dir = xs.get::<Ix3>("dir_logits")?;
+        let anchors = xs.get::<Ix5>("anchors")?;
+        let labels = xs.get::<Ix2>("labels")?;
+        let targets = xs.get::<Ix3>("box_targets")?;
         let (flat, n_c, _) = anchors_from_tensor(anchors.view())?;
         if cls.shape()[2] != n_c {
             return Err(Error::shape(
@@ -168,9 +168,7 @@ impl Op for DetLossOp {
         }
         let mut seeds = [0.0; 5];
         for (s, t) in seeds.iter_mut().zip(TERMS) {
-            *s = *take::<Ix0>(inputs, &format!("d_{t}"), "()", source)?
-                .first()
-                .expect("scalar");
+            *s = xs.scalar(&format!("d_{t}"))?;
         }
         let d = DetLossCotangents {
             d_l_cls: seeds[0],
@@ -236,14 +234,15 @@ impl Op for DetLossOp {
         results: &TensorMap,
     ) -> Result<Option<F32Judgement>> {
         let source = "float32 model";
+        let xs = Inputs::of(self, inputs, source)?;
         let p: DetLossParams = parse_params(params, source)?;
         p.validate()?;
-        let cls = take::<Ix3>(inputs, "cls_logits", "(B, A, K)", source)?;
-        let codes = take::<Ix3>(inputs, "box_codes", "(B, A, 7)", source)?;
-        let dir = take::<Ix3>(inputs, "dir_logits", "(B, A, 2)", source)?;
-        let anchors = take::<Ix5>(inputs, "anchors", ANCHOR_LAYOUT, source)?;
-        let labels = take::<Ix2>(inputs, "labels", "(B, A)", source)?;
-        let targets = take::<Ix3>(inputs, "box_targets", "(B, A, 7)", source)?;
+        let cls = xs.get::<Ix3>("cls_logits")?;
+        let codes = xs.get::<Ix3>("box_codes")?;
+        let dir = xs.get::<Ix3>("dir_logits")?;
+        let anchors = xs.get::<Ix5>("anchors")?;
+        let labels = xs.get::<Ix2>("labels")?;
+        let targets = xs.get::<Ix3>("box_targets")?;
         let (flat, _, _) = anchors_from_tensor(anchors.view())?;
         let x = DetLossInputs {
             cls_logits: cls.view(),
@@ -259,7 +258,7 @@ impl Op for DetLossOp {
         let d = if results.contains_key("d_box_codes") {
             let mut s = [0.0; 5];
             for (v, t) in s.iter_mut().zip(TERMS) {
-                *v = take::<Ix0>(inputs, &format!("d_{t}"), "()", source)?[()];
+                *v = xs.scalar(&format!("d_{t}"))?;
             }
             Some(DetLossCotangents {
                 d_l_cls: s[0],

@@ -7,9 +7,9 @@ use crate::gradcheck::Tolerance;
 use crate::head3d::anchors::{anchors_from_tensor, generate, AnchorParams};
 use crate::head3d::target_assign::{assign, gt_from_tensors, TargetAssignParams};
 use crate::profile::Profile;
-use crate::registry::{parse_params, reject_unknown_inputs, ExampleSize, Op, OpInfo, TensorDoc};
+use crate::registry::{parse_params, ExampleSize, Inputs, Op, OpInfo, TensorDoc};
 use crate::rng::SeededRng;
-use crate::tensor::{take, to_dyn, TensorMap};
+use crate::tensor::{to_dyn, TensorMap};
 use crate::Result;
 
 /// The assignment in the registry.
@@ -79,10 +79,10 @@ impl Op for TargetAssignOp {
         source: &str,
     ) -> Result<TensorMap> {
         let p: TargetAssignParams = parse_params(params, source)?;
-        reject_unknown_inputs(self, inputs, source)?;
-        let anchors = take::<Ix5>(inputs, "anchors", ANCHOR_LAYOUT, source)?;
-        let gt_boxes = take::<Ix3>(inputs, "gt_boxes", "(B, M, 7)", source)?;
-        let gt_classes = take::<Ix2>(inputs, "gt_classes", "(B, M)", source)?;
+        let x = Inputs::of(self, inputs, source)?;
+        let anchors = x.get::<Ix5>("anchors")?;
+        let gt_boxes = x.get::<Ix3>("gt_boxes")?;
+        let gt_classes = x.get::<Ix2>("gt_classes")?;
         let (flat, n_c, n_r) = anchors_from_tensor(anchors.view())?;
         let gt = gt_from_tensors(gt_boxes.view(), gt_classes.view(), n_c)?;
         let a = assign(&p, &flat, n_c, n_r, &gt)?;
@@ -130,10 +130,10 @@ impl Op for TargetAssignOp {
     ) -> Result<Option<F32Judgement>> {
         let source = "float32 model";
         let p: TargetAssignParams = parse_params(params, source)?;
-        reject_unknown_inputs(self, inputs, source)?;
-        let anchors = take::<Ix5>(inputs, "anchors", ANCHOR_LAYOUT, source)?;
-        let gt_boxes = take::<Ix3>(inputs, "gt_boxes", "(B, M, 7)", source)?;
-        let gt_classes = take::<Ix2>(inputs, "gt_classes", "(B, M)", source)?;
+        let x = Inputs::of(self, inputs, source)?;
+        let anchors = x.get::<Ix5>("anchors")?;
+        let gt_boxes = x.get::<Ix3>("gt_boxes")?;
+        let gt_classes = x.get::<Ix2>("gt_classes")?;
         let (flat, n_c, n_r) = anchors_from_tensor(anchors.view())?;
         let gt = gt_from_tensors(gt_boxes.view(), gt_classes.view(), n_c)?;
         let a = assign(&p, &flat, n_c, n_r, &gt)?;

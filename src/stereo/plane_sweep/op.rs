@@ -7,9 +7,9 @@ use crate::float32::F32Judgement;
 use crate::gradcheck::Tolerance;
 use crate::plane_sweep::{backward, f32_model, forward, PlaneSweepParams};
 use crate::profile::Profile;
-use crate::registry::{parse_params, reject_unknown_inputs, ExampleSize, Op, OpInfo, TensorDoc};
+use crate::registry::{parse_params, ExampleSize, Inputs, Op, OpInfo, TensorDoc};
 use crate::rng::SeededRng;
-use crate::tensor::{take, to_dyn, view, views_of, TensorMap, TensorViews};
+use crate::tensor::{to_dyn, views_of, TensorMap, TensorViews};
 use crate::{Error, Result};
 
 /// Eq. 1 in the registry.
@@ -75,14 +75,14 @@ impl Op for PlaneSweepOp {
         source: &str,
     ) -> Result<TensorMap> {
         let p: PlaneSweepParams = parse_params(params, source)?;
-        reject_unknown_inputs(self, inputs, source)?;
-        let left = view::<Ix4>(inputs, "feat_left", "(N, C, H, W)", source)?;
-        let right = view::<Ix4>(inputs, "feat_right", "(N, C, H, W)", source)?;
-        let fl = view::<Ix1>(inputs, "focal_baseline", "(N)", source)?;
+        let x = Inputs::of(self, inputs, source)?.finiteness_checked_by_math();
+        let left = x.get::<Ix4>("feat_left")?;
+        let right = x.get::<Ix4>("feat_right")?;
+        let fl = x.get::<Ix1>("focal_baseline")?;
+        let d_volume = x.cotangent::<Ix5>("d_volume")?;
         let volume = forward(left.view(), right.view(), fl.view(), &p)?;
         let mut out = TensorMap::new();
-        if inputs.contains_key("d_volume") {
-            let d_volume = view::<Ix5>(inputs, "d_volume", "(N, 2C, D, H/k, W/k)", source)?;
+        if let Some(d_volume) = d_volume {
             let grads = backward(left.view(), right.view(), fl.view(), &p, d_volume.view())?;
             out.insert("d_feat_left".into(), to_dyn(grads.d_feat_left));
             out.insert("d_feat_right".into(), to_dyn(grads.d_feat_right));
@@ -148,24 +148,17 @@ impl Op for PlaneSweepOp {
     ) -> Result<Option<F32Judgement>> {
         let source = "float32 model";
         let p: PlaneSweepParams = parse_params(params, source)?;
-        let left = take::<Ix4>(inputs, "feat_left", "(N, C, H, W)", source)?;
-        let right = take::<Ix4>(inputs, "feat_right", "(N, C, H, W)", source)?;
-        let fl = take::<Ix1>(inputs, "focal_baseline", "(N)", source)?;
-        let d_volume = match inputs.contains_key("d_volume") {
-            true => Some(take::<Ix5>(
-                inputs,
-                "d_volume",
-                "(N, 2C, D, H/k, W/k)",
-                source,
-            )?),
-            false => None,
-        };
+        let x = Inputs::of(self, inputs, source)?.finiteness_checked_by_math();
+        let left = x.get::<Ix4>("feat_left")?;
+        let right = x.get::<Ix4>("feat_right")?;
+        let fl = x.get::<Ix1>("focal_baseline")?;
+        let d_volume = x.cotangent::<Ix5>("d_volume")?;
         Ok(Some(f32_model::judge(
             &p,
             left.view(),
             right.view(),
             fl.view(),
-            d_volume.as_ref().map(|g| g.view()),
+            d_volume,
         )))
     }
 }

@@ -6,9 +6,9 @@ use crate::float32::F32Judgement;
 use crate::gradcheck::Tolerance;
 use crate::prob_volume::{backward, f32_model, forward, ProbVolumeParams};
 use crate::profile::Profile;
-use crate::registry::{parse_params, reject_unknown_inputs, ExampleSize, Op, OpInfo, TensorDoc};
+use crate::registry::{parse_params, result, ExampleSize, Inputs, Op, OpInfo, TensorDoc};
 use crate::rng::SeededRng;
-use crate::tensor::{from_flat, take, to_dyn, TensorMap};
+use crate::tensor::{from_flat, to_dyn, TensorMap};
 use crate::{Error, Result};
 
 /// P_st in the registry.
@@ -69,14 +69,14 @@ impl Op for ProbVolumeOp {
         source: &str,
     ) -> Result<TensorMap> {
         let p: ProbVolumeParams = parse_params(params, source)?;
-        reject_unknown_inputs(self, inputs, source)?;
-        let cost = take::<Ix4>(inputs, "cost", "(N, D, H, W)", source)?;
+        let x = Inputs::of(self, inputs, source)?.finiteness_checked_by_math();
+        let cost = x.get::<Ix4>("cost")?;
+        let g_up = x.cotangent::<Ix4>("d_upsampled_cost")?;
+        let g_p = x.cotangent::<Ix4>("d_depth_probability")?;
         let out = forward(cost.view(), &p)?;
         let mut map = TensorMap::new();
-        let has_up = inputs.contains_key("d_upsampled_cost");
-        let has_p = inputs.contains_key("d_depth_probability");
-        if has_up != has_p {
-            let missing = if has_up {
+        if g_up.is_some() != g_p.is_some() {
+            let missing = if g_up.is_some() {
                 "d_depth_probability"
             } else {
                 "d_upsampled_cost"
@@ -86,10 +86,8 @@ impl Op for ProbVolumeOp {
                 file: format!("{source} (both cotangents or neither)"),
             });
         }
-        if has_up {
-            let g_up = take::<Ix4>(inputs, "d_upsampled_cost", "(N, sD, sH, sW)", source)?;
-            let g_p = take::<Ix4>(inputs, "d_depth_probability", "(N, sD, sH, sW)", source)?;
-            let d_cost = backward(cost.view(), &p, g_up.view(), g_p.view())?;
+        if let (Some(g_up), Some(g_p)) = (g_up, g_p) {
+            let d_cost = backward(cost.view(), &p, g_up, g_p)?;
             map.insert("d_cost".into(), to_dyn(d_cost));
         }
         map.insert("upsampled_cost".into(), to_dyn(out.upsampled_cost));
@@ -139,20 +137,18 @@ impl Op for ProbVolumeOp {
         let source = "float32 model";
         let p: ProbVolumeParams = parse_params(params, source)?;
         p.validate()?;
-        let cost = take::<Ix4>(inputs, "cost", "(N, D, H, W)", source)?;
-        let prob = take::<Ix4>(results, "depth_probability", "(N, sD, sH, sW)", source)?;
-        let cotangents = match inputs.contains_key("d_upsampled_cost") {
-            true => Some((
-                take::<Ix4>(inputs, "d_upsampled_cost", "(N, sD, sH, sW)", source)?,
-                take::<Ix4>(inputs, "d_depth_probability", "(N, sD, sH, sW)", source)?,
-            )),
-            false => None,
+        let x = Inputs::of(self, inputs, source)?.finiteness_checked_by_math();
+        let cost = x.get::<Ix4>("cost")?;
+        let prob = result::<Ix4>(self, results, "depth_probability")?;
+        let cotangents = match x.cotangent::<Ix4>("d_upsampled_cost")? {
+            Some(g_up) => Some((g_up, x.get::<Ix4>("d_depth_probability")?)),
+            None => None,
         };
         Ok(Some(f32_model::judge(
             &p,
             cost.view(),
             prob.view(),
-            cotangents.as_ref().map(|(a, b)| (a.view(), b.view())),
+            cotangents,
         )))
     }
 }

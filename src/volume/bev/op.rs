@@ -6,9 +6,9 @@ use crate::bev::{backward, forward, BevParams};
 use crate::float32::{F32Judgement, UNIT_ROUNDOFF};
 use crate::gradcheck::Tolerance;
 use crate::profile::Profile;
-use crate::registry::{parse_params, reject_unknown_inputs, ExampleSize, Op, OpInfo, TensorDoc};
+use crate::registry::{parse_params, result, ExampleSize, Inputs, Op, OpInfo, TensorDoc};
 use crate::rng::SeededRng;
-use crate::tensor::{from_flat, take, to_dyn, TensorMap};
+use crate::tensor::{from_flat, to_dyn, TensorMap};
 use crate::Result;
 
 /// The BEV reshape in the registry.
@@ -55,16 +55,13 @@ impl Op for BevOp {
         source: &str,
     ) -> Result<TensorMap> {
         let p: BevParams = parse_params(params, source)?;
-        reject_unknown_inputs(self, inputs, source)?;
-        let volume = take::<Ix5>(inputs, "volume", "(N, C, A2, A3, A4)", source)?;
-        let bev = forward(volume.view(), &p)?;
+        let x = Inputs::of(self, inputs, source)?.finiteness_checked_by_math();
+        let volume = x.get::<Ix5>("volume")?;
+        let g = x.cotangent::<Ix4>("d_bev")?;
+        let bev = forward(volume, &p)?;
         let mut map = TensorMap::new();
-        if inputs.contains_key("d_bev") {
-            let g = take::<Ix4>(inputs, "d_bev", "(N, C*H', R1, R2)", source)?;
-            map.insert(
-                "d_volume".into(),
-                to_dyn(backward(volume.view(), &p, g.view())?),
-            );
+        if let Some(g) = g {
+            map.insert("d_volume".into(), to_dyn(backward(volume, &p, g)?));
         }
         map.insert("bev".into(), to_dyn(bev));
         Ok(map)
@@ -118,9 +115,10 @@ impl Op for BevOp {
     ) -> Result<Option<F32Judgement>> {
         let source = "float32 model";
         let p: BevParams = parse_params(params, source)?;
-        let volume = take::<Ix5>(inputs, "volume", "(N, C, A2, A3, A4)", source)?;
+        let x = Inputs::of(self, inputs, source)?.finiteness_checked_by_math();
+        let volume = x.get::<Ix5>("volume")?;
         let mean_abs = forward(volume.mapv(f64::abs).view(), &p)?;
-        let bev = take::<Ix4>(results, "bev", "(N, C*H', R1, R2)", source)?;
+        let bev = result::<Ix4>(self, results, "bev")?;
         let f = p.factor as f64;
         let u = UNIT_ROUNDOFF;
         let mut j = F32Judgement::new();

@@ -6,9 +6,9 @@ use ndarray::{Array3, Ix3, Ix4, Ix5};
 use crate::float32::F32Judgement;
 use crate::gradcheck::Tolerance;
 use crate::profile::Profile;
-use crate::registry::{parse_params, reject_unknown_inputs, ExampleSize, Op, OpInfo, TensorDoc};
+use crate::registry::{parse_params, ExampleSize, Inputs, Op, OpInfo, TensorDoc};
 use crate::rng::SeededRng;
-use crate::tensor::{from_flat, to_dyn, view, views_of, TensorMap, TensorViews};
+use crate::tensor::{from_flat, to_dyn, views_of, TensorMap, TensorViews};
 use crate::voxel_resample::{f32_model, forward, forward_backward, DepthRule, VoxelResampleParams};
 use crate::Result;
 
@@ -152,29 +152,14 @@ impl Op for VoxelResampleOp {
         source: &str,
     ) -> Result<TensorMap> {
         let p: VoxelResampleParams = parse_params(params, source)?;
-        reject_unknown_inputs(self, inputs, source)?;
-        let v_st = view::<Ix5>(
-            inputs,
-            "stereo_volume",
-            "(N, C_st, D_st, H_st, W_st)",
-            source,
-        )?;
-        let f_sem = view::<Ix4>(
-            inputs,
-            "semantic_feature",
-            "(N, C_sem, H_sem, W_sem)",
-            source,
-        )?;
-        let p_st = view::<Ix4>(inputs, "depth_probability", "(N, D_p, H_p, W_p)", source)?;
-        let proj = view::<Ix3>(inputs, "projection", "(N, 3, 4)", source)?;
+        let x = Inputs::of(self, inputs, source)?.finiteness_checked_by_math();
+        let v_st = x.get::<Ix5>("stereo_volume")?;
+        let f_sem = x.get::<Ix4>("semantic_feature")?;
+        let p_st = x.get::<Ix4>("depth_probability")?;
+        let proj = x.get::<Ix3>("projection")?;
+        let g = x.cotangent::<Ix5>("d_volume_3d")?;
         let mut map = TensorMap::new();
-        let out = if inputs.contains_key("d_volume_3d") {
-            let g = view::<Ix5>(
-                inputs,
-                "d_volume_3d",
-                "(N, C_st + C_sem, n_z, n_y, n_x)",
-                source,
-            )?;
+        let out = if let Some(g) = g {
             // One pass over the inputs' checks for both directions (same bits as
             // `forward` then `backward`).
             let (out, grads) = forward_backward(
@@ -211,37 +196,19 @@ impl Op for VoxelResampleOp {
     ) -> Result<Option<F32Judgement>> {
         let source = "float32 model";
         let p: VoxelResampleParams = parse_params(params, source)?;
-        let inputs = views_of(inputs);
-        let v_st = view::<Ix5>(
-            &inputs,
-            "stereo_volume",
-            "(N, C_st, D_st, H_st, W_st)",
-            source,
-        )?;
-        let f_sem = view::<Ix4>(
-            &inputs,
-            "semantic_feature",
-            "(N, C_sem, H_sem, W_sem)",
-            source,
-        )?;
-        let p_st = view::<Ix4>(&inputs, "depth_probability", "(N, D_p, H_p, W_p)", source)?;
-        let proj = view::<Ix3>(&inputs, "projection", "(N, 3, 4)", source)?;
-        let g = match inputs.contains_key("d_volume_3d") {
-            true => Some(view::<Ix5>(
-                &inputs,
-                "d_volume_3d",
-                "(N, C_st + C_sem, n_z, n_y, n_x)",
-                source,
-            )?),
-            false => None,
-        };
+        let x = Inputs::of(self, inputs, source)?.finiteness_checked_by_math();
+        let v_st = x.get::<Ix5>("stereo_volume")?;
+        let f_sem = x.get::<Ix4>("semantic_feature")?;
+        let p_st = x.get::<Ix4>("depth_probability")?;
+        let proj = x.get::<Ix3>("projection")?;
+        let g = x.cotangent::<Ix5>("d_volume_3d")?;
         Ok(Some(f32_model::judge(
             &p,
             v_st.view(),
             f_sem.view(),
             p_st.view(),
             proj.view(),
-            g.as_ref().map(|g| g.view()),
+            g,
         )))
     }
     fn example_inputs(

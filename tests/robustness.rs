@@ -118,9 +118,13 @@ fn broken_inputs_are_errors_not_panics() {
                     m.remove(name);
                     variants.push((format!("without {name}"), m));
                 }
-                // One more axis.
+                // One more axis (for a scalar two: shape (1,) is a legal way to give a
+                // scalar, see `a_scalar_may_be_given_as_a_one_element_vector`).
                 let mut shape = tensor.shape().to_vec();
                 shape.insert(0, 1);
+                if tensor.ndim() == 0 {
+                    shape.insert(0, 1);
+                }
                 let mut m = inputs.clone();
                 m.insert(
                     name.clone(),
@@ -249,20 +253,29 @@ fn a_scalar_may_be_given_as_a_one_element_vector() {
             panic!("{}: the small inputs fail", op.name());
         };
         for (name, t) in &inputs {
-            if t.ndim() != 0 || matches!(op.name(), "loss-2d" | "imitation" | "imitation-adapter")
-            {
+            if t.ndim() != 0 || matches!(op.name(), "loss-2d" | "imitation" | "imitation-adapter") {
                 continue;
             }
             let mut m = inputs.clone();
-            m.insert(name.clone(), t.clone().into_shape_clone(IxDyn(&[1])).unwrap());
+            m.insert(
+                name.clone(),
+                t.clone().into_shape_clone(IxDyn(&[1])).unwrap(),
+            );
             let got = op
                 .run(&params, &m, "scalar as (1,)")
                 .unwrap_or_else(|e| panic!("{}: {name} as shape (1,): {e}", op.name()));
             assert_eq!(got, expected, "{}: {name} as shape (1,)", op.name());
             let mut m = inputs.clone();
             m.insert(name.clone(), ArrayD::from_elem(IxDyn(&[2]), t[[]]));
-            let e = op.run(&params, &m, "scalar as (2,)").unwrap_err().to_string();
-            assert!(e.contains(name.as_str()) && e.contains("scalar"), "{}: {e}", op.name());
+            let e = op
+                .run(&params, &m, "scalar as (2,)")
+                .unwrap_err()
+                .to_string();
+            assert!(
+                e.contains(name.as_str()) && e.contains("scalar"),
+                "{}: {e}",
+                op.name()
+            );
             checked += 1;
         }
     }

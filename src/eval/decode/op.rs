@@ -126,25 +126,17 @@ impl Op for DecodeDetectionsOp {
         let codes = x.get::<Ix2>("box_codes")?;
         let dir = x.get::<Ix2>("dir_logits")?;
         let cls = x.get::<Ix2>("cls_logits")?;
-        let n = anchors.nrows();
-        if codes.shape() != [n, 7] {
-            return Err(crate::Error::shape(
-                "box_codes",
-                format!("(N, 7) with N = {n}"),
-                codes.shape(),
-            ));
-        }
-        if dir.shape() != [n, p.num_dir_bins] {
+        if dir.ncols() != p.num_dir_bins {
             return Err(crate::Error::shape(
                 "dir_logits",
-                format!("(N, n_bins) = ({n}, {})", p.num_dir_bins),
+                format!("n_bins = num_dir_bins = {}", p.num_dir_bins),
                 dir.shape(),
             ));
         }
-        if cls.nrows() != n || cls.ncols() == 0 {
+        if cls.ncols() == 0 {
             return Err(crate::Error::shape(
                 "cls_logits",
-                format!("(N, C) with N = {n}, C >= 1"),
+                "at least one class (C >= 1)",
                 cls.shape(),
             ));
         }
@@ -161,20 +153,6 @@ impl Op for DecodeDetectionsOp {
         if inputs.contains_key("d_boxes") || inputs.contains_key("d_scores") {
             let db = x.get::<Ix2>("d_boxes")?;
             let ds = x.get::<Ix2>("d_scores")?;
-            if db.shape() != [n, 7] {
-                return Err(crate::Error::shape(
-                    "d_boxes",
-                    format!("(N, 7) with N = {n}"),
-                    db.shape(),
-                ));
-            }
-            if ds.shape() != cls.shape() {
-                return Err(crate::Error::shape(
-                    "d_scores",
-                    format!("(N, C) = {:?}, like cls_logits", cls.shape()),
-                    ds.shape(),
-                ));
-            }
             let ds_flat: Vec<f64> = ds.iter().copied().collect();
             let (d_codes, d_cls) =
                 decode_detections_backward(&p, codes.view(), &a, &d.scores, db.view(), &ds_flat)?;

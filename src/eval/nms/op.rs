@@ -91,10 +91,10 @@ impl Op for NmsBevOp {
         let x = Inputs::of(self, inputs, source)?;
         let rows = x.get::<Ix2>("boxes")?;
         let scores = x.get::<Ix2>("scores")?;
-        if scores.nrows() != rows.nrows() || scores.ncols() == 0 {
+        if scores.ncols() == 0 {
             return Err(crate::Error::shape(
                 "scores",
-                format!("(N, C) with N = {} and C >= 1", rows.nrows()),
+                "at least one class (C >= 1)",
                 scores.shape(),
             ));
         }

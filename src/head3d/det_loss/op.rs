@@ -122,7 +122,7 @@ impl Op for DetLossOp {
         if cls.shape()[2] != n_c {
             return Err(Error::shape(
                 "cls_logits",
-                format!("(B, A, K) with K = {n_c}, the anchors' class count"),
+                format!("K = {n_c}, the anchors' class count"),
                 cls.shape(),
             ));
         }

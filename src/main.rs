@@ -308,7 +308,10 @@ fn read_inputs(
     inputs: Option<PathBuf>,
 ) -> liga_ref::Result<(liga_ref::tensor::TensorMap, String)> {
     match inputs {
-        Some(path) => Ok((npz::read_npz(&path)?, path.display().to_string())),
+        Some(path) => Ok((
+            npz::read_npz_for(&path, op.tensors())?,
+            path.display().to_string(),
+        )),
         None if reads_no_tensors(op) => Ok((Default::default(), "no inputs".to_string())),
         None => Err(Error::param(
             "inputs",
@@ -439,8 +442,9 @@ fn run_command(cli: Cli) -> liga_ref::Result<Verdict> {
             } else {
                 npz::Durability::Atomic
             };
-            npz::write_arrays(
+            npz::write_results(
                 &out,
+                op.tensors(),
                 chosen.iter().map(|&name| (name, &results[name])),
                 durability,
             )?;

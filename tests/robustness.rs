@@ -6,7 +6,7 @@ use std::panic::{catch_unwind, AssertUnwindSafe};
 
 use liga_ref::fixtures::tensors_from_json;
 use liga_ref::profile::Profile;
-use liga_ref::registry::{self, ExampleSize, Op, Role};
+use liga_ref::registry::{self, ElementKind, ExampleSize, Op, Role};
 use liga_ref::tensor::TensorMap;
 use ndarray::{ArrayD, IxDyn};
 
@@ -81,6 +81,22 @@ fn example_inputs_run_cleanly_in_both_profiles() {
                     op.name()
                 );
             }
+            // The table's element kinds hold: what it calls integer or mask is integral
+            // (what `liga-ref run` writes as int64), a mask is 0 or 1.
+            for (name, t) in inputs.iter().chain(&out) {
+                let kind = op.tensors().iter().find(|d| d.name == name).map(|d| d.kind);
+                let ok = |v: f64| match kind {
+                    Some(ElementKind::Integer) => v.fract() == 0.0,
+                    Some(ElementKind::Mask) => v == 0.0 || v == 1.0,
+                    _ => true,
+                };
+                assert!(
+                    t.iter().all(|&v| ok(v)),
+                    "{} ({profile}): {name} is a {:?} tensor but holds other values",
+                    op.name(),
+                    kind
+                );
+            }
         }
     }
 }
@@ -102,9 +118,13 @@ fn broken_inputs_are_errors_not_panics() {
                     m.remove(name);
                     variants.push((format!("without {name}"), m));
                 }
-                // One more axis.
+                // One more axis (for a scalar two: shape (1,) is a legal way to give a
+                // scalar, see `a_scalar_may_be_given_as_a_one_element_vector`).
                 let mut shape = tensor.shape().to_vec();
                 shape.insert(0, 1);
+                if tensor.ndim() == 0 {
+                    shape.insert(0, 1);
+                }
                 let mut m = inputs.clone();
                 m.insert(
                     name.clone(),
@@ -316,4 +336,46 @@ fn parameter_probe_never_yields_non_finite_results() {
     assert!(runs > 1500, "only {runs} probe runs");
     assert!(refused > 0, "no probe run was refused");
     eprintln!("parameter probe: {runs} runs, {refused} refused with a parameter error");
+}
+
+/// A rank-0 tensor given as a one-element vector (what NumPy's `ascontiguousarray`
+/// makes of a scalar) is read as the scalar, by every op that reads its inputs through
+/// its table (`registry::Inputs`): the results are bit for bit those of the rank-0
+/// input. A two-element vector stays an error.
+#[test]
+fn a_scalar_may_be_given_as_a_one_element_vector() {
+    let mut checked = 0;
+    for op in registry::all() {
+        let (params, inputs) = small_inputs_for(op, Profile::Upstream);
+        let Ok(expected) = op.run(&params, &inputs, "scalar") else {
+            panic!("{}: the small inputs fail", op.name());
+        };
+        for (name, t) in &inputs {
+            if t.ndim() != 0 || matches!(op.name(), "loss-2d" | "imitation" | "imitation-adapter") {
+                continue;
+            }
+            let mut m = inputs.clone();
+            m.insert(
+                name.clone(),
+                t.clone().into_shape_clone(IxDyn(&[1])).unwrap(),
+            );
+            let got = op
+                .run(&params, &m, "scalar as (1,)")
+                .unwrap_or_else(|e| panic!("{}: {name} as shape (1,): {e}", op.name()));
+            assert_eq!(got, expected, "{}: {name} as shape (1,)", op.name());
+            let mut m = inputs.clone();
+            m.insert(name.clone(), ArrayD::from_elem(IxDyn(&[2]), t[[]]));
+            let e = op
+                .run(&params, &m, "scalar as (2,)")
+                .unwrap_err()
+                .to_string();
+            assert!(
+                e.contains(name.as_str()) && e.contains("scalar"),
+                "{}: {e}",
+                op.name()
+            );
+            checked += 1;
+        }
+    }
+    assert!(checked >= 10, "only {checked} scalars checked");
 }

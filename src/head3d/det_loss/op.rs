@@ -1,6 +1,6 @@
 //! Registry adapter for `L_det` ([`crate::head3d::det_loss`]).
 
-use ndarray::{Array0, Array1, Array3, ArrayD, Ix0, Ix2, Ix3, Ix5};
+use ndarray::{Array0, Array1, Array3, ArrayD, Ix2, Ix3, Ix5};
 
 use crate::float32::F32Judgement;
 use crate::gradcheck::Tolerance;
@@ -9,9 +9,9 @@ use crate::head3d::det_loss::{backward, forward, DetLossCotangents, DetLossInput
 use crate::head3d::target_assign::op::random_gt;
 use crate::head3d::target_assign::{assign, gt_from_tensors, TargetAssignParams};
 use crate::profile::Profile;
-use crate::registry::{parse_params, reject_unknown_inputs, ExampleSize, Op, OpInfo, TensorDoc};
+use crate::registry::{parse_params, ExampleSize, Inputs, Op, OpInfo, TensorDoc};
 use crate::rng::SeededRng;
-use crate::tensor::{take, to_dyn, TensorMap};
+use crate::tensor::{to_dyn, TensorMap};
 use crate::{Error, Result};
 
 /// `L_det` in the registry.
@@ -45,7 +45,8 @@ const TENSORS: &[TensorDoc] = &[
         "labels",
         "(B, A)",
         "-1 ignored, 0 negative, 1..=K positive (op `target-assign`)",
-    ),
+    )
+    .integer(),
     TensorDoc::fixed_input(
         "box_targets",
         "(B, A, 7)",
@@ -69,12 +70,13 @@ const TENSORS: &[TensorDoc] = &[
     ),
     TensorDoc::output("l_dir", "()", "L_dir, normalised, before lambda_dir"),
     TensorDoc::output("l_det", "()", "L_det = sum of lambda_t L_t (Eq. 5)"),
-    TensorDoc::output("num_pos", "(B)", "positive anchors per sample N_b"),
+    TensorDoc::output("num_pos", "(B)", "positive anchors per sample N_b").integer(),
     TensorDoc::output(
         "dir_targets",
         "(B, A)",
         "direction bin of each positive, -1 elsewhere",
-    ),
+    )
+    .integer(),
     TensorDoc::gradient("d_cls_logits", "(B, A, K)", "d(sum_t d_t L_t)/dx"),
     TensorDoc::gradient("d_box_codes", "(B, A, 7)", "d(sum_t d_t L_t)/d delta_p"),
     TensorDoc::gradient("d_dir_logits", "(B, A, 2)", "d(sum_t d_t L_t)/d logits"),
@@ -109,18 +111,18 @@ impl Op for DetLossOp {
         source: &str,
     ) -> Result<TensorMap> {
         let p: DetLossParams = parse_params(params, source)?;
-        reject_unknown_inputs(self, inputs, source)?;
-        let cls = take::<Ix3>(inputs, "cls_logits", "(B, A, K)", source)?;
-        let codes = take::<Ix3>(inputs, "box_codes", "(B, A, 7)", source)?;
-        let dir = take::<Ix3>(inputs, "dir_logits", "(B, A, 2)", source)?;
-        let anchors = take::<Ix5>(inputs, "anchors", ANCHOR_LAYOUT, source)?;
-        let labels = take::<Ix2>(inputs, "labels", "(B, A)", source)?;
-        let targets = take::<Ix3>(inputs, "box_targets", "(B, A, 7)", source)?;
+        let xs = Inputs::of(self, inputs, source)?;
+        let cls = xs.get::<Ix3>("cls_logits")?;
+        let codes = xs.get::<Ix3>("box_codes")?;
+        let dir = xs.get::<Ix3>("dir_logits")?;
+        let anchors = xs.get::<Ix5>("anchors")?;
+        let labels = xs.get::<Ix2>("labels")?;
+        let targets = xs.get::<Ix3>("box_targets")?;
         let (flat, n_c, _) = anchors_from_tensor(anchors.view())?;
         if cls.shape()[2] != n_c {
             return Err(Error::shape(
                 "cls_logits",
-                format!("(B, A, K) with K = {n_c}, the anchors' class count"),
+                format!("K = {n_c}, the anchors' class count"),
                 cls.shape(),
             ));
         }
@@ -166,9 +168,7 @@ impl Op for DetLossOp {
         }
         let mut seeds = [0.0; 5];
         for (s, t) in seeds.iter_mut().zip(TERMS) {
-            *s = *take::<Ix0>(inputs, &format!("d_{t}"), "()", source)?
-                .first()
-                .expect("scalar");
+            *s = xs.scalar(&format!("d_{t}"))?;
         }
         let d = DetLossCotangents {
             d_l_cls: seeds[0],
@@ -234,14 +234,15 @@ impl Op for DetLossOp {
         results: &TensorMap,
     ) -> Result<Option<F32Judgement>> {
         let source = "float32 model";
+        let xs = Inputs::of(self, inputs, source)?;
         let p: DetLossParams = parse_params(params, source)?;
         p.validate()?;
-        let cls = take::<Ix3>(inputs, "cls_logits", "(B, A, K)", source)?;
-        let codes = take::<Ix3>(inputs, "box_codes", "(B, A, 7)", source)?;
-        let dir = take::<Ix3>(inputs, "dir_logits", "(B, A, 2)", source)?;
-        let anchors = take::<Ix5>(inputs, "anchors", ANCHOR_LAYOUT, source)?;
-        let labels = take::<Ix2>(inputs, "labels", "(B, A)", source)?;
-        let targets = take::<Ix3>(inputs, "box_targets", "(B, A, 7)", source)?;
+        let cls = xs.get::<Ix3>("cls_logits")?;
+        let codes = xs.get::<Ix3>("box_codes")?;
+        let dir = xs.get::<Ix3>("dir_logits")?;
+        let anchors = xs.get::<Ix5>("anchors")?;
+        let labels = xs.get::<Ix2>("labels")?;
+        let targets = xs.get::<Ix3>("box_targets")?;
         let (flat, _, _) = anchors_from_tensor(anchors.view())?;
         let x = DetLossInputs {
             cls_logits: cls.view(),
@@ -257,7 +258,7 @@ impl Op for DetLossOp {
         let d = if results.contains_key("d_box_codes") {
             let mut s = [0.0; 5];
             for (v, t) in s.iter_mut().zip(TERMS) {
-                *v = take::<Ix0>(inputs, &format!("d_{t}"), "()", source)?[()];
+                *v = xs.scalar(&format!("d_{t}"))?;
             }
             Some(DetLossCotangents {
                 d_l_cls: s[0],

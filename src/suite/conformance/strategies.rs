@@ -32,6 +32,15 @@ use proptest::collection::vec;
 use proptest::prelude::*;
 use proptest::test_runner::{Config, RngAlgorithm, TestRng, TestRunner};
 
+mod imitation;
+mod volume;
+
+pub use imitation::{
+    ImitationAdapterStrategy, ImitationMaskStrategy, ImitationScaleUpdateStrategy,
+    ImitationStrategy,
+};
+pub use volume::{BevStrategy, ProbVolumeStrategy, VoxelResampleStrategy};
+
 use super::Sizes;
 use crate::depth_loss::{DepthLossParams, Target};
 use crate::plane_sweep::PlaneSweepParams;
@@ -75,6 +84,13 @@ pub trait OpStrategy: Sync {
 /// Every op's strategy, in registry order.
 pub static STRATEGIES: &[&dyn OpStrategy] = &[
     &PlaneSweepStrategy,
+    &ProbVolumeStrategy,
+    &VoxelResampleStrategy,
+    &BevStrategy,
+    &ImitationAdapterStrategy,
+    &ImitationMaskStrategy,
+    &ImitationStrategy,
+    &ImitationScaleUpdateStrategy,
     &DepthLossStrategy,
     &Iou3dElementwiseStrategy,
     &BoxEncodeStrategy,
@@ -153,6 +169,39 @@ pub fn runner(seed: u64) -> TestRunner {
     )
 }
 
+/// A tensor of `shape` whose elements are each either a multiple of 1/4 in
+/// `[lo, hi]` (ties, zeros and the range's ends, exact in f64) or uniform in
+/// `[lo, hi)`; shrinking moves elements to quarter steps, then towards `lo`. `lo` and
+/// `hi` must be multiples of 1/4.
+pub fn values(shape: Vec<usize>, lo: f64, hi: f64) -> impl Strategy<Value = ArrayD<f64>> {
+    let len = shape.iter().product::<usize>();
+    vec(value(lo, hi), len).prop_map(move |data| {
+        ArrayD::from_shape_vec(ndarray::IxDyn(&shape), data).expect("length matches shape")
+    })
+}
+
+/// One element of [`values`].
+pub fn value(lo: f64, hi: f64) -> impl Strategy<Value = f64> {
+    let steps = ((hi - lo) * 4.0).floor() as u32;
+    prop_oneof![
+        (0..=steps).prop_map(move |k| lo + f64::from(k) * 0.25),
+        (lo..hi),
+    ]
+}
+
+/// A [`TensorMap`] of named tensors.
+pub fn map_of<const K: usize>(tensors: [(&str, ArrayD<f64>); K]) -> TensorMap {
+    tensors
+        .into_iter()
+        .map(|(k, v)| (k.to_string(), v))
+        .collect()
+}
+
+/// A 0-d tensor.
+pub fn scalar(v: f64) -> ArrayD<f64> {
+    ndarray::arr0(v).into_dyn()
+}
+
 /// Either profile.
 pub fn profile() -> impl Strategy<Value = Profile> {
     prop_oneof![Just(Profile::Paper), Just(Profile::Upstream)]
@@ -166,7 +215,7 @@ pub fn tensor(shape: Vec<usize>, lo: f64, hi: f64) -> impl Strategy<Value = Arra
     })
 }
 
-fn params_json<T: serde::Serialize>(p: &T) -> serde_json::Value {
+pub(crate) fn params_json<T: serde::Serialize>(p: &T) -> serde_json::Value {
     serde_json::to_value(p).expect("params serialize")
 }
 
@@ -398,7 +447,7 @@ impl OpStrategy for BoxEncodeStrategy {
 
 /// Checks that `params` parse and validate as `op`'s parameters, by running the op's
 /// own example-input generator on them (it parses and validates first).
-fn check_params(op: &str, params: &serde_json::Value) -> Result<()> {
+pub(crate) fn check_params(op: &str, params: &serde_json::Value) -> Result<()> {
     crate::registry::by_name(op)?
         .example_inputs(params, crate::registry::ExampleSize::Toy, 0, false)
         .map(|_| ())

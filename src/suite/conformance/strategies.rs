@@ -32,9 +32,11 @@ use proptest::collection::vec;
 use proptest::prelude::*;
 use proptest::test_runner::{Config, RngAlgorithm, TestRng, TestRunner};
 
+mod head2d;
 mod imitation;
 mod volume;
 
+pub use head2d::{Anchors2dStrategy, Assign2dStrategy, Loss2dStrategy, Targets2dStrategy};
 pub use imitation::{
     ImitationAdapterStrategy, ImitationMaskStrategy, ImitationScaleUpdateStrategy,
     ImitationStrategy,
@@ -91,6 +93,10 @@ pub static STRATEGIES: &[&dyn OpStrategy] = &[
     &ImitationMaskStrategy,
     &ImitationStrategy,
     &ImitationScaleUpdateStrategy,
+    &Targets2dStrategy,
+    &Anchors2dStrategy,
+    &Assign2dStrategy,
+    &Loss2dStrategy,
     &DepthLossStrategy,
     &Iou3dElementwiseStrategy,
     &BoxEncodeStrategy,

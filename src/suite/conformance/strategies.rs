@@ -32,10 +32,14 @@ use proptest::collection::vec;
 use proptest::prelude::*;
 use proptest::test_runner::{Config, RngAlgorithm, TestRng, TestRunner};
 
+mod boxes;
+mod depth;
 mod head2d;
 mod imitation;
 mod volume;
 
+pub use self::boxes::{BoxDecodeStrategy, Iou3dPairwiseStrategy, IouLossStrategy};
+pub use depth::{DepthEstimateStrategy, DepthMetricsStrategy};
 pub use head2d::{Anchors2dStrategy, Assign2dStrategy, Loss2dStrategy, Targets2dStrategy};
 pub use imitation::{
     ImitationAdapterStrategy, ImitationMaskStrategy, ImitationScaleUpdateStrategy,
@@ -98,8 +102,13 @@ pub static STRATEGIES: &[&dyn OpStrategy] = &[
     &Assign2dStrategy,
     &Loss2dStrategy,
     &DepthLossStrategy,
+    &DepthEstimateStrategy,
+    &DepthMetricsStrategy,
     &Iou3dElementwiseStrategy,
+    &IouLossStrategy,
     &BoxEncodeStrategy,
+    &BoxDecodeStrategy,
+    &Iou3dPairwiseStrategy,
 ];
 
 /// The strategy of the op called `name` (CLI name or id).
@@ -351,7 +360,7 @@ impl OpStrategy for DepthLossStrategy {
 }
 
 /// A box `(x, y, z, dx, dy, dz, heading)` near the origin with extents in [0.5, 3).
-fn a_box() -> impl Strategy<Value = [f64; 7]> {
+pub(crate) fn a_box() -> impl Strategy<Value = [f64; 7]> {
     (
         -2.0..2.0f64,
         -2.0..2.0f64,
@@ -366,7 +375,7 @@ fn a_box() -> impl Strategy<Value = [f64; 7]> {
 
 /// A second box for `a`: independent, identical, moved by exactly its length along
 /// its heading's x (touching when unrotated), or far away (disjoint).
-fn a_partner(a: [f64; 7]) -> impl Strategy<Value = [f64; 7]> {
+pub(crate) fn a_partner(a: [f64; 7]) -> impl Strategy<Value = [f64; 7]> {
     prop_oneof![
         a_box(),
         Just(a),
@@ -375,7 +384,7 @@ fn a_partner(a: [f64; 7]) -> impl Strategy<Value = [f64; 7]> {
     ]
 }
 
-fn boxes(rows: Vec<[f64; 7]>) -> ArrayD<f64> {
+pub(crate) fn boxes(rows: Vec<[f64; 7]>) -> ArrayD<f64> {
     let n = rows.len();
     ArrayD::from_shape_vec(
         ndarray::IxDyn(&[n, 7]),

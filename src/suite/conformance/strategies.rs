@@ -35,12 +35,17 @@ use proptest::test_runner::{Config, RngAlgorithm, TestRng, TestRunner};
 mod boxes;
 mod depth;
 mod head2d;
+mod head3d;
 mod imitation;
 mod volume;
 
 pub use self::boxes::{BoxDecodeStrategy, Iou3dPairwiseStrategy, IouLossStrategy};
 pub use depth::{DepthEstimateStrategy, DepthMetricsStrategy};
 pub use head2d::{Anchors2dStrategy, Assign2dStrategy, Loss2dStrategy, Targets2dStrategy};
+pub use head3d::{
+    AnchorsStrategy, DecodeDetectionsStrategy, DetLossStrategy, KittiEvalStrategy, NmsBevStrategy,
+    TargetAssignStrategy, TotalLossStrategy,
+};
 pub use imitation::{
     ImitationAdapterStrategy, ImitationMaskStrategy, ImitationScaleUpdateStrategy,
     ImitationStrategy,
@@ -104,11 +109,18 @@ pub static STRATEGIES: &[&dyn OpStrategy] = &[
     &DepthLossStrategy,
     &DepthEstimateStrategy,
     &DepthMetricsStrategy,
-    &Iou3dElementwiseStrategy,
-    &IouLossStrategy,
     &BoxEncodeStrategy,
     &BoxDecodeStrategy,
     &Iou3dPairwiseStrategy,
+    &Iou3dElementwiseStrategy,
+    &IouLossStrategy,
+    &AnchorsStrategy,
+    &TargetAssignStrategy,
+    &DetLossStrategy,
+    &TotalLossStrategy,
+    &DecodeDetectionsStrategy,
+    &NmsBevStrategy,
+    &KittiEvalStrategy,
 ];
 
 /// The strategy of the op called `name` (CLI name or id).

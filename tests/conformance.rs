@@ -141,3 +141,295 @@ fn every_strategy_generates_valid_cases_for_both_profiles() {
         assert!(seen[0] && seen[1], "{}: both profiles", s.op());
     }
 }
+
+// ---------------------------------------------------------------- the one driver (issue 21)
+
+use liga_ref::conformance::{check, CheckReport, Precision, Sizes};
+use liga_ref::tensor::TensorMap;
+
+/// Every result rounded to float32 and back (a float32 implementation's best).
+fn rounded(map: TensorMap) -> TensorMap {
+    map.into_iter()
+        .map(|(k, v)| (k, v.mapv(|x| x as f32 as f64)))
+        .collect()
+}
+
+fn options(precision: Precision, golden: bool, random: u32, seed: u64) -> CheckOptions {
+    CheckOptions {
+        precision,
+        golden,
+        random,
+        seed,
+        ..CheckOptions::default()
+    }
+}
+
+fn run_check(
+    op: &str,
+    options: &CheckOptions,
+    mut f: impl FnMut(&serde_json::Value, &TensorMap) -> liga_ref::Result<TensorMap>,
+) -> CheckReport {
+    check(op, &mut f, options).unwrap()
+}
+
+#[test]
+fn every_op_has_a_strategy() {
+    for op in registry::all() {
+        assert!(
+            STRATEGIES.iter().any(|s| s.op() == op.name()),
+            "{} has no strategy",
+            op.name()
+        );
+    }
+    assert_eq!(STRATEGIES.len(), registry::all().len());
+}
+
+#[test]
+fn the_oracle_passes_check_for_every_op_in_f64_and_rounded_to_f32_in_f32() {
+    for op in registry::all() {
+        let oracle = |p: &serde_json::Value, x: &TensorMap| op.run(p, x, "oracle");
+        let r = run_check(op.name(), &options(Precision::F64, true, 40, 1), oracle);
+        assert!(r.passed(), "{}", r.render());
+        assert_eq!(r.random_cases, 40);
+        // depth-metrics: its parameters decide (counts and medians), a rounded result can
+        // cross them; tests/float32.rs leaves it out of the rounded-oracle check too.
+        if op.name() == "depth-metrics" {
+            continue;
+        }
+        let r = run_check(op.name(), &options(Precision::F32, true, 40, 1), |p, x| {
+            oracle(p, x).map(rounded)
+        });
+        assert!(r.passed(), "{}", r.render());
+    }
+}
+
+/// Eq. 2 with a half-pixel shift in u (the candidate adds 0.5 px to every projected u:
+/// `P[0] += 0.5 P[2]`, an align-corners confusion).
+fn voxel_half_pixel_shift(p: &serde_json::Value, x: &TensorMap) -> liga_ref::Result<TensorMap> {
+    let mut x = x.clone();
+    let proj = x.get_mut("projection").unwrap();
+    for b in 0..proj.shape()[0] {
+        for c in 0..4 {
+            let h = proj[[b, 2, c]];
+            proj[[b, 0, c]] += 0.5 * h;
+        }
+    }
+    by_name("voxel-resample").unwrap().run(p, &x, "shifted")
+}
+
+#[test]
+fn a_half_pixel_shift_in_eq2_is_caught_and_shrunk_in_both_precisions() {
+    for precision in [Precision::F64, Precision::F32] {
+        let r = run_check(
+            "voxel-resample",
+            &options(precision, true, 100, 0),
+            voxel_half_pixel_shift,
+        );
+        assert!(!r.passed());
+        assert!(!r.golden.as_ref().unwrap().all_passed());
+        let f = r.failure.as_ref().expect("a random case fails");
+        let shapes = f.shapes();
+        // Shrunk to one sample and one channel per tensor.
+        assert_eq!(shapes["stereo_volume"][..2], [1, 1], "{}", r.render());
+        assert_eq!(shapes["semantic_feature"][..2], [1, 1], "{}", r.render());
+        assert!(f.size() <= 200, "not small: {}", r.render());
+        let text = r.render();
+        assert!(text.contains("volume_3d"), "{text}");
+        assert!(text.contains(&format!("seed {}", f.seed)), "{text}");
+    }
+}
+
+#[test]
+fn a_sign_flip_in_the_depth_loss_gradient_is_caught_and_shrunk() {
+    let op = by_name("depth-loss").unwrap();
+    let r = run_check(
+        "depth-loss",
+        &options(Precision::F64, true, 100, 0),
+        |p, x| {
+            let mut out = op.run(p, x, "flipped")?;
+            if let Some(g) = out.get_mut("d_cost") {
+                g.mapv_inplace(|v| -v);
+            }
+            Ok(out)
+        },
+    );
+    assert!(!r.passed());
+    let f = r.failure.as_ref().unwrap();
+    // One sample of one pixel, the fewest levels the strategy draws.
+    assert_eq!(f.shapes()["cost"], vec![1, 2, 1, 1], "{}", r.render());
+    assert!(
+        f.reasons.iter().any(|s| s.contains("d_cost")),
+        "{:?}",
+        f.reasons
+    );
+}
+
+/// NMS with the wrong tie rule: equal scores visited from the highest index down (an
+/// unstable sort), by running the oracle on the boxes in reverse order.
+fn nms_reversed_ties(p: &serde_json::Value, x: &TensorMap) -> liga_ref::Result<TensorMap> {
+    let n = x["boxes"].shape()[0];
+    let rev: Vec<usize> = (0..n).rev().collect();
+    let mut y = TensorMap::new();
+    for name in ["boxes", "scores"] {
+        y.insert(name.into(), x[name].select(ndarray::Axis(0), &rev));
+    }
+    let mut out = by_name("nms-bev").unwrap().run(p, &y, "reversed")?;
+    out.get_mut("kept_index")
+        .unwrap()
+        .mapv_inplace(|i| (n - 1) as f64 - i);
+    Ok(out)
+}
+
+#[test]
+fn the_wrong_tie_rule_in_nms_is_caught_and_shrunk_to_two_boxes() {
+    let r = run_check(
+        "nms-bev",
+        &options(Precision::F64, false, 200, 0),
+        nms_reversed_ties,
+    );
+    let f = r.failure.as_ref().expect("ties are generated");
+    assert_eq!(f.shapes()["boxes"], vec![2, 7], "{}", r.render());
+    assert!(r.golden.is_none());
+}
+
+#[test]
+fn the_failing_seed_reproduces_the_shrunk_case() {
+    let r = run_check(
+        "nms-bev",
+        &options(Precision::F64, false, 200, 0),
+        nms_reversed_ties,
+    );
+    let f = r.failure.unwrap();
+    let again = run_check(
+        "nms-bev",
+        &options(Precision::F64, false, 1, f.seed),
+        nms_reversed_ties,
+    );
+    let g = again.failure.unwrap();
+    assert_eq!((g.seed, g.case_index), (f.seed, 0));
+    assert_eq!(g.inputs, f.inputs);
+    assert_eq!(g.reasons, f.reasons);
+}
+
+#[test]
+fn bad_candidates_fail_naming_the_case_and_the_problem() {
+    let op = by_name("iou3d-elementwise").unwrap();
+    let oracle = |p: &serde_json::Value, x: &TensorMap| op.run(p, x, "oracle");
+    type Bad = Box<dyn Fn(TensorMap) -> liga_ref::Result<TensorMap>>;
+    let cases: Vec<(&str, Bad)> = vec![
+        (
+            "the candidate returned an error: bad input",
+            Box::new(|_| Err(liga_ref::Error::param("x", "oops"))),
+        ),
+        (
+            "missing from the candidate's results",
+            Box::new(|mut m| {
+                m.remove("iou");
+                Ok(m)
+            }),
+        ),
+        (
+            "has no result of that name",
+            Box::new(|mut m| {
+                let v = m.remove("iou").unwrap();
+                m.insert("iuo".into(), v);
+                Ok(m)
+            }),
+        ),
+        (
+            "where [",
+            Box::new(|mut m| {
+                m.insert("iou".into(), ndarray::ArrayD::zeros(ndarray::IxDyn(&[9])));
+                Ok(m)
+            }),
+        ),
+        (
+            "got NaN",
+            Box::new(|mut m| {
+                m.get_mut("iou").unwrap().fill(f64::NAN);
+                Ok(m)
+            }),
+        ),
+        ("the candidate panicked", Box::new(|_| panic!("boom"))),
+    ];
+    for (expect, bad) in cases {
+        for precision in [Precision::F64, Precision::F32] {
+            let r = run_check(
+                "iou3d-elementwise",
+                &options(precision, true, 20, 0),
+                |p, x| bad(oracle(p, x)?),
+            );
+            assert!(!r.passed(), "{expect}");
+            let text = r.render();
+            let golden = r.golden.as_ref().unwrap();
+            assert_eq!(golden.passed, 0, "{text}");
+            assert!(text.contains("FAIL iou3d_elementwise case"), "{text}");
+            let f = r.failure.as_ref().unwrap();
+            let wanted = if expect == "the candidate returned an error: bad input" {
+                "the candidate returned an error"
+            } else {
+                expect
+            };
+            assert!(
+                f.reasons.iter().any(|s| s.contains(wanted)),
+                "{expect}: {:?}",
+                f.reasons
+            );
+            // Nothing depends on the values: shrunk to one pair.
+            assert_eq!(f.shapes()["boxes_a"], vec![1, 7], "{text}");
+        }
+    }
+}
+
+#[test]
+fn fixed_params_and_one_profile_restrict_both_halves() {
+    let op = by_name("plane-sweep").unwrap();
+    let fixed = serde_json::json!({"depth_bins": {"count": 3}});
+    let mut seen = 0;
+    let r = run_check(
+        "plane-sweep",
+        &CheckOptions {
+            profile: Some(liga_ref::profile::Profile::Upstream),
+            params: Some(fixed),
+            random: 30,
+            sizes: Sizes { scale: 2 },
+            ..CheckOptions::default()
+        },
+        |p, x| {
+            assert_eq!(p["profile"], "upstream");
+            assert_eq!(p["depth_bins"]["count"], 3);
+            seen += 1;
+            op.run(p, x, "oracle")
+        },
+    );
+    assert!(r.passed(), "{}", r.render());
+    assert!(seen >= 30);
+}
+
+#[test]
+fn float32_results_fail_in_f64_mode_and_pass_in_f32_mode() {
+    let op = by_name("plane-sweep").unwrap();
+    let f32_oracle = |p: &serde_json::Value, x: &TensorMap| op.run(p, x, "o").map(rounded);
+    let r = run_check(
+        "plane-sweep",
+        &options(Precision::F64, true, 50, 0),
+        f32_oracle,
+    );
+    assert!(!r.passed());
+    let r = run_check(
+        "plane-sweep",
+        &options(Precision::F32, true, 50, 0),
+        f32_oracle,
+    );
+    assert!(r.passed(), "{}", r.render());
+    assert!(check(
+        "plane-sweep",
+        &mut |_: &serde_json::Value, _: &TensorMap| Ok(TensorMap::new()),
+        &CheckOptions {
+            precision: Precision::F32,
+            tolerance_scale: 10.0,
+            ..CheckOptions::default()
+        }
+    )
+    .is_err());
+}

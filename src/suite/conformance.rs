@@ -748,12 +748,15 @@ pub fn check(
                     Ok(Err(reasons)) => Some(reasons),
                     _ => None,
                 };
+                // A failing case is accepted only if it is no larger than the best so
+                // far: proptest regenerates inner draws when an outer one simplifies,
+                // which can make shapes grow.
                 let more = match failing {
-                    Some(reasons) => {
+                    Some(reasons) if case_size(&case) <= case_size(&best.0) => {
                         best = (case, reasons);
                         tree.simplify()
                     }
-                    None => tree.complicate(),
+                    _ => tree.complicate(),
                 };
                 if !more {
                     break;
@@ -779,6 +782,12 @@ pub fn check(
         break;
     }
     Ok(report)
+}
+
+/// The number of input elements of a random case (cotangents included).
+#[cfg(feature = "conformance")]
+fn case_size(case: &strategies::RandomCase) -> usize {
+    case.inputs.values().map(|t| t.len()).sum()
 }
 
 /// Removes the cotangents (role [`Role::Cotangent`]) from `inputs`.

@@ -1,18 +1,22 @@
 //! A conformance harness for other implementations' own test suites.
 //!
 //! A downstream crate (an optimised, SIMD, GPU or `rayon` version of an op) checks
-//! itself against the oracle from its own `cargo test`, two ways:
+//! itself against the oracle from its own `cargo test`; `liga_ref.testing.check`
+//! (Python) hands a Python function to the same code. `spec/conformance.md` states the
+//! rules.
 //!
-//! * **Golden cases**: [`golden_cases`] yields an op's fixture cases as typed values
-//!   ([`GoldenCase`]: parameters, inputs, cotangents, expected outputs and gradients,
-//!   tolerances, flags), built by the same generator as `fixtures/`; [`check_golden`]
-//!   hands each to a candidate closure and judges the results into the same
-//!   [`OpReport`] as `liga-ref verify` (render it with [`render_reports`]).
-//! * **Differential testing** (cargo feature `conformance`): [`strategies`] gives
-//!   proptest strategies of valid random parameters and inputs per op (shapes, edge
-//!   positions, both profiles); [`check_against_oracle`] runs the oracle and the
-//!   candidate on one such case, so that proptest checks thousands of cases and
-//!   shrinks a failure to a minimal one.
+//! * **The one driver**, [`check`] (cargo feature `conformance`): the golden cases,
+//!   then seeded random cases drawn by the op's strategy ([`strategies`]), each judged
+//!   against the oracle in f64 or by the op's float32 model ([`CheckOptions`]'s
+//!   `precision`); the first failing random case is shrunk to a small one, reported
+//!   with the seed that reproduces it ([`CheckReport::render`]).
+//! * **Golden cases** alone: [`golden_cases`] yields an op's fixture cases as typed
+//!   values ([`GoldenCase`]: parameters, inputs, cotangents, expected outputs and
+//!   gradients, tolerances, float32 judgement, flags), built by the same generator as
+//!   `fixtures/`; [`check_golden`] hands each to a candidate closure and judges the
+//!   results into the same [`OpReport`] as `liga-ref verify` (render it with
+//!   [`render_reports`]).
+//! * **Judging** one case: [`judge`], the rule both use.
 //!
 //! ```
 //! use liga_ref::conformance::{check_golden, CheckOptions};
@@ -27,9 +31,27 @@
 //! assert!(report.all_passed(), "{}", liga_ref::verify::render_reports(&[report]));
 //! ```
 //!
+//! The driver, for any candidate closure (here the oracle rounded to float32, judged
+//! by the float32 model):
+//!
+//! ```
+//! use liga_ref::conformance::{check, CheckOptions, Precision};
+//! use liga_ref::tensor::TensorMap;
+//!
+//! let op = liga_ref::registry::by_name("depth-loss").unwrap();
+//! let mut candidate = |params: &serde_json::Value, inputs: &TensorMap| {
+//!     let out = op.run(params, inputs, "candidate")?;
+//!     Ok(out.into_iter().map(|(k, v)| (k, v.mapv(|x| x as f32 as f64))).collect())
+//! };
+//! let options = CheckOptions { precision: Precision::F32, random: 20, ..Default::default() };
+//! let report = check("depth-loss", &mut candidate, &options).unwrap();
+//! assert!(report.passed(), "{}", report.render());
+//! ```
+//!
 //! The candidate returns its results named as the oracle's (`liga-ref list`): every
-//! output and, when the case has cotangents, every gradient. An `Err` from the
-//! candidate fails that case with the error's message; it does not stop the check.
+//! output and, when the case has cotangents, every gradient. An `Err` (or a panic)
+//! from the candidate fails that case with the error's message; it does not stop the
+//! check.
 
 #[cfg(feature = "conformance")]
 pub mod strategies;

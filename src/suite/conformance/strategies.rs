@@ -32,6 +32,26 @@ use proptest::collection::vec;
 use proptest::prelude::*;
 use proptest::test_runner::{Config, RngAlgorithm, TestRng, TestRunner};
 
+mod boxes;
+mod depth;
+mod head2d;
+mod head3d;
+mod imitation;
+mod volume;
+
+pub use self::boxes::{BoxDecodeStrategy, Iou3dPairwiseStrategy, IouLossStrategy};
+pub use depth::{DepthEstimateStrategy, DepthMetricsStrategy};
+pub use head2d::{Anchors2dStrategy, Assign2dStrategy, Loss2dStrategy, Targets2dStrategy};
+pub use head3d::{
+    AnchorsStrategy, DecodeDetectionsStrategy, DetLossStrategy, KittiEvalStrategy, NmsBevStrategy,
+    TargetAssignStrategy, TotalLossStrategy,
+};
+pub use imitation::{
+    ImitationAdapterStrategy, ImitationMaskStrategy, ImitationScaleUpdateStrategy,
+    ImitationStrategy,
+};
+pub use volume::{BevStrategy, ProbVolumeStrategy, VoxelResampleStrategy};
+
 use super::Sizes;
 use crate::depth_loss::{DepthLossParams, Target};
 use crate::plane_sweep::PlaneSweepParams;
@@ -75,9 +95,32 @@ pub trait OpStrategy: Sync {
 /// Every op's strategy, in registry order.
 pub static STRATEGIES: &[&dyn OpStrategy] = &[
     &PlaneSweepStrategy,
+    &ProbVolumeStrategy,
+    &VoxelResampleStrategy,
+    &BevStrategy,
+    &ImitationAdapterStrategy,
+    &ImitationMaskStrategy,
+    &ImitationStrategy,
+    &ImitationScaleUpdateStrategy,
+    &Targets2dStrategy,
+    &Anchors2dStrategy,
+    &Assign2dStrategy,
+    &Loss2dStrategy,
     &DepthLossStrategy,
-    &Iou3dElementwiseStrategy,
+    &DepthEstimateStrategy,
+    &DepthMetricsStrategy,
     &BoxEncodeStrategy,
+    &BoxDecodeStrategy,
+    &Iou3dPairwiseStrategy,
+    &Iou3dElementwiseStrategy,
+    &IouLossStrategy,
+    &AnchorsStrategy,
+    &TargetAssignStrategy,
+    &DetLossStrategy,
+    &TotalLossStrategy,
+    &DecodeDetectionsStrategy,
+    &NmsBevStrategy,
+    &KittiEvalStrategy,
 ];
 
 /// The strategy of the op called `name` (CLI name or id).
@@ -153,6 +196,39 @@ pub fn runner(seed: u64) -> TestRunner {
     )
 }
 
+/// A tensor of `shape` whose elements are each either a multiple of 1/4 in
+/// `[lo, hi]` (ties, zeros and the range's ends, exact in f64) or uniform in
+/// `[lo, hi)`; shrinking moves elements to quarter steps, then towards `lo`. `lo` and
+/// `hi` must be multiples of 1/4.
+pub fn values(shape: Vec<usize>, lo: f64, hi: f64) -> impl Strategy<Value = ArrayD<f64>> {
+    let len = shape.iter().product::<usize>();
+    vec(value(lo, hi), len).prop_map(move |data| {
+        ArrayD::from_shape_vec(ndarray::IxDyn(&shape), data).expect("length matches shape")
+    })
+}
+
+/// One element of [`values`].
+pub fn value(lo: f64, hi: f64) -> impl Strategy<Value = f64> {
+    let steps = ((hi - lo) * 4.0).floor() as u32;
+    prop_oneof![
+        (0..=steps).prop_map(move |k| lo + f64::from(k) * 0.25),
+        (lo..hi),
+    ]
+}
+
+/// A [`TensorMap`] of named tensors.
+pub fn map_of<const K: usize>(tensors: [(&str, ArrayD<f64>); K]) -> TensorMap {
+    tensors
+        .into_iter()
+        .map(|(k, v)| (k.to_string(), v))
+        .collect()
+}
+
+/// A 0-d tensor.
+pub fn scalar(v: f64) -> ArrayD<f64> {
+    ndarray::arr0(v).into_dyn()
+}
+
 /// Either profile.
 pub fn profile() -> impl Strategy<Value = Profile> {
     prop_oneof![Just(Profile::Paper), Just(Profile::Upstream)]
@@ -166,7 +242,7 @@ pub fn tensor(shape: Vec<usize>, lo: f64, hi: f64) -> impl Strategy<Value = Arra
     })
 }
 
-fn params_json<T: serde::Serialize>(p: &T) -> serde_json::Value {
+pub(crate) fn params_json<T: serde::Serialize>(p: &T) -> serde_json::Value {
     serde_json::to_value(p).expect("params serialize")
 }
 
@@ -296,7 +372,7 @@ impl OpStrategy for DepthLossStrategy {
 }
 
 /// A box `(x, y, z, dx, dy, dz, heading)` near the origin with extents in [0.5, 3).
-fn a_box() -> impl Strategy<Value = [f64; 7]> {
+pub(crate) fn a_box() -> impl Strategy<Value = [f64; 7]> {
     (
         -2.0..2.0f64,
         -2.0..2.0f64,
@@ -311,7 +387,7 @@ fn a_box() -> impl Strategy<Value = [f64; 7]> {
 
 /// A second box for `a`: independent, identical, moved by exactly its length along
 /// its heading's x (touching when unrotated), or far away (disjoint).
-fn a_partner(a: [f64; 7]) -> impl Strategy<Value = [f64; 7]> {
+pub(crate) fn a_partner(a: [f64; 7]) -> impl Strategy<Value = [f64; 7]> {
     prop_oneof![
         a_box(),
         Just(a),
@@ -320,7 +396,7 @@ fn a_partner(a: [f64; 7]) -> impl Strategy<Value = [f64; 7]> {
     ]
 }
 
-fn boxes(rows: Vec<[f64; 7]>) -> ArrayD<f64> {
+pub(crate) fn boxes(rows: Vec<[f64; 7]>) -> ArrayD<f64> {
     let n = rows.len();
     ArrayD::from_shape_vec(
         ndarray::IxDyn(&[n, 7]),
@@ -398,7 +474,7 @@ impl OpStrategy for BoxEncodeStrategy {
 
 /// Checks that `params` parse and validate as `op`'s parameters, by running the op's
 /// own example-input generator on them (it parses and validates first).
-fn check_params(op: &str, params: &serde_json::Value) -> Result<()> {
+pub(crate) fn check_params(op: &str, params: &serde_json::Value) -> Result<()> {
     crate::registry::by_name(op)?
         .example_inputs(params, crate::registry::ExampleSize::Toy, 0, false)
         .map(|_| ())

@@ -370,12 +370,14 @@ pub fn read_trace(path: &Path) -> Result<Trace> {
             let n = array.shape()[0];
             match &batch {
                 None => batch = Some((n, name.clone())),
-                Some((b, first)) if *b != n => return Err(Error::format(
-                    path,
-                    format!(
+                Some((b, first)) if *b != n => {
+                    return Err(Error::format(
+                        path,
+                        format!(
                         "mismatched batch sizes: `{first}` has batch {b}, `{name}` has batch {n}"
                     ),
-                )),
+                    ))
+                }
                 Some(_) => {}
             }
         }

@@ -107,6 +107,7 @@ class Case:
     gradients: Dict[str, np.ndarray]
     f32_tolerance: Optional[Dict[str, Any]] = None
     f32_unstable: Dict[str, List[Tuple[int, ...]]] = field(default_factory=dict)
+    f64_unstable: Dict[str, List[Tuple[int, ...]]] = field(default_factory=dict)
 
 
 @dataclass
@@ -198,6 +199,7 @@ def load_fixture(path: os.PathLike) -> Fixture:
                     c["id"], c["name"], c["comment"], list(c["flags"]), c["seed"], **tensors,
                     f32_tolerance=None if f32_tol is None else _f32_tolerance(f32_tol, where),
                     f32_unstable={k: [tuple(i) for i in v] for k, v in c.get("f32_unstable", {}).items()},
+                    f64_unstable={k: [tuple(i) for i in v] for k, v in c.get("f64_unstable", {}).items()},
                 )
             )
         groups.append(Group(g["name"], g["profile"], g["params"], g["tolerance"], g["gradient_tolerance"], cases))

@@ -372,6 +372,12 @@ fn run_command(cli: Cli) -> liga_ref::Result<Verdict> {
             } else {
                 None
             };
+            // f64: the decisions a correct f64 implementation can take the other way.
+            let f64_unstable = if precision == PrecisionArg::F32 {
+                None
+            } else {
+                op.f64_model(&params, &tensors, &expected)?
+            };
             drop(tensors);
             let got = npz::read_npz(&candidate)?;
             if let Some(judgement) = judgement {
@@ -392,6 +398,7 @@ fn run_command(cli: Cli) -> liga_ref::Result<Verdict> {
                 atol,
                 rtol,
                 forward_only,
+                f64_unstable.as_ref(),
             )?;
             print!("{}", render_compare(&report));
             Ok(if report.all_passed() {

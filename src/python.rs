@@ -296,6 +296,7 @@ fn report_dict<'py>(py: Python<'py>, report: &CompareReport) -> PyResult<Bound<'
         r.set_item("is_gradient", row.is_gradient)?;
         r.set_item("passed", c.passed)?;
         r.set_item("failed_elements", c.failed_elements)?;
+        r.set_item("exempt", row.exempt)?;
         r.set_item("max_abs", c.max_abs)?;
         r.set_item("max_rel", c.max_rel)?;
         match &c.worst {
@@ -350,6 +351,18 @@ fn compare<'py>(
     // Intermediates are compared only when the candidate has them.
     let intermediates = names_an_intermediate(op, got.keys().map(String::as_str));
     let expected = run_oracle(py, op, &p, tensors, intermediates)?;
+    // The decisions a correct f64 implementation can take the other way: exempt, counted.
+    let f64_unstable = if op.has_f64_model() {
+        let arrays = arrays_of(py, tensors, "tensors")?;
+        let borrowed = readonly(&arrays)?;
+        let inputs: TensorMap = views(&borrowed)
+            .iter()
+            .map(|(k, v)| (k.clone(), v.to_owned()))
+            .collect();
+        py.detach(|| guarded(|| op.f64_model(&p, &inputs, &expected)))?
+    } else {
+        None
+    };
     let report = py.detach(|| {
         guarded(|| {
             compare_results(
@@ -360,6 +373,7 @@ fn compare<'py>(
                 atol,
                 rtol,
                 forward_only,
+                f64_unstable.as_ref(),
             )
         })
     })?;

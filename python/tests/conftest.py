@@ -38,3 +38,20 @@ def run_liga_ref(liga_ref_bin):
         return subprocess.run([str(liga_ref_bin), *args], cwd=REPO, capture_output=True, text=True, timeout=600)
 
     return run
+
+
+def pytest_configure(config):
+    config.addinivalue_line(
+        "markers",
+        "paper_size: compare runs on paper-size scenes (seeds 1-20; minutes, not seconds); "
+        "skipped unless LIGA_REF_PAPER_SIZE=1",
+    )
+
+
+def pytest_collection_modifyitems(config, items):
+    if os.environ.get("LIGA_REF_PAPER_SIZE") == "1":
+        return
+    skip = pytest.mark.skip(reason="paper-size seeds 1-20: set LIGA_REF_PAPER_SIZE=1 to run them")
+    for item in items:
+        if "paper_size" in item.keywords:
+            item.add_marker(skip)

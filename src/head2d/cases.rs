@@ -439,7 +439,7 @@ pub fn assign_all_ious_equal() -> CaseSpec {
         .collect();
     assign_case(
         "assign_all_ious_equal",
-        "One level of 9 anchors inside a 48 x 52 box: 9 equal IoUs 64/2496 (summed left to right their mean is 1 ulp low), all positive",
+        "One level of 9 anchors inside a 48 x 52 box: 9 equal IoUs 64/2496, all positive (IoU = mean + std exactly: `>` for `>=` fails here). In f64 a plain left-to-right mean is 1 ulp low, but the std of the nine (3.7e-18) rounds mean + std back to exactly the IoU, so a plain evaluation keeps all nine too; in float32 the plain mean is exact",
         &[],
         Profile::Upstream,
         AssignCaseData {

@@ -556,8 +556,9 @@ pub fn random_gt_2d(
     (boxes, centres, labels)
 }
 
-/// Example inputs of `assign-2d`: toy anchors and 3 boxes, or the paper's upstream
-/// anchors (33 250) and 20 boxes.
+/// Example inputs of `assign-2d`: toy anchors and 3 boxes, or the profile's own anchors at
+/// paper size (`anchors-2d` of the profile: 33 250 of them; paper: scale 8, centre offset
+/// 0.5; upstream: 16, 0) and 20 boxes.
 pub fn example_assign_inputs(
     p: &AssignParams,
     size: ExampleSize,
@@ -565,7 +566,8 @@ pub fn example_assign_inputs(
 ) -> Result<TensorMap> {
     let (ap, m) = match size {
         ExampleSize::Toy => (toy_anchor_params(), 3),
-        ExampleSize::Paper => (AnchorParams::for_profile(Profile::Upstream), 20),
+        // The profile's own anchors (paper: scale 8, offset 0.5; upstream: 16, 0).
+        ExampleSize::Paper => (AnchorParams::for_profile(p.profile), 20),
     };
     let a = generate(&ap)?;
     let (h, w) = (ap.image_size[0] as f64, ap.image_size[1] as f64);

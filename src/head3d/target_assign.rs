@@ -302,11 +302,9 @@ fn match_class(
     gts: &[&GtBox],
 ) -> ClassMatch {
     let n = class_anchors.len();
-    let mut best = vec![0.0; n];
-    let mut arg = vec![0usize; n];
-    // Every pair with a possibly non-zero IoU: (position in class_anchors, j, IoU).
+    // Every pair with a possibly non-zero IoU: (position in class_anchors, j, IoU), in
+    // box-major order.
     let mut pairs: Vec<(usize, usize, f64)> = Vec::new();
-    let mut g = vec![0.0f64; gts.len()];
     for (j, gt) in gts.iter().enumerate() {
         let (gr, gap) = match matching {
             Matching::RotatedBev => (bounding_rect(&gt.bbox), ROTATED_PREFILTER_GAP),
@@ -326,14 +324,22 @@ fn match_class(
                 Matching::RotatedBev => iou_rotated_bev(&anchors[a], &gt.bbox),
                 Matching::NearestBev => iou_axis_aligned(ar, &gr),
             };
-            if iou > best[i] {
-                best[i] = iou;
-                arg[i] = j;
-            }
-            if iou > g[j] {
-                g[j] = iou;
-            }
             pairs.push((i, j, iou));
+        }
+    }
+    if matching == Matching::RotatedBev {
+        equalise_certified_ties(anchors, class_anchors, gts, &mut pairs);
+    }
+    let mut best = vec![0.0; n];
+    let mut arg = vec![0usize; n];
+    let mut g = vec![0.0f64; gts.len()];
+    for &(i, j, iou) in &pairs {
+        if iou > best[i] {
+            best[i] = iou;
+            arg[i] = j;
+        }
+        if iou > g[j] {
+            g[j] = iou;
         }
     }
     let mut forced = vec![false; n];
@@ -343,6 +349,98 @@ fn match_class(
         }
     }
     ClassMatch { best, arg, forced }
+}
+
+/// Relative window below a box's best rotated IoU in which other anchors are tested for
+/// an exact tie ([`certified_same_overlap`]). It only bounds the work: a tie is taken
+/// from the certificate, never from the window.
+pub const TIE_WINDOW: f64 = 1e-9;
+
+/// Paper profile: the IoUs of two anchors with one box that are equal mathematically
+/// (certified by [`certified_same_overlap`]) are given the same bits, the larger of the
+/// two computed values, so both anchors are forced (the exact verdict) however the
+/// clipping rounded each of them.
+fn equalise_certified_ties(
+    anchors: &[Box3d],
+    class_anchors: &[usize],
+    gts: &[&GtBox],
+    pairs: &mut [(usize, usize, f64)],
+) {
+    for (j, gt) in gts.iter().enumerate() {
+        let g = pairs
+            .iter()
+            .filter(|p| p.1 == j)
+            .fold(0.0f64, |m, p| m.max(p.2));
+        if g == 0.0 {
+            continue;
+        }
+        let near: Vec<usize> = (0..pairs.len())
+            .filter(|&k| pairs[k].1 == j && pairs[k].2 >= g * (1.0 - TIE_WINDOW))
+            .collect();
+        if near.len() < 2 {
+            continue;
+        }
+        // Join every anchor near the best with the anchors it provably ties with; each
+        // joined group takes its largest computed value (repeat until nothing changes:
+        // ties are transitive).
+        loop {
+            let mut changed = false;
+            for x in 0..near.len() {
+                for y in 0..near.len() {
+                    let (kx, ky) = (near[x], near[y]);
+                    if pairs[kx].2 > pairs[ky].2
+                        && certified_same_overlap(
+                            &anchors[class_anchors[pairs[kx].0]],
+                            &anchors[class_anchors[pairs[ky].0]],
+                            &gt.bbox,
+                        )
+                    {
+                        pairs[ky].2 = pairs[kx].2;
+                        changed = true;
+                    }
+                }
+            }
+            if !changed {
+                break;
+            }
+        }
+    }
+}
+
+/// True only if the BEV overlaps of box `g` with anchors `a1` and `a2` are provably the
+/// same set (hence the same area and, the anchors having equal sizes, the same IoU): both
+/// anchors have heading exactly 0 and the same `dx`, `dy`; they lie in one row (equal
+/// `y`) and `g`'s x-extent lies inside both anchors' common x-range, or in one column
+/// (equal `x`) and `g`'s y-extent lies inside their common y-range. Then `g ∩ a1 =
+/// g ∩ a2 = g ∩ strip`, the strip bounded by the two shared edges. The containment is
+/// read from an f64 evaluation of its margins only when they exceed a forward error bound
+/// (`8u` of the magnitudes: the extent `|dx/2 cos h| + |dy/2 sin h|` with the true
+/// cosine and sine, and a sum of four terms); a closer call returns false, and the tie is
+/// left to the computed values (and flagged `f64_unstable`).
+pub fn certified_same_overlap(a1: &Box3d, a2: &Box3d, g: &Box3d) -> bool {
+    if a1.heading != 0.0 || a2.heading != 0.0 || a1.dx != a2.dx || a1.dy != a2.dy {
+        return false;
+    }
+    let (c, s) = (g.heading.cos().abs(), g.heading.sin().abs());
+    let u = f64::EPSILON / 2.0;
+    let inside = |centre: f64, extent: f64, lo_anchor: f64, hi_anchor: f64, half: f64| {
+        // Common range [hi_anchor − half, lo_anchor + half] of anchors at lo < hi.
+        let m1 = (centre - hi_anchor) + half - extent;
+        let m2 = (lo_anchor - centre) + half - extent;
+        let bound = |anchor: f64| 8.0 * u * (centre.abs() + anchor.abs() + half + 2.0 * extent);
+        m1 > bound(hi_anchor) + f64::MIN_POSITIVE && m2 > bound(lo_anchor) + f64::MIN_POSITIVE
+    };
+    if a1.y == a2.y {
+        let extent = g.dx / 2.0 * c + g.dy / 2.0 * s;
+        let (lo, hi) = (a1.x.min(a2.x), a1.x.max(a2.x));
+        inside(g.x, extent, lo, hi, a1.dx / 2.0)
+    } else if a1.x == a2.x {
+        let extent = g.dx / 2.0 * s + g.dy / 2.0 * c;
+        let (lo, hi) = (a1.y.min(a2.y), a1.y.max(a2.y));
+        inside(g.y, extent, lo, hi, a1.dy / 2.0)
+    } else {
+        false
+    }
 }
 
 /// Assigns labels and targets to `anchors` (flat order, `n_class` classes × `n_rot`
@@ -428,4 +526,101 @@ pub fn assign(
         }
     }
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::float32::Arithmetic;
+    use crate::registry::{ExampleSize, Op};
+
+    /// Issue 20's reproducer: paper profile, paper size, seed 17. The car anchors of cells
+    /// (248, 100) and (248, 101) overlap box 3 in the same strip; the exact verdict is
+    /// that both are forced (before the certified tie, only the second was, and the
+    /// first was labelled −1).
+    #[test]
+    fn seed_17_forces_both_anchors_of_an_exact_strip_tie() {
+        let op = op::TargetAssignOp;
+        let params = op.default_params(Profile::Paper);
+        let inputs = op
+            .example_inputs(&params, ExampleSize::Paper, 17, false)
+            .unwrap();
+        let out = op.run(&params, &inputs, "seed 17").unwrap();
+        let (a1, a2) = ((248 * 288 + 100) * 6, (248 * 288 + 101) * 6);
+        let forced = out["forced"].view();
+        let labels = out["labels"].view();
+        let iou = out["max_iou"].view();
+        for a in [a1, a2] {
+            assert_eq!(forced[[0, a]], 1.0, "anchor {a}");
+            assert_eq!(labels[[0, a]], 1.0, "anchor {a}");
+        }
+        assert_eq!(iou[[0, a1]].to_bits(), iou[[0, a2]].to_bits());
+        // The rotated clipping alone rounds the two overlaps differently.
+        let (flat, _, _) = crate::anchors::anchors_from_tensor(
+            inputs["anchors"].view().into_dimensionality().unwrap(),
+        )
+        .unwrap();
+        let b = inputs["gt_boxes"].view();
+        let g = Box3d::from_array(std::array::from_fn(|k| b[[0, 3, k]]));
+        assert!(certified_same_overlap(&flat[a1], &flat[a2], &g));
+        assert_ne!(
+            iou_rotated_bev(&flat[a1], &g).to_bits(),
+            iou_rotated_bev(&flat[a2], &g).to_bits()
+        );
+        // Both are f64-unstable: another correct implementation rounds its own way.
+        let j = op.f64_model(&params, &inputs, &out).unwrap().unwrap();
+        for a in [a1, a2] {
+            assert!(j.tensors["forced"].unstable.contains(&a), "anchor {a}");
+        }
+    }
+
+    #[test]
+    fn certified_same_overlap_needs_the_box_inside_the_common_range() {
+        let a1 = Box3d::from_array([0.0, 0.0, 0.0, 4.0, 2.0, 1.5, 0.0]);
+        let a2 = Box3d::from_array([0.5, 0.0, 0.0, 4.0, 2.0, 1.5, 0.0]);
+        // x-extent ±0.6 around 0.25: inside [-1.5, 2]; sticks out of the strip in y.
+        let inside = Box3d::from_array([0.25, 0.3, 0.0, 3.0, 1.2, 1.5, 1.3]);
+        assert!(certified_same_overlap(&a1, &a2, &inside));
+        // Shifted to x = 1.9: its x-extent reaches past 2 (a1's right edge).
+        let out = Box3d::from_array([1.9, 0.3, 0.0, 3.0, 1.2, 1.5, 1.3]);
+        assert!(!certified_same_overlap(&a1, &a2, &out));
+        // Not heading 0, or different rows and columns: never certified.
+        let r = Box3d::from_array([0.5, 0.0, 0.0, 4.0, 2.0, 1.5, core::f64::consts::FRAC_PI_2]);
+        assert!(!certified_same_overlap(&r, &r, &inside));
+        let diag = Box3d::from_array([0.5, 0.5, 0.0, 4.0, 2.0, 1.5, 0.0]);
+        assert!(!certified_same_overlap(&a1, &diag, &inside));
+    }
+
+    /// Dyadic ties are exact in f64: the f64 judgement leaves them strict, while the same
+    /// tie of mathematically equal but differently computed IoUs is flagged.
+    #[test]
+    fn the_f64_judgement_keeps_dyadic_ties_and_flags_rounded_ones() {
+        let p = TargetAssignParams::for_profile(Profile::Upstream);
+        let car = |x: f64, y: f64| Box3d::from_array([x, y, -1.0, 4.0, 2.0, 1.5, 0.0]);
+        let anchors = [car(2.0, -1.0), car(4.0, -1.0)];
+        let judge = |g: Box3d| {
+            let gt = vec![vec![GtBox {
+                row: 0,
+                bbox: g,
+                class: 1,
+            }]];
+            let out = assign(&p, &anchors, 1, 1, &gt).unwrap();
+            let j = f32_model::judge_in(Arithmetic::F64, &p, &anchors, 1, 1, &gt, &out);
+            (out, j)
+        };
+        // A 2 × 2 car centred between them: IoU 4/8 with both, exactly.
+        let (out, exact) = judge(Box3d::from_array([3.0, -1.0, -1.0, 2.0, 2.0, 1.5, 0.0]));
+        assert_eq!(out.forced.row(0).to_vec(), vec![1.0, 1.0]);
+        assert_eq!(exact.unstable_count(), 0);
+        // Width 0.6 at x = 3: inside both anchors' common x-range [2, 4], so both IoUs
+        // are built from the same numbers (x-edges fl(3 ± 0.3), equal y-edges and sides):
+        // a stable tie although nothing is exact.
+        let (out, same) = judge(Box3d::from_array([3.0, -1.0, -1.0, 0.6, 2.0, 1.5, 0.0]));
+        assert_eq!(out.forced.row(0).to_vec(), vec![1.0, 1.0]);
+        assert_eq!(same.unstable_count(), 0);
+        // Width 2.6 at x = 3 straddles both anchors symmetrically: overlaps 4 − fl(1.7)
+        // and fl(4.3) − 2 are equal mathematically but computed from different numbers.
+        let (_, rounded) = judge(Box3d::from_array([3.0, -1.0, -1.0, 2.6, 2.0, 1.5, 0.0]));
+        assert_eq!(rounded.tensors["forced"].unstable.len(), 2);
+    }
 }

@@ -122,6 +122,11 @@ pub fn build_fixture(
             }
             None => (None, BTreeMap::new()),
         };
+        // The decisions a correct f64 implementation can take the other way.
+        let f64_unstable = match op.f64_model(&spec.params, &spec.inputs, &results)? {
+            Some(j) => crate::float32::unstable_fields(&j, &results),
+            None => BTreeMap::new(),
+        };
         let mut outputs = TensorMap::new();
         let mut gradients = TensorMap::new();
         for (name, t) in results {
@@ -142,6 +147,7 @@ pub fn build_fixture(
             gradients: tensors_to_json(&gradients),
             f32_tolerance,
             f32_unstable,
+            f64_unstable,
         };
         match groups.iter_mut().find(|g| g.name == spec.group) {
             Some(g) => {

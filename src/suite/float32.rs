@@ -28,6 +28,92 @@ use crate::{Error, Result};
 /// `f32::EPSILON`.
 pub const UNIT_ROUNDOFF: f64 = 1.0 / 16_777_216.0;
 
+/// The unit roundoff of f64 (round to nearest): `2⁻⁵³ ≈ 1.11e-16`. The f64 judgement
+/// ([`Arithmetic::F64`]) runs an op's float32 model with it to find the decisions a
+/// correct f64 implementation can take the other way (`f64_unstable`).
+pub const F64_UNIT_ROUNDOFF: f64 = f64::EPSILON / 2.0;
+
+/// The arithmetic a model judges: the unit roundoff `u` of the candidate's operations,
+/// and whether the candidate rounds the (f64) inputs and parameters to its precision.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Arithmetic {
+    /// The unit roundoff of one operation.
+    pub u: f64,
+    /// Whether inputs and parameters (thresholds) are rounded first (float32: yes; f64:
+    /// no, they are the candidate's own numbers).
+    pub rounds_inputs: bool,
+}
+
+impl Arithmetic {
+    /// float32 (`f32_tolerance`, `f32_unstable`).
+    pub const F32: Arithmetic = Arithmetic {
+        u: UNIT_ROUNDOFF,
+        rounds_inputs: true,
+    };
+    /// f64 (`f64_unstable`): `u = 2⁻⁵³`, inputs exact.
+    pub const F64: Arithmetic = Arithmetic {
+        u: F64_UNIT_ROUNDOFF,
+        rounds_inputs: false,
+    };
+    /// The rounding error of an input or parameter `x` (0 in f64).
+    pub fn input(&self, x: f64) -> f64 {
+        if self.rounds_inputs {
+            self.u * x.abs()
+        } else {
+            0.0
+        }
+    }
+}
+
+/// A case's `f64_unstable` field: exempt multi-indices by tensor.
+pub type F64UnstableFields = BTreeMap<String, Vec<Vec<usize>>>;
+
+/// The exempt positions of a judgement, by tensor, as multi-indices (the `f64_unstable`
+/// field; only tensors with an exempt element).
+pub fn unstable_fields(j: &F32Judgement, results: &TensorMap) -> F64UnstableFields {
+    let mut out = BTreeMap::new();
+    for (name, t) in &j.tensors {
+        if t.unstable.is_empty() {
+            continue;
+        }
+        let shape = results
+            .get(name)
+            .map(|r| r.shape().to_vec())
+            .unwrap_or_default();
+        out.insert(
+            name.clone(),
+            t.unstable.iter().map(|&f| unravel(f, &shape)).collect(),
+        );
+    }
+    out
+}
+
+/// Reads an `f64_unstable` field back as row-major positions by tensor, for the tensors
+/// of shape `shapes`; `what` names the case in errors.
+pub fn unstable_positions(
+    fields: &F64UnstableFields,
+    shapes: &BTreeMap<String, Vec<usize>>,
+    what: &str,
+) -> Result<BTreeMap<String, BTreeSet<usize>>> {
+    let mut out: BTreeMap<String, BTreeSet<usize>> = BTreeMap::new();
+    for (name, list) in fields {
+        let shape = shapes.get(name).ok_or_else(|| {
+            Error::format(what, format!("f64_unstable names unknown tensor `{name}`"))
+        })?;
+        let set = out.entry(name.clone()).or_default();
+        for index in list {
+            let flat = ravel(index, shape).ok_or_else(|| {
+                Error::format(
+                    what,
+                    format!("f64_unstable.{name}: index {index:?} outside shape {shape:?}"),
+                )
+            })?;
+            set.insert(flat);
+        }
+    }
+    Ok(out)
+}
+
 /// The factor every first-order bound is multiplied by, and the factor a decision's
 /// margin must exceed its inputs' error by to count as stable. Why 4: the bounds drop
 /// second-order terms and count one rounding per operation of the oracle's evaluation

@@ -265,6 +265,26 @@ pub trait Op: Sync {
         let _ = (params, inputs, results);
         Ok(None)
     }
+    /// The decisions a correct f64 implementation can take the other way (`f64_unstable`,
+    /// `spec/fixtures.md`, "Reproducibility"): the op's float32 model run with
+    /// [`crate::float32::Arithmetic::F64`] (`u = 2⁻⁵³`, inputs exact); only its unstable
+    /// sets are used (exempt in f64 `verify` and `compare`, and counted). `Ok(None)`, the
+    /// default: the op's decisions are exact in f64 on every input it accepts, or it has
+    /// none (the spec page says which).
+    /// Whether [`Op::f64_model`] is overridden (lets a caller skip copying borrowed
+    /// inputs for an op without one).
+    fn has_f64_model(&self) -> bool {
+        false
+    }
+    fn f64_model(
+        &self,
+        params: &serde_json::Value,
+        inputs: &TensorMap,
+        results: &TensorMap,
+    ) -> Result<Option<F32Judgement>> {
+        let _ = (params, inputs, results);
+        Ok(None)
+    }
     /// How the fixture reproducibility check treats this op's cases (`spec/fixtures.md`,
     /// "Reproducibility"). The default perturbs every case; override it only to exempt
     /// cases flagged as sitting exactly at a decision, or inputs that are exact data.

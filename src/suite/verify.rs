@@ -149,6 +149,27 @@ pub fn compare_tensor<S: ndarray::Data<Elem = f64>>(
     compare_tensor_by(name, expected, got, |_, e| (tol.allowed(e), false))
 }
 
+/// Compares `got` with `expected` elementwise under the f64 tolerance `tol`, skipping the
+/// `unstable` positions (`f64_unstable`); returns the comparison and the number of exempt
+/// elements.
+pub fn compare_tensor_exempt<S: ndarray::Data<Elem = f64>>(
+    name: &str,
+    expected: &ArrayD<f64>,
+    got: &ndarray::ArrayBase<S, ndarray::IxDyn>,
+    tol: Tolerance,
+    unstable: &std::collections::BTreeSet<usize>,
+) -> (TensorComparison, usize) {
+    let cmp = compare_tensor_by(name, expected, got, |flat, e| {
+        (tol.allowed(e), unstable.contains(&flat))
+    });
+    let exempt = if cmp.problem.is_none() {
+        unstable.len()
+    } else {
+        0
+    };
+    (cmp, exempt)
+}
+
 /// Compares `got` with `expected` elementwise under a float32 allowance, skipping the
 /// `unstable` positions; returns the comparison and the number of exempt elements.
 pub fn compare_tensor_f32(
@@ -303,6 +324,10 @@ pub struct OpReport {
     pub exempt_elements: usize,
     /// `--precision f32`: cases with at least one exempt element.
     pub exempt_cases: usize,
+    /// `--precision f64`: elements exempt as f64-unstable (`f64_unstable`).
+    pub f64_exempt_elements: usize,
+    /// `--precision f64`: cases with at least one such element.
+    pub f64_exempt_cases: usize,
 }
 
 impl OpReport {
@@ -319,6 +344,8 @@ impl OpReport {
             failures: Vec::new(),
             exempt_elements: 0,
             exempt_cases: 0,
+            f64_exempt_elements: 0,
+            f64_exempt_cases: 0,
         }
     }
 
@@ -564,7 +591,24 @@ fn verify_op(
             }
             _ => None,
         };
+        let f64_exempt = if options.precision == Precision::F64 {
+            let shapes: BTreeMap<String, Vec<usize>> = case
+                .outputs
+                .iter()
+                .chain(case.gradients.iter())
+                .map(|(k, t)| (k.clone(), t.shape.clone()))
+                .collect();
+            crate::float32::unstable_positions(
+                &case.f64_unstable,
+                &shapes,
+                &format!("{} case {}", fixture.file_name(), case.id),
+            )?
+        } else {
+            BTreeMap::new()
+        };
+        let no_exemption = std::collections::BTreeSet::new();
         let mut case_exempt = 0usize;
+        let mut case_f64_exempt = 0usize;
         match by_id.remove(&case.id) {
             None => reasons.push("no result for this case".to_string()),
             Some(result) => {
@@ -595,7 +639,17 @@ fn verify_op(
                                 case.id
                             )) {
                                 Ok(g) => match &f32_judgement {
-                                    None => compare_tensor(name, e, &g, tol),
+                                    None => {
+                                        let (cmp, exempt) = compare_tensor_exempt(
+                                            name,
+                                            e,
+                                            &g,
+                                            tol,
+                                            f64_exempt.get(name).unwrap_or(&no_exemption),
+                                        );
+                                        case_f64_exempt += exempt;
+                                        cmp
+                                    }
                                     Some(j) => match j.tensors.get(name) {
                                         None => TensorComparison::problem(
                                             name,
@@ -625,6 +679,10 @@ fn verify_op(
         if case_exempt > 0 {
             report.exempt_elements += case_exempt;
             report.exempt_cases += 1;
+        }
+        if case_f64_exempt > 0 {
+            report.f64_exempt_elements += case_f64_exempt;
+            report.f64_exempt_cases += 1;
         }
         report.finish_case(case.id, &case.name, &case.flags, reasons);
     }
@@ -685,6 +743,13 @@ pub fn render_reports(reports: &[OpReport]) -> String {
             r.op, r.exempt_elements, r.exempt_cases
         );
     }
+    for r in reports.iter().filter(|r| r.f64_exempt_elements > 0) {
+        let _ = writeln!(
+            out,
+            "f64: {} exempt {} element(s) in {} case(s) (f64_unstable: a correct f64 implementation can take these decisions the other way)",
+            r.op, r.f64_exempt_elements, r.f64_exempt_cases
+        );
+    }
     let total: usize = reports.iter().map(|r| r.cases).sum();
     let passed: usize = reports.iter().map(|r| r.passed).sum();
     let _ = writeln!(out, "{passed} of {total} cases passed");
@@ -700,6 +765,8 @@ pub struct CompareRow {
     pub is_gradient: bool,
     /// The comparison (`problem` says `missing from …` when the candidate lacks it).
     pub comparison: TensorComparison,
+    /// Elements exempt as f64-unstable (not compared).
+    pub exempt: usize,
 }
 
 /// What `liga-ref compare` (and `liga_ref.compare` in Python) reports.
@@ -734,6 +801,7 @@ pub fn compare_results(
     atol: Option<f64>,
     rtol: Option<f64>,
     forward_only: bool,
+    f64_unstable: Option<&F32Judgement>,
 ) -> Result<CompareReport> {
     use crate::registry::Role;
     for (name, v) in [("atol", atol), ("rtol", rtol)] {
@@ -762,15 +830,23 @@ pub fn compare_results(
         } else {
             tolerance
         };
-        let comparison = match got.tensor(name) {
-            Some(g) => compare_tensor(name, e, &g, tol),
+        let none = std::collections::BTreeSet::new();
+        let unstable = f64_unstable
+            .and_then(|j| j.tensors.get(name))
+            .map_or(&none, |t| &t.unstable);
+        let (comparison, exempt) = match got.tensor(name) {
+            Some(g) => compare_tensor_exempt(name, e, &g, tol, unstable),
             None if role == Some(Role::Intermediate) => continue,
-            None => TensorComparison::problem(name, format!("missing from {candidate}")),
+            None => (
+                TensorComparison::problem(name, format!("missing from {candidate}")),
+                0,
+            ),
         };
         rows.push(CompareRow {
             shape: e.shape().to_vec(),
             is_gradient,
             comparison,
+            exempt,
         });
     }
     Ok(CompareReport {
@@ -785,8 +861,8 @@ pub fn render_compare(report: &CompareReport) -> String {
     let mut out = String::new();
     let _ = writeln!(
         out,
-        "{:<18} {:<24} {:>12} {:>12} {:>6}  worst element",
-        "tensor", "shape", "max |err|", "max rel err", "pass"
+        "{:<18} {:<24} {:>12} {:>12} {:>6} {:>8} {:>8}  worst element",
+        "tensor", "shape", "max |err|", "max rel err", "pass", "failed", "exempt"
     );
     for row in &report.rows {
         let cmp = &row.comparison;
@@ -797,18 +873,21 @@ pub fn render_compare(report: &CompareReport) -> String {
         };
         let _ = writeln!(
             out,
-            "{:<18} {:<24} {:>12.3e} {:>12.3e} {:>6}  {}",
+            "{:<18} {:<24} {:>12.3e} {:>12.3e} {:>6} {:>8} {:>8}  {}",
             cmp.name,
             format!("{:?}", row.shape),
             cmp.max_abs,
             cmp.max_rel,
             if cmp.passed { "yes" } else { "NO" },
+            cmp.failed_elements,
+            row.exempt,
             worst
         );
     }
+    let exempt: usize = report.rows.iter().map(|r| r.exempt).sum();
     let _ = writeln!(
         out,
-        "tolerance: outputs atol {:e} rtol {:e}; gradients atol {:e} rtol {:e}",
+        "tolerance: outputs atol {:e} rtol {:e}; gradients atol {:e} rtol {:e}; {exempt} element(s) exempt as f64-unstable (f64_unstable: a correct f64 implementation can take these decisions the other way)",
         report.tolerance.atol,
         report.tolerance.rtol,
         report.gradient_tolerance.atol,

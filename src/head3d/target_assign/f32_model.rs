@@ -42,10 +42,12 @@ use std::collections::BTreeSet;
 
 use ndarray::{ArrayD, IxDyn};
 
-use crate::box_coder::{encode_one, CoderFrame};
+use crate::box_coder::{encode_one, limit_period, CoderFrame};
 use crate::boxes::Box3d;
-use crate::float32::{F32Judgement, SAFETY, UNIT_ROUNDOFF};
-use crate::head3d::target_assign::{match_iou, Assignment, GtBox, Matching, TargetAssignParams};
+use crate::float32::{Arithmetic, F32Judgement, SAFETY};
+use crate::head3d::target_assign::{
+    match_iou, nearest_bev_rect, Assignment, GtBox, Matching, TargetAssignParams,
+};
 
 const PI: f64 = core::f64::consts::PI;
 
@@ -67,8 +69,7 @@ fn bounding_rect(b: &Box3d) -> [f64; 4] {
 }
 
 /// The BEV parameters' float32 errors (x, y, dx, dy, heading) of a box.
-fn bev_errors(b: &Box3d) -> [(usize, f64); 5] {
-    let u = UNIT_ROUNDOFF;
+fn bev_errors(u: f64, b: &Box3d) -> [(usize, f64); 5] {
     let s = b.dx + b.dy;
     [
         (0, 4.0 * u * (b.x.abs() + s)),
@@ -85,14 +86,112 @@ fn moved(b: &Box3d, k: usize, by: f64) -> Box3d {
     Box3d::from_array(v)
 }
 
+/// `a + b` if it is exact in f64 (Knuth's two-sum error is 0).
+fn exact_add(a: f64, b: f64) -> Option<f64> {
+    let s = a + b;
+    let bb = s - a;
+    let err = (a - (s - bb)) + (b - bb);
+    (err == 0.0 && s.is_finite()).then_some(s)
+}
+
+/// `a · b` if it is exact in f64 (the fused residual is 0).
+fn exact_mul(a: f64, b: f64) -> Option<f64> {
+    let p = a * b;
+    (a.mul_add(b, -p) == 0.0 && p.is_finite()).then_some(p)
+}
+
+/// Whether every straightforward f64 evaluation of this pair's BEV IoU computes it as the
+/// correctly rounded quotient of an exact intersection and an exact union, so that two
+/// mathematically equal IoUs get the same bits and a threshold equality is reproduced:
+/// both BEV rectangles are axis-aligned for certain (rotated IoU: both headings exactly
+/// 0; nearest BEV: the snap is at least `1e-9` rad from its `π/4` switch), and every
+/// corner `c ± d/2`, every corner offset from either centre, both interval lengths, the
+/// intersection, both areas and the union are exact f64 operations. This holds for the
+/// dyadic golden cases, not for random scenes.
+pub fn exact_in_f64(matching: Matching, a: &Box3d, g: &Box3d) -> bool {
+    let rect = |b: &Box3d| -> Option<[f64; 4]> {
+        let (d0, d1) = match matching {
+            Matching::RotatedBev => {
+                if b.heading != 0.0 {
+                    return None;
+                }
+                (b.dx, b.dy)
+            }
+            Matching::NearestBev => {
+                let r = limit_period(b.heading, 0.5, core::f64::consts::PI).abs();
+                if (r - core::f64::consts::FRAC_PI_4).abs() <= 1e-9 {
+                    return None;
+                }
+                if r < core::f64::consts::FRAC_PI_4 {
+                    (b.dx, b.dy)
+                } else {
+                    (b.dy, b.dx)
+                }
+            }
+        };
+        let (h0, h1) = (d0 / 2.0, d1 / 2.0);
+        if h0 * 2.0 != d0 || h1 * 2.0 != d1 {
+            return None;
+        }
+        Some([
+            exact_add(b.x, -h0)?,
+            exact_add(b.y, -h1)?,
+            exact_add(b.x, h0)?,
+            exact_add(b.y, h1)?,
+        ])
+    };
+    let check = || -> Option<()> {
+        let (ra, rg) = (rect(a)?, rect(g)?);
+        // Offsets of every corner from either centre (clipping in a box's own frame).
+        for (r, c) in [(&ra, g), (&rg, a)] {
+            for k in 0..4 {
+                exact_add(r[k], -(if k % 2 == 0 { c.x } else { c.y }))?;
+            }
+        }
+        exact_add(g.x, -a.x)?;
+        exact_add(g.y, -a.y)?;
+        let xl = exact_add(ra[2].min(rg[2]), -ra[0].max(rg[0]))?.max(0.0);
+        let yl = exact_add(ra[3].min(rg[3]), -ra[1].max(rg[1]))?.max(0.0);
+        let inter = exact_mul(xl, yl)?;
+        let area_a = exact_mul(exact_add(ra[2], -ra[0])?, exact_add(ra[3], -ra[1])?)?;
+        let area_g = exact_mul(exact_add(rg[2], -rg[0])?, exact_add(rg[3], -rg[1])?)?;
+        exact_mul(a.dx, a.dy)?;
+        exact_mul(g.dx, g.dy)?;
+        exact_add(exact_add(area_a, area_g)?, -inter)?;
+        Some(())
+    };
+    check().is_some()
+}
+
+/// The numbers upstream's `boxes_iou_normal` builds the nearest-BEV IoU of a pair from:
+/// the intersection's four edges (`min`/`max` of corners, each corner `fl(c ± d/2)`) and
+/// the anchor's corner-difference sides (the box's are common to every anchor it is
+/// paired with). Two pairs with the same numbers get the same IoU bits in any evaluation
+/// order of that formula.
+fn nearest_operands(a: &Box3d, g: &Box3d) -> [u64; 6] {
+    let (ra, rg) = (nearest_bev_rect(a), nearest_bev_rect(g));
+    [
+        ra[2].min(rg[2]),
+        ra[0].max(rg[0]),
+        ra[3].min(rg[3]),
+        ra[1].max(rg[1]),
+        ra[2] - ra[0],
+        ra[3] - ra[1],
+    ]
+    .map(f64::to_bits)
+}
+
 /// The IoU of a pair and its float32 error.
-fn iou_and_error(matching: Matching, a: &Box3d, g: &Box3d) -> (f64, f64) {
-    let u = UNIT_ROUNDOFF;
+fn iou_and_error(ar: Arithmetic, matching: Matching, a: &Box3d, g: &Box3d) -> (f64, f64) {
+    let u = ar.u;
     let iou = match_iou(matching, a, g);
+    if !ar.rounds_inputs && exact_in_f64(matching, a, g) {
+        return (iou, 0.0);
+    }
     let mut err = 0.0;
     for side in 0..2 {
         let b = if side == 0 { a } else { g };
-        for (k, e) in bev_errors(b) {
+        for (k, e) in bev_errors(u, b) {
             let mut d = 0.0f64;
             for sign in [-1.0, 1.0] {
                 let p = moved(b, k, sign * SAFETY * e);
@@ -115,8 +214,7 @@ fn iou_and_error(matching: Matching, a: &Box3d, g: &Box3d) -> (f64, f64) {
 }
 
 /// The coder form of a box and the float32 error of each of its values.
-fn coder_form_errors(frame: CoderFrame, b: &Box3d) -> ([f64; 7], [f64; 7]) {
-    let u = UNIT_ROUNDOFF;
+fn coder_form_errors(u: f64, frame: CoderFrame, b: &Box3d) -> ([f64; 7], [f64; 7]) {
     match frame {
         CoderFrame::Lidar => {
             let v = b.to_array();
@@ -140,11 +238,10 @@ fn coder_form_errors(frame: CoderFrame, b: &Box3d) -> ([f64; 7], [f64; 7]) {
 
 /// The float32 error of each code of `encode(g, a)`, and whether the heading code's wrap
 /// is unstable.
-fn target_errors(p: &TargetAssignParams, g: &Box3d, a: &Box3d) -> ([f64; 7], bool) {
-    let u = UNIT_ROUNDOFF;
+fn target_errors(u: f64, p: &TargetAssignParams, g: &Box3d, a: &Box3d) -> ([f64; 7], bool) {
     let t = encode_one(&p.coder, g, a);
-    let (gv, eg) = coder_form_errors(p.coder.frame, g);
-    let (av, ea) = coder_form_errors(p.coder.frame, a);
+    let (gv, eg) = coder_form_errors(u, p.coder.frame, g);
+    let (av, ea) = coder_form_errors(u, p.coder.frame, a);
     let (bev, vertical, diag) = match p.coder.frame {
         CoderFrame::Lidar => ([0, 1], 2, [3, 4]),
         CoderFrame::Camera => ([0, 2], 1, [4, 3]),
@@ -180,7 +277,24 @@ pub fn judge(
     gt: &[Vec<GtBox>],
     out: &Assignment,
 ) -> F32Judgement {
-    let u = UNIT_ROUNDOFF;
+    judge_in(Arithmetic::F32, p, anchors, n_class, n_rot, gt, out)
+}
+
+/// [`judge`] for the arithmetic `ar`: with [`Arithmetic::F64`] (`u = 2⁻⁵³`, inputs and
+/// thresholds exact) its unstable elements are the case's `f64_unstable`. In f64 a pair
+/// whose IoU every straightforward evaluation computes exactly ([`exact_in_f64`]) has
+/// error 0, and a decision between values of error 0 is stable, ties and equalities
+/// included: that is what lets the dyadic golden cases test the tie rules.
+pub fn judge_in(
+    arith: Arithmetic,
+    p: &TargetAssignParams,
+    anchors: &[Box3d],
+    n_class: usize,
+    n_rot: usize,
+    gt: &[Vec<GtBox>],
+    out: &Assignment,
+) -> F32Judgement {
+    let u = arith.u;
     let (n_b, n_a) = (gt.len(), anchors.len());
     let mut j = F32Judgement::new();
     let mut max_iou_bound = ArrayD::<f64>::zeros(IxDyn(&[n_b, n_a]));
@@ -208,7 +322,7 @@ pub fn judge(
                     {
                         continue;
                     }
-                    let (iou, err) = iou_and_error(p.matching, &anchors[a], &g.bbox);
+                    let (iou, err) = iou_and_error(arith, p.matching, &anchors[a], &g.bbox);
                     pairs[jj].push((a, iou, err));
                 }
             }
@@ -223,7 +337,7 @@ pub fn judge(
             // Forced decisions, per box.
             let mut stably_forced = BTreeSet::new();
             let mut maybe_forced = BTreeSet::new();
-            for list in &pairs {
+            for (jj, list) in pairs.iter().enumerate() {
                 let g_j = list.iter().fold(0.0f64, |m, v| m.max(v.1));
                 // With g_j = 0, float32 may see any of the pairs overlap a little.
                 let e_best = list
@@ -238,8 +352,22 @@ pub fn judge(
                     .filter(|v| g_j - v.1 <= SAFETY * (v.2 + e_best))
                     .map(|v| v.0)
                     .collect();
-                if near.len() == 1 && g_j > SAFETY * e_best {
-                    stably_forced.insert(near[0]);
+                // A tie between values of error 0 (exact in f64) is stable: all are forced.
+                // So is, in f64, a tie of nearest-BEV IoUs evaluated from the same numbers
+                // (the same operands give the same bits in any evaluation order).
+                let same_operands = !arith.rounds_inputs
+                    && p.matching == Matching::NearestBev
+                    && near.windows(2).all(|w| {
+                        nearest_operands(&anchors[w[0]], &gts[jj].bbox)
+                            == nearest_operands(&anchors[w[1]], &gts[jj].bbox)
+                    });
+                let exact_tie = same_operands
+                    || list
+                        .iter()
+                        .filter(|v| near.contains(&v.0))
+                        .all(|v| v.2 == 0.0);
+                if (near.len() == 1 || exact_tie) && g_j > SAFETY * e_best {
+                    stably_forced.extend(near);
                 } else {
                     maybe_forced.extend(near);
                 }
@@ -260,13 +388,14 @@ pub fn judge(
                 max_iou_bound[[b, a]] = e_m;
                 let forced_unstable = maybe_forced.contains(&a) && !stably_forced.contains(&a);
                 let stably = stably_forced.contains(&a);
-                let at_matched =
-                    !stably && (m - matched).abs() <= SAFETY * (e_m + u * matched.abs());
-                let at_unmatched =
-                    !stably && (m - unmatched).abs() <= SAFETY * (e_m + u * unmatched.abs());
+                // Thresholds are rounded too in float32 (`u · threshold`), not in f64; a
+                // comparison of values of error 0 is stable, equality included.
+                let (e_mt, e_ut) = (e_m + arith.input(matched), e_m + arith.input(unmatched));
+                let at_matched = !stably && e_mt > 0.0 && (m - matched).abs() <= SAFETY * e_mt;
+                let at_unmatched = !stably && e_ut > 0.0 && (m - unmatched).abs() <= SAFETY * e_ut;
                 let label = out.labels[[b, a]];
                 let may_be_positive = label > 0.0 || forced_unstable || at_matched;
-                let argmax_tie = near.len() >= 2;
+                let argmax_tie = near.len() >= 2 && e_m > 0.0;
                 let flat = b * n_a + a;
                 if forced_unstable {
                     j.unstable("forced", flat);
@@ -284,7 +413,7 @@ pub fn judge(
                     // The oracle's own best box (the first attaining m_a).
                     let row = out.gt_index[[b, a]] as usize;
                     let g = gts.iter().find(|x| x.row == row).expect("a matched row");
-                    let (e, wrap) = target_errors(p, &g.bbox, &anchors[a]);
+                    let (e, wrap) = target_errors(u, p, &g.bbox, &anchors[a]);
                     for k in 0..7 {
                         target_bound[[b, a, k]] = e[k];
                     }

@@ -139,6 +139,34 @@ impl Op for TargetAssignOp {
             &p, &flat, n_c, n_r, &gt, &a,
         )))
     }
+    fn has_f64_model(&self) -> bool {
+        true
+    }
+    fn f64_model(
+        &self,
+        params: &serde_json::Value,
+        inputs: &TensorMap,
+        _results: &TensorMap,
+    ) -> Result<Option<F32Judgement>> {
+        let source = "f64 model";
+        let p: TargetAssignParams = parse_params(params, source)?;
+        reject_unknown_inputs(self, inputs, source)?;
+        let anchors = take::<Ix5>(inputs, "anchors", ANCHOR_LAYOUT, source)?;
+        let gt_boxes = take::<Ix3>(inputs, "gt_boxes", "(B, M, 7)", source)?;
+        let gt_classes = take::<Ix2>(inputs, "gt_classes", "(B, M)", source)?;
+        let (flat, n_c, n_r) = anchors_from_tensor(anchors.view())?;
+        let gt = gt_from_tensors(gt_boxes.view(), gt_classes.view(), n_c)?;
+        let a = assign(&p, &flat, n_c, n_r, &gt)?;
+        Ok(Some(crate::head3d::target_assign::f32_model::judge_in(
+            crate::float32::Arithmetic::F64,
+            &p,
+            &flat,
+            n_c,
+            n_r,
+            &gt,
+            &a,
+        )))
+    }
     /// `tie_forced` cases put an IoU tie that forces a match: an exact decision that a perturbation of the inputs moves
     /// (`spec/fixtures.md`, "Reproducibility"; added by issue 14).
     fn reproducibility(&self) -> crate::registry::Reproducibility {

@@ -122,7 +122,7 @@ def _a2d(params, x):
 
 @pytest.mark.paper_size
 @pytest.mark.parametrize("profile", ["paper", "upstream"])
-@pytest.mark.parametrize("op, candidate", [("target-assign", _ta), ("assign-2d", _a2d)])
+@pytest.mark.parametrize("op, candidate", [("target-assign", _ta)])
 def test_compare_passes_at_paper_size_for_seeds_1_to_20(run_liga_ref, tmp_path, op, candidate, profile):
     t0 = time.time()
     failed, exempt = [], []
@@ -133,3 +133,53 @@ def test_compare_passes_at_paper_size_for_seeds_1_to_20(run_liga_ref, tmp_path, 
             failed.append((seed, done.stdout + done.stderr))
     print(f"{op} {profile}: seeds 1-20 exempt {exempt} (total {sum(exempt)}), {time.time() - t0:.1f} s")
     assert not failed, failed[0]
+
+
+@pytest.mark.parametrize("profile", ["paper", "upstream"])
+def test_compare_passes_at_paper_size_on_the_seed_17_reproducer(run_liga_ref, tmp_path, profile):
+    """Issue 20's reproducer (paper profile, seed 17: an exact strip tie of two forced
+    anchors) in CI; seeds 1-20 of target-assign run with LIGA_REF_PAPER_SIZE=1 (minutes)."""
+    done, exempt = _compare(run_liga_ref, tmp_path, "target-assign", profile, 17, _ta)
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert exempt >= (1 if profile == "paper" else 0), done.stdout
+
+
+@pytest.mark.parametrize("profile", ["paper", "upstream"])
+def test_assign_2d_compare_passes_at_paper_size_for_seeds_1_to_20(run_liga_ref, tmp_path, profile):
+    for seed in SEEDS:
+        done, exempt = _compare(run_liga_ref, tmp_path, "assign-2d", profile, seed, _a2d)
+        assert done.returncode == 0, (seed, done.stdout + done.stderr)
+        assert exempt == 0, (seed, done.stdout)
+
+
+def test_verify_exempts_and_counts_f64_unstable_elements_only(fixtures_dir, tmp_path, run_liga_ref):
+    """A candidate that decides a flagged element the other way passes (and the report
+    counts the exemptions); the same change on an element not flagged fails."""
+    fixture = fixture_of(fixtures_dir, "target_assign")
+    flagged = [(g, c) for g, c in fixture.cases() if c.f64_unstable]
+    assert flagged, "some golden case carries f64_unstable"
+    total = sum(len(v) for _, c in flagged for v in c.f64_unstable.values())
+
+    def results(flip_flagged):
+        out = []
+        for group, case in fixture.cases():
+            o = {k: v.copy() for k, v in case.outputs.items()}
+            if case.f64_unstable:
+                if flip_flagged:
+                    for index in case.f64_unstable["forced"]:
+                        o["forced"][index] = 1.0 - o["forced"][index]
+                else:
+                    flagged_set = set(case.f64_unstable["forced"])
+                    index = next(i for i in np.ndindex(o["forced"].shape) if i not in flagged_set)
+                    o["forced"][index] = 1.0 - o["forced"][index]
+            out.append({"id": case.id, "outputs": o, "gradients": {}})
+        return out
+
+    write_candidate(tmp_path, "target_assign", "flagged elements flipped", results(True))
+    done = run_liga_ref("verify", "--candidate", str(tmp_path), "--op", "target_assign")
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert f"f64: target_assign exempt {total} element(s) in {len(flagged)} case(s)" in done.stdout, done.stdout
+    write_candidate(tmp_path, "target_assign", "an element not flagged flipped", results(False))
+    done = run_liga_ref("verify", "--candidate", str(tmp_path), "--op", "target_assign")
+    assert done.returncode == 1, done.stdout + done.stderr
+    assert {c.name for _, c in flagged} <= failing_cases(done.stdout, "target_assign"), done.stdout

@@ -14,7 +14,10 @@
 //!
 //! Every expected tensor is compared elementwise with the case's group tolerance:
 //! `|got − expected| <= atol + rtol · |expected|`; a non-finite expected value must be
-//! matched exactly (NaN by NaN). A missing file, case or tensor, a shape mismatch, or
+//! matched exactly (NaN by NaN). The elements a case lists in `f64_unstable` (decisions a
+//! correct f64 implementation can take the other way, `spec/fixtures.md`,
+//! "Reproducibility") are exempt and counted; `compare` derives them from its inputs with
+//! the op's [`crate::registry::Op::f64_model`]. A missing file, case or tensor, a shape mismatch, or
 //! an unknown case id fails.
 //!
 //! With [`Precision::F32`] each element is instead judged by the case's own float32

@@ -595,7 +595,8 @@ mod tests {
     /// tie of mathematically equal but differently computed IoUs is flagged.
     #[test]
     fn the_f64_judgement_keeps_dyadic_ties_and_flags_rounded_ones() {
-        let p = TargetAssignParams::for_profile(Profile::Upstream);
+        let mut p = TargetAssignParams::for_profile(Profile::Upstream);
+        (p.matched, p.unmatched) = (vec![0.6], vec![0.45]);
         let car = |x: f64, y: f64| Box3d::from_array([x, y, -1.0, 4.0, 2.0, 1.5, 0.0]);
         let anchors = [car(2.0, -1.0), car(4.0, -1.0)];
         let judge = |g: Box3d| {

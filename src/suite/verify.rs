@@ -14,7 +14,10 @@
 //!
 //! Every expected tensor is compared elementwise with the case's group tolerance:
 //! `|got − expected| <= atol + rtol · |expected|`; a non-finite expected value must be
-//! matched exactly (NaN by NaN). A missing file, case or tensor, a shape mismatch, or
+//! matched exactly (NaN by NaN). The elements a case lists in `f64_unstable` (decisions a
+//! correct f64 implementation can take the other way, `spec/fixtures.md`,
+//! "Reproducibility") are exempt and counted; `compare` derives them from its inputs with
+//! the op's [`crate::registry::Op::f64_model`]. A missing file, case or tensor, a shape mismatch, or
 //! an unknown case id fails.
 //!
 //! With [`Precision::F32`] each element is instead judged by the case's own float32
@@ -147,6 +150,27 @@ pub fn compare_tensor<S: ndarray::Data<Elem = f64>>(
     tol: Tolerance,
 ) -> TensorComparison {
     compare_tensor_by(name, expected, got, |_, e| (tol.allowed(e), false))
+}
+
+/// Compares `got` with `expected` elementwise under the f64 tolerance `tol`, skipping the
+/// `unstable` positions (`f64_unstable`); returns the comparison and the number of exempt
+/// elements.
+pub fn compare_tensor_exempt<S: ndarray::Data<Elem = f64>>(
+    name: &str,
+    expected: &ArrayD<f64>,
+    got: &ndarray::ArrayBase<S, ndarray::IxDyn>,
+    tol: Tolerance,
+    unstable: &std::collections::BTreeSet<usize>,
+) -> (TensorComparison, usize) {
+    let cmp = compare_tensor_by(name, expected, got, |flat, e| {
+        (tol.allowed(e), unstable.contains(&flat))
+    });
+    let exempt = if cmp.problem.is_none() {
+        unstable.len()
+    } else {
+        0
+    };
+    (cmp, exempt)
 }
 
 /// Compares `got` with `expected` elementwise under a float32 allowance, skipping the
@@ -303,6 +327,10 @@ pub struct OpReport {
     pub exempt_elements: usize,
     /// `--precision f32`: cases with at least one exempt element.
     pub exempt_cases: usize,
+    /// `--precision f64`: elements exempt as f64-unstable (`f64_unstable`).
+    pub f64_exempt_elements: usize,
+    /// `--precision f64`: cases with at least one such element.
+    pub f64_exempt_cases: usize,
 }
 
 impl OpReport {
@@ -319,6 +347,8 @@ impl OpReport {
             failures: Vec::new(),
             exempt_elements: 0,
             exempt_cases: 0,
+            f64_exempt_elements: 0,
+            f64_exempt_cases: 0,
         }
     }
 
@@ -564,7 +594,24 @@ fn verify_op(
             }
             _ => None,
         };
+        let f64_exempt = if options.precision == Precision::F64 {
+            let shapes: BTreeMap<String, Vec<usize>> = case
+                .outputs
+                .iter()
+                .chain(case.gradients.iter())
+                .map(|(k, t)| (k.clone(), t.shape.clone()))
+                .collect();
+            crate::float32::unstable_positions(
+                &case.f64_unstable,
+                &shapes,
+                &format!("{} case {}", fixture.file_name(), case.id),
+            )?
+        } else {
+            BTreeMap::new()
+        };
+        let no_exemption = std::collections::BTreeSet::new();
         let mut case_exempt = 0usize;
+        let mut case_f64_exempt = 0usize;
         match by_id.remove(&case.id) {
             None => reasons.push("no result for this case".to_string()),
             Some(result) => {
@@ -595,7 +642,17 @@ fn verify_op(
                                 case.id
                             )) {
                                 Ok(g) => match &f32_judgement {
-                                    None => compare_tensor(name, e, &g, tol),
+                                    None => {
+                                        let (cmp, exempt) = compare_tensor_exempt(
+                                            name,
+                                            e,
+                                            &g,
+                                            tol,
+                                            f64_exempt.get(name).unwrap_or(&no_exemption),
+                                        );
+                                        case_f64_exempt += exempt;
+                                        cmp
+                                    }
                                     Some(j) => match j.tensors.get(name) {
                                         None => TensorComparison::problem(
                                             name,
@@ -625,6 +682,10 @@ fn verify_op(
         if case_exempt > 0 {
             report.exempt_elements += case_exempt;
             report.exempt_cases += 1;
+        }
+        if case_f64_exempt > 0 {
+            report.f64_exempt_elements += case_f64_exempt;
+            report.f64_exempt_cases += 1;
         }
         report.finish_case(case.id, &case.name, &case.flags, reasons);
     }
@@ -685,6 +746,13 @@ pub fn render_reports(reports: &[OpReport]) -> String {
             r.op, r.exempt_elements, r.exempt_cases
         );
     }
+    for r in reports.iter().filter(|r| r.f64_exempt_elements > 0) {
+        let _ = writeln!(
+            out,
+            "f64: {} exempt {} element(s) in {} case(s) (f64_unstable: a correct f64 implementation can take these decisions the other way)",
+            r.op, r.f64_exempt_elements, r.f64_exempt_cases
+        );
+    }
     let total: usize = reports.iter().map(|r| r.cases).sum();
     let passed: usize = reports.iter().map(|r| r.passed).sum();
     let _ = writeln!(out, "{passed} of {total} cases passed");
@@ -703,6 +771,8 @@ pub struct CompareRow {
     /// Where the errors sit, for a tensor that failed its comparison (not for a
     /// missing or misshapen one).
     pub analysis: Option<ErrorAnalysis>,
+    /// Elements exempt as f64-unstable (not compared).
+    pub exempt: usize,
 }
 
 /// What `liga-ref compare` (and `liga_ref.compare` in Python) reports.
@@ -737,6 +807,7 @@ pub fn compare_results(
     atol: Option<f64>,
     rtol: Option<f64>,
     forward_only: bool,
+    f64_unstable: Option<&F32Judgement>,
 ) -> Result<CompareReport> {
     use crate::registry::Role;
     for (name, v) in [("atol", atol), ("rtol", rtol)] {
@@ -765,19 +836,24 @@ pub fn compare_results(
         } else {
             tolerance
         };
-        let (comparison, analysis) = match got.tensor(name) {
+        let none = std::collections::BTreeSet::new();
+        let unstable = f64_unstable
+            .and_then(|j| j.tensors.get(name))
+            .map_or(&none, |t| &t.unstable);
+        let (comparison, exempt, analysis) = match got.tensor(name) {
             Some(g) => {
-                let cmp = compare_tensor(name, e, &g, tol);
+                let (cmp, exempt) = compare_tensor_exempt(name, e, &g, tol, unstable);
                 let analysis = if cmp.passed || cmp.problem.is_some() {
                     None
                 } else {
-                    analyse_errors_f64(e, &g, tol)
+                    analyse_errors(e, &g, |flat, x| (tol.allowed(x), unstable.contains(&flat)))
                 };
-                (cmp, analysis)
+                (cmp, exempt, analysis)
             }
             None if role == Some(Role::Intermediate) => continue,
             None => (
                 TensorComparison::problem(name, format!("missing from {candidate}")),
+                0,
                 None,
             ),
         };
@@ -786,6 +862,7 @@ pub fn compare_results(
             is_gradient,
             comparison,
             analysis,
+            exempt,
         });
     }
     Ok(CompareReport {
@@ -800,8 +877,8 @@ pub fn render_compare(report: &CompareReport) -> String {
     let mut out = String::new();
     let _ = writeln!(
         out,
-        "{:<18} {:<24} {:>12} {:>12} {:>6}  worst element",
-        "tensor", "shape", "max |err|", "max rel err", "pass"
+        "{:<18} {:<24} {:>12} {:>12} {:>6} {:>8} {:>8}  worst element",
+        "tensor", "shape", "max |err|", "max rel err", "pass", "failed", "exempt"
     );
     for row in &report.rows {
         let cmp = &row.comparison;
@@ -812,12 +889,14 @@ pub fn render_compare(report: &CompareReport) -> String {
         };
         let _ = writeln!(
             out,
-            "{:<18} {:<24} {:>12.3e} {:>12.3e} {:>6}  {}",
+            "{:<18} {:<24} {:>12.3e} {:>12.3e} {:>6} {:>8} {:>8}  {}",
             cmp.name,
             format!("{:?}", row.shape),
             cmp.max_abs,
             cmp.max_rel,
             if cmp.passed { "yes" } else { "NO" },
+            cmp.failed_elements,
+            row.exempt,
             worst
         );
     }
@@ -826,9 +905,10 @@ pub fn render_compare(report: &CompareReport) -> String {
             out.push_str(&render_error_analysis(&row.comparison.name, a));
         }
     }
+    let exempt: usize = report.rows.iter().map(|r| r.exempt).sum();
     let _ = writeln!(
         out,
-        "tolerance: outputs atol {:e} rtol {:e}; gradients atol {:e} rtol {:e}",
+        "tolerance: outputs atol {:e} rtol {:e}; gradients atol {:e} rtol {:e}; {exempt} element(s) exempt as f64-unstable (f64_unstable: a correct f64 implementation can take these decisions the other way)",
         report.tolerance.atol,
         report.tolerance.rtol,
         report.gradient_tolerance.atol,

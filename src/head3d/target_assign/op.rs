@@ -128,17 +128,14 @@ impl Op for TargetAssignOp {
         inputs: &TensorMap,
         _results: &TensorMap,
     ) -> Result<Option<F32Judgement>> {
-        let source = "float32 model";
-        let p: TargetAssignParams = parse_params(params, source)?;
-        let x = Inputs::of(self, inputs, source)?;
-        let anchors = x.get::<Ix5>("anchors")?;
-        let gt_boxes = x.get::<Ix3>("gt_boxes")?;
-        let gt_classes = x.get::<Ix2>("gt_classes")?;
-        let (flat, n_c, n_r) = anchors_from_tensor(anchors.view())?;
-        let gt = gt_from_tensors(gt_boxes.view(), gt_classes.view(), n_c)?;
-        let a = assign(&p, &flat, n_c, n_r, &gt)?;
+        let c = self.model_inputs(params, inputs, "float32 model")?;
         Ok(Some(crate::head3d::target_assign::f32_model::judge(
-            &p, &flat, n_c, n_r, &gt, &a,
+            &c.params,
+            &c.anchors,
+            c.n_class,
+            c.n_rot,
+            &c.gt,
+            &c.assignment,
         )))
     }
     fn has_f64_model(&self) -> bool {
@@ -150,23 +147,15 @@ impl Op for TargetAssignOp {
         inputs: &TensorMap,
         _results: &TensorMap,
     ) -> Result<Option<F32Judgement>> {
-        let source = "f64 model";
-        let p: TargetAssignParams = parse_params(params, source)?;
-        reject_unknown_inputs(self, inputs, source)?;
-        let anchors = take::<Ix5>(inputs, "anchors", ANCHOR_LAYOUT, source)?;
-        let gt_boxes = take::<Ix3>(inputs, "gt_boxes", "(B, M, 7)", source)?;
-        let gt_classes = take::<Ix2>(inputs, "gt_classes", "(B, M)", source)?;
-        let (flat, n_c, n_r) = anchors_from_tensor(anchors.view())?;
-        let gt = gt_from_tensors(gt_boxes.view(), gt_classes.view(), n_c)?;
-        let a = assign(&p, &flat, n_c, n_r, &gt)?;
+        let c = self.model_inputs(params, inputs, "f64 model")?;
         Ok(Some(crate::head3d::target_assign::f32_model::judge_in(
             crate::float32::Arithmetic::F64,
-            &p,
-            &flat,
-            n_c,
-            n_r,
-            &gt,
-            &a,
+            &c.params,
+            &c.anchors,
+            c.n_class,
+            c.n_rot,
+            &c.gt,
+            &c.assignment,
         )))
     }
     /// `tie_forced` cases put an IoU tie that forces a match: an exact decision that a perturbation of the inputs moves
@@ -176,6 +165,43 @@ impl Op for TargetAssignOp {
             exempt_flags: &["tie_forced"],
             exact_inputs: &[],
         }
+    }
+}
+
+/// What the float32 and f64 models of [`TargetAssignOp`] read: the case's inputs through
+/// the table and the oracle's assignment of them.
+struct ModelInputs {
+    params: TargetAssignParams,
+    anchors: Vec<crate::boxes::Box3d>,
+    n_class: usize,
+    n_rot: usize,
+    gt: Vec<Vec<crate::head3d::target_assign::GtBox>>,
+    assignment: crate::head3d::target_assign::Assignment,
+}
+
+impl TargetAssignOp {
+    fn model_inputs(
+        &self,
+        params: &serde_json::Value,
+        inputs: &TensorMap,
+        source: &str,
+    ) -> Result<ModelInputs> {
+        let p: TargetAssignParams = parse_params(params, source)?;
+        let x = Inputs::of(self, inputs, source)?;
+        let anchors = x.get::<Ix5>("anchors")?;
+        let gt_boxes = x.get::<Ix3>("gt_boxes")?;
+        let gt_classes = x.get::<Ix2>("gt_classes")?;
+        let (flat, n_class, n_rot) = anchors_from_tensor(anchors.view())?;
+        let gt = gt_from_tensors(gt_boxes.view(), gt_classes.view(), n_class)?;
+        let assignment = assign(&p, &flat, n_class, n_rot, &gt)?;
+        Ok(ModelInputs {
+            params: p,
+            anchors: flat,
+            n_class,
+            n_rot,
+            gt,
+            assignment,
+        })
     }
 }
 

@@ -2,7 +2,7 @@
 //! oracle on `.npz` tensors, evaluate KITTI detections (`eval`). Exit status: 0 success, 1 a candidate failed (or the
 //! fixtures drifted), 2 bad input or usage, 3 an internal error (a bug: please report).
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand, ValueEnum};
@@ -12,7 +12,7 @@ use liga_ref::profile::Profile;
 use liga_ref::registry::{self, ExampleSize, Op, Role};
 use liga_ref::tensor::views_of;
 use liga_ref::verify::{
-    compare_results, compare_tensor_f32, render_compare, render_reports, verify, Precision,
+    compare_results, compare_results_f32, render_compare, render_reports, verify, Precision,
     VerifyOptions,
 };
 use liga_ref::{cases, fixtures, npz, Error};
@@ -374,25 +374,25 @@ fn run_command(cli: Cli) -> liga_ref::Result<Verdict> {
             };
             drop(tensors);
             let got = npz::read_npz(&candidate)?;
-            if let Some(judgement) = judgement {
-                return compare_results_f32(
+            let report = match judgement {
+                Some(judgement) => compare_results_f32(
                     op,
                     &expected,
                     &got,
-                    &candidate,
+                    &candidate.display().to_string(),
                     &judgement,
                     forward_only,
-                );
-            }
-            let report = compare_results(
-                op,
-                &expected,
-                &got,
-                &candidate.display().to_string(),
-                atol,
-                rtol,
-                forward_only,
-            )?;
+                )?,
+                None => compare_results(
+                    op,
+                    &expected,
+                    &got,
+                    &candidate.display().to_string(),
+                    atol,
+                    rtol,
+                    forward_only,
+                )?,
+            };
             print!("{}", render_compare(&report));
             Ok(if report.all_passed() {
                 Verdict::Ok
@@ -513,73 +513,6 @@ fn choose_results<'a>(
         }
     }
     Ok(chosen)
-}
-
-/// `compare --precision f32`: each element against the allowance the op's float32 error
-/// model derived from these inputs; unstable elements exempt and counted.
-fn compare_results_f32(
-    op: &dyn Op,
-    expected: &liga_ref::tensor::TensorMap,
-    got: &liga_ref::tensor::TensorMap,
-    candidate: &Path,
-    judgement: &liga_ref::float32::F32Judgement,
-    forward_only: bool,
-) -> liga_ref::Result<Verdict> {
-    println!(
-        "{:<18} {:<24} {:>12} {:>12} {:>6} {:>8}  worst element (allowed)",
-        "tensor", "shape", "max |err|", "max rel err", "pass", "exempt"
-    );
-    let mut all = true;
-    let mut exempt_total = 0usize;
-    for (name, e) in expected {
-        let role = role_of(op, name);
-        let is_gradient = role == Some(Role::Gradient);
-        if is_gradient && forward_only {
-            continue;
-        }
-        let Some(j) = judgement.tensors.get(name) else {
-            return Err(Error::param(
-                format!("float32 model of `{}`", op.id()),
-                format!("no allowance for `{name}`"),
-            ));
-        };
-        let (cmp, exempt) = match got.get(name) {
-            Some(g) => compare_tensor_f32(name, e, g, &j.allowed, &j.unstable),
-            // As in the f64 comparison: intermediates are compared only when given.
-            None if role == Some(Role::Intermediate) => continue,
-            None => {
-                all = false;
-                println!("{name:<18} missing from {}", candidate.display());
-                continue;
-            }
-        };
-        exempt_total += exempt;
-        all &= cmp.passed;
-        let worst = match (&cmp.problem, &cmp.worst) {
-            (Some(p), _) => p.clone(),
-            (None, Some(w)) => format!(
-                "{:?}: expected {:e}, got {:e} ({:e})",
-                w.index, w.expected, w.got, w.allowed
-            ),
-            (None, None) => "-".into(),
-        };
-        println!(
-            "{:<18} {:<24} {:>12.3e} {:>12.3e} {:>6} {:>8}  {}",
-            name,
-            format!("{:?}", e.shape()),
-            cmp.max_abs,
-            cmp.max_rel,
-            if cmp.passed { "yes" } else { "NO" },
-            exempt,
-            worst
-        );
-    }
-    println!(
-        "tolerance: float32 error model of `{}` (spec: {}); {exempt_total} element(s) exempt as float32-unstable",
-        op.id(),
-        op.spec_page()
-    );
-    Ok(if all { Verdict::Ok } else { Verdict::Failed })
 }
 
 fn print_list() {

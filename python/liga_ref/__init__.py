@@ -19,8 +19,20 @@ run(op, params, tensors, outputs=None)
                                    cotangents are given)
 compare(op, params, tensors, candidate, precision="f64", ...)
                                    judge a candidate's results against the oracle's
-fixtures(op)                       the golden cases, as dicts of arrays
+                                   (f64 tolerances, or the float32 error model)
+verify(op, results, precision="f64", ...)
+                                   judge per-case results against the golden cases,
+                                   as `liga-ref verify` judges a candidate file
+fixtures(op)                       the golden cases, as dicts of arrays, with their
+                                   float32 allowances and exempt elements
+inputs(op, params=None, size="toy", seed=0, cotangents=True)
+                                   seeded random inputs, bit for bit those of
+                                   `liga-ref inputs`
 Error                              every error of the oracle (a ValueError)
+
+Arrays in may be float64, float32 (widened exactly), integer (exactly, within
++-2^53) or, for the tensors the table calls masks, bool. Arrays out are float64, and
+int64 for integer-valued tensors (class ids, labels, indices, counts, masks).
 
 Submodules
 ----------
@@ -41,19 +53,25 @@ from ._liga_ref import (
     __version__,
     compare,
     fixtures,
+    inputs,
     ops,
     params,
     run,
     tensors,
+    verify,
 )
+from . import testing
 
 __all__ = [
     "Error",
     "__version__",
     "compare",
     "fixtures",
+    "inputs",
     "ops",
     "params",
     "run",
     "tensors",
+    "testing",
+    "verify",
 ]

@@ -700,6 +700,20 @@ pub struct CompareRow {
     pub is_gradient: bool,
     /// The comparison (`problem` says `missing from …` when the candidate lacks it).
     pub comparison: TensorComparison,
+    /// `--precision f32`: the multi-indices of the elements exempt as float32-unstable
+    /// (the model found a decision there whose margin float32 can flip); empty in f64.
+    pub exempt: Vec<Vec<usize>>,
+}
+
+/// `--precision f32`: which model judged a [`CompareReport`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct Float32Judged {
+    /// The op id whose float32 error model derived the allowances.
+    pub op: String,
+    /// Its spec page, where the model is written down.
+    pub spec_page: String,
+    /// Elements exempt as float32-unstable, over every compared tensor.
+    pub exempt: usize,
 }
 
 /// What `liga-ref compare` (and `liga_ref.compare` in Python) reports.
@@ -707,10 +721,13 @@ pub struct CompareRow {
 pub struct CompareReport {
     /// One row per compared tensor, ordered by name.
     pub rows: Vec<CompareRow>,
-    /// The tolerance applied to outputs.
+    /// The tolerance applied to outputs (f64 precision).
     pub tolerance: Tolerance,
-    /// The tolerance applied to gradients.
+    /// The tolerance applied to gradients (f64 precision).
     pub gradient_tolerance: Tolerance,
+    /// `Some` when judged in float32 ([`compare_results_f32`]): the per-element
+    /// allowances of the op's model replace `tolerance` and `gradient_tolerance`.
+    pub float32: Option<Float32Judged>,
 }
 
 impl CompareReport {
@@ -771,17 +788,86 @@ pub fn compare_results(
             shape: e.shape().to_vec(),
             is_gradient,
             comparison,
+            exempt: Vec::new(),
         });
     }
     Ok(CompareReport {
         rows,
         tolerance,
         gradient_tolerance,
+        float32: None,
+    })
+}
+
+/// `liga-ref compare --precision f32` (and `liga_ref.compare(..., precision="f32")`):
+/// each element of `got` against the allowance the op's float32 error model derived
+/// for these inputs (`judgement`, from [`crate::registry::Op::f32_model`]), the
+/// model's unstable elements exempt, listed and counted. Which tensors are compared is
+/// [`compare_results`]'s rule; a result the model gives no allowance for is an error.
+pub fn compare_results_f32(
+    op: &dyn crate::registry::Op,
+    expected: &crate::tensor::TensorMap,
+    got: &impl crate::tensor::TensorSource,
+    candidate: &str,
+    judgement: &F32Judgement,
+    forward_only: bool,
+) -> Result<CompareReport> {
+    use crate::registry::Role;
+    let role_of = |name: &str| op.tensors().iter().find(|d| d.name == name).map(|d| d.role);
+    let mut rows = Vec::new();
+    let mut exempt_total = 0usize;
+    for (name, e) in expected {
+        let role = role_of(name);
+        let is_gradient = role == Some(Role::Gradient);
+        if is_gradient && forward_only {
+            continue;
+        }
+        let Some(j) = judgement.tensors.get(name) else {
+            return Err(Error::param(
+                format!("float32 model of `{}`", op.id()),
+                format!("no allowance for `{name}`"),
+            ));
+        };
+        let (comparison, exempt) = match got.tensor(name) {
+            Some(g) => compare_tensor_f32(name, e, &g.to_owned(), &j.allowed, &j.unstable),
+            // As in the f64 comparison: intermediates are compared only when given.
+            None if role == Some(Role::Intermediate) => continue,
+            None => (
+                TensorComparison::problem(name, format!("missing from {candidate}")),
+                0,
+            ),
+        };
+        exempt_total += exempt;
+        let exempt = if exempt > 0 {
+            j.unstable.iter().map(|&f| unravel(f, e.shape())).collect()
+        } else {
+            Vec::new()
+        };
+        rows.push(CompareRow {
+            shape: e.shape().to_vec(),
+            is_gradient,
+            comparison,
+            exempt,
+        });
+    }
+    let (tolerance, gradient_tolerance) = op.default_tolerance();
+    Ok(CompareReport {
+        rows,
+        tolerance,
+        gradient_tolerance,
+        float32: Some(Float32Judged {
+            op: op.id().to_string(),
+            spec_page: op.spec_page().to_string(),
+            exempt: exempt_total,
+        }),
     })
 }
 
 /// The table `liga-ref compare` prints.
 pub fn render_compare(report: &CompareReport) -> String {
+    if let Some(f32) = &report.float32 {
+        return render_compare_f32(report, f32);
+    }
     let mut out = String::new();
     let _ = writeln!(
         out,
@@ -813,6 +899,45 @@ pub fn render_compare(report: &CompareReport) -> String {
         report.tolerance.rtol,
         report.gradient_tolerance.atol,
         report.gradient_tolerance.rtol
+    );
+    out
+}
+
+/// The table `liga-ref compare --precision f32` prints: the allowance at the worst
+/// element and the exempt count per tensor.
+fn render_compare_f32(report: &CompareReport, f32: &Float32Judged) -> String {
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        "{:<18} {:<24} {:>12} {:>12} {:>6} {:>8}  worst element (allowed)",
+        "tensor", "shape", "max |err|", "max rel err", "pass", "exempt"
+    );
+    for row in &report.rows {
+        let cmp = &row.comparison;
+        let worst = match (&cmp.problem, &cmp.worst) {
+            (Some(p), _) => p.clone(),
+            (None, Some(w)) => format!(
+                "{:?}: expected {:e}, got {:e} ({:e})",
+                w.index, w.expected, w.got, w.allowed
+            ),
+            (None, None) => "-".into(),
+        };
+        let _ = writeln!(
+            out,
+            "{:<18} {:<24} {:>12.3e} {:>12.3e} {:>6} {:>8}  {}",
+            cmp.name,
+            format!("{:?}", row.shape),
+            cmp.max_abs,
+            cmp.max_rel,
+            if cmp.passed { "yes" } else { "NO" },
+            row.exempt.len(),
+            worst
+        );
+    }
+    let _ = writeln!(
+        out,
+        "tolerance: float32 error model of `{}` (spec: {}); {} element(s) exempt as float32-unstable",
+        f32.op, f32.spec_page, f32.exempt
     );
     out
 }

@@ -60,7 +60,7 @@ use pyo3::types::{PyDict, PyList};
 use crate::conformance::{self, golden_cases, CheckOptions, Precision, Sizes};
 use crate::float32::Allowance;
 use crate::profile::Profile;
-use crate::registry::{self, ExampleSize, Role};
+use crate::registry::{self, ElementKind, ExampleSize, Role};
 use crate::tensor::{TensorMap, TensorViews};
 use crate::verify::{
     compare_results, compare_results_f32, render_compare, render_reports, CaseFailure,
@@ -137,27 +137,6 @@ fn params_of(
         }
     }
     json_of(py, params, "params")
-}
-
-// SHIM until branch t19a (the element-kind column) is merged.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-enum ElementKind {
-    Real,
-    #[allow(dead_code)]
-    Integer,
-    Mask,
-}
-impl ElementKind {
-    fn label(self) -> &'static str {
-        match self {
-            ElementKind::Real => "real",
-            ElementKind::Integer => "integer",
-            ElementKind::Mask => "mask",
-        }
-    }
-    fn is_integral(self) -> bool {
-        matches!(self, ElementKind::Integer | ElementKind::Mask)
-    }
 }
 
 /// The element kind the op's table gives tensor `name` (`None`: not in the table).

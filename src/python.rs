@@ -141,10 +141,7 @@ fn params_of(
 
 /// The element kind the op's table gives tensor `name` (`None`: not in the table).
 fn kind_of(op: &dyn registry::Op, name: &str) -> Option<ElementKind> {
-    op.tensors()
-        .iter()
-        .find(|d| d.name == name)
-        .map(|_| ElementKind::Real)
+    op.tensors().iter().find(|d| d.name == name).map(|d| d.kind)
 }
 
 /// The largest integer magnitude up to which float64 holds every integer: 2^53.

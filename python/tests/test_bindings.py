@@ -123,8 +123,14 @@ def test_errors_are_liga_ref_errors_with_the_oracles_message():
         liga_ref.run("plane-swept", "paper", x)
     with pytest.raises(liga_ref.Error, match="unknown profile"):
         liga_ref.params("plane-sweep", "kitti")
-    with pytest.raises(liga_ref.Error, match="dtype int64"):
-        liga_ref.run("plane-sweep", "paper", dict(x, feat_left=x["feat_left"].astype(np.int64)))
+    # float16 cannot carry what the oracle judges; complex and bool (for a real tensor)
+    # are no numbers it takes. (Integer arrays are exact data: test_integer_* below.)
+    with pytest.raises(liga_ref.Error, match="tensor `feat_left` has dtype float16"):
+        liga_ref.run("plane-sweep", "paper", dict(x, feat_left=x["feat_left"].astype(np.float16)))
+    with pytest.raises(liga_ref.Error, match="tensor `feat_left` has dtype complex128"):
+        liga_ref.run("plane-sweep", "paper", dict(x, feat_left=x["feat_left"].astype(np.complex128)))
+    with pytest.raises(liga_ref.Error, match="`feat_left` has dtype bool, but `feat_left` is a real tensor"):
+        liga_ref.run("plane-sweep", "paper", dict(x, feat_left=x["feat_left"] > 0))
     with pytest.raises(liga_ref.Error, match="missing field `border`"):
         p = liga_ref.params("plane-sweep", "paper")
         del p["border"]
@@ -237,3 +243,235 @@ def test_paper_size_depth_loss_matches_scipy():
     assert report["passed"], report["text"]
     assert sorted(r["name"] for r in report["tensors"]) == ["d_cost", "loss", "num_valid"]
     assert valid.sum() > 15000
+
+
+# --- issue 21: float32 judging, verify, inputs, integer tensors ---------------------------
+
+
+def f32_rounded(results):
+    """The oracle's results rounded to float32: what a correct float32 port returns (to
+    within its own rounding), judged by the float32 models."""
+    return {k: (v.astype(np.float32) if v.dtype == np.float64 else v) for k, v in results.items()}
+
+
+def npz_arrays(path):
+    with np.load(path) as z:
+        return {k: z[k] for k in z.files}
+
+
+def test_compare_f32_is_the_clis_report(run_liga_ref, tmp_path):
+    """`compare(..., precision="f32")` prints, word for word, what `liga-ref compare
+    --precision f32` prints on the same inputs and candidate, passing and failing."""
+    x = liga_ref.inputs("iou3d-elementwise", "paper", size="toy", seed=4)
+    mine = f32_rounded(liga_ref.run("iou3d-elementwise", "paper", x))
+    wrong = dict(mine, iou=mine["iou"].copy())
+    wrong["iou"][0] += np.float32(1e-3)
+    np.savez(tmp_path / "in.npz", **x)
+    for name, cand in (("ok", mine), ("wrong", wrong)):
+        np.savez(tmp_path / f"{name}.npz", **cand)
+        done = run_liga_ref(
+            "compare", "iou3d-elementwise", "--profile", "paper", "--inputs", str(tmp_path / "in.npz"),
+            "--candidate", str(tmp_path / f"{name}.npz"), "--precision", "f32",
+        )
+        report = liga_ref.compare("iou3d-elementwise", "paper", x, cand, precision="f32")
+        assert report["text"] == done.stdout, name
+        assert report["passed"] == (done.returncode == 0) == (name == "ok"), (name, done.stderr)
+        assert report["precision"] == "f32" and report["float32"]["model"] == "iou3d_elementwise"
+    rows = {t["name"]: t for t in report["tensors"]}
+    assert rows["iou"]["failed_elements"] == 1 and rows["iou"]["worst"]["index"] == [0]
+    assert rows["iou"]["worst"]["allowed"] < 1e-3
+
+
+def test_compare_f32_lists_the_exempt_elements():
+    """A golden case with float32-unstable elements: the report lists them (the same
+    elements as the fixture's f32_unstable) and exempts them, a wrong value there
+    included; a wrong value elsewhere fails."""
+    op = "iou3d-elementwise"
+    case = next(c for c in liga_ref.fixtures(op) if c["f32_unstable"] and c["cotangents"])
+    x = {**case["inputs"], **case["cotangents"]}
+    mine = f32_rounded(liga_ref.run(op, case["params"], x))
+    report = liga_ref.compare(op, case["params"], x, mine, precision="f32")
+    assert report["passed"], report["text"]
+    listed = {t["name"]: t["exempt_elements"] for t in report["tensors"] if t["exempt"]}
+    assert listed == {k: v for k, v in case["f32_unstable"].items() if v}
+    assert report["float32"]["exempt"] == sum(len(v) for v in listed.values()) > 0
+    name, indices = next(iter(listed.items()))
+    moved = dict(mine)
+    moved[name] = mine[name].astype(np.float64) + 0.0
+    moved[name][tuple(indices[0])] += 10.0
+    assert liga_ref.compare(op, case["params"], x, moved, precision="f32")["passed"]
+    stable = [i for i in np.ndindex(mine[name].shape) if list(i) not in indices]
+    if stable:
+        moved[name][stable[0]] += 10.0
+        assert not liga_ref.compare(op, case["params"], x, moved, precision="f32")["passed"]
+
+
+def test_compare_f32_rejects_f64_tolerances_and_unknown_precisions():
+    x = toy_plane_sweep_inputs()
+    mine = liga_ref.run("plane-sweep", "paper", x)
+    with pytest.raises(liga_ref.Error, match="atol/rtol apply to the f64 tolerances only"):
+        liga_ref.compare("plane-sweep", "paper", x, mine, atol=1e-3, precision="f32")
+    with pytest.raises(liga_ref.Error, match="unknown precision `f16`"):
+        liga_ref.compare("plane-sweep", "paper", x, mine, precision="f16")
+    # f64 judging still fails a float32 port where f32 judging passes it.
+    assert not liga_ref.compare("plane-sweep", "paper", x, f32_rounded(mine))["passed"]
+    assert liga_ref.compare("plane-sweep", "paper", x, f32_rounded(mine), precision="f32")["passed"]
+
+
+def test_fixtures_carry_the_float32_allowances(fixtures_dir):
+    suite = {f.op: f for f in load_suite(fixtures_dir)}
+    for op in liga_ref.ops():
+        cases = liga_ref.fixtures(op)
+        file = suite[cases[0]["op"]]
+        for c, (_, fc) in zip(cases, file.cases()):
+            tol = c["f32_tolerance"]
+            assert tol is not None, (op, c["id"])  # every op has a float32 model
+            assert sorted(tol) == sorted({**c["outputs"], **c["gradients"]}), (op, c["id"])
+            for name, allowed in tol.items():
+                expected = {**c["outputs"], **c["gradients"]}[name]
+                assert allowed.shape == expected.shape and np.all(allowed > 0), (op, c["id"], name)
+            unstable = {k: v for k, v in c["f32_unstable"].items() if v}
+            assert unstable == {k: [list(i) for i in v] for k, v in fc.f32_unstable.items() if v}, (op, c["id"])
+
+
+def test_verify_judges_like_the_cli(run_liga_ref, tmp_path):
+    """`verify(op, results, precision=...)` against `liga-ref verify` on the same results
+    (written as a candidate file): the same passes, failures and exempt counts."""
+    from liga_ref_fixtures import write_candidate
+
+    op = "iou3d-elementwise"
+    cases = liga_ref.fixtures(op)
+    results = []
+    for c in cases:
+        got = liga_ref.run(op, c["params"], {**c["inputs"], **c["cotangents"]})
+        outs = {k: np.asarray(v, dtype=np.float32).astype(np.float64) for k, v in got.items() if k in c["outputs"]}
+        grads = {k: np.asarray(v, dtype=np.float32).astype(np.float64) for k, v in got.items() if k in c["gradients"]}
+        results.append({"id": c["id"], "outputs": outs, "gradients": grads})
+    results[1]["outputs"]["iou"] = results[1]["outputs"]["iou"] + 1e-3
+    del results[2]
+    write_candidate(tmp_path, cases[0]["op"], "float32-rounded oracle", results)
+    for precision in ("f64", "f32"):
+        mine = liga_ref.verify(op, results, precision=precision)
+        done = run_liga_ref("verify", "--fixtures", "fixtures", "--candidate", str(tmp_path), "--op", op, "--precision", precision)
+        assert not mine["passed"] and done.returncode == 1, done.stderr
+        assert f"{mine['passed_cases']} of {mine['cases']} cases passed" in done.stdout
+        assert f"{mine['passed_cases']} of {mine['cases']} cases passed" in mine["text"]
+        failed = sorted(f["id"] for f in mine["failures"])
+        assert failed == sorted(int(line.split()[3]) for line in done.stdout.splitlines() if line.startswith("FAIL")), done.stdout
+        assert cases[2]["id"] in failed and cases[1]["id"] in failed
+        if precision == "f32":
+            assert mine["exempt_elements"] > 0
+            assert f"exempt {mine['exempt_elements']} element(s) in {mine['exempt_cases']} case(s)" in done.stdout
+    # f32 passes every float32-rounded case except the two broken ones; f64 fails more.
+    assert liga_ref.verify(op, results, precision="f32")["passed_cases"] == len(cases) - 2
+    assert liga_ref.verify(op, results, precision="f64")["passed_cases"] < len(cases) - 2
+    with pytest.raises(liga_ref.Error, match="appears more than once"):
+        liga_ref.verify(op, [results[0], results[0]])
+    extra = liga_ref.verify(op, results + [{"id": 999, "outputs": {}}])
+    assert any(f["id"] == 999 and "not in the fixture file" in f["reasons"][0] for f in extra["failures"])
+
+
+@pytest.mark.parametrize("seed", [0, 7])
+def test_inputs_are_the_clis_bit_for_bit(run_liga_ref, tmp_path, seed):
+    """`inputs(op, ...)` and `liga-ref inputs` give the same values, bit for bit, for
+    every op at toy size (integer-valued tensors: int64 here, float64 in the file, the
+    same numbers), with and without cotangents."""
+    for op in liga_ref.ops():
+        for cotangents in (True, False):
+            path = tmp_path / f"{op}-{seed}-{cotangents}.npz"
+            args = ["inputs", op, "--profile", "paper", "--size", "toy", "--seed", str(seed), "--out", str(path)]
+            done = run_liga_ref(*(args + ([] if cotangents else ["--no-cotangents"])))
+            assert done.returncode == 0, done.stderr
+            cli = npz_arrays(path)
+            mine = liga_ref.inputs(op, "paper", size="toy", seed=seed, cotangents=cotangents)
+            assert sorted(mine) == sorted(cli), op
+            kinds = {t["name"]: t["kind"] for t in liga_ref.tensors(op)}
+            for name, a in mine.items():
+                b = cli[name]
+                assert a.shape == b.shape, (op, name)
+                if kinds.get(name, "real") == "real":
+                    assert a.dtype == np.float64 and np.array_equal(a.view(np.uint64), b.view(np.uint64)), (op, name)
+                else:
+                    assert a.dtype == np.int64 and np.array_equal(a.astype(np.float64), b), (op, name)
+
+
+def test_inputs_at_paper_size_and_other_parameters(run_liga_ref, tmp_path):
+    p = liga_ref.params("iou3d-elementwise", "upstream")
+    path = tmp_path / "p.npz"
+    (tmp_path / "p.json").write_text(json.dumps(p))
+    done = run_liga_ref("inputs", "iou3d-elementwise", "--params", str(tmp_path / "p.json"), "--size", "paper", "--seed", "5", "--out", str(path))
+    assert done.returncode == 0, done.stderr
+    cli = npz_arrays(path)
+    mine = liga_ref.inputs("iou3d-elementwise", p, size="paper", seed=5)
+    assert all(np.array_equal(mine[k].view(np.uint64), cli[k].view(np.uint64)) for k in cli)
+    assert not np.array_equal(mine["boxes_a"], liga_ref.inputs("iou3d-elementwise", p, size="paper", seed=6)["boxes_a"])
+    with pytest.raises(liga_ref.Error, match="unknown size `huge`"):
+        liga_ref.inputs("iou3d-elementwise", size="huge")
+
+
+def test_tensors_name_the_element_kinds():
+    kinds = {t["name"]: t["kind"] for t in liga_ref.tensors("target-assign")}
+    assert kinds["gt_classes"] == "integer" and kinds["labels"] == "integer" and kinds["forced"] == "mask"
+    assert {t["kind"] for t in liga_ref.tensors("plane-sweep")} == {"real"}
+
+
+def test_integer_tensors_go_in_as_integers_and_come_out_as_int64():
+    """Issue 21: `target-assign` takes `gt_classes` as int64 (as PyTorch holds it) and
+    returns `labels`, `gt_index`, `forced` as int64, the same values as with float64
+    input."""
+    op = "target-assign"
+    x = liga_ref.inputs(op, "paper", size="toy", seed=1)
+    assert x["gt_classes"].dtype == np.int64
+    as_float = {k: v.astype(np.float64) for k, v in x.items()}
+    a = liga_ref.run(op, "paper", x)
+    b = liga_ref.run(op, "paper", as_float)
+    kinds = {t["name"]: t["kind"] for t in liga_ref.tensors(op)}
+    for name in a:
+        assert np.array_equal(a[name], b[name]), name
+        assert a[name].dtype == (np.float64 if kinds[name] == "real" else np.int64), name
+    for dtype in (np.int32, np.uint8, np.int16):
+        c = liga_ref.run(op, "paper", dict(x, gt_classes=x["gt_classes"].astype(dtype)))
+        assert np.array_equal(c["labels"], a["labels"]), dtype
+    too_big = x["gt_classes"].copy()
+    too_big.flat[-1] = 2**53 + 1
+    with pytest.raises(liga_ref.Error, match=r"integer 9007199254740993 at index \[.*\] is beyond ±2\^53"):
+        liga_ref.run(op, "paper", dict(x, gt_classes=too_big))
+    # A compare takes the candidate's labels as int64 too, and == holds.
+    assert liga_ref.compare(op, "paper", x, a)["passed"]
+
+
+def test_masks_may_be_bool_arrays():
+    """A mask input (`fg_mask` of imitation-scale-update) may be a bool array: the same
+    results as 0/1 floats."""
+    op = "imitation-scale-update"
+    names = {t["name"]: t["kind"] for t in liga_ref.tensors(op)}
+    assert names["fg_mask"] == "mask"
+    x = liga_ref.inputs(op, "paper", size="toy", seed=2)
+    as_bool = dict(x, fg_mask=x["fg_mask"] != 0)
+    a, b = liga_ref.run(op, "paper", x), liga_ref.run(op, "paper", as_bool)
+    assert all(np.array_equal(a[k], b[k]) for k in a)
+    assert a["updated"].dtype == np.int64 and a["positive_cells"].dtype == np.int64
+
+
+def test_fixtures_hand_integer_tensors_out_as_int64():
+    c = liga_ref.fixtures("target-assign")[0]
+    assert c["inputs"]["gt_classes"].dtype == np.int64
+    assert c["outputs"]["labels"].dtype == np.int64
+
+
+def test_the_module_documents_itself():
+    import pydoc
+
+    text = pydoc.render_doc(liga_ref, renderer=pydoc.plaintext)
+    assert "deterministic float64 reference implementation" in text
+    for name in ("ops", "params", "tensors", "run", "compare", "verify", "fixtures", "inputs", "testing"):
+        assert name in liga_ref.__all__ and name in liga_ref.__doc__, name
+    for f in (liga_ref.ops, liga_ref.params, liga_ref.tensors, liga_ref.run, liga_ref.compare, liga_ref.verify, liga_ref.fixtures, liga_ref.inputs, liga_ref.testing.check, liga_ref.testing.assert_conforms):
+        assert f.__doc__ and ">>>" in f.__doc__, f.__name__
+    import liga_ref._liga_ref as native
+    from pathlib import Path
+
+    stub = Path(liga_ref.__file__).with_name("_liga_ref.pyi").read_text()
+    for name in ("ops", "params", "tensors", "run", "compare", "verify", "fixtures", "inputs", "_check"):
+        assert hasattr(native, name) and f"def {name}(" in stub, name
+    assert Path(liga_ref.__file__).with_name("py.typed").exists()

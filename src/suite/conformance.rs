@@ -750,7 +750,12 @@ pub fn check(
                 };
                 let more = match failing {
                     Some(reasons) => {
-                        best = (case, reasons);
+                        // Kept only if no larger than the best so far: simplifying an
+                        // outer draw (the parameters) redraws the shapes inside it,
+                        // which can make a failing case larger, not smaller.
+                        if elements(&case.inputs) <= elements(&best.0.inputs) {
+                            best = (case, reasons);
+                        }
                         tree.simplify()
                     }
                     None => tree.complicate(),
@@ -779,6 +784,11 @@ pub fn check(
         break;
     }
     Ok(report)
+}
+
+/// The number of elements over every tensor of `inputs`.
+fn elements(inputs: &TensorMap) -> usize {
+    inputs.values().map(|t| t.len()).sum()
 }
 
 /// Removes the cotangents (role [`Role::Cotangent`]) from `inputs`.

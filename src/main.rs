@@ -365,9 +365,15 @@ fn run_command(cli: Cli) -> liga_ref::Result<Verdict> {
                 .map_err(|e| registry::name_parameters_source(e, &params_source))?;
             // The float32 model reads the inputs, so it is derived before they are freed.
             let judgement = if precision == PrecisionArg::F32 {
-                let judgement = op.f32_model(&params, &tensors, &expected)?.ok_or_else(|| {
-                    Error::param("precision", liga_ref::float32::no_model_message(op.id()))
-                })?;
+                let mut judgement =
+                    op.f32_model(&params, &tensors, &expected)?.ok_or_else(|| {
+                        Error::param("precision", liga_ref::float32::no_model_message(op.id()))
+                    })?;
+                // The model also judges the intermediates; only those computed (the
+                // candidate has them) are compared.
+                judgement
+                    .tensors
+                    .retain(|name, _| expected.contains_key(name));
                 judgement.check_covers(op.id(), &expected)?;
                 Some(judgement)
             } else {

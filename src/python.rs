@@ -578,9 +578,14 @@ fn compare<'py>(
                         .iter()
                         .map(|(k, v)| (k.clone(), v.to_owned()))
                         .collect();
-                    let judgement = op.f32_model(&p, &owned, &expected)?.ok_or_else(|| {
+                    let mut judgement = op.f32_model(&p, &owned, &expected)?.ok_or_else(|| {
                         crate::Error::param("precision", crate::float32::no_model_message(op.id()))
                     })?;
+                    // The model also judges the intermediates; only those computed (the
+                    // candidate has them) are compared.
+                    judgement
+                        .tensors
+                        .retain(|name, _| expected.contains_key(name));
                     judgement.check_covers(op.id(), &expected)?;
                     compare_results_f32(
                         op,

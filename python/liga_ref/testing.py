@@ -73,7 +73,7 @@ from typing import Any, Callable, Mapping, Optional, Sequence
 
 from . import _liga_ref
 
-__all__ = ["check", "assert_conforms", "ConformanceReport"]
+__all__ = ["check", "assert_conforms", "ConformanceReport", "ConformanceError"]
 
 Candidate = Callable[[dict, dict], Mapping[str, Any]]
 
@@ -87,6 +87,15 @@ class ConformanceReport(dict):
 
     def __str__(self) -> str:  # the report, as the AssertionError carries it
         return self["text"]
+
+
+class ConformanceError(AssertionError):
+    """The `AssertionError` `check` raises: its message is the report's text, and
+    `.report` the whole `ConformanceReport` (e.g. `.report["failure"]["seed"]`)."""
+
+    def __init__(self, report: ConformanceReport):
+        super().__init__(report["text"])
+        self.report = report
 
 
 def check(
@@ -122,7 +131,8 @@ def check(
     cotangents, no gradients judged.
 
     Returns the report (a `ConformanceReport`) when every case passed; raises
-    `AssertionError` with the report as its message otherwise: the golden table, the
+    `ConformanceError` (an `AssertionError`, the report under `.report`) with the
+    report as its message otherwise: the golden table, the
     failing golden cases and, for a random failure, the smallest failing case (its
     seed, parameters, input shapes and values, and what failed). Reproduce a random
     failure with `check(op, fn, random=1, seed=<its seed>, golden=False)` and the same
@@ -152,7 +162,7 @@ def check(
         )
     )
     if not report["passed"]:
-        raise AssertionError(report["text"])
+        raise ConformanceError(report)
     return report
 
 

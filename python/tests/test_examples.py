@@ -40,6 +40,8 @@ try:
 
     EXAMPLES.insert(
         1,
+        # Each shrinking step runs the NumPy port, the oracle and the float32 model: 300
+        # steps keep the CI time small and still shrink far below the first case.
         ("voxel-resample", voxel_resample_f32.voxel_resample, voxel_resample_f32.voxel_resample_broken, voxel_resample_f32.OPTIONS, 400),
     )
 except ImportError:  # pragma: no cover
@@ -56,20 +58,23 @@ def test_the_float32_port_conforms(op, port, broken, options, max_size):
 
 @pytest.mark.parametrize("op,port,broken,options,max_size", EXAMPLES, ids=[e[0] for e in EXAMPLES])
 def test_the_broken_twin_is_caught_and_shrunk(op, port, broken, options, max_size):
+    shrink = {"max_shrink_steps": 300} if op == "voxel-resample" else {}
     with pytest.raises(AssertionError) as caught:
-        check(op, broken, precision="f32", random=RANDOM, **options)
+        check(op, broken, precision="f32", random=RANDOM, **options, **shrink)
     text = str(caught.value)
     assert "conformance: FAIL" in text
-    # Rerun without raising, to read the shrunk case.
-    report = liga_ref._liga_ref._check(op, broken, precision="f32", random=RANDOM, golden=False, **options)
+    report = caught.value.report
+    assert report["text"] == text and not report["passed"]
+    # Both halves catch it: golden cases fail, and a random case fails and is shrunk.
+    assert report["golden"]["passed_cases"] < report["golden"]["cases"]
     failure = report["failure"]
-    assert failure is not None and not report["passed"]
+    assert failure is not None
     assert f"seed {failure['seed']}" in text and "reproduce with random=1" in text
     original = sum(_elements(s) for s in failure["original_shapes"].values())
     assert failure["size"] <= original and failure["size"] <= max_size, failure["shapes"]
     assert failure["shrink_steps"] > 0 and failure["reasons"]
     # The seed reproduces the failure on its own, shrunk to the same case.
-    again = liga_ref._liga_ref._check(op, broken, precision="f32", random=1, seed=failure["seed"], golden=False, **options)
+    again = liga_ref._liga_ref._check(op, broken, precision="f32", random=1, seed=failure["seed"], golden=False, **options, **shrink)
     assert again["failure"]["shapes"] == failure["shapes"] and again["failure"]["reasons"] == failure["reasons"]
 
 

@@ -460,7 +460,7 @@ fn report_dict<'py>(py: Python<'py>, report: &CompareReport) -> PyResult<Bound<'
         r.set_item("is_gradient", row.is_gradient)?;
         r.set_item("passed", c.passed)?;
         r.set_item("failed_elements", c.failed_elements)?;
-        r.set_item("exempt", row.exempt)?;
+        r.set_item("exempt", row.exempt.clone())?;
         r.set_item("max_abs", c.max_abs)?;
         r.set_item("max_rel", c.max_rel)?;
         match &c.worst {

@@ -9,7 +9,7 @@
 //! r_i        = limit_period(θ_i − θ_0, ρ, P) = (θ_i − θ_0) − floor((θ_i − θ_0)/P + ρ) · P
 //! θ'_i       = r_i + θ_0 + P · k_i                upstream: in [θ_0, θ_0 + 2π) when ρ = 0
 //! θ''_i      = limit_period(θ'_i, 0.5, 2π)        paper profile only: in [−π, π)
-//! s_i,c      = σ(cls_logits[i, c]) = 1 / (1 + exp(−x))
+//! s_i,c      = σ(cls_logits[i, c])       1 / (1 + exp(−x)) for x >= 0, eˣ / (1 + eˣ) below
 //! ```
 //!
 //! `θ_0` is the direction offset (upstream `DIR_OFFSET: 0.78539`, the paper profile
@@ -120,10 +120,10 @@ pub fn fix_direction(params: &DecodeParams, heading: f64, bin: usize) -> f64 {
     }
 }
 
-/// The logistic sigmoid `1 / (1 + exp(−x))` (libm `exp`; `x → −∞` gives exactly 0).
-pub fn sigmoid(x: f64) -> f64 {
-    1.0 / (1.0 + libm::exp(-x))
-}
+/// The logistic sigmoid, the stable form the losses use ([`crate::common::logistic::sigmoid`]:
+/// `1 / (1 + exp(−x))` for `x >= 0`, `exp(x) / (1 + exp(x))` below; `x → −∞` gives
+/// exactly 0), re-exported so the scores and the focal terms share one function.
+pub use crate::common::logistic::sigmoid;
 
 /// The decoded detections.
 #[derive(Clone, Debug, PartialEq)]

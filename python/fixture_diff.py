@@ -9,9 +9,10 @@ fields split into two kinds:
   cotangents, outputs, gradients, flags, names, the group's parameters and f64
   tolerances). The report gives, per op, how many numbers moved and the largest
   absolute and relative change;
-- **float32 allowances**: `f32_tolerance` (per tensor, the ratio new/old of every
-  element's allowance: median and max, and min) and `f32_unstable` (the number of exempt
-  elements before and after, per tensor).
+- **float32 allowances**: `f32_tolerance` (per tensor, how many allowances moved, and
+  the ratio new/old over the moved ones: median, max and min; allowances leaving or
+  reaching the underflow floor `2⁻¹²⁶`, a bound of 0, are counted apart) and
+  `f32_unstable` (the number of exempt elements before and after, per tensor).
 
 The exit status is 1 if a golden value moved in an op not named by `--golden-may-move`
 (or a file, case or tensor appeared or disappeared), else 0. `MANIFEST.json` is skipped
@@ -22,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import statistics
 import sys
 from pathlib import Path
@@ -107,21 +107,33 @@ def compare_file(old, new, report):
                 for x, y in zip(va, vb):
                     if x == 0.0 and y == 0.0:
                         continue
-                    r.append(y / x if x > 0 else math.inf)
+                    r.append((x, y))
             ua, ub = ca.get("f32_unstable", {}), cb.get("f32_unstable", {})
             for name in set(ua) | set(ub):
                 u = unstable.setdefault(name, [0, 0])
                 u[0] += len(ua.get(name, []))
                 u[1] += len(ub.get(name, []))
     for name in sorted(set(ratios) | set(unstable)):
-        r = ratios.get(name, [])
-        moved = sum(1 for v in r if v != 1.0)
+        pairs = ratios.get(name, [])
         line = f"  {name}: "
-        if r:
-            line += (
-                f"allowance new/old over {len(r)} elements: median {statistics.median(r):.3g}, "
-                f"max {max(r):.3g}, min {min(r):.3g} ({moved} moved)"
-            )
+        if pairs:
+            # An allowance at the underflow floor (2^-126: a bound of 0) gives no
+            # meaningful ratio: counted apart.
+            floor = 1.2e-38  # 2^-126 rounded up to two digits, as the fixtures write it
+            moved = [(x, y) for x, y in pairs if x != y]
+            from_floor = [p for p in moved if p[0] <= floor]
+            to_floor = [p for p in moved if p[1] <= floor and p[0] > floor]
+            rest = [y / x for x, y in moved if x > floor and y > floor]
+            line += f"{len(moved)} of {len(pairs)} allowances moved"
+            if rest:
+                line += (
+                    f"; new/old over the moved ones: median {statistics.median(rest):.3g}, "
+                    f"max {max(rest):.3g}, min {min(rest):.3g}"
+                )
+            if from_floor:
+                line += f"; {len(from_floor)} from 0 (the underflow floor) to up to {max(y for _, y in from_floor):.2g}"
+            if to_floor:
+                line += f"; {len(to_floor)} from up to {max(x for x, _ in to_floor):.2g} to 0"
         if name in unstable:
             a, b = unstable[name]
             line += f"; exempt elements {a} -> {b}"
@@ -170,7 +182,7 @@ def main():
 
 def _changed(line):
     """Whether a report line shows a moved allowance or a changed exempt count."""
-    if "moved)" in line and "(0 moved)" not in line:
+    if "allowances moved" in line and not line.split(": ", 1)[1].startswith("0 of"):
         return True
     if "exempt elements " in line:
         a, b = line.split("exempt elements ")[1].split(" -> ")

@@ -35,7 +35,9 @@
 
 use ndarray::{Array2, ArrayView2};
 
-use super::{coder_form, coder_form_backward, layout, BoxCoderParams, CoderFrame};
+use super::{
+    coder_form, coder_form_backward, decode_one_backward, layout, BoxCoderParams, CoderFrame,
+};
 use super::{ANGLE_OFFSET, ANGLE_PERIOD};
 use crate::boxes::Box3d;
 use crate::float32::{F32Judgement, SAFETY, UNIT_ROUNDOFF};
@@ -83,6 +85,84 @@ fn canonical_index(frame: CoderFrame, k: usize) -> usize {
         .expect("a signed permutation")
 }
 
+/// What a float32 encoder computes for one pair `(g, a)`, with the errors: the box's
+/// coder form before (`g_raw`, `eg_raw`) the size floor, the anchor's `d_a` and `h_a`
+/// with their relative errors, the codes and their errors, and whether the angle
+/// code's wrap is unstable.
+struct EncodeTerms {
+    g_raw: [f64; 7],
+    eg_raw: [f64; 7],
+    d_a: f64,
+    rel_da: f64,
+    h_a: f64,
+    rel_h: f64,
+    codes_err: [f64; 7],
+    wrap_unstable: bool,
+}
+
+fn encode_terms(params: &BoxCoderParams, g: &Box3d, a: &Box3d) -> EncodeTerms {
+    let lay = layout(params.frame);
+    let floor = params.size_floor;
+    let e_floor = U * floor;
+    let (g_raw, eg_raw) = form_with_error(params.frame, g);
+    let (mut gv, mut eg) = (g_raw, eg_raw);
+    let (mut av, mut ea) = form_with_error(params.frame, a);
+    for k in 3..6 {
+        gv[k] = gv[k].max(floor);
+        av[k] = av[k].max(floor);
+        eg[k] = eg[k].max(e_floor);
+        ea[k] = ea[k].max(e_floor);
+    }
+    let (d_a, rel_da) = diagonal_with_error(&av, &ea, lay.diag);
+    let h_a = av[lay.height];
+    let rel_h = ea[lay.height] / h_a;
+    let mut t = [0.0; 7];
+    let mut et = [0.0; 7];
+    for &k in &lay.bev {
+        t[k] = (gv[k] - av[k]) / d_a;
+        et[k] = (eg[k] + ea[k]) / d_a + t[k].abs() * (2.0 * U + rel_da);
+    }
+    let k = lay.vertical;
+    t[k] = (gv[k] - av[k]) / h_a;
+    et[k] = (eg[k] + ea[k]) / h_a + t[k].abs() * (2.0 * U + rel_h);
+    for k in 3..6 {
+        t[k] = libm::log(gv[k] / av[k]);
+        et[k] = eg[k] / gv[k] + ea[k] / av[k] + U + 2.0 * U * t[k].abs();
+    }
+    let r = gv[6] - av[6];
+    let e_r = eg[6] + ea[6] + U * r.abs();
+    et[6] = e_r;
+    let mut wrap_unstable = false;
+    if params.wrap_angle {
+        let q = r / ANGLE_PERIOD + ANGLE_OFFSET;
+        let turns = libm::floor(q);
+        let wrapped = r - turns * ANGLE_PERIOD;
+        et[6] = e_r + 2.0 * U * turns.abs() * ANGLE_PERIOD + U * wrapped.abs();
+        // Distance of r from the nearest jump (q an integer), in radians.
+        let margin = (q - libm::round(q)).abs() * ANGLE_PERIOD;
+        let e_q = e_r + 2.0 * U * (r.abs() + HALF_PI * 2.0 + q.abs() * ANGLE_PERIOD);
+        wrap_unstable = margin <= SAFETY * e_q;
+    }
+    EncodeTerms {
+        g_raw,
+        eg_raw,
+        d_a,
+        rel_da,
+        h_a,
+        rel_h,
+        codes_err: et,
+        wrap_unstable,
+    }
+}
+
+/// The float32 error (before [`SAFETY`]) of each code of `encode(g, a)`, and whether
+/// the angle code's wrap is unstable (then `codes[6]` is exempt): the bound of
+/// `box-encode`'s `codes`, which the target assignment uses for its `box_targets`.
+pub fn encoded_code_errors(params: &BoxCoderParams, g: &Box3d, a: &Box3d) -> ([f64; 7], bool) {
+    let e = encode_terms(params, g, a);
+    (e.codes_err, e.wrap_unstable)
+}
+
 /// The float32 judgement of `box-encode`: `boxes`, `anchors` `(N)`, the cotangent
 /// `d_codes` `(N, 7)` if given.
 pub fn judge_encode(
@@ -99,52 +179,25 @@ pub fn judge_encode(
     let mut grad_bound = Array2::zeros((n, 7));
     let mut j = F32Judgement::new();
     for (i, (g, a)) in boxes.iter().zip(anchors).enumerate() {
-        let (g_raw, eg_raw) = form_with_error(params.frame, g);
-        let (mut gv, mut eg) = (g_raw, eg_raw);
-        let (mut av, mut ea) = form_with_error(params.frame, a);
-        for k in 3..6 {
-            gv[k] = gv[k].max(floor);
-            av[k] = av[k].max(floor);
-            eg[k] = eg[k].max(e_floor);
-            ea[k] = ea[k].max(e_floor);
+        let terms = encode_terms(params, g, a);
+        if terms.wrap_unstable {
+            j.unstable("codes", i * 7 + 6);
         }
-        let (d_a, rel_da) = diagonal_with_error(&av, &ea, lay.diag);
-        let h_a = av[lay.height];
-        let rel_h = ea[lay.height] / h_a;
-        let mut t = [0.0; 7];
-        let mut et = [0.0; 7];
-        for &k in &lay.bev {
-            t[k] = (gv[k] - av[k]) / d_a;
-            et[k] = (eg[k] + ea[k]) / d_a + t[k].abs() * (2.0 * U + rel_da);
-        }
-        let k = lay.vertical;
-        t[k] = (gv[k] - av[k]) / h_a;
-        et[k] = (eg[k] + ea[k]) / h_a + t[k].abs() * (2.0 * U + rel_h);
-        for k in 3..6 {
-            t[k] = libm::log(gv[k] / av[k]);
-            et[k] = eg[k] / gv[k] + ea[k] / av[k] + U + 2.0 * U * t[k].abs();
-        }
-        let r = gv[6] - av[6];
-        let e_r = eg[6] + ea[6] + U * r.abs();
-        et[6] = e_r;
-        if params.wrap_angle {
-            let q = r / ANGLE_PERIOD + ANGLE_OFFSET;
-            let turns = libm::floor(q);
-            let wrapped = r - turns * ANGLE_PERIOD;
-            et[6] = e_r + 2.0 * U * turns.abs() * ANGLE_PERIOD + U * wrapped.abs();
-            // Distance of r from the nearest jump (q an integer), in radians.
-            let margin = (q - libm::round(q)).abs() * ANGLE_PERIOD;
-            let e_q = e_r + 2.0 * U * (r.abs() + HALF_PI * 2.0 + q.abs() * ANGLE_PERIOD);
-            if margin <= SAFETY * e_q {
-                j.unstable("codes", i * 7 + 6);
-            }
-        }
-        for (kk, &e) in et.iter().enumerate() {
+        for (kk, &e) in terms.codes_err.iter().enumerate() {
             codes_bound[[i, kk]] = e;
         }
         let Some(d) = d_codes else {
             continue;
         };
+        let EncodeTerms {
+            g_raw,
+            eg_raw,
+            d_a,
+            rel_da,
+            h_a,
+            rel_h,
+            ..
+        } = terms;
         let dc = |k: usize| d[[i, k]];
         let mut e_dg = [0.0; 7];
         for &k in &lay.bev {
@@ -187,6 +240,117 @@ pub fn judge_encode(
     j
 }
 
+/// What a float32 decoder computes for one pair `(t, a)`, with the errors: the anchor's
+/// coder form `av`, `ea`, its `d_a` and `h_a` with their relative errors, the decoded
+/// coder form `gv`, `eg`, and the decoded box's errors in canonical order.
+struct DecodeTerms {
+    av: [f64; 7],
+    ea: [f64; 7],
+    d_a: f64,
+    rel_da: f64,
+    h_a: f64,
+    rel_h: f64,
+    gv: [f64; 7],
+    box_err: [f64; 7],
+}
+
+fn decode_terms(params: &BoxCoderParams, t: &[f64; 7], a: &Box3d) -> DecodeTerms {
+    let lay = layout(params.frame);
+    let (av, ea) = form_with_error(params.frame, a);
+    let (d_a, rel_da) = diagonal_with_error(&av, &ea, lay.diag);
+    let h_a = av[lay.height];
+    let rel_h = ea[lay.height] / h_a;
+    let mut gv = [0.0; 7];
+    let mut eg = [0.0; 7];
+    for &k in &lay.bev {
+        gv[k] = t[k] * d_a + av[k];
+        eg[k] = U * t[k].abs() * d_a + (t[k] * d_a).abs() * (rel_da + U) + ea[k] + U * gv[k].abs();
+    }
+    let k = lay.vertical;
+    gv[k] = t[k] * h_a + av[k];
+    eg[k] = U * t[k].abs() * h_a + (t[k] * h_a).abs() * (rel_h + U) + ea[k] + U * gv[k].abs();
+    for k in 3..6 {
+        gv[k] = libm::exp(t[k]) * av[k];
+        eg[k] = gv[k].abs() * (U * t[k].abs() + 3.0 * U + ea[k] / av[k]);
+    }
+    gv[6] = t[6] + av[6];
+    eg[6] = U * t[6].abs() + ea[6] + U * gv[6].abs();
+    // The inverse frame map: canonical from the coder form.
+    let box_err = if params.frame == CoderFrame::Camera {
+        // x = z_c, y = −x_c, z = −y_c + h/2, dx = l, dy = w, dz = h,
+        // heading = −(θ + π/2).
+        let z = -gv[1] + gv[5] / 2.0;
+        let heading = -(gv[6] + HALF_PI);
+        [
+            eg[2],
+            eg[0],
+            eg[1] + eg[5] / 2.0 + U * z.abs(),
+            eg[4],
+            eg[3],
+            eg[5],
+            eg[6] + U * HALF_PI + U * heading.abs(),
+        ]
+    } else {
+        eg
+    };
+    DecodeTerms {
+        av,
+        ea,
+        d_a,
+        rel_da,
+        h_a,
+        rel_h,
+        gv,
+        box_err,
+    }
+}
+
+/// The float32 error (before [`SAFETY`]) of each parameter, in canonical order, of the
+/// box `decode(t, a)` computed from the rounded code and anchor: the bound of
+/// `box-decode`'s `boxes`, and the one bound of a decoded box that the IoU loss, `L_det`
+/// and the detection decoding use (`spec/box_coder.md`, "Float32 error model").
+pub fn decoded_box_errors(params: &BoxCoderParams, t: &[f64; 7], a: &Box3d) -> [f64; 7] {
+    decode_terms(params, t, a).box_err
+}
+
+/// `|J|` of the decoder at `(t, a)`: `jac[m][k] = |∂box_m/∂t_k|` (canonical box order
+/// `m`, code order `k`).
+pub fn decoder_abs_jacobian(params: &BoxCoderParams, t: &[f64; 7], a: &Box3d) -> [[f64; 7]; 7] {
+    let mut jac = [[0.0; 7]; 7];
+    for (m, row) in jac.iter_mut().enumerate() {
+        let mut e = [0.0; 7];
+        e[m] = 1.0;
+        // decode_one_backward(e_m) = Jᵀ e_m = row m of J.
+        let r = decode_one_backward(params, t, a, &e);
+        for k in 0..7 {
+            row[k] = r[k].abs();
+        }
+    }
+    jac
+}
+
+/// The float32 error of a cotangent `g` (box order) taken through the decoder's
+/// transpose, `Jᵀ g`, when `g` errs by `err`: `|J|ᵀ err + (5u + u |t_k|) |J|ᵀ |g|` (the
+/// rounding of `J`'s entries, `d_a`, `h_a` and `exp(t_k) a_k`, and of the products and
+/// the sum of at most two terms).
+pub fn through_decoder(
+    jac: &[[f64; 7]; 7],
+    t: &[f64; 7],
+    err: &[f64; 7],
+    g: &[f64; 7],
+) -> [f64; 7] {
+    let mut out = [0.0; 7];
+    for (k, o) in out.iter_mut().enumerate() {
+        let (mut e, mut s) = (0.0, 0.0);
+        for m in 0..7 {
+            e += jac[m][k] * err[m];
+            s += jac[m][k] * g[m].abs();
+        }
+        *o = e + (5.0 * U + U * t[k].abs()) * s;
+    }
+    out
+}
+
 /// The float32 judgement of `box-decode`: `codes` `(N, 7)`, `anchors` `(N)`, the
 /// cotangent `d_boxes` `(N, 7)` if given.
 pub fn judge_decode(
@@ -202,46 +366,19 @@ pub fn judge_decode(
     let mut j = F32Judgement::new();
     let camera = params.frame == CoderFrame::Camera;
     for (i, a) in anchors.iter().enumerate() {
-        let t = |k: usize| codes[[i, k]];
-        let (av, ea) = form_with_error(params.frame, a);
-        let (d_a, rel_da) = diagonal_with_error(&av, &ea, lay.diag);
-        let h_a = av[lay.height];
-        let rel_h = ea[lay.height] / h_a;
-        let mut gv = [0.0; 7];
-        let mut eg = [0.0; 7];
-        for &k in &lay.bev {
-            gv[k] = t(k) * d_a + av[k];
-            eg[k] =
-                U * t(k).abs() * d_a + (t(k) * d_a).abs() * (rel_da + U) + ea[k] + U * gv[k].abs();
-        }
-        let k = lay.vertical;
-        gv[k] = t(k) * h_a + av[k];
-        eg[k] = U * t(k).abs() * h_a + (t(k) * h_a).abs() * (rel_h + U) + ea[k] + U * gv[k].abs();
-        for k in 3..6 {
-            gv[k] = libm::exp(t(k)) * av[k];
-            eg[k] = gv[k].abs() * (U * t(k).abs() + 3.0 * U + ea[k] / av[k]);
-        }
-        gv[6] = t(6) + av[6];
-        eg[6] = U * t(6).abs() + ea[6] + U * gv[6].abs();
-        // The inverse frame map: canonical from the coder form.
-        let e_box = if camera {
-            // x = z_c, y = −x_c, z = −y_c + h/2, dx = l, dy = w, dz = h,
-            // heading = −(θ + π/2).
-            let z = -gv[1] + gv[5] / 2.0;
-            let heading = -(gv[6] + HALF_PI);
-            [
-                eg[2],
-                eg[0],
-                eg[1] + eg[5] / 2.0 + U * z.abs(),
-                eg[4],
-                eg[3],
-                eg[5],
-                eg[6] + U * HALF_PI + U * heading.abs(),
-            ]
-        } else {
-            eg
-        };
-        for (kk, &e) in e_box.iter().enumerate() {
+        let code: [f64; 7] = core::array::from_fn(|k| codes[[i, k]]);
+        let t = |k: usize| code[k];
+        let DecodeTerms {
+            av,
+            ea,
+            d_a,
+            rel_da,
+            h_a,
+            rel_h,
+            gv,
+            box_err,
+        } = decode_terms(params, &code, a);
+        for (kk, &e) in box_err.iter().enumerate() {
             box_bound[[i, kk]] = e;
         }
         for k in 3..6 {

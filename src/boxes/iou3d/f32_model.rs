@@ -203,6 +203,39 @@ pub fn pair_errors(
     }
 }
 
+/// The first-order float32 error (before [`SAFETY`]) of the rotated BEV IoU
+/// `A / max(A_a + A_b − A, floor)`, `A` the BEV overlap and `iou` its value, given the
+/// parameter errors `ea`, `eb`: `err(A)/D + IoU err(D)/D + u IoU`, with `err(A)` the
+/// overlap bound of [`pair_errors`], `err(D) = err(A_a) + err(A_b) + err(A) +
+/// 2u (A_a + A_b + A)`, `err(A_box) = A_box (e_dx/dx + e_dy/dy + u)`, `D = max(U,
+/// floor)` (the floor exact: `u · floor`). The BEV IoU of the target assignment and of
+/// the NMS.
+pub fn bev_iou_error(
+    params: &Iou3dParams,
+    a: &Box3d,
+    b: &Box3d,
+    ea: &[f64; 7],
+    eb: &[f64; 7],
+    iou: f64,
+) -> f64 {
+    let u = UNIT_ROUNDOFF;
+    let pe = pair_errors(params, a, b, ea, eb);
+    let area = super::bev_overlap(a, b);
+    let rect = |x: &Box3d, e: &[f64; 7]| {
+        let r = x.dx * x.dy;
+        (r, r * (e[3] / x.dx + e[4] / x.dy + u))
+    };
+    let ((ra, era), (rb, erb)) = (rect(a, ea), rect(b, eb));
+    let union = ra + rb - area;
+    let err_u = era + erb + pe.area + 2.0 * u * (ra + rb + area);
+    let (den, err_den) = if union < params.union_floor {
+        (params.union_floor, u * params.union_floor)
+    } else {
+        (union, err_u)
+    };
+    pe.area / den + iou * err_den / den + u * iou
+}
+
 /// The largest crossing condition `κ` of the pair's overlap polygon (0 without crossings).
 fn max_condition(a: &Box3d, b: &Box3d) -> f64 {
     let frame = Frame::new(&Prepared::new(a), &Prepared::new(b));

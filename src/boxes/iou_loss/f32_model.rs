@@ -2,12 +2,10 @@
 //! model of the IoU loss"): the decoder's error per decoded parameter, the IoU model of
 //! [`crate::iou3d::f32_model`] with those errors, the loss, and both gradients.
 //!
-//! Decoder, per coder-form component (`u = 2⁻²⁴`): a position `y = t s + c` errs by
-//! `|t s| (2u + rel(s)) + e(c) + u |y|` (`rel(d_a) = 4u` for the diagonal, `u` for the
-//! anchor height), a size `y = exp(t) a` by `|y| (u |t| + 4u)` (float32 `exp` within
-//! 2 ulp), the angle `y = t + c` by `u |t| + e(c) + u |y|`; `e(c)` is the rounding of the
-//! anchor's coder form (camera frame: `y_c = −(z − dz/2)` and `θ = −h − π/2` add a
-//! rounding each), and the camera frame's conversion back adds one rounding per sum.
+//! The decoded prediction's float32 error per parameter is the decoder's bound,
+//! [`crate::box_coder::f32_model::decoded_box_errors`] (`spec/box_coder.md`, "Float32
+//! error model"), the same bound `box-decode` states for its `boxes` and `L_det` uses
+//! for its decoded boxes; the ground truth carries its rounding `u |g_k|`.
 //! Then, for `IoU = IoU(pred, g)` with the errors of [`crate::iou3d::f32_model`]:
 //!
 //! ```text
@@ -25,99 +23,24 @@
 //! with zero input errors) differs between the two evaluations, as does the rounding of
 //! `p_k ± h`.
 //!
-//! ```text
-//! ```
-//!
 //! `J` is the decoder's Jacobian `∂box/∂code`. Unstable: a pair the IoU model calls
 //! unstable exempts its row of `d_deltas` (the exact gradient's piece); the central
 //! difference of a continuous IoU has no decision and is never exempt.
 
 use ndarray::{ArrayD, IxDyn};
 
-use crate::box_coder::{decode_one, decode_one_backward, CoderFrame};
+use crate::box_coder::decode_one;
+use crate::box_coder::f32_model::{decoded_box_errors, decoder_abs_jacobian, through_decoder};
 use crate::boxes::Box3d;
 use crate::float32::{F32Judgement, UNIT_ROUNDOFF};
 use crate::iou3d::f32_model::{gradient_errors, pair_errors, rounding_errors};
 use crate::iou3d::{iou_pair, iou_pair_backward};
 use crate::iou_loss::IouLossParams;
 
-/// The float32 error of each parameter of `decode(t, a)` (canonical order).
+/// The float32 error of each parameter of `decode(t, a)` (canonical order): the
+/// decoder's one bound, [`decoded_box_errors`].
 pub fn decode_errors(params: &IouLossParams, t: &[f64; 7], a: &Box3d) -> [f64; 7] {
-    let u = UNIT_ROUNDOFF;
-    let b = decode_one(&params.coder, t, a);
-    let pos = |t: f64, s: f64, rel: f64, e_c: f64, y: f64| {
-        (t * s).abs() * (2.0 * u + rel) + e_c + u * y.abs()
-    };
-    let size = |t: f64, y: f64| y.abs() * (u * t.abs() + 4.0 * u);
-    match params.coder.frame {
-        CoderFrame::Lidar => {
-            let d_a = libm::hypot(a.dx, a.dy);
-            [
-                pos(t[0], d_a, 4.0 * u, u * a.x.abs(), b.x),
-                pos(t[1], d_a, 4.0 * u, u * a.y.abs(), b.y),
-                pos(t[2], a.dz, u, u * a.z.abs(), b.z),
-                size(t[3], b.dx),
-                size(t[4], b.dy),
-                size(t[5], b.dz),
-                u * t[6].abs() + u * a.heading.abs() + u * b.heading.abs(),
-            ]
-        }
-        CoderFrame::Camera => {
-            // Camera form of the anchor: [−y, −(z − dz/2), x, dy, dx, dz, −h − π/2].
-            let half_pi = core::f64::consts::FRAC_PI_2;
-            let ac = a.to_camera().to_array();
-            let c = b.to_camera().to_array();
-            let d_a = libm::hypot(ac[4], ac[3]);
-            let e_c1 = 2.0 * u * (a.z.abs() + a.dz / 2.0);
-            let e_c6 = 2.0 * u * (a.heading.abs() + half_pi);
-            let c0 = pos(t[0], d_a, 4.0 * u, u * a.y.abs(), c[0]);
-            let c1 = pos(t[1], ac[5], u, e_c1, c[1]);
-            let c2 = pos(t[2], d_a, 4.0 * u, u * a.x.abs(), c[2]);
-            let (c3, c4, c5) = (size(t[3], c[3]), size(t[4], c[4]), size(t[5], c[5]));
-            let c6 = u * t[6].abs() + e_c6 + u * c[6].abs();
-            // Canonical: x = c2, y = −c0, z = −c1 + c5/2, dx = c4, dy = c3, dz = c5,
-            // heading = −(c6 + π/2).
-            [
-                c2,
-                c0,
-                c1 + c5 / 2.0 + u * b.z.abs(),
-                c4,
-                c3,
-                c5,
-                c6 + u * half_pi + u * b.heading.abs(),
-            ]
-        }
-    }
-}
-
-/// `|J|` of the decoder at `(t, a)`: `jac[m][k] = |∂box_m/∂t_k|`.
-fn abs_jacobian(params: &IouLossParams, t: &[f64; 7], a: &Box3d) -> [[f64; 7]; 7] {
-    let mut jac = [[0.0; 7]; 7];
-    for (m, row) in jac.iter_mut().enumerate() {
-        let mut e = [0.0; 7];
-        e[m] = 1.0;
-        // decode_one_backward(e_m) = Jᵀ e_m = row m of J.
-        let r = decode_one_backward(&params.coder, t, a, &e);
-        for k in 0..7 {
-            row[k] = r[k].abs();
-        }
-    }
-    jac
-}
-
-/// `|J|ᵀ v` plus the rounding of `J` and of the products: `(5u + u |t_k|) |J|ᵀ |g|`.
-fn through_decoder(jac: &[[f64; 7]; 7], t: &[f64; 7], err: &[f64; 7], g: &[f64; 7]) -> [f64; 7] {
-    let u = UNIT_ROUNDOFF;
-    let mut out = [0.0; 7];
-    for (k, o) in out.iter_mut().enumerate() {
-        let (mut e, mut s) = (0.0, 0.0);
-        for m in 0..7 {
-            e += jac[m][k] * err[m];
-            s += jac[m][k] * g[m].abs();
-        }
-        *o = e + (5.0 * u + u * t[k].abs()) * s;
-    }
-    out
+    decoded_box_errors(&params.coder, t, a)
 }
 
 /// The float32 judgement of an `iou-loss` case.
@@ -152,7 +75,7 @@ pub fn judge(
         }
         let Some(d) = d_loss else { continue };
         let c = (w * d[i]).abs();
-        let jac = abs_jacobian(params, t, &anchors[i]);
+        let jac = decoder_abs_jacobian(&params.coder, t, &anchors[i]);
         // The exact gradient.
         if pe.unstable {
             for k in 0..7 {

@@ -32,36 +32,21 @@ use crate::boxes::Box3d;
 use crate::eval::nms::{candidate_order, nms_iou, NmsParams};
 use crate::eval::overlap::certainly_disjoint;
 use crate::float32::{F32Judgement, SAFETY, UNIT_ROUNDOFF};
-use crate::iou3d::f32_model::{pair_errors, rounding_errors};
+use crate::iou3d::f32_model::{bev_iou_error, rounding_errors};
 use crate::iou3d::Iou3dParams;
 
-/// The first-order float32 error of the NMS IoU of `a` (kept) and `b`.
+/// The first-order float32 error of the NMS IoU of `a` (kept) and `b`: the rotated BEV
+/// IoU's bound of the IoU model ([`bev_iou_error`]) with the rounded boxes' errors.
 pub fn nms_iou_error(params: &NmsParams, a: &Box3d, b: &Box3d) -> f64 {
-    let u = UNIT_ROUNDOFF;
     if certainly_disjoint(a, b) {
         return 0.0;
     }
-    let (ea, eb) = (rounding_errors(a), rounding_errors(b));
     let ip = Iou3dParams {
         profile: params.profile,
-        union_floor: 0.0,
+        union_floor: params.union_floor,
     };
-    let pe = pair_errors(&ip, a, b, &ea, &eb);
-    let area = crate::iou3d::bev_overlap(a, b);
-    let rect = |x: &Box3d, e: &[f64; 7]| {
-        let r = x.dx * x.dy;
-        (r, r * (e[3] / x.dx + e[4] / x.dy + u))
-    };
-    let ((ra, era), (rb, erb)) = (rect(a, &ea), rect(b, &eb));
-    let union = ra + rb - area;
-    let err_u = era + erb + pe.area + 2.0 * u * (ra + rb + area);
-    let (den, err_den) = if union < params.union_floor {
-        (params.union_floor, u * params.union_floor)
-    } else {
-        (union, err_u)
-    };
-    let iou = nms_iou(params, a, b);
-    pe.area / den + iou * err_den / den + u * iou
+    let (ea, eb) = (rounding_errors(a), rounding_errors(b));
+    bev_iou_error(&ip, a, b, &ea, &eb, nms_iou(params, a, b))
 }
 
 /// The float32 order of one class: indices with `f32(s) >= f32(t)`, by rounded score

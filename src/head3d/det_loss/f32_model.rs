@@ -11,7 +11,7 @@
 //!          err(d_6) = |cw| (|cos r| err(r) + 2u|sin r|) + 2u|d_6|,  r = δ_6 − t_6
 //! ρ        err(ρ)   = err(d) + 4u (|ρ| + β)     (|ρ'| <= 1; smooth-L1 is C¹ at β)
 //! dir CE   err(ce)  = u(|ℓ_0| + |ℓ_1|) + u(|m| + |log s| + |ce|) + 4u
-//! IoU      err(IoU) = Σ_q max_± |IoU(box ± SAFETY e_q) − IoU| / SAFETY + 16u (IoU + (A_a + A_b) h / U)
+//! IoU      err(IoU) = the rotated 3D IoU's model (spec/iou3d.md) with the decoded boxes' errors
 //! terms    err(L_t) = Σ err(term) / n_t + 4u |L_t|, plus (n − 1) u Σ|term| / n_t unscaled
 //! l_det    Σ_t (λ_t err(L_t) + 3u |λ_t L_t|), plus Σ_t λ_t (sum part of L_t) + 3u Σ_t |λ_t L_t|
 //!
@@ -20,114 +20,47 @@
 //! seeds    err(g_t) = (u|d_t| + 3u|λ_t d_det| + u|d_t + λ_t d_det|) / n_t + 4u |g_t|
 //! ```
 //!
-//! The IoU term is propagated through the float32 error `e_q` of each of the 14 decoded
-//! box parameters (prediction and target; positions `6u (|p| + |anchor| + |p − anchor| +
-//! dx + dy + dz)`, sizes `6u |p| + u |t_k| |p|`, headings `4u (|t_6| + |a_6| + π + |p|)`)
-//! by evaluating the oracle's IoU and its exact gradient at `±SAFETY · e_q`: a
-//! first-order propagation of the input error that also covers a kink (a one-sided
-//! piece changing) or an ill-conditioned crossing within that distance. The gradient of
-//! the IoU term then goes through the decoder's Jacobian `J`:
-//! `|g_iou| (|J|ᵀ err(∂IoU/∂box) + (4u + u max|δ|) |J|ᵀ|∂IoU/∂box|) + err(g_iou) |J|ᵀ|∂IoU/∂box|`.
+//! The IoU term uses the two models it is made of, the same ones `iou-loss` uses: the
+//! decoder's bound ([`decoded_box_errors`], `spec/box_coder.md`) gives the float32 error
+//! of each parameter of the decoded prediction `decode(δ, a)` and of the decoded target
+//! `decode(t, a)`; the rotated 3D IoU's model ([`pair_errors`], [`gradient_errors`],
+//! `spec/iou3d.md`) turns them into the error of the IoU and of its gradient
+//! `∂IoU/∂box`, and flags a pair whose gradient piece float32 can flip (a corner at the
+//! other box's boundary, z faces meeting, the union at its floor, within `SAFETY` times
+//! their errors). The gradient of the IoU term, `−g_iou ∂IoU/∂box`, then goes through
+//! the decoder's transpose ([`through_decoder`]):
+//! `|J|ᵀ (|g_iou| (err(∂IoU/∂box) + u |∂IoU/∂box|) + err(g_iou) |∂IoU/∂box|) +
+//! (5u + u |δ_k|) |J|ᵀ |g_iou ∂IoU/∂box|`, plus `u` of the summed element.
 //!
 //! Decisions. The direction bin compares `x = θ_g − θ_off` with the multiples of `π`;
-//! with `err(θ_g) = 4u (|t_6| + |a_6| + π + |θ_g|)` and
+//! with `err(θ_g)` the decoder's bound of the decoded target's heading and
 //! `err(v) = err(θ_g) + u|θ_off| + u|x| + 8π u (|⌊x/2π⌋| + 1) + 2u|v|`, the bin is
 //! unstable when `|x − π round(x/π)| <= SAFETY · err(v)`: that positive's `dir_targets`
 //! and `d_dir_logits`, and `l_dir`, `l_det` are exempt. The sign of an L1 residual
 //! (paper, `ρ = |d|`, `ρ' = sign d`): rounding is monotone, so float32 flips the sign of
 //! `δ_k − t_k` exactly when it differs from the sign of `f32(δ_k) − f32(t_k)` (for the
 //! heading also within the error of `|r| = π`); then that element of `d_box_codes` is
-//! exempt. Labels are exact inputs: `num_pos` and the normalisers are exact.
+//! exempt. An unstable IoU pair exempts that positive's row of `d_box_codes` (the L1
+//! part of the row included). Labels are exact inputs: `num_pos` and the normalisers
+//! are exact.
 
 use ndarray::{ArrayD, IxDyn};
 
-use crate::box_coder::{decode_one, decode_one_backward};
-use crate::boxes::Box3d;
+use crate::box_coder::decode_one;
+use crate::box_coder::f32_model::{decoded_box_errors, decoder_abs_jacobian, through_decoder};
 use crate::float32::{sum_error, F32Judgement, SAFETY, UNIT_ROUNDOFF};
 use crate::head3d::det_loss::{
     direction_bin, focal, reg_penalty, softmax_ce, DetLossCotangents, DetLossInputs, DetLossParams,
     Normaliser, RegLoss,
 };
-use crate::iou3d::{iou_pair, iou_pair_backward};
+use crate::iou3d::f32_model::{gradient_errors, pair_errors};
+use crate::iou3d::iou_pair;
 use crate::Result;
 
 const PI: f64 = core::f64::consts::PI;
 
 fn row7(t: &ndarray::ArrayView3<f64>, b: usize, a: usize) -> [f64; 7] {
     std::array::from_fn(|k| t[[b, a, k]])
-}
-
-/// Float32 error of each parameter of a box decoded from code `t` against anchor `a`.
-fn decode_errors(t: &[f64; 7], a: &Box3d, bx: &Box3d) -> [f64; 7] {
-    let u = UNIT_ROUNDOFF;
-    let (p, an) = (bx.to_array(), a.to_array());
-    let dims = bx.dx + bx.dy + bx.dz;
-    std::array::from_fn(|k| match k {
-        0..=2 => 6.0 * u * (p[k].abs() + an[k].abs() + (p[k] - an[k]).abs() + dims),
-        3..=5 => 6.0 * u * p[k].abs() + u * t[k].abs() * p[k].abs(),
-        _ => 4.0 * u * (t[6].abs() + an[6].abs() + PI + p[6].abs()),
-    })
-}
-
-fn perturbed(b: &Box3d, k: usize, by: f64) -> Box3d {
-    let mut v = b.to_array();
-    v[k] += by;
-    Box3d::from_array(v)
-}
-
-/// The IoU's value error and the error of its gradient with respect to the prediction
-/// (box order) for one positive.
-fn iou_errors(
-    params: &DetLossParams,
-    pred: &Box3d,
-    e_pred: &[f64; 7],
-    gt: &Box3d,
-    e_gt: &[f64; 7],
-) -> (f64, [f64; 7], [f64; 7]) {
-    let u = UNIT_ROUNDOFF;
-    let d = iou_pair(&params.iou, pred, gt);
-    let (g0, _) = iou_pair_backward(&params.iou, pred, gt, 1.0);
-    let mut e_val = 0.0;
-    let mut e_grad = [0.0; 7];
-    for side in 0..2 {
-        for q in 0..7 {
-            let e = if side == 0 { e_pred[q] } else { e_gt[q] };
-            if e == 0.0 {
-                continue;
-            }
-            let mut dv = 0.0f64;
-            let mut dg = [0.0f64; 7];
-            for sign in [-1.0, 1.0] {
-                let (p, g) = if side == 0 {
-                    (perturbed(pred, q, sign * SAFETY * e), *gt)
-                } else {
-                    (*pred, perturbed(gt, q, sign * SAFETY * e))
-                };
-                dv = dv.max((iou_pair(&params.iou, &p, &g).iou - d.iou).abs());
-                let (gp, _) = iou_pair_backward(&params.iou, &p, &g, 1.0);
-                for j in 0..7 {
-                    dg[j] = dg[j].max((gp[j] - g0[j]).abs());
-                }
-            }
-            e_val += dv / SAFETY;
-            for j in 0..7 {
-                e_grad[j] += dg[j] / SAFETY;
-            }
-        }
-    }
-    let areas = pred.dx * pred.dy + gt.dx * gt.dy;
-    let union = d.union.max(params.iou.union_floor);
-    let scale = if union > 0.0 {
-        areas * d.height_overlap / union
-    } else {
-        0.0
-    };
-    e_val += 16.0 * u * (d.iou + scale);
-    let g_norm = g0.iter().fold(0.0f64, |m, v| m.max(v.abs()));
-    for v in e_grad.iter_mut() {
-        *v += 16.0 * u * g_norm;
-    }
-    (e_val, e_grad, g0)
 }
 
 /// The float32 error of a loss term `Σ / n` from its terms' errors and magnitudes, as
@@ -226,7 +159,6 @@ pub fn judge(
     let mut dir_unstable = false;
     let mut d_box = ArrayD::<f64>::zeros(IxDyn(&[n_b, n_a, 7]));
     let mut d_dir = ArrayD::<f64>::zeros(IxDyn(&[n_b, n_a, 2]));
-    let max_code = x.box_codes.iter().fold(0.0f64, |m, v| m.max(v.abs()));
     for &(b, a) in &positives {
         let anchor = &x.anchors[a];
         let (delta, t) = (row7(&x.box_codes, b, a), row7(&x.box_targets, b, a));
@@ -279,11 +211,12 @@ pub fn judge(
                     + 2.0 * u * (g * v).abs();
             }
         }
-        // Direction.
+        // Direction. The target box decoded from its codes, with the decoder's bound.
         let gt_box = decode_one(&params.coder, &t, anchor);
+        let e_gt = decoded_box_errors(&params.coder, &t, anchor);
         let theta = gt_box.heading;
         let xd = theta - params.dir_offset;
-        let e_theta = 4.0 * u * (t[6].abs() + anchor.heading.abs() + PI + theta.abs());
+        let e_theta = e_gt[6];
         let turns = libm::floor(xd / (2.0 * PI));
         let v = xd - turns * 2.0 * PI;
         let e_v = e_theta
@@ -315,34 +248,36 @@ pub fn judge(
                 d_dir[[b, a, q]] = g.abs() * e_sm + eg * gd[q].abs() + u * (g * gd[q]).abs();
             }
         }
-        // IoU.
+        // IoU: the IoU model of the rotated 3D IoU with the decoded boxes' errors.
         let pred = decode_one(&params.coder, &delta, anchor);
-        let e_pred = decode_errors(&delta, anchor, &pred);
-        let e_gt = decode_errors(&t, anchor, &gt_box);
-        let (e_iou, e_grad, g_box) = iou_errors(params, &pred, &e_pred, &gt_box, &e_gt);
+        let e_pred = decoded_box_errors(&params.coder, &delta, anchor);
+        let pe = pair_errors(&params.iou, &pred, &gt_box, &e_pred, &e_gt);
         let iou = iou_pair(&params.iou, &pred, &gt_box).iou;
-        iou_err += e_iou + u * (1.0 - iou).abs();
+        iou_err += pe.iou + u * (1.0 - iou).abs();
         iou_abs += (1.0 - iou).abs();
         if let Some(s) = &seeds {
             let (g, eg) = s[2];
-            // Rows of the decoder's Jacobian: ∂box_q/∂δ for q = 0..7.
-            let rows: Vec<[f64; 7]> = (0..7)
-                .map(|q| {
-                    let mut unit = [0.0; 7];
-                    unit[q] = 1.0;
-                    decode_one_backward(&params.coder, &delta, anchor, &unit)
-                })
-                .collect();
-            for k in 0..7 {
-                let (mut je, mut jg) = (0.0, 0.0);
-                for q in 0..7 {
-                    je += rows[q][k].abs() * e_grad[q];
-                    jg += (rows[q][k] * g_box[q]).abs();
+            let flat = (b * n_a + a) * 7;
+            if pe.unstable {
+                // A kink of the IoU within float32 error: the gradient piece may flip.
+                for k in 0..7 {
+                    j.unstable("d_box_codes", flat + k);
                 }
-                let e = g.abs() * (je + (4.0 * u + u * max_code) * jg) + eg * jg;
-                // Plus the rounding of the sum of the two parts (the oracle's value).
-                let total = d_box_codes.map_or(0.0, |v| v[[b, a, k]].abs());
-                d_box[[b, a, k]] += e + u * total;
+            } else {
+                let (ga_err, _, ga, _) =
+                    gradient_errors(&params.iou, &pred, &gt_box, &e_pred, &e_gt, &pe);
+                // −g ∂IoU/∂box: the IoU gradient's error, the seed's, the product's.
+                let err: [f64; 7] = core::array::from_fn(|m| {
+                    g.abs() * (ga_err[m] + u * ga[m].abs()) + eg * ga[m].abs()
+                });
+                let g_box: [f64; 7] = core::array::from_fn(|m| g * ga[m]);
+                let jac = decoder_abs_jacobian(&params.coder, &delta, anchor);
+                let e = through_decoder(&jac, &delta, &err, &g_box);
+                for k in 0..7 {
+                    // Plus the rounding of the sum of the two parts (the oracle's value).
+                    let total = d_box_codes.map_or(0.0, |v| v[[b, a, k]].abs());
+                    d_box[[b, a, k]] += e[k] + u * total;
+                }
             }
         }
     }

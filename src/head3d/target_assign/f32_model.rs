@@ -5,16 +5,16 @@
 //! error of the encoded targets.
 //!
 //! **IoUs.** For a pair (anchor, box) the candidate rounds both boxes to float32 and
-//! builds corners (or snapped rectangles) in float32. With `u = 2⁻²⁴`, the BEV
-//! parameters' float32 errors are, per box, `e_x = 4u (|x| + dx + dy)` (likewise `y`),
-//! `e_d = 2u d` for `dx`, `dy`, `e_h = 4u (|heading| + π)`; the IoU's error is the
-//! first-order propagation of those ten errors, evaluated with the oracle's IoU at
-//! `±SAFETY · e_q` (one parameter at a time, one-sided differences, so a snap that
-//! swaps the dims or a rectangle that starts to overlap within that distance is
-//! included), plus `16u (IoU + (A_a + A_b) / U)` for the formula itself:
-//! `err(IoU) = Σ_q max_± |IoU(q ± SAFETY e_q) − IoU| / SAFETY + 16u (IoU + (A_a + A_b)/U)`.
-//! Pairs whose bounding rectangles are within [`PAIR_GAP`] are evaluated (every other
-//! pair is 0 in float32 too).
+//! computes the BEV IoU in float32. The rotated BEV IoU (paper profile) takes the
+//! model of the rotated IoU (`spec/iou3d.md`, [`bev_iou_error`]: the overlap bound
+//! `δ · perimeter(a ∩ b)` plus the shoelace sum, the rectangles' areas, the quotient)
+//! with the rounded boxes' parameter errors `u |p_k|`, the same model the NMS uses; the
+//! nearest-BEV IoU (upstream) is modelled term by term on its axis-aligned rectangles
+//! (`nearest_bev_error`), and where the snap `|r| < π/4` of a box is within `SAFETY`
+//! times its float32 error, the jump to the other choice of dims is added (divided by
+//! `SAFETY`, so the allowance and every decision below cover both choices). Pairs whose
+//! bounding rectangles are within [`PAIR_GAP`] are evaluated (every other pair is 0 in
+//! float32 too).
 //!
 //! **Decisions** (margin against `SAFETY ·` the errors involved; thresholds are rounded
 //! to float32 too, `u · threshold`):
@@ -27,25 +27,29 @@
 //!   exempts `labels`, `gt_index`, `box_targets`; the same at `unmatched_c` exempts `labels`.
 //! - best box: another box within `SAFETY (err(IoU[a, j*]) + err(IoU[a, j]))` of `m_a`
 //!   exempts `gt_index` and `box_targets` of an anchor that is or may be positive.
-//! - heading code wrap (`wrap_angle`): `r = θ_g − θ_a` within `SAFETY · err(r)` of
-//!   `π (mod 2π)` exempts `box_targets[.., 6]`.
+//! - heading code wrap (`wrap_angle`): `r = θ_g − θ_a` within `SAFETY` times its
+//!   float32 error of `π (mod 2π)` (the encoder's test) exempts `box_targets[.., 6]`.
 //!
 //! **Values.** `max_iou`: `max err(IoU[a, j])` over the boxes within the error of the best
 //! (the max is continuous). `labels`, `gt_index`, `forced`: exact (0). `box_targets` of a
-//! positive, with the coder form's values `g_k`, `a_k` and their float32 errors `e(g_k)`,
-//! `e(a_k)` (the rounded input and the frame conversion):
-//! positions `(e(g_k) + e(a_k) + u|g_k − a_k|)/D + 5u |t_k|` (`D` the diagonal `√(l² + w²)`
-//! or the anchor's height), sizes `e(g_k)/g_k + e(a_k)/a_k + 2u + u|t_k|` (`log` of a ratio),
-//! heading `e(g_6) + e(a_6) + u|r| + 4πu |k| + u|t_6|` (`k` the wrap's turns); 0 elsewhere.
+//! positive: the encoder's bound, [`encoded_code_errors`] (`spec/box_coder.md`, "Float32
+//! error model", the same bound `box-encode` states for its `codes`), which also decides
+//! the heading code's wrap; 0 elsewhere.
 
 use std::collections::BTreeSet;
 
 use ndarray::{ArrayD, IxDyn};
 
-use crate::box_coder::{encode_one, CoderFrame};
+use crate::box_coder::f32_model::encoded_code_errors;
+use crate::box_coder::limit_period;
 use crate::boxes::Box3d;
 use crate::float32::{F32Judgement, SAFETY, UNIT_ROUNDOFF};
-use crate::head3d::target_assign::{match_iou, Assignment, GtBox, Matching, TargetAssignParams};
+use crate::head3d::target_assign::{
+    iou_axis_aligned, match_iou, nearest_bev_rect, Assignment, GtBox, Matching, TargetAssignParams,
+    NEAREST_BEV_UNION_FLOOR,
+};
+use crate::iou3d::f32_model::{bev_iou_error, rounding_errors};
+use crate::iou3d::Iou3dParams;
 
 const PI: f64 = core::f64::consts::PI;
 
@@ -66,108 +70,114 @@ fn bounding_rect(b: &Box3d) -> [f64; 4] {
     r
 }
 
-/// The BEV parameters' float32 errors (x, y, dx, dy, heading) of a box.
-fn bev_errors(b: &Box3d) -> [(usize, f64); 5] {
+/// The float32 error of a limit-period result `r = v − floor(v/P + ½) P` and of its
+/// comparison with `π/4`, for the heading `v` of a rounded box: `u (|v| + |r| + 2P (|k|
+/// + 1))`, `k` the floor.
+fn snap_margin_and_error(heading: f64) -> (f64, f64) {
     let u = UNIT_ROUNDOFF;
-    let s = b.dx + b.dy;
+    let k = libm::floor(heading / PI + 0.5);
+    let r = limit_period(heading, 0.5, PI);
+    let e_r = u * (heading.abs() + r.abs() + 2.0 * PI * (k.abs() + 1.0)) + u * PI / 4.0;
+    ((r.abs() - PI / 4.0).abs(), e_r)
+}
+
+/// The nearest-BEV rectangle of `b` with the snap's other choice of dims.
+fn other_snap(b: &Box3d) -> [f64; 4] {
+    let r = limit_period(b.heading, 0.5, PI);
+    let (d0, d1) = if r.abs() < PI / 4.0 {
+        (b.dy, b.dx)
+    } else {
+        (b.dx, b.dy)
+    };
     [
-        (0, 4.0 * u * (b.x.abs() + s)),
-        (1, 4.0 * u * (b.y.abs() + s)),
-        (3, 2.0 * u * b.dx),
-        (4, 2.0 * u * b.dy),
-        (6, 4.0 * u * (b.heading.abs() + PI)),
+        b.x - d0 / 2.0,
+        b.y - d1 / 2.0,
+        b.x + d0 / 2.0,
+        b.y + d1 / 2.0,
     ]
 }
 
-fn moved(b: &Box3d, k: usize, by: f64) -> Box3d {
-    let mut v = b.to_array();
-    v[k] += by;
-    Box3d::from_array(v)
-}
-
-/// The IoU of a pair and its float32 error.
-fn iou_and_error(matching: Matching, a: &Box3d, g: &Box3d) -> (f64, f64) {
+/// The float32 error of upstream's nearest-BEV IoU of two rounded boxes: edges
+/// `x ± d/2` err by `u (|x| + d/2 + |x ± d/2|)`; an overlap length `min − max` by the
+/// larger error of each side plus `u |len|` (the clamp at 0 is continuous); the
+/// intersection and the areas by the product rule plus `u`; the union `err(A_a) +
+/// err(A_b) + err(I) + 2u (A_a + A_b + I)`, the floor exact; the IoU `err(I)/D + IoU
+/// err(D)/D + u IoU`. The snap (`|r| < π/4`) is a decision whose value jumps: where the
+/// margin `||r| − π/4|` of a box is within `SAFETY` times its error, the jump to the IoU
+/// with that box's dims swapped is added, divided by `SAFETY` (so the allowance and the
+/// decisions downstream cover both choices).
+fn nearest_bev_error(a: &Box3d, g: &Box3d, iou: f64) -> f64 {
     let u = UNIT_ROUNDOFF;
-    let iou = match_iou(matching, a, g);
-    let mut err = 0.0;
-    for side in 0..2 {
-        let b = if side == 0 { a } else { g };
-        for (k, e) in bev_errors(b) {
-            let mut d = 0.0f64;
-            for sign in [-1.0, 1.0] {
-                let p = moved(b, k, sign * SAFETY * e);
-                let v = if side == 0 {
-                    match_iou(matching, &p, g)
-                } else {
-                    match_iou(matching, a, &p)
-                };
-                d = d.max((v - iou).abs());
-            }
-            err += d / SAFETY;
+    let edges = |b: &Box3d| {
+        let r = nearest_bev_rect(b);
+        let (hx, hy) = ((r[2] - r[0]) / 2.0, (r[3] - r[1]) / 2.0);
+        let ex = u * (b.x.abs() + hx);
+        let ey = u * (b.y.abs() + hy);
+        (
+            r,
+            [
+                ex + u * r[0].abs(),
+                ey + u * r[1].abs(),
+                ex + u * r[2].abs(),
+                ey + u * r[3].abs(),
+            ],
+        )
+    };
+    let ((ra, ea), (rg, eg)) = (edges(a), edges(g));
+    let raw_x = ra[2].min(rg[2]) - ra[0].max(rg[0]);
+    let raw_y = ra[3].min(rg[3]) - ra[1].max(rg[1]);
+    let e_x = ea[2].max(eg[2]) + ea[0].max(eg[0]) + u * raw_x.abs();
+    let e_y = ea[3].max(eg[3]) + ea[1].max(eg[1]) + u * raw_y.abs();
+    let (lx, ly) = (raw_x.max(0.0), raw_y.max(0.0));
+    let inter = lx * ly;
+    // Near contact a float32 length may be positive where the f64 one is clamped to 0:
+    // the product then errs by e_x · e_y at most (second order, kept: it is the whole
+    // intersection there).
+    let e_i = e_x * ly + lx * e_y + e_x * e_y + u * inter;
+    let area = |r: &[f64; 4], e: &[f64; 4]| {
+        let (w, h) = (r[2] - r[0], r[3] - r[1]);
+        let (e_w, e_h) = (e[0] + e[2] + u * w, e[1] + e[3] + u * h);
+        (w * h, e_w * h + w * e_h + u * w * h)
+    };
+    let ((aa, e_aa), (ag, e_ag)) = (area(&ra, &ea), area(&rg, &eg));
+    let union = aa + ag - inter;
+    let e_u = e_aa + e_ag + e_i + 2.0 * u * (aa + ag + inter);
+    let (den, e_den) = if union < NEAREST_BEV_UNION_FLOOR {
+        (NEAREST_BEV_UNION_FLOOR, u * NEAREST_BEV_UNION_FLOOR)
+    } else {
+        (union, e_u)
+    };
+    let mut err = e_i / den + iou * e_den / den + u * iou;
+    for (side, b) in [a, g].into_iter().enumerate() {
+        let (margin, e_r) = snap_margin_and_error(b.heading);
+        if margin <= SAFETY * e_r {
+            let alt = if side == 0 {
+                iou_axis_aligned(&other_snap(a), &rg)
+            } else {
+                iou_axis_aligned(&ra, &other_snap(g))
+            };
+            err += (alt - iou).abs() / SAFETY;
         }
     }
-    let areas = a.dx * a.dy + g.dx * g.dy;
-    let union = areas / (1.0 + iou); // A_a + A_b − I with I = IoU · U
-    if iou > 0.0 {
-        err += 16.0 * u * (iou + areas / union);
-    }
+    err
+}
+
+/// The IoU of a pair and its float32 error: for the rotated BEV IoU the model of the
+/// rotated IoU ([`bev_iou_error`], `spec/iou3d.md`) with the rounded boxes' errors
+/// `u |p_k|`; for the nearest-BEV IoU `nearest_bev_error`.
+fn iou_and_error(p: &TargetAssignParams, a: &Box3d, g: &Box3d) -> (f64, f64) {
+    let iou = match_iou(p.matching, a, g);
+    let err = match p.matching {
+        Matching::RotatedBev => {
+            let params = Iou3dParams {
+                profile: p.profile,
+                union_floor: 0.0,
+            };
+            bev_iou_error(&params, a, g, &rounding_errors(a), &rounding_errors(g), iou)
+        }
+        Matching::NearestBev => nearest_bev_error(a, g, iou),
+    };
     (iou, err)
-}
-
-/// The coder form of a box and the float32 error of each of its values.
-fn coder_form_errors(frame: CoderFrame, b: &Box3d) -> ([f64; 7], [f64; 7]) {
-    let u = UNIT_ROUNDOFF;
-    match frame {
-        CoderFrame::Lidar => {
-            let v = b.to_array();
-            (v, v.map(|x| u * x.abs()))
-        }
-        CoderFrame::Camera => {
-            let v = b.to_camera().to_array();
-            let e = [
-                u * b.y.abs(),
-                u * (b.z.abs() + b.dz / 2.0) + u * v[1].abs(),
-                u * b.x.abs(),
-                u * b.dy,
-                u * b.dx,
-                u * b.dz,
-                u * (b.heading.abs() + PI / 2.0) + u * v[6].abs(),
-            ];
-            (v, e)
-        }
-    }
-}
-
-/// The float32 error of each code of `encode(g, a)`, and whether the heading code's wrap
-/// is unstable.
-fn target_errors(p: &TargetAssignParams, g: &Box3d, a: &Box3d) -> ([f64; 7], bool) {
-    let u = UNIT_ROUNDOFF;
-    let t = encode_one(&p.coder, g, a);
-    let (gv, eg) = coder_form_errors(p.coder.frame, g);
-    let (av, ea) = coder_form_errors(p.coder.frame, a);
-    let (bev, vertical, diag) = match p.coder.frame {
-        CoderFrame::Lidar => ([0, 1], 2, [3, 4]),
-        CoderFrame::Camera => ([0, 2], 1, [4, 3]),
-    };
-    let d_a = (av[diag[0]] * av[diag[0]] + av[diag[1]] * av[diag[1]]).sqrt();
-    let mut e = [0.0; 7];
-    for k in 0..6 {
-        e[k] = if bev.contains(&k) || k == vertical {
-            let den = if k == vertical { av[5] } else { d_a };
-            (eg[k] + ea[k] + u * (gv[k] - av[k]).abs()) / den + 5.0 * u * t[k].abs()
-        } else {
-            eg[k] / gv[k] + ea[k] / av[k] + 2.0 * u + u * t[k].abs()
-        };
-    }
-    let r = gv[6] - av[6];
-    let e_r = eg[6] + ea[6] + u * r.abs();
-    let turns = ((r - t[6]) / (2.0 * PI)).round();
-    e[6] = e_r + 4.0 * PI * u * turns.abs() + u * t[6].abs();
-    let wrap_unstable = p.coder.wrap_angle && {
-        let w = r - PI;
-        (w - 2.0 * PI * (w / (2.0 * PI)).round()).abs() <= SAFETY * e_r
-    };
-    (e, wrap_unstable)
 }
 
 /// The float32 judgement of one case: `anchors` in flat order (`n_class` classes,
@@ -208,7 +218,7 @@ pub fn judge(
                     {
                         continue;
                     }
-                    let (iou, err) = iou_and_error(p.matching, &anchors[a], &g.bbox);
+                    let (iou, err) = iou_and_error(p, &anchors[a], &g.bbox);
                     pairs[jj].push((a, iou, err));
                 }
             }
@@ -284,7 +294,7 @@ pub fn judge(
                     // The oracle's own best box (the first attaining m_a).
                     let row = out.gt_index[[b, a]] as usize;
                     let g = gts.iter().find(|x| x.row == row).expect("a matched row");
-                    let (e, wrap) = target_errors(p, &g.bbox, &anchors[a]);
+                    let (e, wrap) = encoded_code_errors(&p.coder, &g.bbox, &anchors[a]);
                     for k in 0..7 {
                         target_bound[[b, a, k]] = e[k];
                     }

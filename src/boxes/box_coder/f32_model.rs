@@ -66,11 +66,29 @@ fn form_with_error(frame: CoderFrame, b: &Box3d) -> ([f64; 7], [f64; 7]) {
     (v, e)
 }
 
-/// `d_a` and its relative error.
-fn diagonal_with_error(v: &[f64; 7], e: &[f64; 7], diag: [usize; 2]) -> (f64, f64) {
-    let (l, w) = (v[diag[0]], v[diag[1]]);
-    let rel = (e[diag[0]] / l).max(e[diag[1]] / w) + 2.0 * U;
-    ((l * l + w * w).sqrt(), rel)
+/// The anchor's two scales with their relative errors: the BEV diagonal `d_a` and the
+/// height `h_a`.
+#[derive(Clone, Copy)]
+struct Scales {
+    d_a: f64,
+    rel_da: f64,
+    h_a: f64,
+    rel_h: f64,
+}
+
+/// The scales of an anchor of coder form `v` with errors `e`: `ε(d_a) = max(ε(l), ε(w))
+/// + 2u`, `ε(h_a) = ε(h)`.
+fn anchor_scales(frame: CoderFrame, v: &[f64; 7], e: &[f64; 7]) -> Scales {
+    let lay = layout(frame);
+    let (l, w) = (v[lay.diag[0]], v[lay.diag[1]]);
+    let rel_da = (e[lay.diag[0]] / l).max(e[lay.diag[1]] / w) + 2.0 * U;
+    let h_a = v[lay.height];
+    Scales {
+        d_a: (l * l + w * w).sqrt(),
+        rel_da,
+        h_a,
+        rel_h: e[lay.height] / h_a,
+    }
 }
 
 /// The canonical index a coder-form index `k` ends up in (the frame maps are
@@ -86,16 +104,12 @@ fn canonical_index(frame: CoderFrame, k: usize) -> usize {
 }
 
 /// What a float32 encoder computes for one pair `(g, a)`, with the errors: the box's
-/// coder form before (`g_raw`, `eg_raw`) the size floor, the anchor's `d_a` and `h_a`
-/// with their relative errors, the codes and their errors, and whether the angle
+/// coder form before (`g_raw`, `eg_raw`) the size floor, the anchor's scales, the codes and their errors, and whether the angle
 /// code's wrap is unstable.
 struct EncodeTerms {
     g_raw: [f64; 7],
     eg_raw: [f64; 7],
-    d_a: f64,
-    rel_da: f64,
-    h_a: f64,
-    rel_h: f64,
+    scales: Scales,
     codes_err: [f64; 7],
     wrap_unstable: bool,
 }
@@ -113,9 +127,13 @@ fn encode_terms(params: &BoxCoderParams, g: &Box3d, a: &Box3d) -> EncodeTerms {
         eg[k] = eg[k].max(e_floor);
         ea[k] = ea[k].max(e_floor);
     }
-    let (d_a, rel_da) = diagonal_with_error(&av, &ea, lay.diag);
-    let h_a = av[lay.height];
-    let rel_h = ea[lay.height] / h_a;
+    let scales = anchor_scales(params.frame, &av, &ea);
+    let Scales {
+        d_a,
+        rel_da,
+        h_a,
+        rel_h,
+    } = scales;
     let mut t = [0.0; 7];
     let mut et = [0.0; 7];
     for &k in &lay.bev {
@@ -146,10 +164,7 @@ fn encode_terms(params: &BoxCoderParams, g: &Box3d, a: &Box3d) -> EncodeTerms {
     EncodeTerms {
         g_raw,
         eg_raw,
-        d_a,
-        rel_da,
-        h_a,
-        rel_h,
+        scales,
         codes_err: et,
         wrap_unstable,
     }
@@ -189,15 +204,13 @@ pub fn judge_encode(
         let Some(d) = d_codes else {
             continue;
         };
-        let EncodeTerms {
-            g_raw,
-            eg_raw,
+        let (g_raw, eg_raw) = (terms.g_raw, terms.eg_raw);
+        let Scales {
             d_a,
             rel_da,
             h_a,
             rel_h,
-            ..
-        } = terms;
+        } = terms.scales;
         let dc = |k: usize| d[[i, k]];
         let mut e_dg = [0.0; 7];
         for &k in &lay.bev {
@@ -241,15 +254,12 @@ pub fn judge_encode(
 }
 
 /// What a float32 decoder computes for one pair `(t, a)`, with the errors: the anchor's
-/// coder form `av`, `ea`, its `d_a` and `h_a` with their relative errors, the decoded
+/// coder form `av`, `ea`, its scales, the decoded
 /// coder form `gv`, `eg`, and the decoded box's errors in canonical order.
 struct DecodeTerms {
     av: [f64; 7],
     ea: [f64; 7],
-    d_a: f64,
-    rel_da: f64,
-    h_a: f64,
-    rel_h: f64,
+    scales: Scales,
     gv: [f64; 7],
     box_err: [f64; 7],
 }
@@ -257,9 +267,13 @@ struct DecodeTerms {
 fn decode_terms(params: &BoxCoderParams, t: &[f64; 7], a: &Box3d) -> DecodeTerms {
     let lay = layout(params.frame);
     let (av, ea) = form_with_error(params.frame, a);
-    let (d_a, rel_da) = diagonal_with_error(&av, &ea, lay.diag);
-    let h_a = av[lay.height];
-    let rel_h = ea[lay.height] / h_a;
+    let scales = anchor_scales(params.frame, &av, &ea);
+    let Scales {
+        d_a,
+        rel_da,
+        h_a,
+        rel_h,
+    } = scales;
     let mut gv = [0.0; 7];
     let mut eg = [0.0; 7];
     for &k in &lay.bev {
@@ -296,10 +310,7 @@ fn decode_terms(params: &BoxCoderParams, t: &[f64; 7], a: &Box3d) -> DecodeTerms
     DecodeTerms {
         av,
         ea,
-        d_a,
-        rel_da,
-        h_a,
-        rel_h,
+        scales,
         gv,
         box_err,
     }
@@ -371,13 +382,16 @@ pub fn judge_decode(
         let DecodeTerms {
             av,
             ea,
+            scales,
+            gv,
+            box_err,
+        } = decode_terms(params, &code, a);
+        let Scales {
             d_a,
             rel_da,
             h_a,
             rel_h,
-            gv,
-            box_err,
-        } = decode_terms(params, &code, a);
+        } = scales;
         for (kk, &e) in box_err.iter().enumerate() {
             box_bound[[i, kk]] = e;
         }

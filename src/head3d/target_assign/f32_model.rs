@@ -81,20 +81,14 @@ fn snap_margin_and_error(heading: f64) -> (f64, f64) {
     ((r.abs() - PI / 4.0).abs(), e_r)
 }
 
-/// The nearest-BEV rectangle of `b` with the snap's other choice of dims.
+/// The nearest-BEV rectangle of `b` with the snap's other choice of dims (the snap
+/// depends on the heading only, so swapping the box's dims swaps the rectangle's).
 fn other_snap(b: &Box3d) -> [f64; 4] {
-    let r = limit_period(b.heading, 0.5, PI);
-    let (d0, d1) = if r.abs() < PI / 4.0 {
-        (b.dy, b.dx)
-    } else {
-        (b.dx, b.dy)
-    };
-    [
-        b.x - d0 / 2.0,
-        b.y - d1 / 2.0,
-        b.x + d0 / 2.0,
-        b.y + d1 / 2.0,
-    ]
+    nearest_bev_rect(&Box3d {
+        dx: b.dy,
+        dy: b.dx,
+        ..*b
+    })
 }
 
 /// The float32 error of upstream's nearest-BEV IoU of two rounded boxes: edges

@@ -104,8 +104,8 @@ fn canonical_index(frame: CoderFrame, k: usize) -> usize {
 }
 
 /// What a float32 encoder computes for one pair `(g, a)`, with the errors: the box's
-/// coder form before (`g_raw`, `eg_raw`) the size floor, the anchor's scales, the codes and their errors, and whether the angle
-/// code's wrap is unstable.
+/// coder form before (`g_raw`, `eg_raw`) the size floor, the anchor's scales, the codes
+/// and their errors, and whether the angle code's wrap is unstable.
 struct EncodeTerms {
     g_raw: [f64; 7],
     eg_raw: [f64; 7],
@@ -127,22 +127,16 @@ fn encode_terms(params: &BoxCoderParams, g: &Box3d, a: &Box3d) -> EncodeTerms {
         eg[k] = eg[k].max(e_floor);
         ea[k] = ea[k].max(e_floor);
     }
-    let scales = anchor_scales(params.frame, &av, &ea);
-    let Scales {
-        d_a,
-        rel_da,
-        h_a,
-        rel_h,
-    } = scales;
+    let sc = anchor_scales(params.frame, &av, &ea);
     let mut t = [0.0; 7];
     let mut et = [0.0; 7];
     for &k in &lay.bev {
-        t[k] = (gv[k] - av[k]) / d_a;
-        et[k] = (eg[k] + ea[k]) / d_a + t[k].abs() * (2.0 * U + rel_da);
+        t[k] = (gv[k] - av[k]) / sc.d_a;
+        et[k] = (eg[k] + ea[k]) / sc.d_a + t[k].abs() * (2.0 * U + sc.rel_da);
     }
     let k = lay.vertical;
-    t[k] = (gv[k] - av[k]) / h_a;
-    et[k] = (eg[k] + ea[k]) / h_a + t[k].abs() * (2.0 * U + rel_h);
+    t[k] = (gv[k] - av[k]) / sc.h_a;
+    et[k] = (eg[k] + ea[k]) / sc.h_a + t[k].abs() * (2.0 * U + sc.rel_h);
     for k in 3..6 {
         t[k] = libm::log(gv[k] / av[k]);
         et[k] = eg[k] / gv[k] + ea[k] / av[k] + U + 2.0 * U * t[k].abs();
@@ -164,7 +158,7 @@ fn encode_terms(params: &BoxCoderParams, g: &Box3d, a: &Box3d) -> EncodeTerms {
     EncodeTerms {
         g_raw,
         eg_raw,
-        scales,
+        scales: sc,
         codes_err: et,
         wrap_unstable,
     }
@@ -205,19 +199,14 @@ pub fn judge_encode(
             continue;
         };
         let (g_raw, eg_raw) = (terms.g_raw, terms.eg_raw);
-        let Scales {
-            d_a,
-            rel_da,
-            h_a,
-            rel_h,
-        } = terms.scales;
+        let sc = terms.scales;
         let dc = |k: usize| d[[i, k]];
         let mut e_dg = [0.0; 7];
         for &k in &lay.bev {
-            e_dg[k] = (dc(k) / d_a).abs() * (2.0 * U + rel_da);
+            e_dg[k] = (dc(k) / sc.d_a).abs() * (2.0 * U + sc.rel_da);
         }
         let k = lay.vertical;
-        e_dg[k] = (dc(k) / h_a).abs() * (2.0 * U + rel_h);
+        e_dg[k] = (dc(k) / sc.h_a).abs() * (2.0 * U + sc.rel_h);
         for k in 3..6 {
             if g_raw[k] >= floor {
                 e_dg[k] = (dc(k) / g_raw[k]).abs() * (2.0 * U + eg_raw[k] / g_raw[k]);
@@ -232,9 +221,9 @@ pub fn judge_encode(
         if params.frame == CoderFrame::Camera {
             let mut d_gv = [0.0; 7];
             for &k in &lay.bev {
-                d_gv[k] = dc(k) / d_a;
+                d_gv[k] = dc(k) / sc.d_a;
             }
-            d_gv[lay.vertical] = dc(lay.vertical) / h_a;
+            d_gv[lay.vertical] = dc(lay.vertical) / sc.h_a;
             for k in 3..6 {
                 if g_raw[k] >= floor {
                     d_gv[k] = dc(k) / g_raw[k];
@@ -254,8 +243,8 @@ pub fn judge_encode(
 }
 
 /// What a float32 decoder computes for one pair `(t, a)`, with the errors: the anchor's
-/// coder form `av`, `ea`, its scales, the decoded
-/// coder form `gv`, `eg`, and the decoded box's errors in canonical order.
+/// coder form `av`, `ea`, its scales, the decoded coder form `gv`, and the decoded box's
+/// errors in canonical order.
 struct DecodeTerms {
     av: [f64; 7],
     ea: [f64; 7],
@@ -267,22 +256,20 @@ struct DecodeTerms {
 fn decode_terms(params: &BoxCoderParams, t: &[f64; 7], a: &Box3d) -> DecodeTerms {
     let lay = layout(params.frame);
     let (av, ea) = form_with_error(params.frame, a);
-    let scales = anchor_scales(params.frame, &av, &ea);
-    let Scales {
-        d_a,
-        rel_da,
-        h_a,
-        rel_h,
-    } = scales;
+    let sc = anchor_scales(params.frame, &av, &ea);
     let mut gv = [0.0; 7];
     let mut eg = [0.0; 7];
     for &k in &lay.bev {
-        gv[k] = t[k] * d_a + av[k];
-        eg[k] = U * t[k].abs() * d_a + (t[k] * d_a).abs() * (rel_da + U) + ea[k] + U * gv[k].abs();
+        gv[k] = t[k] * sc.d_a + av[k];
+        eg[k] = U * t[k].abs() * sc.d_a
+            + (t[k] * sc.d_a).abs() * (sc.rel_da + U)
+            + ea[k]
+            + U * gv[k].abs();
     }
     let k = lay.vertical;
-    gv[k] = t[k] * h_a + av[k];
-    eg[k] = U * t[k].abs() * h_a + (t[k] * h_a).abs() * (rel_h + U) + ea[k] + U * gv[k].abs();
+    gv[k] = t[k] * sc.h_a + av[k];
+    eg[k] =
+        U * t[k].abs() * sc.h_a + (t[k] * sc.h_a).abs() * (sc.rel_h + U) + ea[k] + U * gv[k].abs();
     for k in 3..6 {
         gv[k] = libm::exp(t[k]) * av[k];
         eg[k] = gv[k].abs() * (U * t[k].abs() + 3.0 * U + ea[k] / av[k]);
@@ -310,7 +297,7 @@ fn decode_terms(params: &BoxCoderParams, t: &[f64; 7], a: &Box3d) -> DecodeTerms
     DecodeTerms {
         av,
         ea,
-        scales,
+        scales: sc,
         gv,
         box_err,
     }
@@ -382,16 +369,10 @@ pub fn judge_decode(
         let DecodeTerms {
             av,
             ea,
-            scales,
+            scales: sc,
             gv,
             box_err,
         } = decode_terms(params, &code, a);
-        let Scales {
-            d_a,
-            rel_da,
-            h_a,
-            rel_h,
-        } = scales;
         for (kk, &e) in box_err.iter().enumerate() {
             box_bound[[i, kk]] = e;
         }
@@ -429,10 +410,10 @@ pub fn judge_decode(
         };
         let mut e_dt = [0.0; 7];
         for &k in &lay.bev {
-            e_dt[k] = e_dgv[k] * d_a + (d_gv[k] * d_a).abs() * (rel_da + U);
+            e_dt[k] = e_dgv[k] * sc.d_a + (d_gv[k] * sc.d_a).abs() * (sc.rel_da + U);
         }
         let k = lay.vertical;
-        e_dt[k] = e_dgv[k] * h_a + (d_gv[k] * h_a).abs() * (rel_h + U);
+        e_dt[k] = e_dgv[k] * sc.h_a + (d_gv[k] * sc.h_a).abs() * (sc.rel_h + U);
         for k in 3..6 {
             let dt = d_gv[k] * gv[k];
             e_dt[k] =

@@ -40,27 +40,30 @@ use super::{
 };
 use super::{ANGLE_OFFSET, ANGLE_PERIOD};
 use crate::boxes::Box3d;
-use crate::float32::{F32Judgement, SAFETY, UNIT_ROUNDOFF};
+use crate::float32::{Arithmetic, F32Judgement, SAFETY, UNIT_ROUNDOFF};
 use crate::tensor::to_dyn;
 
 const U: f64 = UNIT_ROUNDOFF;
 const HALF_PI: f64 = core::f64::consts::FRAC_PI_2;
 
-/// The coder form of `b` and the float32 error of each of its seven quantities.
-fn form_with_error(frame: CoderFrame, b: &Box3d) -> ([f64; 7], [f64; 7]) {
+/// The coder form of `b` and the error of each of its seven quantities in the arithmetic
+/// `arith`: the input's own rounding (`u |p|` in float32, 0 in f64) and the frame
+/// conversion's operations (`u` each).
+fn form_with_error(arith: Arithmetic, frame: CoderFrame, b: &Box3d) -> ([f64; 7], [f64; 7]) {
+    let (u, inp) = (arith.u, |x: f64| arith.input(x));
     let v = coder_form(frame, b);
     let e = match frame {
-        CoderFrame::Lidar => v.map(|x| U * x.abs()),
+        CoderFrame::Lidar => v.map(inp),
         // x_c = −y, y_c = −(z − dz/2), z_c = x, w = dy, l = dx, h = dz,
         // θ = −heading − π/2 (π/2 rounded, one subtraction).
         CoderFrame::Camera => [
-            U * b.y.abs(),
-            U * (b.z.abs() + b.dz / 2.0 + v[1].abs()),
-            U * b.x.abs(),
-            U * b.dy,
-            U * b.dx,
-            U * b.dz,
-            U * (b.heading.abs() + HALF_PI + v[6].abs()),
+            inp(b.y),
+            inp(b.z) + inp(b.dz) / 2.0 + u * v[1].abs(),
+            inp(b.x),
+            inp(b.dy),
+            inp(b.dx),
+            inp(b.dz),
+            inp(b.heading) + u * HALF_PI + u * v[6].abs(),
         ],
     };
     (v, e)
@@ -78,10 +81,10 @@ struct Scales {
 
 /// The scales of an anchor of coder form `v` with errors `e`: `ε(d_a) = max(ε(l), ε(w))
 /// + 2u`, `ε(h_a) = ε(h)`.
-fn anchor_scales(frame: CoderFrame, v: &[f64; 7], e: &[f64; 7]) -> Scales {
+fn anchor_scales(u: f64, frame: CoderFrame, v: &[f64; 7], e: &[f64; 7]) -> Scales {
     let lay = layout(frame);
     let (l, w) = (v[lay.diag[0]], v[lay.diag[1]]);
-    let rel_da = (e[lay.diag[0]] / l).max(e[lay.diag[1]] / w) + 2.0 * U;
+    let rel_da = (e[lay.diag[0]] / l).max(e[lay.diag[1]] / w) + 2.0 * u;
     let h_a = v[lay.height];
     Scales {
         d_a: (l * l + w * w).sqrt(),
@@ -114,45 +117,46 @@ struct EncodeTerms {
     wrap_unstable: bool,
 }
 
-fn encode_terms(params: &BoxCoderParams, g: &Box3d, a: &Box3d) -> EncodeTerms {
+fn encode_terms(arith: Arithmetic, params: &BoxCoderParams, g: &Box3d, a: &Box3d) -> EncodeTerms {
+    let u = arith.u;
     let lay = layout(params.frame);
     let floor = params.size_floor;
-    let e_floor = U * floor;
-    let (g_raw, eg_raw) = form_with_error(params.frame, g);
+    let e_floor = arith.input(floor);
+    let (g_raw, eg_raw) = form_with_error(arith, params.frame, g);
     let (mut gv, mut eg) = (g_raw, eg_raw);
-    let (mut av, mut ea) = form_with_error(params.frame, a);
+    let (mut av, mut ea) = form_with_error(arith, params.frame, a);
     for k in 3..6 {
         gv[k] = gv[k].max(floor);
         av[k] = av[k].max(floor);
         eg[k] = eg[k].max(e_floor);
         ea[k] = ea[k].max(e_floor);
     }
-    let sc = anchor_scales(params.frame, &av, &ea);
+    let sc = anchor_scales(u, params.frame, &av, &ea);
     let mut t = [0.0; 7];
     let mut et = [0.0; 7];
     for &k in &lay.bev {
         t[k] = (gv[k] - av[k]) / sc.d_a;
-        et[k] = (eg[k] + ea[k]) / sc.d_a + t[k].abs() * (2.0 * U + sc.rel_da);
+        et[k] = (eg[k] + ea[k]) / sc.d_a + t[k].abs() * (2.0 * u + sc.rel_da);
     }
     let k = lay.vertical;
     t[k] = (gv[k] - av[k]) / sc.h_a;
-    et[k] = (eg[k] + ea[k]) / sc.h_a + t[k].abs() * (2.0 * U + sc.rel_h);
+    et[k] = (eg[k] + ea[k]) / sc.h_a + t[k].abs() * (2.0 * u + sc.rel_h);
     for k in 3..6 {
         t[k] = libm::log(gv[k] / av[k]);
-        et[k] = eg[k] / gv[k] + ea[k] / av[k] + U + 2.0 * U * t[k].abs();
+        et[k] = eg[k] / gv[k] + ea[k] / av[k] + u + 2.0 * u * t[k].abs();
     }
     let r = gv[6] - av[6];
-    let e_r = eg[6] + ea[6] + U * r.abs();
+    let e_r = eg[6] + ea[6] + u * r.abs();
     et[6] = e_r;
     let mut wrap_unstable = false;
     if params.wrap_angle {
         let q = r / ANGLE_PERIOD + ANGLE_OFFSET;
         let turns = libm::floor(q);
         let wrapped = r - turns * ANGLE_PERIOD;
-        et[6] = e_r + 2.0 * U * turns.abs() * ANGLE_PERIOD + U * wrapped.abs();
+        et[6] = e_r + 2.0 * u * turns.abs() * ANGLE_PERIOD + u * wrapped.abs();
         // Distance of r from the nearest jump (q an integer), in radians.
         let margin = (q - libm::round(q)).abs() * ANGLE_PERIOD;
-        let e_q = e_r + 2.0 * U * (r.abs() + HALF_PI * 2.0 + q.abs() * ANGLE_PERIOD);
+        let e_q = e_r + 2.0 * u * (r.abs() + HALF_PI * 2.0 + q.abs() * ANGLE_PERIOD);
         wrap_unstable = margin <= SAFETY * e_q;
     }
     EncodeTerms {
@@ -168,7 +172,19 @@ fn encode_terms(params: &BoxCoderParams, g: &Box3d, a: &Box3d) -> EncodeTerms {
 /// the angle code's wrap is unstable (then `codes[6]` is exempt): the bound of
 /// `box-encode`'s `codes`, which the target assignment uses for its `box_targets`.
 pub fn encoded_code_errors(params: &BoxCoderParams, g: &Box3d, a: &Box3d) -> ([f64; 7], bool) {
-    let e = encode_terms(params, g, a);
+    encoded_code_errors_in(Arithmetic::F32, params, g, a)
+}
+
+/// [`encoded_code_errors`] in the arithmetic `arith`: the inputs' and the size floor's
+/// own rounding where `arith` rounds its inputs (float32; 0 in f64), every operation by
+/// `arith.u`. The target assignment's `f64_unstable` runs it with [`Arithmetic::F64`].
+pub fn encoded_code_errors_in(
+    arith: Arithmetic,
+    params: &BoxCoderParams,
+    g: &Box3d,
+    a: &Box3d,
+) -> ([f64; 7], bool) {
+    let e = encode_terms(arith, params, g, a);
     (e.codes_err, e.wrap_unstable)
 }
 
@@ -188,7 +204,7 @@ pub fn judge_encode(
     let mut grad_bound = Array2::zeros((n, 7));
     let mut j = F32Judgement::new();
     for (i, (g, a)) in boxes.iter().zip(anchors).enumerate() {
-        let terms = encode_terms(params, g, a);
+        let terms = encode_terms(Arithmetic::F32, params, g, a);
         if terms.wrap_unstable {
             j.unstable("codes", i * 7 + 6);
         }
@@ -255,8 +271,8 @@ struct DecodeTerms {
 
 fn decode_terms(params: &BoxCoderParams, t: &[f64; 7], a: &Box3d) -> DecodeTerms {
     let lay = layout(params.frame);
-    let (av, ea) = form_with_error(params.frame, a);
-    let sc = anchor_scales(params.frame, &av, &ea);
+    let (av, ea) = form_with_error(Arithmetic::F32, params.frame, a);
+    let sc = anchor_scales(U, params.frame, &av, &ea);
     let mut gv = [0.0; 7];
     let mut eg = [0.0; 7];
     for &k in &lay.bev {

@@ -52,7 +52,7 @@ use ndarray::{ArrayD, IxDyn};
 
 use super::{iou_pair, iou_pair_backward, Frame, Iou3dParams, Prepared};
 use crate::boxes::Box3d;
-use crate::float32::{sum_error, F32Judgement, SAFETY, UNIT_ROUNDOFF};
+use crate::float32::{sum_error, Arithmetic, F32Judgement, SAFETY, UNIT_ROUNDOFF};
 
 /// The first-order float32 errors of one pair (before [`SAFETY`]).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -74,7 +74,13 @@ pub struct PairF32 {
 
 /// Errors of a box's parameters from rounding them to float32: `u |p_k|`.
 pub fn rounding_errors(b: &Box3d) -> [f64; 7] {
-    b.to_array().map(|v| UNIT_ROUNDOFF * v.abs())
+    rounding_errors_in(Arithmetic::F32, b)
+}
+
+/// Errors of a box's parameters as inputs of the arithmetic `arith`: `u |p_k|` where it
+/// rounds its inputs (float32), 0 where they are exact (f64).
+pub fn rounding_errors_in(arith: Arithmetic, b: &Box3d) -> [f64; 7] {
+    b.to_array().map(|v| arith.input(v))
 }
 
 fn local(bx: &Box3d, s: f64, c: f64, origin: [f64; 2]) -> [[f64; 2]; 4] {
@@ -104,7 +110,21 @@ pub fn pair_errors(
     ea: &[f64; 7],
     eb: &[f64; 7],
 ) -> PairF32 {
-    let u = UNIT_ROUNDOFF;
+    pair_errors_in(Arithmetic::F32, params, a, b, ea, eb)
+}
+
+/// [`pair_errors`] in the arithmetic `arith`: every operation rounds by `arith.u`
+/// (`2⁻²⁴` in float32, `2⁻⁵³` in f64), the parameter errors `ea`, `eb` as given, the
+/// union floor rounded only where `arith` rounds its inputs.
+pub fn pair_errors_in(
+    arith: Arithmetic,
+    params: &Iou3dParams,
+    a: &Box3d,
+    b: &Box3d,
+    ea: &[f64; 7],
+    eb: &[f64; 7],
+) -> PairF32 {
+    let u = arith.u;
     let (ddx, ddy) = (b.x - a.x, b.y - a.y);
     let big_l = ddx.abs() + ddy.abs() + (a.dx + a.dy).max(b.dx + b.dy);
     let rot = |bx: &Box3d, e: &[f64; 7]| {
@@ -183,7 +203,7 @@ pub fn pair_errors(
     let err_u = eva + evb + err_i + 2.0 * u * (va + vb + inter);
     let floored = union < params.union_floor;
     let (den, err_den) = if floored {
-        (params.union_floor, u * params.union_floor)
+        (params.union_floor, arith.input(params.union_floor))
     } else {
         (union, err_u)
     };
@@ -218,8 +238,22 @@ pub fn bev_iou_error(
     eb: &[f64; 7],
     iou: f64,
 ) -> f64 {
-    let u = UNIT_ROUNDOFF;
-    let pe = pair_errors(params, a, b, ea, eb);
+    bev_iou_error_in(Arithmetic::F32, params, a, b, ea, eb, iou)
+}
+
+/// [`bev_iou_error`] in the arithmetic `arith` (as [`pair_errors_in`]): the bound of the
+/// target assignment's `f64_unstable` with [`Arithmetic::F64`].
+pub fn bev_iou_error_in(
+    arith: Arithmetic,
+    params: &Iou3dParams,
+    a: &Box3d,
+    b: &Box3d,
+    ea: &[f64; 7],
+    eb: &[f64; 7],
+    iou: f64,
+) -> f64 {
+    let u = arith.u;
+    let pe = pair_errors_in(arith, params, a, b, ea, eb);
     let area = super::bev_overlap(a, b);
     let rect = |x: &Box3d, e: &[f64; 7]| {
         let r = x.dx * x.dy;
@@ -229,7 +263,7 @@ pub fn bev_iou_error(
     let union = ra + rb - area;
     let err_u = era + erb + pe.area + 2.0 * u * (ra + rb + area);
     let (den, err_den) = if union < params.union_floor {
-        (params.union_floor, u * params.union_floor)
+        (params.union_floor, arith.input(params.union_floor))
     } else {
         (union, err_u)
     };

@@ -35,20 +35,32 @@
 //! positive: the encoder's bound, [`encoded_code_errors`] (`spec/box_coder.md`, "Float32
 //! error model", the same bound `box-encode` states for its `codes`), which also decides
 //! the heading code's wrap; 0 elsewhere.
+//!
+//! **Arithmetic.** [`judge`] is [`judge_in`] with [`Arithmetic::F32`]. With
+//! [`Arithmetic::F64`] (`u = 2⁻⁵³`, inputs and thresholds exact) the same model gives
+//! the case's `f64_unstable`: the shared bounds take the arithmetic
+//! ([`bev_iou_error_in`] with the input errors [`rounding_errors_in`], 0 in f64;
+//! [`encoded_code_errors_in`]; the nearest-BEV bound here likewise: every operation by
+//! `u`, the inputs' own rounding only in float32), a pair whose IoU is exact in f64
+//! ([`exact_in_f64`]) has error 0, and a tie of values of error 0, or of nearest-BEV
+//! IoUs built from the same numbers, is stable.
+//!
+//! [`bev_iou_error`]: crate::iou3d::f32_model::bev_iou_error
+//! [`encoded_code_errors`]: crate::box_coder::f32_model::encoded_code_errors
 
 use std::collections::BTreeSet;
 
 use ndarray::{ArrayD, IxDyn};
 
-use crate::box_coder::f32_model::encoded_code_errors;
+use crate::box_coder::f32_model::encoded_code_errors_in;
 use crate::box_coder::limit_period;
 use crate::boxes::Box3d;
-use crate::float32::{F32Judgement, SAFETY, UNIT_ROUNDOFF};
+use crate::float32::{Arithmetic, F32Judgement, SAFETY};
 use crate::head3d::target_assign::{
     iou_axis_aligned, match_iou, nearest_bev_rect, Assignment, GtBox, Matching, TargetAssignParams,
     NEAREST_BEV_UNION_FLOOR,
 };
-use crate::iou3d::f32_model::{bev_iou_error, rounding_errors};
+use crate::iou3d::f32_model::{bev_iou_error_in, rounding_errors_in};
 use crate::iou3d::Iou3dParams;
 
 const PI: f64 = core::f64::consts::PI;
@@ -70,14 +82,110 @@ fn bounding_rect(b: &Box3d) -> [f64; 4] {
     r
 }
 
+/// `a + b` if it is exact in f64 (Knuth's two-sum error is 0).
+fn exact_add(a: f64, b: f64) -> Option<f64> {
+    let s = a + b;
+    let bb = s - a;
+    let err = (a - (s - bb)) + (b - bb);
+    (err == 0.0 && s.is_finite()).then_some(s)
+}
+
+/// `a · b` if it is exact in f64 (the fused residual is 0).
+fn exact_mul(a: f64, b: f64) -> Option<f64> {
+    let p = a * b;
+    (a.mul_add(b, -p) == 0.0 && p.is_finite()).then_some(p)
+}
+
+/// Whether every straightforward f64 evaluation of this pair's BEV IoU computes it as the
+/// correctly rounded quotient of an exact intersection and an exact union, so that two
+/// mathematically equal IoUs get the same bits and a threshold equality is reproduced:
+/// both BEV rectangles are axis-aligned for certain (rotated IoU: both headings exactly
+/// 0; nearest BEV: the snap is at least `1e-9` rad from its `π/4` switch), and every
+/// corner `c ± d/2`, every corner offset from either centre, both interval lengths, the
+/// intersection, both areas and the union are exact f64 operations. This holds for the
+/// dyadic golden cases, not for random scenes.
+pub fn exact_in_f64(matching: Matching, a: &Box3d, g: &Box3d) -> bool {
+    let rect = |b: &Box3d| -> Option<[f64; 4]> {
+        let (d0, d1) = match matching {
+            Matching::RotatedBev => {
+                if b.heading != 0.0 {
+                    return None;
+                }
+                (b.dx, b.dy)
+            }
+            Matching::NearestBev => {
+                let r = limit_period(b.heading, 0.5, core::f64::consts::PI).abs();
+                if (r - core::f64::consts::FRAC_PI_4).abs() <= 1e-9 {
+                    return None;
+                }
+                if r < core::f64::consts::FRAC_PI_4 {
+                    (b.dx, b.dy)
+                } else {
+                    (b.dy, b.dx)
+                }
+            }
+        };
+        let (h0, h1) = (d0 / 2.0, d1 / 2.0);
+        if h0 * 2.0 != d0 || h1 * 2.0 != d1 {
+            return None;
+        }
+        Some([
+            exact_add(b.x, -h0)?,
+            exact_add(b.y, -h1)?,
+            exact_add(b.x, h0)?,
+            exact_add(b.y, h1)?,
+        ])
+    };
+    let check = || -> Option<()> {
+        let (ra, rg) = (rect(a)?, rect(g)?);
+        // Offsets of every corner from either centre (clipping in a box's own frame).
+        for (r, c) in [(&ra, g), (&rg, a)] {
+            for k in 0..4 {
+                exact_add(r[k], -(if k % 2 == 0 { c.x } else { c.y }))?;
+            }
+        }
+        exact_add(g.x, -a.x)?;
+        exact_add(g.y, -a.y)?;
+        let xl = exact_add(ra[2].min(rg[2]), -ra[0].max(rg[0]))?.max(0.0);
+        let yl = exact_add(ra[3].min(rg[3]), -ra[1].max(rg[1]))?.max(0.0);
+        let inter = exact_mul(xl, yl)?;
+        let area_a = exact_mul(exact_add(ra[2], -ra[0])?, exact_add(ra[3], -ra[1])?)?;
+        let area_g = exact_mul(exact_add(rg[2], -rg[0])?, exact_add(rg[3], -rg[1])?)?;
+        exact_mul(a.dx, a.dy)?;
+        exact_mul(g.dx, g.dy)?;
+        exact_add(exact_add(area_a, area_g)?, -inter)?;
+        Some(())
+    };
+    check().is_some()
+}
+
+/// The numbers upstream's `boxes_iou_normal` builds the nearest-BEV IoU of a pair from:
+/// the intersection's four edges (`min`/`max` of corners, each corner `fl(c ± d/2)`) and
+/// the anchor's corner-difference sides (the box's are common to every anchor it is
+/// paired with). Two pairs with the same numbers get the same IoU bits in any evaluation
+/// order of that formula.
+fn nearest_operands(a: &Box3d, g: &Box3d) -> [u64; 6] {
+    let (ra, rg) = (nearest_bev_rect(a), nearest_bev_rect(g));
+    [
+        ra[2].min(rg[2]),
+        ra[0].max(rg[0]),
+        ra[3].min(rg[3]),
+        ra[1].max(rg[1]),
+        ra[2] - ra[0],
+        ra[3] - ra[1],
+    ]
+    .map(f64::to_bits)
+}
+
 /// The float32 error of a limit-period result `r = v − floor(v/P + ½) P` and of its
 /// comparison with `π/4`, for the heading `v` of a rounded box: `u (|v| + |r| + 2P (|k|
 /// + 1))`, `k` the floor.
-fn snap_margin_and_error(heading: f64) -> (f64, f64) {
-    let u = UNIT_ROUNDOFF;
+fn snap_margin_and_error(arith: Arithmetic, heading: f64) -> (f64, f64) {
+    let u = arith.u;
     let k = libm::floor(heading / PI + 0.5);
     let r = limit_period(heading, 0.5, PI);
-    let e_r = u * (heading.abs() + r.abs() + 2.0 * PI * (k.abs() + 1.0)) + u * PI / 4.0;
+    // The heading's own rounding (0 in f64), then the operations'.
+    let e_r = arith.input(heading) + u * r.abs() + u * (2.0 * PI * (k.abs() + 1.0)) + u * PI / 4.0;
     ((r.abs() - PI / 4.0).abs(), e_r)
 }
 
@@ -100,13 +208,14 @@ fn other_snap(b: &Box3d) -> [f64; 4] {
 /// margin `||r| − π/4|` of a box is within `SAFETY` times its error, the jump to the IoU
 /// with that box's dims swapped is added, divided by `SAFETY` (so the allowance and the
 /// decisions downstream cover both choices).
-fn nearest_bev_error(a: &Box3d, g: &Box3d, iou: f64) -> f64 {
-    let u = UNIT_ROUNDOFF;
+fn nearest_bev_error(arith: Arithmetic, a: &Box3d, g: &Box3d, iou: f64) -> f64 {
+    let u = arith.u;
     let edges = |b: &Box3d| {
         let r = nearest_bev_rect(b);
         let (hx, hy) = ((r[2] - r[0]) / 2.0, (r[3] - r[1]) / 2.0);
-        let ex = u * (b.x.abs() + hx);
-        let ey = u * (b.y.abs() + hy);
+        // The centre's and the half-dim's own rounding (0 in f64).
+        let ex = arith.input(b.x) + arith.input(hx);
+        let ey = arith.input(b.y) + arith.input(hy);
         (
             r,
             [
@@ -137,13 +246,16 @@ fn nearest_bev_error(a: &Box3d, g: &Box3d, iou: f64) -> f64 {
     let union = aa + ag - inter;
     let e_u = e_aa + e_ag + e_i + 2.0 * u * (aa + ag + inter);
     let (den, e_den) = if union < NEAREST_BEV_UNION_FLOOR {
-        (NEAREST_BEV_UNION_FLOOR, u * NEAREST_BEV_UNION_FLOOR)
+        (
+            NEAREST_BEV_UNION_FLOOR,
+            arith.input(NEAREST_BEV_UNION_FLOOR),
+        )
     } else {
         (union, e_u)
     };
     let mut err = e_i / den + iou * e_den / den + u * iou;
     for (side, b) in [a, g].into_iter().enumerate() {
-        let (margin, e_r) = snap_margin_and_error(b.heading);
+        let (margin, e_r) = snap_margin_and_error(arith, b.heading);
         if margin <= SAFETY * e_r {
             let alt = if side == 0 {
                 iou_axis_aligned(&other_snap(a), &rg)
@@ -156,20 +268,26 @@ fn nearest_bev_error(a: &Box3d, g: &Box3d, iou: f64) -> f64 {
     err
 }
 
-/// The IoU of a pair and its float32 error: for the rotated BEV IoU the model of the
-/// rotated IoU ([`bev_iou_error`], `spec/iou3d.md`) with the rounded boxes' errors
-/// `u |p_k|`; for the nearest-BEV IoU `nearest_bev_error`.
-fn iou_and_error(p: &TargetAssignParams, a: &Box3d, g: &Box3d) -> (f64, f64) {
+/// The IoU of a pair and its error in the arithmetic `arith`: for the rotated BEV IoU the
+/// model of the rotated IoU ([`bev_iou_error_in`], `spec/iou3d.md`) with the boxes' input
+/// errors (`u |p_k|` when rounded, 0 in f64); for the nearest-BEV IoU
+/// `nearest_bev_error`. In f64 a pair whose IoU every straightforward evaluation computes
+/// exactly ([`exact_in_f64`]) has error 0.
+fn iou_and_error(arith: Arithmetic, p: &TargetAssignParams, a: &Box3d, g: &Box3d) -> (f64, f64) {
     let iou = match_iou(p.matching, a, g);
+    if !arith.rounds_inputs && exact_in_f64(p.matching, a, g) {
+        return (iou, 0.0);
+    }
     let err = match p.matching {
         Matching::RotatedBev => {
             let params = Iou3dParams {
                 profile: p.profile,
                 union_floor: 0.0,
             };
-            bev_iou_error(&params, a, g, &rounding_errors(a), &rounding_errors(g), iou)
+            let (ea, eg) = (rounding_errors_in(arith, a), rounding_errors_in(arith, g));
+            bev_iou_error_in(arith, &params, a, g, &ea, &eg, iou)
         }
-        Matching::NearestBev => nearest_bev_error(a, g, iou),
+        Matching::NearestBev => nearest_bev_error(arith, a, g, iou),
     };
     (iou, err)
 }
@@ -184,7 +302,23 @@ pub fn judge(
     gt: &[Vec<GtBox>],
     out: &Assignment,
 ) -> F32Judgement {
-    let u = UNIT_ROUNDOFF;
+    judge_in(Arithmetic::F32, p, anchors, n_class, n_rot, gt, out)
+}
+
+/// [`judge`] for the arithmetic `ar`: with [`Arithmetic::F64`] (`u = 2⁻⁵³`, inputs and
+/// thresholds exact) its unstable elements are the case's `f64_unstable`. In f64 a pair
+/// whose IoU every straightforward evaluation computes exactly ([`exact_in_f64`]) has
+/// error 0, and a decision between values of error 0 is stable, ties and equalities
+/// included: that is what lets the dyadic golden cases test the tie rules.
+pub fn judge_in(
+    arith: Arithmetic,
+    p: &TargetAssignParams,
+    anchors: &[Box3d],
+    n_class: usize,
+    n_rot: usize,
+    gt: &[Vec<GtBox>],
+    out: &Assignment,
+) -> F32Judgement {
     let (n_b, n_a) = (gt.len(), anchors.len());
     let mut j = F32Judgement::new();
     let mut max_iou_bound = ArrayD::<f64>::zeros(IxDyn(&[n_b, n_a]));
@@ -212,7 +346,7 @@ pub fn judge(
                     {
                         continue;
                     }
-                    let (iou, err) = iou_and_error(p, &anchors[a], &g.bbox);
+                    let (iou, err) = iou_and_error(arith, p, &anchors[a], &g.bbox);
                     pairs[jj].push((a, iou, err));
                 }
             }
@@ -227,7 +361,7 @@ pub fn judge(
             // Forced decisions, per box.
             let mut stably_forced = BTreeSet::new();
             let mut maybe_forced = BTreeSet::new();
-            for list in &pairs {
+            for (jj, list) in pairs.iter().enumerate() {
                 let g_j = list.iter().fold(0.0f64, |m, v| m.max(v.1));
                 // With g_j = 0, float32 may see any of the pairs overlap a little.
                 let e_best = list
@@ -242,8 +376,22 @@ pub fn judge(
                     .filter(|v| g_j - v.1 <= SAFETY * (v.2 + e_best))
                     .map(|v| v.0)
                     .collect();
-                if near.len() == 1 && g_j > SAFETY * e_best {
-                    stably_forced.insert(near[0]);
+                // A tie between values of error 0 (exact in f64) is stable: all are forced.
+                // So is, in f64, a tie of nearest-BEV IoUs evaluated from the same numbers
+                // (the same operands give the same bits in any evaluation order).
+                let same_operands = !arith.rounds_inputs
+                    && p.matching == Matching::NearestBev
+                    && near.windows(2).all(|w| {
+                        nearest_operands(&anchors[w[0]], &gts[jj].bbox)
+                            == nearest_operands(&anchors[w[1]], &gts[jj].bbox)
+                    });
+                let exact_tie = same_operands
+                    || list
+                        .iter()
+                        .filter(|v| near.contains(&v.0))
+                        .all(|v| v.2 == 0.0);
+                if (near.len() == 1 || exact_tie) && g_j > SAFETY * e_best {
+                    stably_forced.extend(near);
                 } else {
                     maybe_forced.extend(near);
                 }
@@ -264,13 +412,14 @@ pub fn judge(
                 max_iou_bound[[b, a]] = e_m;
                 let forced_unstable = maybe_forced.contains(&a) && !stably_forced.contains(&a);
                 let stably = stably_forced.contains(&a);
-                let at_matched =
-                    !stably && (m - matched).abs() <= SAFETY * (e_m + u * matched.abs());
-                let at_unmatched =
-                    !stably && (m - unmatched).abs() <= SAFETY * (e_m + u * unmatched.abs());
+                // Thresholds are rounded too in float32 (`u · threshold`), not in f64; a
+                // comparison of values of error 0 is stable, equality included.
+                let (e_mt, e_ut) = (e_m + arith.input(matched), e_m + arith.input(unmatched));
+                let at_matched = !stably && e_mt > 0.0 && (m - matched).abs() <= SAFETY * e_mt;
+                let at_unmatched = !stably && e_ut > 0.0 && (m - unmatched).abs() <= SAFETY * e_ut;
                 let label = out.labels[[b, a]];
                 let may_be_positive = label > 0.0 || forced_unstable || at_matched;
-                let argmax_tie = near.len() >= 2;
+                let argmax_tie = near.len() >= 2 && e_m > 0.0;
                 let flat = b * n_a + a;
                 if forced_unstable {
                     j.unstable("forced", flat);
@@ -288,7 +437,7 @@ pub fn judge(
                     // The oracle's own best box (the first attaining m_a).
                     let row = out.gt_index[[b, a]] as usize;
                     let g = gts.iter().find(|x| x.row == row).expect("a matched row");
-                    let (e, wrap) = encoded_code_errors(&p.coder, &g.bbox, &anchors[a]);
+                    let (e, wrap) = encoded_code_errors_in(arith, &p.coder, &g.bbox, &anchors[a]);
                     for k in 0..7 {
                         target_bound[[b, a, k]] = e[k];
                     }

@@ -38,6 +38,9 @@ Submodules
 ----------
 liga_ref.testing                   `check` / `assert_conforms` for pytest: golden and
                                    seeded random cases, float32 judging, shrinking
+liga_ref.trace                     `Recorder` (record a whole step as a trace file) and
+                                   `check` (`liga-ref trace check`: the first op that
+                                   diverges, and where)
 
 Example
 -------
@@ -60,7 +63,7 @@ from ._liga_ref import (
     tensors,
     verify,
 )
-from . import testing
+from . import testing, trace
 
 __all__ = [
     "Error",
@@ -73,5 +76,6 @@ __all__ = [
     "run",
     "tensors",
     "testing",
+    "trace",
     "verify",
 ]

@@ -1,9 +1,9 @@
 //! Traces (issue 22, `spec/trace.md`): one recorded LIGA-Stereo step of another
 //! implementation, judged op by op.
 //!
-//! - [`graph`]: the pipeline graph of a training and an inference step, both profiles,
+//! - [`graph`](mod@graph): the pipeline graph of a training and an inference step, both profiles,
 //!   written once;
-//! - [`format`]: the `.npz` trace file (members `<node>/<tensor>`, header `__trace__`);
+//! - [`format`](mod@format): the `.npz` trace file (members `<node>/<tensor>`, header `__trace__`);
 //! - [`check`]: `liga-ref trace check` (each op on the trace's own inputs, judged as
 //!   `compare` judges; the first divergent op; where the error sits; `--chain`);
 //! - [`generate`]: `liga-ref trace generate`, the oracle's own complete trace;

@@ -304,7 +304,7 @@ def error_profile(binary, node, params, tensors, compare_text, workdir):
     from the oracle's own results (`liga-ref run`) and compare's f64 tolerances."""
     op = node.split(":")[0]
     roles = tc.roles(binary)[op]
-    tol = re.search(r"outputs atol (\S+) rtol (\S+); gradients atol (\S+) rtol (\S+)", compare_text)
+    tol = re.search(r"outputs atol (\S+) rtol (\S+); gradients atol (\S+) rtol ([^\s;]+)", compare_text)
     assert tol, compare_text
     atol_o, rtol_o, atol_g, rtol_g = (float(x) for x in tol.groups())
     inputs = {k: np.asarray(v, dtype=np.float64) for k, v in tensors.items() if roles[k] in ("input", "cotangent")}

@@ -78,14 +78,7 @@ impl Op for TargetAssignOp {
         inputs: &TensorMap,
         source: &str,
     ) -> Result<TensorMap> {
-        let p: TargetAssignParams = parse_params(params, source)?;
-        let x = Inputs::of(self, inputs, source)?;
-        let anchors = x.get::<Ix5>("anchors")?;
-        let gt_boxes = x.get::<Ix3>("gt_boxes")?;
-        let gt_classes = x.get::<Ix2>("gt_classes")?;
-        let (flat, n_c, n_r) = anchors_from_tensor(anchors.view())?;
-        let gt = gt_from_tensors(gt_boxes.view(), gt_classes.view(), n_c)?;
-        let a = assign(&p, &flat, n_c, n_r, &gt)?;
+        let a = self.model_inputs(params, inputs, source)?.assignment;
         let mut out = TensorMap::new();
         out.insert("labels".into(), to_dyn(a.labels));
         out.insert("gt_index".into(), to_dyn(a.gt_index));
@@ -168,8 +161,8 @@ impl Op for TargetAssignOp {
     }
 }
 
-/// What the float32 and f64 models of [`TargetAssignOp`] read: the case's inputs through
-/// the table and the oracle's assignment of them.
+/// What `run` and the float32 and f64 models of [`TargetAssignOp`] read: the case's
+/// inputs through the table and the oracle's assignment of them.
 struct ModelInputs {
     params: TargetAssignParams,
     anchors: Vec<crate::boxes::Box3d>,

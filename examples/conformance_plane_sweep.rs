@@ -11,7 +11,7 @@
 //!   rule leaking into the paper profile).
 //!
 //! `cargo run --release --example conformance_plane_sweep` checks both against the
-//! golden cases and 500 random cases; `tests/conformance.rs` asserts the outcome (the
+//! golden cases and 500 random cases; `tests/suite/conformance.rs` asserts the outcome (the
 //! good one passes, the broken one is caught, shrunk to a 1 × 1 sample).
 
 use ndarray::{Array4, Array5, ArrayView1, ArrayView4, ArrayView5};

@@ -2,7 +2,7 @@
 //! pedestrian) on the profile's full anchor set, the target assignment, and what Eq. 2's
 //! voxel grid and Eq. 4's foreground mask say about every positive anchor's BEV cell;
 //! then `L_det` for random predictions on the same anchors. Exits non-zero if a frame
-//! disagrees. The same checks run (on a window of the grid) in `tests/planted_scene.rs`.
+//! disagrees. The same checks run (on a window of the grid) in `tests/suite/planted_scene.rs`.
 //!
 //! ```text
 //! cargo run --release --example planted_scene

@@ -47,8 +47,9 @@
 //! generator that runs them), [`fixtures`] (the golden-file format), [`verify`] (judging
 //! a candidate), [`npz`] (NumPy files for `run`/`compare`), [`conformance`] (golden
 //! cases as typed values and proptest strategies, for other implementations' own
-//! tests). The CLI is `src/main.rs`; the Python module `liga_ref` (cargo feature
-//! `python`, built by maturin) is `src/python.rs`.
+//! tests). The CLI is `src/main.rs`; the Python module `liga_ref` is the workspace
+//! crate `pyext/` (`liga-ref-python`, built by maturin), which uses only this crate's
+//! public API.
 //!
 //! Conventions (frames, layouts, border rules, derivatives at kinks) are in
 //! `spec/conventions.md`.
@@ -82,6 +83,3 @@ pub use stereo::{depth_bins, plane_sweep, prob_volume};
 pub use volume::{bev, sample_index, sampling, voxel_grid, voxel_resample};
 
 pub use error::{Error, Result};
-
-#[cfg(feature = "python")]
-mod python;

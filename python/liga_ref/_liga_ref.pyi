@@ -1,4 +1,4 @@
-"""Type stubs of the native extension `liga_ref._liga_ref` (src/python.rs)."""
+"""Type stubs of the native extension `liga_ref._liga_ref` (pyext/src/lib.rs)."""
 
 from typing import Any, Callable, Iterable, Mapping, Optional, Sequence, Union
 

@@ -1,4 +1,4 @@
-"""The in-process Python module `liga_ref` (src/python.rs), used the way a PyTorch or NumPy
+"""The in-process Python module `liga_ref` (pyext/src/lib.rs), used the way a PyTorch or NumPy
 developer would: call the oracle on arrays, check another implementation against it.
 
 Skipped (with the reason) when the module is not installed, so the CLI-based suite runs

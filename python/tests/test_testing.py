@@ -1,5 +1,5 @@
 """liga_ref.testing: the harness a Python user's pytest calls (the Rust conformance
-driver behind it, src/suite/conformance.rs, via src/python.rs `_check`).
+driver behind it, src/suite/conformance.rs, via pyext/src/lib.rs `_check`).
 
 What it must do with a bad candidate (issue 21, "Bad input"): a `fn` that raises,
 returns the wrong names or shapes, NaN, float16 or not a dict gets a report naming the

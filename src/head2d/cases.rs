@@ -2,7 +2,7 @@
 //! `fixtures/assign_2d.json`, `fixtures/loss_2d.json`).
 //!
 //! Flags are computed from the case's own data by the math modules (a case claims an
-//! edge case only when it really hits it); `tests/head2d.rs` checks that every flag
+//! edge case only when it really hits it); `tests/suite/head2d.rs` checks that every flag
 //! below is used by some case.
 
 use ndarray::{Array0, Array1, Array2, Array3};

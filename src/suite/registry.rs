@@ -405,7 +405,7 @@ pub trait Op: Sync {
     }
 }
 
-/// The per-op hook of the fixture reproducibility check (`tests/reproducibility.rs`,
+/// The per-op hook of the fixture reproducibility check (`tests/suite/reproducibility.rs`,
 /// `spec/fixtures.md`, "Reproducibility"). That check re-runs every golden case on inputs
 /// perturbed by a few ulps and requires every output and gradient to stay within the
 /// case's tolerance.

@@ -134,7 +134,7 @@ impl Op for IouLossOp {
     }
     /// A `nondifferentiable` case has a decoded prediction exactly at a kink (e.g. equal
     /// headings and centres with the ground truth); a perturbation of the codes moves the
-    /// prediction off it. Its piece is checked by `tests/iou3d_degeneracies.rs`.
+    /// prediction off it. Its piece is checked by `tests/suite/iou3d_degeneracies.rs`.
     fn f32_model(
         &self,
         params: &serde_json::Value,

@@ -25,7 +25,7 @@
 //! ```
 //!
 //! To add an op: implement [`OpStrategy`] and add it to [`STRATEGIES`]
-//! (`tests/conformance.rs` requires one per registered op).
+//! (`tests/suite/conformance.rs` requires one per registered op).
 
 use ndarray::ArrayD;
 use proptest::collection::vec;

@@ -16,7 +16,7 @@ use liga_ref::tensor::{from_flat, TensorMap};
 use liga_ref::verify::{compare_tensor_f32, read_suite};
 use ndarray::{ArrayD, IxDyn};
 
-mod common;
+use crate::common;
 use common::{cli, committed, judgement_of, text, to_f32};
 
 fn fixture(op: &str) -> FixtureFile {

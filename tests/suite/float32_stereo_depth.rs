@@ -13,7 +13,7 @@ use liga_ref::tensor::TensorMap;
 use liga_ref::verify::{compare_tensor_f32, read_suite};
 use ndarray::{ArrayD, IxDyn};
 
-mod common;
+use crate::common;
 use common::{cli, committed, judgement_of, text, to_f32};
 
 fn scratch(name: &str) -> PathBuf {

@@ -9,7 +9,7 @@ use liga_ref::registry::{self, ExampleSize};
 use liga_ref::tensor::TensorMap;
 use liga_ref::verify::{compare_tensor_f32, read_suite};
 
-mod common;
+use crate::common;
 use common::to_f32;
 
 /// The ops of this file, fixture ids.

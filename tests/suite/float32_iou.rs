@@ -15,7 +15,7 @@ use liga_ref::profile::Profile;
 use liga_ref::registry;
 use liga_ref::tensor::TensorMap;
 
-mod common;
+use crate::common;
 use common::{cli, text, to_f32};
 
 fn scratch(name: &str) -> PathBuf {

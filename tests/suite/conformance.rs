@@ -2,7 +2,7 @@
 //! `examples/conformance_plane_sweep.rs` checked against the golden cases and against
 //! the oracle on random cases; the broken one must be caught and shrunk.
 
-#[path = "../examples/conformance_plane_sweep.rs"]
+#[path = "../../examples/conformance_plane_sweep.rs"]
 mod example;
 
 use example::{plane_sweep, Variant};
@@ -192,7 +192,7 @@ fn the_oracle_passes_check_for_every_op_in_f64_and_rounded_to_f32_in_f32() {
         assert!(r.passed(), "{}", r.render());
         assert_eq!(r.random_cases, 40);
         // depth-metrics: its parameters decide (counts and medians), a rounded result can
-        // cross them; tests/float32.rs leaves it out of the rounded-oracle check too.
+        // cross them; tests/suite/float32.rs leaves it out of the rounded-oracle check too.
         if op.name() == "depth-metrics" {
             continue;
         }

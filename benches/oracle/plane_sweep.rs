@@ -4,9 +4,9 @@
 //! 0.92 GB of f64). Paper profile: stride-4 features (80 × 312), k = 1, same volume.
 //! `forward` allocates its output; `forward_into` overwrites a reused buffer, which saves
 //! the first touch of 0.92 GB of fresh memory.
-//! Run with `cargo bench --bench plane_sweep`; figures are reported in the README.
+//! Run with `cargo bench --bench oracle -- plane_sweep`; figures are reported in the README.
 
-use criterion::{criterion_group, criterion_main, Criterion};
+use criterion::Criterion;
 use liga_ref::plane_sweep::op::PlaneSweepOp;
 use liga_ref::plane_sweep::{backward, forward, forward_into, PlaneSweepParams};
 use liga_ref::profile::Profile;
@@ -15,7 +15,7 @@ use ndarray::{Ix1, Ix4, Ix5};
 use std::hint::black_box;
 use std::time::Duration;
 
-fn bench(c: &mut Criterion) {
+pub fn bench(c: &mut Criterion) {
     let mut group = c.benchmark_group("plane_sweep_paper_size");
     group
         .sample_size(10)
@@ -77,6 +77,3 @@ fn bench(c: &mut Criterion) {
     }
     group.finish();
 }
-
-criterion_group!(benches, bench);
-criterion_main!(benches);

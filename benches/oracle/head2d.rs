@@ -5,9 +5,9 @@
 //! * `loss_and_gradients`: `loss-2d` forward and the exact gradient with respect to the
 //!   class logits, box deltas and centerness logits (the backward re-runs the forward).
 //!
-//! Run with `cargo bench --bench head2d -- --sample-size 10`.
+//! Run with `cargo bench --bench oracle -- --sample-size 10 head2d`.
 
-use criterion::{criterion_group, criterion_main, Criterion};
+use criterion::Criterion;
 use liga_ref::head2d::assign::{assign, AssignParams};
 use liga_ref::head2d::loss::{backward, forward, Loss2dCotangents, Loss2dInputs, Loss2dParams};
 use liga_ref::head2d::op::{boxes_2d, parse_assign_inputs, Assign2dOp, Loss2dOp};
@@ -17,7 +17,7 @@ use ndarray::Ix2;
 use std::hint::black_box;
 use std::time::Duration;
 
-fn bench(c: &mut Criterion) {
+pub fn bench(c: &mut Criterion) {
     let mut group = c.benchmark_group("head2d_paper_size");
     group
         .sample_size(10)
@@ -105,6 +105,3 @@ fn bench(c: &mut Criterion) {
     }
     group.finish();
 }
-
-criterion_group!(benches, bench);
-criterion_main!(benches);

@@ -15,7 +15,7 @@ use liga_ref::registry::{self, ExampleSize};
 use liga_ref::tensor::TensorMap;
 use liga_ref::training::total_loss::{TotalLossParams, LOG_KEYS, TERM_NAMES};
 
-mod common;
+use crate::common;
 use common::{cli, committed, text, to_f32};
 
 fn scratch(name: &str) -> PathBuf {

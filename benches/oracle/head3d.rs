@@ -3,9 +3,9 @@
 //! ground-truth boxes, batch 1; and `L_det` forward + all gradients on the same anchors
 //! (labels and targets from that assignment). Inputs are the registry's paper-sized
 //! examples (`liga-ref inputs target-assign|det-loss --size paper`).
-//! Run with `cargo bench --bench head3d -- --sample-size 10`.
+//! Run with `cargo bench --bench oracle -- --sample-size 10 head3d`.
 
-use criterion::{criterion_group, criterion_main, Criterion};
+use criterion::Criterion;
 use liga_ref::anchors::anchors_from_tensor;
 use liga_ref::det_loss::op::DetLossOp;
 use liga_ref::det_loss::{backward, forward, DetLossCotangents, DetLossInputs, DetLossParams};
@@ -17,7 +17,7 @@ use ndarray::{Ix2, Ix3, Ix5};
 use std::hint::black_box;
 use std::time::Duration;
 
-fn bench(c: &mut Criterion) {
+pub fn bench(c: &mut Criterion) {
     let mut group = c.benchmark_group("head3d_paper_size");
     group
         .sample_size(10)
@@ -88,6 +88,3 @@ fn bench(c: &mut Criterion) {
     }
     group.finish();
 }
-
-criterion_group!(benches, bench);
-criterion_main!(benches);

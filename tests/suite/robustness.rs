@@ -1,6 +1,6 @@
 //! Every registered op, fed broken versions of its own example inputs, returns an
 //! error — never a panic, never a silent result. This is the library side of "the CLI
-//! exits non-zero and never panics"; `tests/cli.rs` checks the process side.
+//! exits non-zero and never panics"; `tests/suite/cli.rs` checks the process side.
 
 use std::panic::{catch_unwind, AssertUnwindSafe};
 

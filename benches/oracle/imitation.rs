@@ -3,9 +3,9 @@
 //!
 //! Measured: the foreground masks from the boxes (BEV and volume grids), and the loss with
 //! all gradients (forward + backward of both pairs, the registry path `run` with `d_loss`),
-//! in both profiles. Run with `cargo bench --bench imitation -- --sample-size 10`.
+//! in both profiles. Run with `cargo bench --bench oracle -- --sample-size 10 imitation`.
 
-use criterion::{criterion_group, criterion_main, Criterion};
+use criterion::Criterion;
 use liga_ref::imitation::op::{random_cars, ImitationLossOp, ImitationSetParams};
 use liga_ref::imitation_mask::{foreground_mask, ForegroundMaskParams, UPSTREAM_RANGE};
 use liga_ref::profile::Profile;
@@ -14,7 +14,7 @@ use liga_ref::rng::SeededRng;
 use std::hint::black_box;
 use std::time::Duration;
 
-fn bench(c: &mut Criterion) {
+pub fn bench(c: &mut Criterion) {
     let mut group = c.benchmark_group("imitation_paper_size");
     group
         .sample_size(10)
@@ -46,6 +46,3 @@ fn bench(c: &mut Criterion) {
     }
     group.finish();
 }
-
-criterion_group!(benches, bench);
-criterion_main!(benches);

@@ -2,9 +2,9 @@
 //! x 2 overlap sets, R40 and R11 from the same curves) at KITTI-val scale — 3,769 frames,
 //! ~18,000 GT objects, ~50,000 scored detections, synthetic data generated here by the
 //! registry's generator — and the per-class NMS of 4,096 candidate boxes (3 classes).
-//! Run with `cargo bench --bench eval -- --sample-size 10`.
+//! Run with `cargo bench --bench oracle -- --sample-size 10 eval`.
 
-use criterion::{criterion_group, criterion_main, Criterion};
+use criterion::Criterion;
 use liga_ref::eval::kitti_eval::op::synthetic_frames;
 use liga_ref::eval::kitti_eval::{evaluate, EvalParams};
 use liga_ref::eval::nms::op::clustered_boxes;
@@ -14,7 +14,7 @@ use liga_ref::rng::SeededRng;
 use std::hint::black_box;
 use std::time::Duration;
 
-fn bench(c: &mut Criterion) {
+pub fn bench(c: &mut Criterion) {
     let mut group = c.benchmark_group("eval_issue_sizes");
     group
         .sample_size(10)
@@ -44,6 +44,3 @@ fn bench(c: &mut Criterion) {
     });
     group.finish();
 }
-
-criterion_group!(benches, bench);
-criterion_main!(benches);

@@ -1,10 +1,10 @@
 //! Eq. 2 at the paper's size: V_st (1, 32, 72, 80, 312), F_sem (1, 32, 80, 312),
 //! P_st (1, 288, 320, 1248), voxel grid 288 × 304 × 20 (upstream) or 300 × 20 × 288
 //! (paper); KITTI calibration. Single-threaded f64.
-//! Run with `cargo bench --bench voxel_resample -- --sample-size 10`; peak memory with
+//! Run with `cargo bench --bench oracle -- --sample-size 10 voxel_resample`; peak memory with
 //! `/usr/bin/time -v target/release/examples/voxel_resample_paper_size`.
 
-use criterion::{criterion_group, criterion_main, Criterion};
+use criterion::Criterion;
 use liga_ref::profile::Profile;
 use liga_ref::registry::{ExampleSize, Op};
 use liga_ref::voxel_resample::op::VoxelResampleOp;
@@ -13,7 +13,7 @@ use ndarray::{Ix3, Ix4, Ix5};
 use std::hint::black_box;
 use std::time::Duration;
 
-fn bench(c: &mut Criterion) {
+pub fn bench(c: &mut Criterion) {
     let mut group = c.benchmark_group("voxel_resample_paper_size");
     group
         .sample_size(10)
@@ -71,6 +71,3 @@ fn bench(c: &mut Criterion) {
     }
     group.finish();
 }
-
-criterion_group!(benches, bench);
-criterion_main!(benches);

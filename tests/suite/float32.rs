@@ -16,12 +16,12 @@ use liga_ref::verify::{
     Precision, VerifyOptions,
 };
 
-mod common;
+use crate::common;
 use common::{cli, committed, judgement_of, text, to_f32};
 
 /// Ops whose golden cases the float32-rounded oracle run below cannot judge faithfully:
 /// it rounds inputs and cotangents but not parameters, and these ops compare inputs with
-/// parameters (their own test files round both: `tests/float32_stereo_depth.rs`).
+/// parameters (their own test files round both: `tests/suite/float32_stereo_depth.rs`).
 const PARAMS_DECIDE: &[&str] = &["depth_metrics"];
 
 /// Every registered op has a float32 error model: on its toy example inputs, in both

@@ -1,4 +1,4 @@
-//! Helpers shared by the float32 test files (`tests/float32*.rs`): the committed
+//! Helpers shared by the float32 test files (`tests/suite/float32*.rs`): the committed
 //! fixtures, float32 rounding of a tensor map, a case's float32 judgement, and running
 //! the `liga-ref` binary. Each test file uses a subset, hence `dead_code` is allowed.
 #![allow(dead_code)]

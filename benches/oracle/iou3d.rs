@@ -3,9 +3,9 @@
 //! the IoU loss (Eq. S2) forward + backward for 10 000 positive pairs, with and without
 //! the upstream-style finite-difference output (which costs 14 extra IoUs per pair).
 //! Inputs are the registry's paper-sized examples (`liga-ref inputs ... --size paper`).
-//! Run with `cargo bench --bench iou3d -- --sample-size 10`.
+//! Run with `cargo bench --bench oracle -- --sample-size 10 iou3d`.
 
-use criterion::{criterion_group, criterion_main, Criterion};
+use criterion::Criterion;
 use liga_ref::boxes::{boxes_from_rows, Box3d};
 use liga_ref::iou3d::op::{random_overlapping_pair, Iou3dPairwiseOp};
 use liga_ref::iou3d::{iou_pair, iou_pair_backward, iou_pairwise, Iou3dParams};
@@ -23,7 +23,7 @@ fn rows(inputs: &liga_ref::tensor::TensorMap, name: &str) -> Vec<Box3d> {
     boxes_from_rows(name, t.view()).unwrap()
 }
 
-fn bench(c: &mut Criterion) {
+pub fn bench(c: &mut Criterion) {
     let mut group = c.benchmark_group("iou3d_issue_sizes");
     group
         .sample_size(10)
@@ -90,6 +90,3 @@ fn bench(c: &mut Criterion) {
     });
     group.finish();
 }
-
-criterion_group!(benches, bench);
-criterion_main!(benches);

@@ -1,6 +1,6 @@
-//! The native extension `liga_ref._liga_ref` of the Python package `liga_ref` (cargo
-//! feature `python`; built by maturin from `pyproject.toml`, whose `python-source` is
-//! `python/`): the oracle in process, NumPy arrays in and out. The package
+//! The native extension `liga_ref._liga_ref` of the Python package `liga_ref` (crate
+//! `liga-ref-python` of this workspace, built on the public API of the `liga_ref` crate;
+//! built by maturin from `pyproject.toml`, whose `python-source` is `python/`): the oracle in process, NumPy arrays in and out. The package
 //! (`python/liga_ref/__init__.py`) re-exports these functions and adds
 //! `liga_ref.testing`.
 //!
@@ -27,7 +27,7 @@
 //!   allowances (`f32_tolerance`) and exempt elements (`f32_unstable`).
 //! * `inputs(op, params, size, seed, cotangents)` — the seeded random inputs of
 //!   `liga-ref inputs`, the same values bit for bit.
-//! * `_check(...)` — the conformance driver ([`crate::conformance::check`]) on a Python
+//! * `_check(...)` — the conformance driver ([`liga_ref::conformance::check`]) on a Python
 //!   callable; `liga_ref.testing.check` wraps it.
 //! * `Error` — every error of the oracle (a subclass of `ValueError`), carrying its
 //!   message; a panic inside the oracle (a bug) also becomes `Error`, never a crash.
@@ -57,12 +57,12 @@ use pyo3::exceptions::{PyKeyboardInterrupt, PySystemExit, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
 
-use crate::conformance::{self, golden_cases, CheckOptions, Precision, Sizes};
-use crate::float32::Allowance;
-use crate::profile::Profile;
-use crate::registry::{self, ElementKind, ExampleSize, Role};
-use crate::tensor::{TensorMap, TensorViews};
-use crate::verify::{
+use liga_ref::conformance::{self, golden_cases, CheckOptions, Precision, Sizes};
+use liga_ref::float32::Allowance;
+use liga_ref::profile::Profile;
+use liga_ref::registry::{self, ElementKind, ExampleSize, Role};
+use liga_ref::tensor::{TensorMap, TensorViews};
+use liga_ref::verify::{
     compare_results, compare_results_f32, render_compare, render_reports, CaseFailure,
     CompareReport, OpReport,
 };
@@ -74,12 +74,12 @@ create_exception!(
     "An error of the oracle (shape, non-finite value, parameter, unknown op): the message is the oracle's."
 );
 
-fn to_py_err(e: crate::Error) -> PyErr {
+fn to_py_err(e: liga_ref::Error) -> PyErr {
     Error::new_err(e.to_string())
 }
 
 /// Runs `f`, turning an oracle error into `liga_ref.Error` and a panic (a bug) too.
-fn guarded<T>(f: impl FnOnce() -> crate::Result<T>) -> PyResult<T> {
+fn guarded<T>(f: impl FnOnce() -> liga_ref::Result<T>) -> PyResult<T> {
     match catch_unwind(AssertUnwindSafe(f)) {
         Ok(Ok(v)) => Ok(v),
         Ok(Err(e)) => Err(to_py_err(e)),
@@ -281,7 +281,7 @@ fn py_array<'py>(
             return Err(Error::new_err(format!(
                 "internal error in liga-ref (a bug, please report it): `{name}` of `{}` is integer-valued but holds {x:?} at index {:?}",
                 op.name(),
-                crate::gradcheck::unravel(flat, v.shape())
+                liga_ref::gradcheck::unravel(flat, v.shape())
             )));
         }
         return Ok(v.mapv(|x| x as i64).into_pyarray(py).into_any());
@@ -589,13 +589,16 @@ fn compare<'py>(
             py.detach(|| {
                 guarded(|| {
                     let expected =
-                        crate::registry::run_checked(op, &p, &inputs, "tensors", intermediates)?;
+                        liga_ref::registry::run_checked(op, &p, &inputs, "tensors", intermediates)?;
                     let owned: TensorMap = inputs
                         .iter()
                         .map(|(k, v)| (k.clone(), v.to_owned()))
                         .collect();
                     let mut judgement = op.f32_model(&p, &owned, &expected)?.ok_or_else(|| {
-                        crate::Error::param("precision", crate::float32::no_model_message(op.id()))
+                        liga_ref::Error::param(
+                            "precision",
+                            liga_ref::float32::no_model_message(op.id()),
+                        )
                     })?;
                     // The model also judges the intermediates; only those computed (the
                     // candidate has them) are compared.
@@ -736,8 +739,8 @@ fn trace_check<'py>(
     report_dir: Option<&str>,
 ) -> PyResult<(Bound<'py, PyAny>, String)> {
     let precision = match precision {
-        "f64" => crate::verify::Precision::F64,
-        "f32" => crate::verify::Precision::F32,
+        "f64" => liga_ref::verify::Precision::F64,
+        "f32" => liga_ref::verify::Precision::F32,
         other => {
             return Err(Error::new_err(format!(
                 "precision must be \"f64\" or \"f32\", got {other:?}"
@@ -748,14 +751,14 @@ fn trace_check<'py>(
     let report_dir = report_dir.map(std::path::PathBuf::from);
     let (json, text) = py.detach(|| {
         guarded(|| {
-            let options = crate::trace::CheckOptions { precision, chain };
-            let report = crate::trace::check_file(&path, options)?;
+            let options = liga_ref::trace::CheckOptions { precision, chain };
+            let report = liga_ref::trace::check_file(&path, options)?;
             if let Some(dir) = &report_dir {
-                crate::trace::report::write_report(dir, &report)?;
+                liga_ref::trace::report::write_report(dir, &report)?;
             }
             Ok((
-                crate::trace::render_json(&report),
-                crate::trace::render_text(&report),
+                liga_ref::trace::render_json(&report),
+                liga_ref::trace::render_text(&report),
             ))
         })
     })?;
@@ -916,7 +919,7 @@ fn verify<'py>(
                 by_id
                     .get(&case.id)
                     .cloned()
-                    .ok_or_else(|| crate::Error::param("results", "no result for this case"))
+                    .ok_or_else(|| liga_ref::Error::param("results", "no result for this case"))
             })
         })
     })?;
@@ -968,7 +971,7 @@ fn candidate_results(
     Ok(map)
 }
 
-/// The conformance driver ([`crate::conformance::check`]) on the Python callable
+/// The conformance driver ([`liga_ref::conformance::check`]) on the Python callable
 /// `fn(inputs, params) -> dict of arrays`: the golden cases and `random` seeded random
 /// cases, judged by `precision`, the first failing random case shrunk. Returns a dict:
 /// `passed`, `text` (the report), `golden` (the golden cases' report or `None`),
@@ -1028,30 +1031,31 @@ fn check<'py>(
         max_shrink_steps,
     };
     let mut stop: Option<PyErr> = None;
-    let mut candidate = |p: &serde_json::Value, inputs: &TensorMap| -> crate::Result<TensorMap> {
-        let fail = |msg: String| crate::Error::param("fn", msg);
-        if stop.is_some() {
-            return Err(fail("interrupted".into()));
-        }
-        let to_py = || -> PyResult<(Bound<'py, PyDict>, Bound<'py, PyAny>)> {
-            Ok((
-                dict_of_arrays(py, the_op, inputs.clone())?,
-                py_of_json(py, p)?,
-            ))
-        };
-        let (py_inputs, py_params) = to_py().map_err(|e| fail(format!("(harness) {e}")))?;
-        let returned = match fn_.call1((py_inputs, py_params)) {
-            Ok(r) => r,
-            Err(e) => {
-                let text = e.to_string();
-                if stops_the_check(py, &e) {
-                    stop = Some(e);
-                }
-                return Err(fail(format!("fn raised {text}")));
+    let mut candidate =
+        |p: &serde_json::Value, inputs: &TensorMap| -> liga_ref::Result<TensorMap> {
+            let fail = |msg: String| liga_ref::Error::param("fn", msg);
+            if stop.is_some() {
+                return Err(fail("interrupted".into()));
             }
+            let to_py = || -> PyResult<(Bound<'py, PyDict>, Bound<'py, PyAny>)> {
+                Ok((
+                    dict_of_arrays(py, the_op, inputs.clone())?,
+                    py_of_json(py, p)?,
+                ))
+            };
+            let (py_inputs, py_params) = to_py().map_err(|e| fail(format!("(harness) {e}")))?;
+            let returned = match fn_.call1((py_inputs, py_params)) {
+                Ok(r) => r,
+                Err(e) => {
+                    let text = e.to_string();
+                    if stops_the_check(py, &e) {
+                        stop = Some(e);
+                    }
+                    return Err(fail(format!("fn raised {text}")));
+                }
+            };
+            candidate_results(py, the_op, &returned).map_err(fail)
         };
-        candidate_results(py, the_op, &returned).map_err(fail)
-    };
     let result = guarded(|| conformance::check(op, &mut candidate, &options));
     if let Some(e) = stop {
         return Err(e);

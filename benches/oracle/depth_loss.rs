@@ -6,9 +6,9 @@
 //! * `sparse`: about 20 000 valid pixels (a KITTI LiDAR projection), the rest 0.
 //! * `dense`: all 399 360 pixels valid.
 //!
-//! Run with `cargo bench --bench depth_loss -- --sample-size 10`.
+//! Run with `cargo bench --bench oracle -- --sample-size 10 depth_loss`.
 
-use criterion::{criterion_group, criterion_main, Criterion};
+use criterion::Criterion;
 use liga_ref::depth_loss::op::DepthLossOp;
 use liga_ref::depth_loss::{forward, forward_backward, DepthLossParams};
 use liga_ref::profile::Profile;
@@ -18,7 +18,7 @@ use ndarray::{Array3, Ix3, Ix4};
 use std::hint::black_box;
 use std::time::Duration;
 
-fn bench(c: &mut Criterion) {
+pub fn bench(c: &mut Criterion) {
     let mut group = c.benchmark_group("depth_loss_paper_size");
     group
         .sample_size(10)
@@ -47,6 +47,3 @@ fn bench(c: &mut Criterion) {
     }
     group.finish();
 }
-
-criterion_group!(benches, bench);
-criterion_main!(benches);

@@ -312,52 +312,81 @@ def failing_cases(stdout, op):
     return sorted({int(m) for m in re.findall(rf"^FAIL {op} case (\d+) ", stdout, flags=re.M)})
 
 
+class Judged:
+    """One float32 variant, computed once and judged by `verify --precision f32`; the
+    per-variant tests and the discrimination table below read the same judgement
+    (each variant used to be computed and judged twice)."""
+
+    def __init__(self, fixtures_dir, directory, run_liga_ref, op, variant):
+        self.fixture, results = results_of(fixtures_dir, op, variant)
+        self.directory = directory
+        write_candidate(directory, op, f"{op} numpy float32, {variant}", results)
+        self.n = sum(1 for _ in self.fixture.cases())
+        self.f32 = verify(run_liga_ref, directory, op, "--precision", "f32")
+
+
+@pytest.fixture(scope="module")
+def judged(fixtures_dir, tmp_path_factory, run_liga_ref):
+    cache = {}
+
+    def get(op, variant):
+        if (op, variant) not in cache:
+            directory = tmp_path_factory.mktemp(f"{op}-{variant}")
+            cache[(op, variant)] = Judged(fixtures_dir, directory, run_liga_ref, op, variant)
+        return cache[(op, variant)]
+
+    return get
+
+
 def smallest_passing_scale(run_liga_ref, directory, op):
-    for s in SCALES:
-        done = verify(run_liga_ref, directory, op, "--tolerance-scale", repr(s))
-        if done.returncode == 0:
-            return s
-    return None
+    """The smallest of SCALES at which `verify --tolerance-scale` passes, by bisection:
+    a larger scale widens every allowance, so passing is monotone in the scale."""
+    passes = lambda s: verify(run_liga_ref, directory, op, "--tolerance-scale", repr(s)).returncode == 0
+    lo, hi = 0, len(SCALES) - 1
+    if not passes(SCALES[hi]):
+        return None
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if passes(SCALES[mid]):
+            hi = mid
+        else:
+            lo = mid + 1
+    return SCALES[lo]
 
 
 @pytest.mark.parametrize("op", sorted({op for op, _, _ in VARIANTS}))
-def test_the_float32_numpy_variant_passes_every_case(fixtures_dir, tmp_path, run_liga_ref, op):
-    fixture, results = results_of(fixtures_dir, op, "correct")
-    write_candidate(tmp_path, op, f"{op} numpy float32", results)
-    done = verify(run_liga_ref, tmp_path, op, "--precision", "f32")
+def test_the_float32_numpy_variant_passes_every_case(judged, op):
+    j = judged(op, "correct")
+    done = j.f32
     assert done.returncode == 0, done.stdout + done.stderr
-    n = sum(1 for _ in fixture.cases())
-    assert f"{n} of {n} cases passed" in done.stdout, done.stdout
+    assert f"{j.n} of {j.n} cases passed" in done.stdout, done.stdout
 
 
 @pytest.mark.parametrize("op, variant", [(op, v) for op, v, _ in VARIANTS if v != "correct"])
-def test_a_wrong_float32_variant_fails_naming_the_case(fixtures_dir, tmp_path, run_liga_ref, op, variant):
-    fixture, results = results_of(fixtures_dir, op, variant)
-    write_candidate(tmp_path, op, f"{op} numpy float32, {variant}", results)
-    done = verify(run_liga_ref, tmp_path, op, "--precision", "f32")
+def test_a_wrong_float32_variant_fails_naming_the_case(judged, op, variant):
+    j = judged(op, variant)
+    done = j.f32
     assert done.returncode == 1, done.stdout + done.stderr
     failed = failing_cases(done.stdout, op)
     assert failed, done.stdout
-    names = {c.id: c.name for _, c in fixture.cases()}
+    names = {c.id: c.name for _, c in j.fixture.cases()}
     for case_id in failed:
         assert f"FAIL {op} case {case_id} ({names[case_id]})" in done.stdout, done.stdout
 
 
-def measure(fixtures_dir, tmp_path, run_liga_ref):
+def measure(judged, run_liga_ref):
     """Rows (op, variant, cases failed with --precision f32, smallest passing global
     scale of the correct variant, cases failed at that scale), one per VARIANTS entry."""
     rows = []
     scale = {}
     for op, variant, _ in VARIANTS:
-        fixture, results = results_of(fixtures_dir, op, variant)
-        d = tmp_path / f"{op}-{variant}"
-        write_candidate(d, op, variant, results)
-        n = sum(1 for _ in fixture.cases())
-        f32_failed = len(failing_cases(verify(run_liga_ref, d, op, "--precision", "f32").stdout, op))
+        j = judged(op, variant)
+        n = j.n
+        f32_failed = len(failing_cases(j.f32.stdout, op))
         if variant == "correct":
-            scale[op] = smallest_passing_scale(run_liga_ref, d, op)
+            scale[op] = smallest_passing_scale(run_liga_ref, j.directory, op)
         s = scale[op]
-        scaled_failed = len(failing_cases(verify(run_liga_ref, d, op, "--tolerance-scale", repr(s)).stdout, op)) if s else n
+        scaled_failed = len(failing_cases(verify(run_liga_ref, j.directory, op, "--tolerance-scale", repr(s)).stdout, op)) if s else n
         rows.append((op, variant, f"{f32_failed}/{n}", f"1e{int(round(np.log10(s)))}" if s else "none", f"{scaled_failed}/{n}"))
     return rows
 
@@ -389,8 +418,8 @@ def write_spec_table(repo, measured):
     path.write_text(before + begin + "\n" + head + body + end + after)
 
 
-def test_the_discrimination_table_in_the_spec_is_what_we_measure(fixtures_dir, tmp_path, run_liga_ref, repo):
-    measured = measure(fixtures_dir, tmp_path, run_liga_ref)
+def test_the_discrimination_table_in_the_spec_is_what_we_measure(judged, run_liga_ref, repo):
+    measured = measure(judged, run_liga_ref)
     if os.environ.get("LIGA_REF_WRITE_F32_TABLE") == "1":
         write_spec_table(repo, measured)
     assert spec_table(repo) == measured, "\n".join(" | ".join(r) for r in measured)

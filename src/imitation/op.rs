@@ -8,7 +8,7 @@
 
 use std::f64::consts::PI;
 
-use ndarray::{Array1, Array2, Array3, ArrayD, Ix1, Ix2, Ix3, IxDyn};
+use ndarray::{Array1, Array2, Array3, ArrayD, ArrayView1, Ix1, Ix2, Ix3, IxDyn};
 use serde::{Deserialize, Serialize};
 
 use crate::float32::{F32Judgement, SAFETY, UNIT_ROUNDOFF};
@@ -17,11 +17,9 @@ use crate::imitation::f32_model;
 use crate::imitation::{self, ImitationParams, PairInputs, ScaleRule, ScaleUpdateParams};
 use crate::imitation_mask::{foreground_mask, ForegroundMaskParams, UPSTREAM_RANGE};
 use crate::profile::Profile;
-use crate::registry::{
-    parse_params, reject_unknown_inputs, ExampleSize, Op, OpInfo, Reproducibility, TensorDoc,
-};
+use crate::registry::{parse_params, ExampleSize, Inputs, Op, OpInfo, Reproducibility, TensorDoc};
 use crate::rng::SeededRng;
-use crate::tensor::{from_flat, take, TensorMap};
+use crate::tensor::{from_flat, TensorMap, TensorSource};
 use crate::{adapter, Error, Result};
 
 /// Tolerance for f64 candidates of the adapter and the loss: sums of `C_in` products per
@@ -81,15 +79,6 @@ fn scalar(v: f64) -> ArrayD<f64> {
     ArrayD::from_elem(IxDyn(&[]), v)
 }
 
-fn take_dyn(inputs: &TensorMap, name: &str, layout: &str, source: &str) -> Result<ArrayD<f64>> {
-    take::<IxDyn>(inputs, name, layout, source)
-}
-
-fn take_scalar(inputs: &TensorMap, name: &str, source: &str) -> Result<f64> {
-    let t = take::<ndarray::Ix0>(inputs, name, "() a scalar", source)?;
-    Ok(t[()])
-}
-
 // ---------------------------------------------------------------------------------------
 // The adapter g.
 
@@ -141,23 +130,15 @@ impl Op for ImitationAdapterOp {
         source: &str,
     ) -> Result<TensorMap> {
         let p: AdapterParams = parse_params(params, source)?;
-        reject_unknown_inputs(self, inputs, source)?;
-        let f = take_dyn(
-            inputs,
-            "feature",
-            "(N, C_in, Y, X) or (N, C_in, Z, Y, X)",
-            source,
-        )?;
-        let w = take::<Ix2>(inputs, "weight", "(C_out, C_in)", source)?;
-        let b = take::<Ix1>(inputs, "bias", "(C_out)", source)?;
+        let x = Inputs::of(self, inputs, source)?;
+        let f = x.get::<IxDyn>("feature")?;
+        let w = x.get::<Ix2>("weight")?;
+        let b = x.get::<Ix1>("bias")?;
+        let d = x.cotangent::<IxDyn>("d_adapted")?;
         let mut out = TensorMap::new();
-        out.insert(
-            "adapted".into(),
-            adapter::forward(f.view(), w.view(), b.view(), p.relu)?,
-        );
-        if inputs.contains_key("d_adapted") {
-            let d = take_dyn(inputs, "d_adapted", "(N, C_out, ...)", source)?;
-            let g = adapter::backward(f.view(), w.view(), b.view(), p.relu, d.view())?;
+        out.insert("adapted".into(), adapter::forward(f.view(), w, b, p.relu)?);
+        if let Some(d) = d {
+            let g = adapter::backward(f, w, b, p.relu, d)?;
             out.insert("d_feature".into(), g.d_feature);
             out.insert("d_weight".into(), g.d_weight.into_dyn());
             out.insert("d_bias".into(), g.d_bias.into_dyn());
@@ -218,9 +199,10 @@ impl Op for ImitationAdapterOp {
     ) -> Result<Option<F32Judgement>> {
         let source = "float32 model";
         let p: AdapterParams = parse_params(params, source)?;
-        let f = take_dyn(inputs, "feature", "(N, C_in, ...)", source)?;
-        let w = take::<Ix2>(inputs, "weight", "(C_out, C_in)", source)?;
-        let b = take::<Ix1>(inputs, "bias", "(C_out)", source)?;
+        let x = Inputs::of(self, inputs, source)?;
+        let f = x.get::<IxDyn>("feature")?;
+        let w = x.get::<Ix2>("weight")?;
+        let b = x.get::<Ix1>("bias")?;
         let (fa, wa, ba) = (f.mapv(f64::abs), w.mapv(f64::abs), b.mapv(f64::abs));
         let u = UNIT_ROUNDOFF;
         let (c_out, c_in) = w.dim();
@@ -228,15 +210,15 @@ impl Op for ImitationAdapterOp {
         let err_z = abs_z.mapv(|a| (c_in as f64 + 3.0) * u * a);
         let mut j = F32Judgement::new();
         j.bound("adapted", err_z.clone());
-        let Some(g) = inputs.get("d_adapted") else {
+        let Some(g) = x.cotangent::<IxDyn>("d_adapted")? else {
             return Ok(Some(j));
         };
-        let z = adapter::forward(f.view(), w.view(), b.view(), false)?;
+        let z = adapter::forward(f.view(), w, b, false)?;
         let unstable = ndarray::Zip::from(&z)
             .and(&err_z)
             .map_collect(|&z, &e| p.relu && z.abs() <= SAFETY * e);
         // |dz|: the cotangent where the ReLU passes it (or may pass it).
-        let dz_abs = ndarray::Zip::from(g)
+        let dz_abs = ndarray::Zip::from(&g)
             .and(&z)
             .and(&unstable)
             .map_collect(|&g, &z, &un| {
@@ -322,10 +304,9 @@ impl Op for ImitationMaskOp {
         source: &str,
     ) -> Result<TensorMap> {
         let p: ForegroundMaskParams = parse_params(params, source)?;
-        reject_unknown_inputs(self, inputs, source)?;
-        let boxes = take::<Ix3>(inputs, "boxes", "(N, M, 7)", source)?;
+        let boxes = Inputs::of(self, inputs, source)?.get::<Ix3>("boxes")?;
         let mut out = TensorMap::new();
-        out.insert("fg_mask".into(), foreground_mask(boxes.view(), &p)?);
+        out.insert("fg_mask".into(), foreground_mask(boxes, &p)?);
         Ok(out)
     }
     fn example_inputs(
@@ -359,8 +340,8 @@ impl Op for ImitationMaskOp {
     ) -> Result<Option<F32Judgement>> {
         let source = "float32 model";
         let p: ForegroundMaskParams = parse_params(params, source)?;
-        let boxes = take::<Ix3>(inputs, "boxes", "(N, M, 7)", source)?;
-        Ok(Some(f32_model::judge_mask(boxes.view(), &p)?))
+        let boxes = Inputs::of(self, inputs, source)?.get::<Ix3>("boxes")?;
+        Ok(Some(f32_model::judge_mask(boxes, &p)?))
     }
     /// `rotated_45` puts cell points on the edges of a box at heading fl(π/4); the closed
     /// rule decides them on rounded local coordinates (`rotated_45` note), so a
@@ -398,6 +379,21 @@ pub fn random_cars(rng: &mut SeededRng, n: usize, count: usize, range: &[f64; 6]
 
 // ---------------------------------------------------------------------------------------
 // The loss over the pair set.
+
+/// The tensors of `pair` (`bev` or `volume`), read through the table. Each pair's axes
+/// are its own (`C_in`, `C_out`, `Y`, `X` of the BEV pair are not the volume's).
+fn pair_inputs<'a, S: TensorSource>(inputs: &Inputs<'a, S>, pair: &str) -> Result<PairInputs<'a>> {
+    let n = |what: &str| pair_name(pair, what);
+    let x = inputs.fresh_axes();
+    Ok(PairInputs {
+        stereo: x.get::<IxDyn>(&n("stereo"))?,
+        weight: x.get::<Ix2>(&n("weight"))?,
+        bias: x.get::<Ix1>(&n("bias"))?,
+        lidar: x.get::<IxDyn>(&n("lidar"))?,
+        fg_mask: x.get::<IxDyn>(&n("fg_mask"))?,
+        scale: x.optional::<Ix1>(&n("scale"))?,
+    })
+}
 
 /// Eq. 4 over the pair set in the registry.
 pub struct ImitationLossOp;
@@ -502,20 +498,16 @@ impl Op for ImitationLossOp {
         source: &str,
     ) -> Result<TensorMap> {
         let p: ImitationSetParams = parse_params(params, source)?;
-        reject_unknown_inputs(self, inputs, source)?;
-        let d_loss = if inputs.contains_key("d_loss") {
-            Some(take_scalar(inputs, "d_loss", source)?)
-        } else {
-            None
-        };
+        let inputs = Inputs::of(self, inputs, source)?;
+        let d_loss = inputs.optional_scalar("d_loss")?;
         let mut out = TensorMap::new();
         let mut total = 0.0;
         let mut any = false;
         for pair in PAIRS {
             let n = |what: &str| pair_name(pair, what);
-            if !inputs.contains_key(&n("stereo")) {
+            if !inputs.has(&n("stereo")) {
                 for what in ["weight", "bias", "lidar", "fg_mask", "scale"] {
-                    if inputs.contains_key(&n(what)) {
+                    if inputs.has(&n(what)) {
                         return Err(Error::format(
                             source,
                             format!("`{}` given without `{}`", n(what), n("stereo")),
@@ -535,24 +527,7 @@ impl Op for ImitationLossOp {
                 )
             })?;
             any = true;
-            let stereo = take_dyn(inputs, &n("stereo"), "(N, C_in, ...)", source)?;
-            let weight = take::<Ix2>(inputs, &n("weight"), "(C_out, C_in)", source)?;
-            let bias = take::<Ix1>(inputs, &n("bias"), "(C_out)", source)?;
-            let lidar = take_dyn(inputs, &n("lidar"), "(N, C_out, ...)", source)?;
-            let fg = take_dyn(inputs, &n("fg_mask"), "(N, ...)", source)?;
-            let scale = if inputs.contains_key(&n("scale")) {
-                Some(take::<Ix1>(inputs, &n("scale"), "(C_out)", source)?)
-            } else {
-                None
-            };
-            let x = PairInputs {
-                stereo: stereo.view(),
-                weight: weight.view(),
-                bias: bias.view(),
-                lidar: lidar.view(),
-                fg_mask: fg.view(),
-                scale: scale.as_ref().map(|s| s.view()),
-            };
+            let x = pair_inputs(&inputs, pair)?;
             let res = imitation::forward(&x, pp)?;
             total += res.loss;
             out.insert(n("loss"), scalar(res.loss));
@@ -588,16 +563,13 @@ impl Op for ImitationLossOp {
     ) -> Result<Option<F32Judgement>> {
         let source = "float32 model";
         let p: ImitationSetParams = parse_params(params, source)?;
-        let d_loss = if inputs.contains_key("d_loss") {
-            Some(take_scalar(inputs, "d_loss", source)?)
-        } else {
-            None
-        };
+        let inputs = Inputs::of(self, inputs, source)?;
+        let d_loss = inputs.optional_scalar("d_loss")?;
         let mut j = F32Judgement::new();
         let (mut bound, mut total, mut unstable) = (0.0, 0.0, false);
         for pair in PAIRS {
             let n = |what: &str| pair_name(pair, what);
-            if !inputs.contains_key(&n("stereo")) {
+            if !inputs.has(&n("stereo")) {
                 continue;
             }
             let pp = p.of(pair).ok_or_else(|| {
@@ -606,24 +578,7 @@ impl Op for ImitationLossOp {
                     format!("no `{pair}` entry for `{}`", n("stereo")),
                 )
             })?;
-            let stereo = take_dyn(inputs, &n("stereo"), "(N, C_in, ...)", source)?;
-            let weight = take::<Ix2>(inputs, &n("weight"), "(C_out, C_in)", source)?;
-            let bias = take::<Ix1>(inputs, &n("bias"), "(C_out)", source)?;
-            let lidar = take_dyn(inputs, &n("lidar"), "(N, C_out, ...)", source)?;
-            let fg = take_dyn(inputs, &n("fg_mask"), "(N, ...)", source)?;
-            let scale = if inputs.contains_key(&n("scale")) {
-                Some(take::<Ix1>(inputs, &n("scale"), "(C_out)", source)?)
-            } else {
-                None
-            };
-            let x = PairInputs {
-                stereo: stereo.view(),
-                weight: weight.view(),
-                bias: bias.view(),
-                lidar: lidar.view(),
-                fg_mask: fg.view(),
-                scale: scale.as_ref().map(|s| s.view()),
-            };
+            let x = pair_inputs(&inputs, pair)?;
             let v = f32_model::judge_pair(&x, pp, pair, d_loss, results, &mut j)?;
             bound += v.bound;
             total += v.loss;
@@ -718,6 +673,26 @@ impl Op for ImitationLossOp {
 // ---------------------------------------------------------------------------------------
 // The running-scale step.
 
+/// The running scale, the LiDAR feature and the mask, read through the table.
+type ScaleUpdateInputs<'a> = (
+    ArrayView1<'a, f64>,
+    ndarray::ArrayViewD<'a, f64>,
+    ndarray::ArrayViewD<'a, f64>,
+);
+
+fn scale_update_inputs<'a>(
+    op: &ImitationScaleUpdateOp,
+    inputs: &'a TensorMap,
+    source: &'a str,
+) -> Result<ScaleUpdateInputs<'a>> {
+    let x = Inputs::of(op, inputs, source)?;
+    Ok((
+        x.get::<Ix1>("scale")?,
+        x.get::<IxDyn>("lidar")?,
+        x.get::<IxDyn>("fg_mask")?,
+    ))
+}
+
 /// The upstream running-scale update in the registry.
 pub struct ImitationScaleUpdateOp;
 
@@ -762,11 +737,8 @@ impl Op for ImitationScaleUpdateOp {
         source: &str,
     ) -> Result<TensorMap> {
         let p: ScaleUpdateParams = parse_params(params, source)?;
-        reject_unknown_inputs(self, inputs, source)?;
-        let scale = take::<Ix1>(inputs, "scale", "(C)", source)?;
-        let lidar = take_dyn(inputs, "lidar", "(N, C, ...)", source)?;
-        let fg = take_dyn(inputs, "fg_mask", "(N, ...)", source)?;
-        let u = imitation::update_running_scale(scale.view(), lidar.view(), fg.view(), &p)?;
+        let (scale, lidar, fg) = scale_update_inputs(self, inputs, source)?;
+        let u = imitation::update_running_scale(scale, lidar, fg, &p)?;
         let mut out = TensorMap::new();
         out.insert("new_scale".into(), u.scale.into_dyn());
         out.insert("batch_scale".into(), u.batch_scale.into_dyn());
@@ -786,15 +758,8 @@ impl Op for ImitationScaleUpdateOp {
     ) -> Result<Option<F32Judgement>> {
         let source = "float32 model";
         let p: ScaleUpdateParams = parse_params(params, source)?;
-        let scale = take::<Ix1>(inputs, "scale", "(C)", source)?;
-        let lidar = take_dyn(inputs, "lidar", "(N, C, ...)", source)?;
-        let fg = take_dyn(inputs, "fg_mask", "(N, ...)", source)?;
-        Ok(Some(f32_model::judge_scale_update(
-            scale.view(),
-            lidar.view(),
-            fg.view(),
-            &p,
-        )?))
+        let (scale, lidar, fg) = scale_update_inputs(self, inputs, source)?;
+        Ok(Some(f32_model::judge_scale_update(scale, lidar, fg, &p)?))
     }
     fn example_inputs(
         &self,

@@ -11,7 +11,10 @@
 //! ids stay integers), and it never touches the inputs an op lists in
 //! `Reproducibility::exact_inputs`. Cases flagged with one of the op's
 //! `Reproducibility::exempt_flags` are skipped (they sit exactly at a decision that the
-//! op's own tests check); cases flagged `forward_only` have no gradients to check.
+//! op's own tests check); cases flagged `forward_only` have no gradients to check. The
+//! elements a case lists in `f64_unstable` (decisions decided exactly whose margin is
+//! below the f64 error of a straightforward evaluation) are exempt one by one, as in
+//! f64 `verify`, and counted.
 
 use std::path::Path;
 
@@ -54,6 +57,8 @@ fn allowed(tol: Tolerance, expected: f64) -> f64 {
 struct Outcome {
     checked: usize,
     exempt: usize,
+    /// Elements exempt as `f64_unstable` (per perturbation).
+    unstable_elements: usize,
     forward_only: usize,
     failures: Vec<String>,
 }
@@ -121,9 +126,15 @@ fn check_file(op: &dyn Op, file: &FixtureFile, out: &mut Outcome) {
                         out.failures.push(format!("{what}: {part} {name} missing"));
                         continue;
                     };
+                    let unstable = case.f64_unstable.get(name);
+                    let is_unstable = |index: &ndarray::IxDyn| {
+                        unstable.is_some_and(|list| list.iter().any(|u| u[..] == *index.slice()))
+                    };
+                    out.unstable_elements += unstable.map_or(0, Vec::len);
                     let worst = e
                         .indexed_iter()
                         .zip(g.iter())
+                        .filter(|((index, _), _)| !is_unstable(index))
                         .filter(|((_, &ev), &gv)| {
                             if ev.is_finite() {
                                 let within = (gv - ev).abs() <= allowed(tol, ev);
@@ -160,6 +171,7 @@ fn every_golden_case_survives_a_perturbation_of_a_few_ulps() {
     let mut out = Outcome {
         checked: 0,
         exempt: 0,
+        unstable_elements: 0,
         forward_only: 0,
         failures: Vec::new(),
     };
@@ -181,8 +193,8 @@ fn every_golden_case_survives_a_perturbation_of_a_few_ulps() {
     );
     assert!(out.checked > 50, "only {} cases checked", out.checked);
     eprintln!(
-        "reproducibility: {} cases perturbed, {} exempt, {} forward-only",
-        out.checked, out.exempt, out.forward_only
+        "reproducibility: {} cases perturbed, {} exempt, {} forward-only, {} f64_unstable element(s) exempt over the perturbations",
+        out.checked, out.exempt, out.forward_only, out.unstable_elements
     );
 }
 

@@ -20,7 +20,7 @@
 use ndarray::{ArrayD, ArrayView3, ArrayViewD, IxDyn};
 
 use crate::adapter;
-use crate::float32::{sum_error, F32Judgement, SAFETY, UNIT_ROUNDOFF};
+use crate::float32::{sum_error, Arithmetic, F32Judgement, SAFETY, UNIT_ROUNDOFF};
 use crate::imitation::{
     self, ImitationParams, Norm, Normaliser, PairInputs, ScaleRule, ScaleUpdateParams,
 };
@@ -40,13 +40,18 @@ fn vanishes_in_f32(v: f64) -> bool {
 // ---------------------------------------------------------------------------------------
 // The foreground mask.
 
-/// A quantity of the point-in-box test and its float32 error; error 0 means float32
-/// computes it exactly (its inputs are float32 numbers and every operation on the way
-/// had a float32 result that is exact, as on dyadic grids and boxes).
+/// A quantity of the point-in-box test and its error in the judged arithmetic
+/// ([`Arithmetic::F32`], or [`Arithmetic::F64`] for `f64_unstable`); error 0 means that
+/// arithmetic computes it exactly (float32: its inputs are float32 numbers and every
+/// operation on the way had a float32 result that is exact, as on dyadic grids and
+/// boxes; f64: every operation on the way was exact, its rounding error, found by an
+/// error-free transformation, zero).
 #[derive(Clone, Copy)]
 struct Val {
     v: f64,
     e: f64,
+    /// The judged arithmetic.
+    a: Arithmetic,
 }
 
 /// Whether `v` is a float32 number.
@@ -54,54 +59,87 @@ fn is_f32(v: f64) -> bool {
     (v as f32) as f64 == v
 }
 
+/// The rounding error of `a + b` in f64 (TwoSum): zero iff the sum is exact.
+fn sum_residual(a: f64, b: f64) -> f64 {
+    let s = a + b;
+    let bb = s - a;
+    (a - (s - bb)) + (b - bb)
+}
+
 impl Val {
-    /// A rounded input: exact if it is a float32 number, else `u|x|`.
-    fn input(v: f64) -> Val {
-        let e = if is_f32(v) { 0.0 } else { U * v.abs() };
-        Val { v, e }
-    }
-    /// The result `r` of an operation whose inputs carry `e` (propagated, first order):
-    /// exact if they were exact and `r` (computed exactly in f64 from float32 operands,
-    /// which holds for +, −, × whose result is a float32 number) is a float32 number;
-    /// otherwise one more rounding `u|r|`.
-    fn op(r: f64, e: f64, exact_in_f64: bool) -> Val {
-        let e = if e == 0.0 && exact_in_f64 && is_f32(r) {
+    /// A rounded input: float32 rounds it (exact if it is a float32 number, else
+    /// `u|x|`); f64 takes it as it is.
+    fn input(a: Arithmetic, v: f64) -> Val {
+        let e = if !a.rounds_inputs || is_f32(v) {
             0.0
         } else {
-            e + U * r.abs()
+            a.u * v.abs()
         };
-        Val { v: r, e }
+        Val { v, e, a }
+    }
+    /// The result `r` of an operation whose inputs carry `e` (propagated, first order):
+    /// exact if they were exact and the operation was (float32: `r`, computed exactly in
+    /// f64 from float32 operands, which holds for +, −, × whose result is a float32
+    /// number, is a float32 number; f64: `exact_in_f64`, its rounding error is zero);
+    /// otherwise one more rounding `u|r|`.
+    fn op(a: Arithmetic, r: f64, e: f64, exact_in_f64: bool) -> Val {
+        let exact = exact_in_f64 && (!a.rounds_inputs || is_f32(r));
+        let e = if e == 0.0 && exact {
+            0.0
+        } else {
+            e + a.u * r.abs()
+        };
+        Val { v: r, e, a }
+    }
+    /// Whether the f64 operation was exact (float32 keeps its own rule in [`Val::op`]).
+    fn exact(&self, residual: f64) -> bool {
+        self.a.rounds_inputs || residual == 0.0
     }
     fn sub(self, o: Val) -> Val {
-        Val::op(self.v - o.v, self.e + o.e, true)
+        let exact = self.exact(sum_residual(self.v, -o.v));
+        Val::op(self.a, self.v - o.v, self.e + o.e, exact)
     }
     fn add(self, o: Val) -> Val {
-        Val::op(self.v + o.v, self.e + o.e, true)
+        let exact = self.exact(sum_residual(self.v, o.v));
+        Val::op(self.a, self.v + o.v, self.e + o.e, exact)
     }
     fn mul(self, o: Val) -> Val {
-        Val::op(self.v * o.v, self.v.abs() * o.e + o.v.abs() * self.e, true)
+        let p = self.v * o.v;
+        let exact = self.exact(libm::fma(self.v, o.v, -p));
+        Val::op(self.a, p, self.v.abs() * o.e + o.v.abs() * self.e, exact)
     }
-    /// `self / o`: exact when the float32 quotient times `o` gives `self` back.
+    /// `self / o`: exact when the quotient times `o` gives `self` back (exactly, in f64).
     fn div(self, o: Val) -> Val {
         let q = self.v / o.v;
         let e = self.e / o.v.abs() + q.abs() * o.e / o.v.abs();
-        Val::op(q, e, q * o.v == self.v)
+        let exact = if self.a.rounds_inputs {
+            q * o.v == self.v
+        } else {
+            libm::fma(q, o.v, -self.v) == 0.0
+        };
+        Val::op(self.a, q, e, exact)
     }
 }
 
 /// Cell coordinates along one axis and their float32 errors: `lo + (i + ½)·v` (voxel
 /// centres) or `lo + i·stride` (anchor grid), the step `(hi − lo)/m` from the rounded
 /// range, each operation rounded (or exact, [`Val`]).
-fn coordinates_with_error(positions: CellPositions, lo: f64, hi: f64, count: usize) -> Vec<Val> {
-    let (lo, hi) = (Val::input(lo), Val::input(hi));
+fn coordinates_with_error(
+    a: Arithmetic,
+    positions: CellPositions,
+    lo: f64,
+    hi: f64,
+    count: usize,
+) -> Vec<Val> {
+    let (lo, hi) = (Val::input(a, lo), Val::input(a, hi));
     let (steps, offset) = match positions {
         CellPositions::VoxelCentres => (count as f64, 0.5),
         CellPositions::AnchorGrid if count == 1 => return vec![lo],
         CellPositions::AnchorGrid => ((count - 1) as f64, 0.0),
     };
-    let step = hi.sub(lo).div(Val::input(steps));
+    let step = hi.sub(lo).div(Val::input(a, steps));
     (0..count)
-        .map(|i| lo.add(Val::input(i as f64 + offset).mul(step)))
+        .map(|i| lo.add(Val::input(a, i as f64 + offset).mul(step)))
         .collect()
 }
 
@@ -155,27 +193,32 @@ struct PreparedBox {
     sin: Val,
 }
 
-fn prepare_box(b: &crate::boxes::Box3d) -> PreparedBox {
-    let half = |d: f64| Val::input(d).mul(Val::input(0.5));
-    // The float32 cosine and sine of the rounded heading err by u(|heading| + 1); at
-    // heading 0 they are exactly 1 and 0.
+fn prepare_box(a: Arithmetic, b: &crate::boxes::Box3d) -> PreparedBox {
+    let half = |d: f64| Val::input(a, d).mul(Val::input(a, 0.5));
+    // The float32 cosine and sine of the rounded heading err by u(|heading| + 1); an
+    // f64 cosine and sine of the same heading from another library by up to an ulp,
+    // 2u. At heading 0 they are exactly 1 and 0.
     let e_cs = if b.heading == 0.0 {
         0.0
+    } else if a.rounds_inputs {
+        a.u * (b.heading.abs() + 1.0)
     } else {
-        U * (b.heading.abs() + 1.0)
+        2.0 * a.u
     };
     PreparedBox {
-        x: Val::input(b.x),
-        y: Val::input(b.y),
-        z: Val::input(b.z),
+        x: Val::input(a, b.x),
+        y: Val::input(a, b.y),
+        z: Val::input(a, b.z),
         half: [half(b.dx), half(b.dy), half(b.dz)],
         cos: Val {
             v: libm::cos(b.heading),
             e: e_cs,
+            a,
         },
         sin: Val {
             v: libm::sin(b.heading),
             e: e_cs,
+            a,
         },
     }
 }
@@ -186,6 +229,7 @@ fn margin(limit: Val, a: Val) -> Val {
     Val {
         v: limit.v - a.v.abs(),
         e: limit.e + a.e,
+        a: a.a,
     }
 }
 
@@ -197,7 +241,7 @@ fn box_verdict(b: &PreparedBox, px: Val, py: Val, pz: Option<Val>, rule: Boundar
     let (limit_x, limit_y, inclusive) = match rule {
         BoundaryRule::Closed => (b.half[0], b.half[1], true),
         BoundaryRule::StrictWithMargin { margin } => {
-            let m = Val::input(margin);
+            let m = Val::input(b.x.a, margin);
             (b.half[0].add(m), b.half[1].add(m), false)
         }
     };
@@ -224,6 +268,18 @@ fn box_verdict(b: &PreparedBox, px: Val, py: Val, pz: Option<Val>, rule: Boundar
 /// The float32 judgement of `imitation-mask`: `fg_mask` exact (allowance 0), cells whose
 /// point-in-box decisions float32 can flip unstable.
 pub fn judge_mask(boxes: ArrayView3<f64>, params: &ForegroundMaskParams) -> Result<F32Judgement> {
+    judge_mask_in(Arithmetic::F32, boxes, params)
+}
+
+/// [`judge_mask`] in the arithmetic `a`: with [`Arithmetic::F64`] its unstable cells are
+/// `imitation-mask`'s `f64_unstable` (a point-in-box margin within `SAFETY` times the
+/// error of a straightforward f64 evaluation of the local coordinates, with the cell
+/// coordinates' own rounding and an ulp in the cosine and sine).
+pub fn judge_mask_in(
+    a: Arithmetic,
+    boxes: ArrayView3<f64>,
+    params: &ForegroundMaskParams,
+) -> Result<F32Judgement> {
     params.validate()?;
     let per_sample = boxes_per_sample(boxes)?;
     let (z_count, y_count, x_count) = match params.grid.as_slice() {
@@ -232,10 +288,11 @@ pub fn judge_mask(boxes: ArrayView3<f64>, params: &ForegroundMaskParams) -> Resu
         _ => unreachable!("validated"),
     };
     let r = &params.range;
-    let xs = coordinates_with_error(params.positions, r[0], r[3], x_count);
-    let ys = coordinates_with_error(params.positions, r[1], r[4], y_count);
+    let xs = coordinates_with_error(a, params.positions, r[0], r[3], x_count);
+    let ys = coordinates_with_error(a, params.positions, r[1], r[4], y_count);
     let zs = match (z_count, params.height) {
         (Some(z), HeightRule::Inside3d) => Some(coordinates_with_error(
+            a,
             CellPositions::VoxelCentres,
             r[2],
             r[5],
@@ -248,7 +305,7 @@ pub fn judge_mask(boxes: ArrayView3<f64>, params: &ForegroundMaskParams) -> Resu
     let mut j = F32Judgement::new();
     j.bound_uniform("fg_mask", 0.0);
     for (n, list) in per_sample.iter().enumerate() {
-        let prepared: Vec<PreparedBox> = list.iter().map(prepare_box).collect();
+        let prepared: Vec<PreparedBox> = list.iter().map(|b| prepare_box(a, b)).collect();
         // BEV-only heights: every layer repeats layer 0's decisions.
         let tested = if zs.is_some() { layers } else { 1 };
         for k in 0..tested {

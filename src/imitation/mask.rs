@@ -196,19 +196,129 @@ impl ForegroundMaskParams {
 }
 
 /// Whether the point `(px, py)` (and, if `pz` is given, the height) is inside `b` by
-/// `rule`.
+/// `rule`, decided exactly (`spec/imitation.md`, "What is exact"): with `c = cos h` and
+/// `s = sin h` the f64 values libm returns for the box's heading `h`, the real numbers
+/// `u = (px − x)·c + (py − y)·s` and `v = −(px − x)·s + (py − y)·c` (every difference
+/// and product exact, no rounding) are compared with the real `dx/2`, `dy/2` (closed:
+/// `|u| <= dx/2`; margin rule: `|u| < dx/2 + margin`, the sum exact), and the height
+/// `|pz − z| <= dz/2` likewise, by the sign of an exact sum ([`exact_sign`]).
 pub fn point_in_box(b: &Box3d, px: f64, py: f64, pz: Option<f64>, rule: BoundaryRule) -> bool {
     if let Some(pz) = pz {
-        if (pz - b.z).abs() > b.dz / 2.0 {
+        // |pz − z| <= dz/2  <=>  dz/2 − (pz − z) >= 0 and dz/2 + (pz − z) >= 0.
+        let half = two_product(b.dz, 0.5);
+        let d = two_sum(pz, -b.z);
+        let upper = exact_sign(&[half.0, half.1, -d.0, -d.1]);
+        let lower = exact_sign(&[half.0, half.1, d.0, d.1]);
+        if !(upper >= 0 && lower >= 0) {
             return false;
         }
     }
-    match rule {
-        BoundaryRule::Closed => b.contains_bev_point(px, py),
-        BoundaryRule::StrictWithMargin { margin } => {
-            let (u, v) = b.bev_local(px, py);
-            u.abs() < b.dx / 2.0 + margin && v.abs() < b.dy / 2.0 + margin
+    let (s, c) = (libm::sin(b.heading), libm::cos(b.heading));
+    let dx = two_sum(px, -b.x);
+    let dy = two_sum(py, -b.y);
+    if !(dx.0.is_finite() && dy.0.is_finite()) {
+        // The difference overflows: outside every box of finite size.
+        return false;
+    }
+    // u = Δx c + Δy s and v = Δy c − Δx s as eight exact products each.
+    let u = products(&[(dx, c), (dy, s)]);
+    let v = products(&[(dy, c), (dx, -s)]);
+    let (margin, inclusive) = match rule {
+        BoundaryRule::Closed => (0.0, true),
+        BoundaryRule::StrictWithMargin { margin } => (margin, false),
+    };
+    let holds = |sign: i8| sign > 0 || (inclusive && sign == 0);
+    for (local, size) in [(&u, b.dx), (&v, b.dy)] {
+        let half = two_product(size, 0.5);
+        // A filter: far from the edge the rounded sum decides as the exact one does
+        // (its error is below 8u Σ|terms|; the slack is generous); near it, the exact
+        // sign decides.
+        let approx: f64 = local.iter().sum();
+        let scale: f64 = local.iter().map(|t| t.abs()).sum();
+        let limit = half.0 + margin;
+        let err = 16.0 * f64::EPSILON * (scale + limit) + f64::MIN_POSITIVE;
+        let gap = limit - approx.abs();
+        if gap.is_finite() && gap > err {
+            continue;
         }
+        if gap.is_finite() && gap < -err {
+            return false;
+        }
+        let mut terms = [0.0; 11];
+        terms[0] = half.0;
+        terms[1] = half.1;
+        terms[2] = margin;
+        // limit − local >= 0 and limit + local >= 0 (or > 0, strict).
+        for (t, &l) in terms[3..].iter_mut().zip(local.iter()) {
+            *t = -l;
+        }
+        if !holds(exact_sign(&terms)) {
+            return false;
+        }
+        for (t, &l) in terms[3..].iter_mut().zip(local.iter()) {
+            *t = l;
+        }
+        if !holds(exact_sign(&terms)) {
+            return false;
+        }
+    }
+    true
+}
+
+/// `a + b = s + e` exactly, `s = fl(a + b)` (Knuth's TwoSum; exact unless `s`
+/// overflows).
+fn two_sum(a: f64, b: f64) -> (f64, f64) {
+    let s = a + b;
+    let bb = s - a;
+    let e = (a - (s - bb)) + (b - bb);
+    (s, e)
+}
+
+/// `a · b = p + e` exactly, `p = fl(a · b)`, by a fused multiply-add (exact unless the
+/// product underflows, `|a·b| < 2⁻⁹⁶⁹`, or overflows).
+fn two_product(a: f64, b: f64) -> (f64, f64) {
+    let p = a * b;
+    (p, libm::fma(a, b, -p))
+}
+
+/// The eight exact products `(d.0 + d.1) · k` of each pair, as doubles whose sum is the
+/// real `Σ (d.0 + d.1) · k`.
+fn products(pairs: &[((f64, f64), f64); 2]) -> [f64; 8] {
+    let mut out = [0.0; 8];
+    for (i, &((hi, lo), k)) in pairs.iter().enumerate() {
+        let (p0, e0) = two_product(hi, k);
+        let (p1, e1) = two_product(lo, k);
+        out[4 * i..4 * i + 4].copy_from_slice(&[p0, e0, p1, e1]);
+    }
+    out
+}
+
+/// The sign (−1, 0, 1) of the exact real sum of `terms` (finite doubles): the terms are
+/// added into a nonoverlapping expansion (Shewchuk's Grow-Expansion, TwoSum at every
+/// step, so the expansion's components sum exactly to the terms' sum), whose sign is
+/// that of its largest nonzero component. A non-finite sum has sign −1 (outside).
+pub fn exact_sign(terms: &[f64]) -> i8 {
+    let mut expansion: Vec<f64> = Vec::with_capacity(terms.len());
+    for &t in terms {
+        let mut q = t;
+        let mut next = Vec::with_capacity(expansion.len() + 1);
+        for &e in &expansion {
+            let (s, h) = two_sum(q, e);
+            if h != 0.0 {
+                next.push(h);
+            }
+            q = s;
+        }
+        if q != 0.0 {
+            next.push(q);
+        }
+        expansion = next;
+    }
+    match expansion.last() {
+        None => 0,
+        Some(v) if !v.is_finite() || expansion.iter().any(|v| !v.is_finite()) => -1,
+        Some(&v) if v > 0.0 => 1,
+        Some(_) => -1,
     }
 }
 

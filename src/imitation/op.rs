@@ -11,13 +11,13 @@ use std::f64::consts::PI;
 use ndarray::{Array1, Array2, Array3, ArrayD, ArrayView1, Ix1, Ix2, Ix3, IxDyn};
 use serde::{Deserialize, Serialize};
 
-use crate::float32::{F32Judgement, SAFETY, UNIT_ROUNDOFF};
+use crate::float32::{Arithmetic, F32Judgement, SAFETY, UNIT_ROUNDOFF};
 use crate::gradcheck::Tolerance;
 use crate::imitation::f32_model;
 use crate::imitation::{self, ImitationParams, PairInputs, ScaleRule, ScaleUpdateParams};
 use crate::imitation_mask::{foreground_mask, ForegroundMaskParams, UPSTREAM_RANGE};
 use crate::profile::Profile;
-use crate::registry::{parse_params, ExampleSize, Inputs, Op, OpInfo, Reproducibility, TensorDoc};
+use crate::registry::{parse_params, ExampleSize, Inputs, Op, OpInfo, TensorDoc};
 use crate::rng::SeededRng;
 use crate::tensor::{from_flat, TensorMap, TensorSource};
 use crate::{adapter, Error, Result};
@@ -343,14 +343,24 @@ impl Op for ImitationMaskOp {
         let boxes = Inputs::of(self, inputs, source)?.get::<Ix3>("boxes")?;
         Ok(Some(f32_model::judge_mask(boxes, &p)?))
     }
-    /// `rotated_45` puts cell points on the edges of a box at heading fl(π/4); the closed
-    /// rule decides them on rounded local coordinates (`rotated_45` note), so a
-    /// perturbation flips them. Not an exact predicate yet (see `spec/fixtures.md`).
-    fn reproducibility(&self) -> Reproducibility {
-        Reproducibility {
-            exempt_flags: &["rotated_45"],
-            exact_inputs: &[],
-        }
+    fn has_f64_model(&self) -> bool {
+        true
+    }
+    /// `f64_unstable` (`spec/imitation.md`, "What is exact";
+    /// [`f32_model::judge_mask_in`] with [`Arithmetic::F64`]): the mask is decided exactly
+    /// for the given f64 inputs, and a cell whose point-in-box margin is within the error
+    /// of a straightforward f64 evaluation (and inside no box beyond it) is exempt, since
+    /// another correct f64 implementation rounds its own way.
+    fn f64_model(
+        &self,
+        params: &serde_json::Value,
+        inputs: &TensorMap,
+        _results: &TensorMap,
+    ) -> Result<Option<F32Judgement>> {
+        let source = "f64 model";
+        let p: ForegroundMaskParams = parse_params(params, source)?;
+        let boxes = Inputs::of(self, inputs, source)?.get::<Ix3>("boxes")?;
+        Ok(Some(f32_model::judge_mask_in(Arithmetic::F64, boxes, &p)?))
     }
 }
 

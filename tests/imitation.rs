@@ -807,3 +807,32 @@ mod registry {
         }
     }
 }
+
+/// The closed point-in-box rule is decided exactly (issue 20): the point `(c, s)`, with
+/// `c`, `s` libm's cosine and sine of the heading, is at local `u = c² + s²` (exactly,
+/// `v = 0`) from the centre of a box of length 2 at that heading, so it is inside iff
+/// the real `c² + s² <= 1`, checked here in integers (`c = M_c 2⁻⁵⁶`). A rounded
+/// evaluation gets some of these wrong (asserted, so the check can tell).
+#[test]
+fn closed_rule_is_decided_by_the_exact_local_coordinate() {
+    use liga_ref::imitation_mask::{point_in_box, BoundaryRule};
+    let (mut inside, mut rounded_wrong) = (0, 0);
+    for k in 0..2000 {
+        let h = 0.1 + 1.3 * (k as f64) / 2000.0;
+        let (s, c) = (libm::sin(h), libm::cos(h));
+        let m = |v: f64| (v * (1u64 << 56) as f64) as u128;
+        assert_eq!(m(c) as f64, c * (1u64 << 56) as f64);
+        let exact_inside = m(c) * m(c) + m(s) * m(s) <= 1u128 << 112;
+        let b = Box3d::from_array([0.0, 0.0, 0.0, 2.0, 1.0, 1.0, h]);
+        let got = point_in_box(&b, c, s, None, BoundaryRule::Closed);
+        assert_eq!(got, exact_inside, "heading {h:e}");
+        inside += usize::from(exact_inside);
+        let (u, v) = b.bev_local(c, s);
+        rounded_wrong += usize::from((u.abs() <= 1.0 && v.abs() <= 0.5) != exact_inside);
+    }
+    assert!(inside > 0 && inside < 2000, "{inside}");
+    assert!(
+        rounded_wrong > 0,
+        "the rounded evaluation agrees everywhere here"
+    );
+}

@@ -183,3 +183,129 @@ def test_verify_exempts_and_counts_f64_unstable_elements_only(fixtures_dir, tmp_
     done = run_liga_ref("verify", "--candidate", str(tmp_path), "--op", "target_assign")
     assert done.returncode == 1, done.stdout + done.stderr
     assert {c.name for _, c in flagged} <= failing_cases(done.stdout, "target_assign"), done.stdout
+
+
+# ---------------------------------------------------------------------------------------
+# imitation-mask: the closed point-in-box rule decided exactly (issue 20).
+
+import mask_plain  # noqa: E402
+
+
+def mask_results(fixture, wrong=None):
+    out = []
+    for group, case in fixture.cases():
+        m = mask_plain.foreground_mask(group.params, case.inputs["boxes"], wrong=wrong)
+        out.append({"id": case.id, "outputs": {"fg_mask": m}, "gradients": {}})
+    return out
+
+
+def test_plain_mask_passes_every_golden_case_with_only_flagged_cells_exempt(fixtures_dir, tmp_path, run_liga_ref):
+    fixture = fixture_of(fixtures_dir, "imitation_mask")
+    write_candidate(tmp_path, "imitation_mask", "plain f64 NumPy (python/mask_plain.py)", mask_results(fixture))
+    done = run_liga_ref("verify", "--candidate", str(tmp_path), "--op", "imitation_mask")
+    n = sum(1 for _ in fixture.cases())
+    assert done.returncode == 0 and f"{n} of {n} cases passed" in done.stdout, done.stdout + done.stderr
+    flagged = [c for _, c in fixture.cases() if c.f64_unstable]
+    total = sum(len(v) for c in flagged for v in c.f64_unstable.values())
+    # The flagged cells are the rotated square's corners and edge points, nothing else.
+    assert [c.name for c in flagged] == ["mask_rotated_45_closed_paper"], [c.name for c in flagged]
+    assert total == 8, total
+    print(f"imitation_mask: {n} golden cases pass, {total} f64_unstable cells exempt")
+
+
+@pytest.mark.parametrize(
+    "wrong, needed",
+    [
+        ("open", "mask_edges_closed_paper"),  # cell points exactly on axis-aligned edges
+        ("swap", "mask_volume_heights_paper"),  # a 2 m x 1 m box at heading 0.3
+    ],
+)
+def test_plain_mask_with_a_wrong_rule_fails_naming_the_case(fixtures_dir, tmp_path, run_liga_ref, wrong, needed):
+    fixture = fixture_of(fixtures_dir, "imitation_mask")
+    write_candidate(tmp_path, "imitation_mask", f"wrong rule {wrong}", mask_results(fixture, wrong=wrong))
+    done = run_liga_ref("verify", "--candidate", str(tmp_path), "--op", "imitation_mask")
+    assert done.returncode == 1, done.stdout + done.stderr
+    assert needed in failing_cases(done.stdout, "imitation_mask"), done.stdout
+
+
+def test_exact_rational_mask_reproduces_every_golden_mask_bit_for_bit(fixtures_dir):
+    """The golden mask is the mathematical answer for the f64 inputs and f64 cos/sin:
+    an exact rational evaluation (fractions.Fraction of every f64, cos/sin from Python's
+    math module) decides every cell, flagged or not, as the oracle does."""
+    from fractions import Fraction as F
+    import math
+
+    fixture = fixture_of(fixtures_dir, "imitation_mask")
+    for group, case in fixture.cases():
+        p = group.params
+        grid = list(p["grid"])
+        xs = mask_plain.cell_points(p, 0, grid[-1])
+        ys = mask_plain.cell_points(p, 1, grid[-2])
+        heights = len(grid) == 3 and p["height"] == "inside_3d"
+        zs = mask_plain.cell_points({**p, "positions": "voxel_centres"}, 2, grid[0]) if heights else [None]
+        b = p["boundary"]
+        margin = F(0) if b == "closed" else F(b["strict_with_margin"]["margin"])
+        ok = (lambda d, lim: abs(d) <= lim) if b == "closed" else (lambda d, lim: abs(d) < lim)
+        boxes = case.inputs["boxes"]
+        want = np.zeros([boxes.shape[0]] + grid)
+        for s in range(boxes.shape[0]):
+            for row in boxes[s]:
+                if not np.any(row != 0.0):
+                    continue
+                x, y, z, dx, dy, dz, h = (F(float(v)) for v in row)
+                c, si = F(math.cos(float(row[6]))), F(math.sin(float(row[6])))
+                for k, pz in enumerate(zs):
+                    if pz is not None and not abs(F(float(pz)) - z) <= dz / 2:
+                        continue
+                    for jj, py in enumerate(ys):
+                        for i, px in enumerate(xs):
+                            sx, sy = F(float(px)) - x, F(float(py)) - y
+                            if ok(sx * c + sy * si, dx / 2 + margin) and ok(-sx * si + sy * c, dy / 2 + margin):
+                                if len(grid) == 2:
+                                    want[s, jj, i] = 1.0
+                                elif heights:
+                                    want[s, k, jj, i] = 1.0
+                                else:
+                                    want[s, :, jj, i] = 1.0
+        got = case.outputs["fg_mask"]
+        assert np.array_equal(got, want), (case.name, np.argwhere(got != want).tolist())
+
+
+def _mask(params, x):
+    return {"fg_mask": mask_plain.foreground_mask(params, x["boxes"])}
+
+
+def _compare_mask(run_liga_ref, tmp_path, profile, size, seed):
+    inputs = tmp_path / f"mask_{profile}_{size}_{seed}.npz"
+    made = run_liga_ref("inputs", "imitation-mask", "--profile", profile, "--size", size, "--seed", str(seed), "--out", str(inputs))
+    assert made.returncode == 0, made.stderr
+    x = dict(np.load(inputs))
+    params = json.loads(run_liga_ref("params", "imitation-mask", "--profile", profile).stdout)
+    cand = tmp_path / f"mask_{profile}_{size}_{seed}_candidate.npz"
+    np.savez(cand, **_mask(params, x))
+    done = run_liga_ref("compare", "imitation-mask", "--profile", profile, "--inputs", str(inputs), "--candidate", str(cand))
+    last = done.stdout.strip().splitlines()[-1] if done.stdout.strip() else ""
+    exempt = int(last.split(";")[-1].split("element")[0]) if "exempt as f64-unstable" in last else -1
+    return done, exempt
+
+
+@pytest.mark.parametrize("profile", ["paper", "upstream"])
+def test_plain_mask_compare_passes_on_toy_rotated_scenes_for_seeds_1_to_20(run_liga_ref, tmp_path, profile):
+    exempt = []
+    for seed in SEEDS:
+        done, n = _compare_mask(run_liga_ref, tmp_path, profile, "toy", seed)
+        assert done.returncode == 0, (seed, done.stdout + done.stderr)
+        exempt.append(n)
+    print(f"imitation-mask {profile} toy: seeds 1-20 exempt {exempt}")
+
+
+@pytest.mark.paper_size
+@pytest.mark.parametrize("profile", ["paper", "upstream"])
+def test_plain_mask_compare_passes_at_paper_size_for_seeds_1_to_20(run_liga_ref, tmp_path, profile):
+    t0 = time.time()
+    exempt = []
+    for seed in SEEDS:
+        done, n = _compare_mask(run_liga_ref, tmp_path, profile, "paper", seed)
+        assert done.returncode == 0, (seed, done.stdout + done.stderr)
+        exempt.append(n)
+    print(f"imitation-mask {profile} paper: seeds 1-20 exempt {exempt} (total {sum(exempt)}), {time.time() - t0:.1f} s")

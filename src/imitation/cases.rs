@@ -42,7 +42,7 @@ pub const NOTES: &[(&str, &str)] = &[
     ("clamp_inactive", "N_pos > 10: the upstream normaliser is N_pos."),
     ("batch", "N = 2: N_pos counts both samples; upstream divides by N."),
     ("edge_exact", "Cell points lie exactly on box edges (axis-aligned): closed rule includes them, strict rule without margin excludes them."),
-    ("rotated_45", "A box at 45 degrees whose edges or corners pass through cell points: the closed rule is decided by f64 rounding of the local coordinates; the 1e-5 margin includes them."),
+    ("rotated_45", "A box at 45 degrees whose edges or corners pass through cell points: the closed rule is decided exactly (real local coordinates from libm's f64 cos/sin) and those cells are f64_unstable; the 1e-5 margin includes them beyond doubt."),
     ("anchor_grid", "Upstream cell points x_min + i (x_max - x_min)/(X - 1)."),
     ("padding_rows", "All-zero box rows are padding and skipped."),
     ("no_boxes", "M = 0 boxes: the mask is all zero."),
@@ -339,7 +339,7 @@ pub fn mask_rotated_45_closed_paper() -> CaseSpec {
     let s = std::f64::consts::SQRT_2;
     mask_case(
         "mask_rotated_45_closed_paper",
-        "0.5 m voxel centres; square of side sqrt(2) at heading pi/4 centred on the cell (1.75, 1.75): its 4 corners and 4 edge points land on cell centres; in f64 with libm all 13 cells count (decided by rounding)",
+        "0.5 m voxel centres; square of side sqrt(2) at heading pi/4 centred on the cell (1.75, 1.75): its 4 corners and 4 edge points land on cell centres; decided exactly all 13 cells count, and the 8 corner and edge cells are f64_unstable (another cos/sin or evaluation order may round them out)",
         &["paper_profile", "bev", "rotated_45"],
         "paper-half-metre-bev",
         mask_params(Profile::Paper, UNIT_RANGE, &[8, 8]),

@@ -3,6 +3,8 @@ implementation can meet (issue 20): independent plain-f64 implementations with t
 upstream formulas pass every golden case (`liga-ref verify`) and `liga-ref compare` on
 paper-size scenes of `liga-ref inputs --size paper` for seeds 1-20 in both profiles, each
 profile with its own anchors; deliberately wrong tie rules still fail, naming the case.
+The same for imitation-mask on rotated boxes (`mask_plain.foreground_mask`, the authors'
+point-in-box test in plain NumPy f64), with an exact rational check of the golden masks.
 
 * target-assign: `head3d_numpy.assign` (the upstream assigner's rules) with the nearest
   axis-aligned BEV IoU (upstream) or the rotated BEV IoU from Shapely polygon clipping in
@@ -23,6 +25,7 @@ import pytest
 import assign_plain
 import bev_fast
 import head3d_numpy as h3
+import mask_plain
 from liga_ref_fixtures import load_suite, write_candidate
 
 SEEDS = range(1, 21)
@@ -188,7 +191,6 @@ def test_verify_exempts_and_counts_f64_unstable_elements_only(fixtures_dir, tmp_
 # ---------------------------------------------------------------------------------------
 # imitation-mask: the closed point-in-box rule decided exactly (issue 20).
 
-import mask_plain  # noqa: E402
 
 
 def mask_results(fixture, wrong=None):

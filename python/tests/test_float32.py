@@ -36,6 +36,7 @@ import numpy as np
 import pytest
 
 import imitation_numpy as im
+import grid_sample_numpy as gs
 import plane_sweep_numpy as ps
 import test_depth_loss as dl
 from liga_ref_fixtures import load_suite, write_candidate
@@ -77,14 +78,14 @@ def other_border(params):
     return p
 
 
-def plane_sweep_results(fixture, params_of=lambda p: p):
+def plane_sweep_results(fixture, params_of=lambda p: p, impl=ps):
     results = []
     for group, case in fixture.cases():
         i = f32(case.inputs)
         g = f32(case.cotangents)["d_volume"]
         params = params_of(group.params)
-        volume = ps.forward(params, i["feat_left"], i["feat_right"], i["focal_baseline"])
-        d_left, d_right = ps.backward(params, i["feat_left"], i["feat_right"], i["focal_baseline"], g)
+        volume = impl.forward(params, i["feat_left"], i["feat_right"], i["focal_baseline"])
+        d_left, d_right = impl.backward(params, i["feat_left"], i["feat_right"], i["focal_baseline"], g)
         assert volume.dtype == F32 and d_right.dtype == F32, "the variant must stay float32"
         results.append({"id": case.id, "outputs": {"volume": volume}, "gradients": {"d_feat_left": d_left, "d_feat_right": d_right}})
     return results
@@ -100,6 +101,8 @@ def plane_sweep_variant(name):
                 return plane_sweep_results(fixture)
         if name == "other_border_rule":
             return plane_sweep_results(fixture, other_border)
+        if name == "correct_normalised_grid":
+            return plane_sweep_results(fixture, impl=gs)
         assert name == "correct", name
         return plane_sweep_results(fixture)
 
@@ -247,9 +250,11 @@ def adapter_variant(name):
 
 # ---------------------------------------------------------------- the table
 
-# (op, variant, description); "correct" must pass, every other must fail.
+# (op, variant, description); "correct" and every "correct_<how>" (another correct way to
+# write the op in float32) must pass, every other must fail.
 VARIANTS = [
     ("plane_sweep", "correct", "python/plane_sweep_numpy.py in float32"),
+    ("plane_sweep", "correct_normalised_grid", "python/grid_sample_numpy.py in float32: positions normalised for align_corners=True and un-normalised by a 2D bilinear grid_sample (columns and rows)"),
     ("plane_sweep", "half_pixel_shift", "sample columns + 0.5 px (pixel centres instead of corners)"),
     ("plane_sweep", "other_border_rule", "upstream_cuda and zeros_padding swapped"),
     ("plane_sweep", "shift_1e-3_px", "sample columns + 1e-3 px"),
@@ -299,6 +304,10 @@ def _collect_plugins():
 _collect_plugins()
 
 
+def is_correct(variant):
+    return variant == "correct" or variant.startswith("correct_")
+
+
 def results_of(fixtures_dir, op, variant):
     fixture = fixture_of(fixtures_dir, op)
     return fixture, RUNNERS[op](variant)(fixture)
@@ -320,17 +329,17 @@ def smallest_passing_scale(run_liga_ref, directory, op):
     return None
 
 
-@pytest.mark.parametrize("op", sorted({op for op, _, _ in VARIANTS}))
-def test_the_float32_numpy_variant_passes_every_case(fixtures_dir, tmp_path, run_liga_ref, op):
-    fixture, results = results_of(fixtures_dir, op, "correct")
-    write_candidate(tmp_path, op, f"{op} numpy float32", results)
+@pytest.mark.parametrize("op, variant", [(op, v) for op, v, _ in VARIANTS if is_correct(v)])
+def test_the_float32_numpy_variant_passes_every_case(fixtures_dir, tmp_path, run_liga_ref, op, variant):
+    fixture, results = results_of(fixtures_dir, op, variant)
+    write_candidate(tmp_path, op, f"{op} numpy float32, {variant}", results)
     done = verify(run_liga_ref, tmp_path, op, "--precision", "f32")
     assert done.returncode == 0, done.stdout + done.stderr
     n = sum(1 for _ in fixture.cases())
     assert f"{n} of {n} cases passed" in done.stdout, done.stdout
 
 
-@pytest.mark.parametrize("op, variant", [(op, v) for op, v, _ in VARIANTS if v != "correct"])
+@pytest.mark.parametrize("op, variant", [(op, v) for op, v, _ in VARIANTS if not is_correct(v)])
 def test_a_wrong_float32_variant_fails_naming_the_case(fixtures_dir, tmp_path, run_liga_ref, op, variant):
     fixture, results = results_of(fixtures_dir, op, variant)
     write_candidate(tmp_path, op, f"{op} numpy float32, {variant}", results)

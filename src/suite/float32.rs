@@ -382,6 +382,29 @@ pub fn sum_error(n: usize, sum_abs: f64) -> f64 {
     (n.max(2) - 1) as f64 * UNIT_ROUNDOFF * sum_abs
 }
 
+/// Float32 error added to a pixel index `x` of an axis of `size` nodes when the index
+/// goes through a normalised `align_corners=True` grid (the way a `grid_sample`-based
+/// port writes a resampling): `x_n = 2x / (size − 1) − 1` (`2 / (size − 1)` rounded
+/// once, or `2x` divided once: `2u` relative, then the subtraction `u |x_n|`), and the
+/// sampler's `i = ((x_n + 1) / 2) · (size − 1)` (the addition `u |x_n + 1|`, the exact
+/// halving, the product `u |i|`). To first order, with `(size − 1)/2 · |x_n + 1| = |x|`
+/// and `(size − 1)/2 · |x_n| = |x − (size − 1)/2|`:
+///
+/// ```text
+/// round_trip(x) = (size − 1)/2 · (2u · 2|x|/(size − 1) + u |x_n| + u |x_n + 1|) + u |x|
+///               = 4u |x| + u |x − (size − 1)/2|
+/// ```
+///
+/// (`u · (size − 1)/2` at `x = 0`: half a float32 ulp of 1 times the half width, however
+/// small `x` is). An axis of one node normalises nothing (`0` from the sampler).
+pub fn grid_round_trip_error(x: f64, size: usize) -> f64 {
+    if size <= 1 {
+        return 0.0;
+    }
+    let half = (size as f64 - 1.0) / 2.0;
+    UNIT_ROUNDOFF * (4.0 * x.abs() + (x - half).abs())
+}
+
 /// A message for ops without a model.
 pub fn no_model_message(op: &str) -> String {
     format!(

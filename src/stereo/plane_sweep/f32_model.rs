@@ -8,29 +8,42 @@
 //! and the column `x = k·u − δ`:
 //!
 //! ```text
-//! err(x)       = |δ| · (err(d(w)) / d(w) + 4u) + u · |x|      (float32 sample position)
-//! volume right : slope · err(x) + 8u · mag                    (one interpolated sample)
+//! err(x)       = |δ| · (err(d(w)) / d(w) + 4u) + u · |x| + grid(x, W)   (sample column)
+//! err(y)       = grid(k·v, H)                              (sample row, an integer in f64)
+//! volume right : slope · err(x) + row_slope · err(y) + 8u · mag   (one bilinear sample)
 //! volume left  : u · |F_L|                                     (a copy of a rounded input)
 //! d_feat_left  : D · u · Σ_w |g|                               (a sum of D cotangents)
-//! d_feat_right : Σ_terms |g| · (err(x) + 3u · weight) + (m − 1) · u · Σ_terms |g| · weight
+//! d_feat_right : Σ_terms |g| · (err(x) + weight · err(y) + 5u · weight)
+//!                + (m − 1) · u · Σ_terms |g| · weight;  rows k·v ± 1: Σ_terms |g| · weight · err(y)
 //! ```
 //!
-//! `slope` and `mag` are the largest `|F_R[i+1] − F_R[i]|` and `|F_R[i]|` over the
-//! columns a float32 position within `SAFETY · err(x)` of `x` can read (zero outside the
-//! row), `m` the number of terms a column receives; a column that a float32 position can
-//! reach but the f64 one does not gets a term of weight `SAFETY · err(x)`. Every bound
-//! is then multiplied by [`SAFETY`].
+//! `grid(x, size) = 4u |x| + u |x − (size − 1)/2|` is the position error of a coordinate
+//! sent through a normalised `align_corners=True` grid and un-normalised by the sampler
+//! ([`grid_round_trip_error`]), the way a `grid_sample` port writes Eq. 1: it is the
+//! largest term at the left of a wide row (`u (W − 1)/2` at `x = 0`). `slope` and `mag`
+//! are the largest `|F_R[i+1] − F_R[i]|` and `|F_R[i]|` over the columns a float32
+//! position within `SAFETY · err(x)` of `x` can read (zero outside the row), `row_slope`
+//! the largest `|F_R[k·v ± 1, i] − F_R[k·v, i]|` over those columns (zero outside the
+//! image): the weight a normalised row leaks into its neighbour. `8u` counts, per tap of
+//! a 2D bilinear sample, the input, the two per-axis weights, their product, the tap
+//! product and the sum of the taps; `5u` the cotangent, the two weights, their product
+//! and the tap product. `m` is the number of terms a column receives; a column that a
+//! float32 position can reach but the f64 one does not gets a term of weight
+//! `SAFETY · err(x)`. Every bound is then multiplied by [`SAFETY`].
 //!
 //! Unstable: under [`BorderRule::UpstreamCuda`] a sample with `|x| <= SAFETY · err(x)` or
 //! `|x − (W − 1)| <= SAFETY · err(x)` reads 0 on one side of the closed end and a full
 //! tap on the other; its volume elements and the `d_feat_right` columns it touches
-//! (`0, 1` or `W − 2, W − 1`, every channel and row of that sample) are exempt. The
+//! (`0, 1` or `W − 2, W − 1`, every channel of that sample, in its row and the two
+//! rows beside it) are exempt. The
 //! zero-padded rule is continuous in `x` everywhere (a tap enters with weight 0), as is
 //! `floor` at an interior integer, so neither is a decision float32 can flip.
 
 use ndarray::{ArrayD, ArrayView1, ArrayView4, ArrayView5, IxDyn};
 
-use crate::float32::{rounding, sum_error, F32Judgement, SAFETY, UNIT_ROUNDOFF};
+use crate::float32::{
+    grid_round_trip_error, rounding, sum_error, F32Judgement, SAFETY, UNIT_ROUNDOFF,
+};
 use crate::plane_sweep::{BorderRule, PlaneSweepParams};
 
 /// One sample position and what float32 can do to it.
@@ -55,8 +68,9 @@ fn sample(
     let d = params.depth_bins.depth(level);
     let disp = params.disparity(focal_baseline, level);
     let x = params.sample_column(focal_baseline, level, u);
-    let err =
-        disp.abs() * (params.depth_bins.depth_error_f32(level) / d.abs() + 4.0 * uu) + uu * x.abs();
+    let err = disp.abs() * (params.depth_bins.depth_error_f32(level) / d.abs() + 4.0 * uu)
+        + uu * x.abs()
+        + grid_round_trip_error(x, width);
     let reach = SAFETY * err;
     let last = width as f64 - 1.0;
     let (unstable, empty) = match params.border {
@@ -118,6 +132,12 @@ pub fn judge(
     let vol_index = |n: usize, ch: usize, w: usize, v: usize, u: usize| {
         (((n * 2 * channels + ch) * levels + w) * h_out + v) * w_out + u
     };
+    // The row of a sample is the integer k·v; through a normalised grid it is not
+    // (`grid_round_trip_error`), and a 2D bilinear sampler leaks that much weight into
+    // the neighbouring row.
+    let row_err: Vec<f64> = (0..h_out)
+        .map(|v| grid_round_trip_error((k * v) as f64, height))
+        .collect();
     let samples: Vec<Vec<Sample>> = (0..n_batch)
         .map(|n| {
             (0..levels * w_out)
@@ -139,17 +159,37 @@ pub fn judge(
                             if s.empty {
                                 continue;
                             }
-                            let row = |i: usize| feat_right[[n, c, k * v, i]];
+                            let r = k * v;
+                            let row = |i: usize| feat_right[[n, c, r, i]];
+                            let above = |i: usize| {
+                                if r > 0 {
+                                    feat_right[[n, c, r - 1, i]]
+                                } else {
+                                    0.0
+                                }
+                            };
+                            let below = |i: usize| {
+                                if r + 1 < height {
+                                    feat_right[[n, c, r + 1, i]]
+                                } else {
+                                    0.0
+                                }
+                            };
                             let (lo, hi) = reach(s);
                             let mut slope = 0.0f64;
+                            let mut row_slope = 0.0f64;
                             let mut mag = 0.0f64;
                             for col in lo..=hi {
-                                mag = mag.max(at(col, &row).abs());
+                                let here = at(col, &row);
+                                mag = mag.max(here.abs());
+                                row_slope = row_slope
+                                    .max((at(col, &above) - here).abs())
+                                    .max((at(col, &below) - here).abs());
                                 if col < hi {
-                                    slope = slope.max((at(col + 1, &row) - at(col, &row)).abs());
+                                    slope = slope.max((at(col + 1, &row) - here).abs());
                                 }
                             }
-                            out[flat] = slope * s.err + 8.0 * uu * mag;
+                            out[flat] = slope * s.err + row_slope * row_err[v] + 8.0 * uu * mag;
                             if s.unstable {
                                 j.unstable("volume", flat);
                             }
@@ -183,17 +223,29 @@ pub fn judge(
                         }
                         let gv = g[[n, channels + c, w, v, u]].abs();
                         let (lo, hi) = reach(s);
+                        let r = k * v;
                         for col in lo.max(0)..=hi.min(width as i64 - 1) {
                             let wt = weight(s.x, col).max(SAFETY * s.err).min(1.0);
-                            let idx = [n, c, k * v, col as usize];
-                            first[idx] += gv * (s.err + 3.0 * uu * wt);
+                            let idx = [n, c, r, col as usize];
+                            first[idx] += gv * (s.err + wt * row_err[v] + 5.0 * uu * wt);
+                            // The weight a normalised row leaks into its neighbours.
+                            for rr in [r.wrapping_sub(1), r + 1] {
+                                if rr < height {
+                                    first[[n, c, rr, col as usize]] += gv * wt * row_err[v];
+                                }
+                            }
                             sum_abs[idx] += gv * wt;
                             count[((n * channels + c) * height + k * v) * width + col as usize] +=
                                 1;
                             if s.unstable {
-                                let flat =
-                                    ((n * channels + c) * height + k * v) * width + col as usize;
-                                j.unstable("d_feat_right", flat);
+                                // The tap's row and the rows its leak reaches.
+                                for rr in [r.wrapping_sub(1), r, r + 1] {
+                                    if rr < height {
+                                        let flat = ((n * channels + c) * height + rr) * width
+                                            + col as usize;
+                                        j.unstable("d_feat_right", flat);
+                                    }
+                                }
                             }
                         }
                     }

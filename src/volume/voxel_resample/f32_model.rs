@@ -9,14 +9,20 @@
 //! centre c = o + (i + 0.5) s     err(c) = 3u (|o| + |(i + 0.5) s|)
 //! h_r = Σ_c P_rc X_c + P_r3      err(h_r) = Σ_c |P_rc| err(X_c) + 5u A_r,  A_r = Σ_c |P_rc X_c| + |P_r3|
 //! u = h₀ / h₂                    err(u) = (err(h₀) + |u| err(h₂)) / |h₂| + u |u|     (v alike; z = X_z)
-//! Affine       (c − o)/s        (err(c) + u (|o| + |c − o|)) / s + 2u |i|
+//! Affine       (c − o)/s        (err(c) + u (|o| + |c − o|)) / s + 2u |i| + grid(i, size)
 //! Bins         (z − z₀)/v_d − δ (err(z) + u (|z₀| + |z − z₀|)) / v_d + 2u |q| + u (|δ| + |i|)
+//!                               + grid(i, size)
 //! AlignCorners t = (c − lo)/(hi − lo), n = 2t − 1, i = ((n + 1)/2)(size − 1):
 //!              err(t) = (err(c) + u(|lo| + |c − lo|) + |t| u (|hi| + |lo| + |hi − lo|)) / (hi − lo) + u|t|,
 //!              err(n) = 2 err(t) + u|n|,  err(i) = (size − 1)/2 · (err(n) + u|n + 1|) + u|i|
 //! sample       Σ_a err(x_a) · slope_a + 6u Σ_t |w_t V_t| + (m − 1) u Σ_t |w_t V_t|
 //! F_sem · P_st err(f) |p| + |f| err(p) + u |f p|
 //! ```
+//!
+//! `grid(i, size) = 4u |i| + u |i − (size − 1)/2|` ([`grid_round_trip_error`]) is the
+//! round trip of an index through a normalised `align_corners=True` grid, which a
+//! `grid_sample` port of the paper profile adds; `AlignCorners` is that round trip by
+//! definition, already counted in its own line.
 //!
 //! `slope_a` is the largest `|V[.., i + 1, ..] − V[.., i, ..]|` along axis `a` over the
 //! nodes a float32 position within `SAFETY · err` of the f64 one can read (zero outside
@@ -36,7 +42,7 @@
 
 use ndarray::{ArrayD, ArrayView3, ArrayView4, ArrayView5, IxDyn};
 
-use crate::float32::{sum_error, F32Judgement, SAFETY, UNIT_ROUNDOFF};
+use crate::float32::{grid_round_trip_error, sum_error, F32Judgement, SAFETY, UNIT_ROUNDOFF};
 use crate::voxel_grid::{project, Frame};
 use crate::voxel_resample::{
     normalise, projection_matrix, AxisRule, DepthRule, Validity, VoxelResampleParams,
@@ -232,7 +238,9 @@ fn axis_index(rule: &AxisRule, c: f64, err_c: f64, size: usize) -> (f64, f64) {
     let i = rule.index(c, size);
     let e = match *rule {
         AxisRule::Affine { origin, step } => {
-            (err_c + U * (origin.abs() + (c - origin).abs())) / step + 2.0 * U * i.abs()
+            (err_c + U * (origin.abs() + (c - origin).abs())) / step
+                + 2.0 * U * i.abs()
+                + grid_round_trip_error(i, size)
         }
         AxisRule::AlignCorners { lo, hi } => align_corners_err(c, err_c, lo, hi, size),
     };
@@ -264,6 +272,7 @@ fn depth_index(rule: &DepthRule, z: f64, err_z: f64, size: usize) -> (f64, f64) 
             (err_z + U * (levels.z_min.abs() + (z - levels.z_min).abs())) / levels.v_d
                 + 2.0 * U * q.abs()
                 + U * (levels.offset.abs() + i.abs())
+                + grid_round_trip_error(i, size)
         }
         DepthRule::AlignCorners { lo, hi } => align_corners_err(z, err_z, lo, hi, size),
     };

@@ -191,11 +191,6 @@ fn the_oracle_passes_check_for_every_op_in_f64_and_rounded_to_f32_in_f32() {
         let r = run_check(op.name(), &options(Precision::F64, true, 40, 1), oracle);
         assert!(r.passed(), "{}", r.render());
         assert_eq!(r.random_cases, 40);
-        // depth-metrics: its parameters decide (counts and medians), a rounded result can
-        // cross them; tests/float32.rs leaves it out of the rounded-oracle check too.
-        if op.name() == "depth-metrics" {
-            continue;
-        }
         let r = run_check(op.name(), &options(Precision::F32, true, 40, 1), |p, x| {
             oracle(p, x).map(rounded)
         });
@@ -432,4 +427,57 @@ fn float32_results_fail_in_f64_mode_and_pass_in_f32_mode() {
         }
     )
     .is_err());
+}
+
+/// Issue 21, "for every op": depth-metrics is judged in float32 mode like every other op.
+/// Its results are counts, decisions and order statistics; float32 judging is its model
+/// (`spec/depth_loss.md`, "Float32 error model (the metrics)"): counts and the counted
+/// flag exact unless a validity flips, medians within the largest error of their set,
+/// fractions within one rounding, and the pixels whose validity or threshold float32 can
+/// flip exempt. A float32 evaluation (inputs and limits rounded, results rounded)
+/// passes; the other profile's median rule fails in the golden and the random cases,
+/// and the random failure is shrunk.
+#[test]
+fn depth_metrics_is_judged_in_float32_mode() {
+    let op = by_name("depth-metrics").unwrap();
+    let f32_eval = |p: &serde_json::Value, x: &TensorMap| {
+        let mut p = p.clone();
+        for k in ["valid_min", "valid_max"] {
+            p[k] = serde_json::json!(p[k].as_f64().unwrap() as f32 as f64);
+        }
+        let x: TensorMap = x
+            .iter()
+            .map(|(k, v)| (k.clone(), v.mapv(|t| t as f32 as f64)))
+            .collect();
+        op.run(&p, &x, "float32 evaluation").map(rounded)
+    };
+    let r = run_check(
+        "depth-metrics",
+        &options(Precision::F32, true, 200, 5),
+        f32_eval,
+    );
+    assert!(r.passed(), "{}", r.render());
+    assert_eq!(r.random_cases, 200);
+    let golden = r.golden.as_ref().unwrap();
+    assert!(golden.all_passed());
+
+    let other_rule = |p: &serde_json::Value, x: &TensorMap| {
+        let mut p = p.clone();
+        let flipped = match p["median"].as_str().unwrap() {
+            "mean" => "lower",
+            _ => "mean",
+        };
+        p["median"] = serde_json::json!(flipped);
+        op.run(&p, x, "other median rule").map(rounded)
+    };
+    let r = run_check(
+        "depth-metrics",
+        &options(Precision::F32, true, 200, 5),
+        other_rule,
+    );
+    assert!(!r.passed());
+    assert!(!r.golden.as_ref().unwrap().all_passed(), "{}", r.render());
+    let f = r.failure.as_ref().expect("a random case fails");
+    assert!(f.size() <= 64, "not small: {}", r.render());
+    assert!(r.render().contains("median"), "{}", r.render());
 }

@@ -457,3 +457,28 @@ fn generate_command_writes_the_same_bytes_as_the_library() {
     assert!(std::fs::read(&out).unwrap() == lib);
     assert!(trace_bytes(Profile::Paper, Step::Inference, ExampleSize::Toy, 4).unwrap() != lib);
 }
+
+/// Issue 22: the committed toy trace is small (tens of kilobytes: compressed members) and
+/// holds exactly the tensors of `trace generate --size toy --seed 0` (upstream, training).
+#[test]
+fn the_toy_fixture_is_small_and_holds_the_generated_tensors() {
+    let committed = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("fixtures")
+        .join(TOY_FIXTURE);
+    let len = std::fs::metadata(&committed).unwrap().len();
+    assert!(len < 100_000, "fixtures/{TOY_FIXTURE} is {len} bytes");
+    let (_, header, tensors) = toy(Profile::Upstream, Step::Train, "toy-fixture-twin.npz");
+    let fixture = read_trace(&committed).unwrap();
+    assert_eq!(fixture.header.to_json(), header.to_json());
+    assert_eq!(fixture.tensors.len(), tensors.len());
+    for (name, array) in &tensors {
+        let got = &fixture.tensors[name];
+        assert_eq!(got.shape(), array.shape(), "{name}");
+        assert!(
+            got.iter()
+                .zip(array.iter())
+                .all(|(a, b)| a.to_bits() == b.to_bits()),
+            "{name} differs"
+        );
+    }
+}

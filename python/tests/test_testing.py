@@ -155,3 +155,38 @@ def test_keyboard_interrupt_stops_the_check():
     with pytest.raises(KeyboardInterrupt):
         check("box-encode", fn, random=50)
     assert len(calls) == 1
+
+
+def test_every_op_is_judged_in_float32_mode():
+    """Issue 21, "for every op": no op is left out of float32 judging, depth-metrics
+    (counts, decisions and medians; its float32 model) included. The oracle's results
+    rounded to float32 conform in f32 mode for every op."""
+
+    def rounded(op):
+        def fn(inputs, params):
+            out = liga_ref.run(op, params, inputs)
+            return {k: (np.asarray(v, dtype=np.float32) if np.asarray(v).dtype.kind == "f" else v) for k, v in out.items()}
+
+        return fn
+
+    for op in liga_ref.ops():
+        report = check(op, rounded(op), precision="f32", random=10)
+        assert report["passed"], report["text"]
+
+
+def test_depth_metrics_in_float32_mode_catches_the_other_median_rule():
+    op = "depth-metrics"
+
+    def f32_eval(inputs, params):
+        p = dict(params, valid_min=float(np.float32(params["valid_min"])), valid_max=float(np.float32(params["valid_max"])))
+        x = {k: np.asarray(v, dtype=np.float32) for k, v in inputs.items()}
+        return liga_ref.run(op, p, x)
+
+    def other_rule(inputs, params):
+        p = dict(params, median={"mean": "lower", "lower": "mean"}[params["median"]])
+        return liga_ref.run(op, p, inputs)
+
+    report = check(op, f32_eval, precision="f32", random=100, seed=5)
+    assert report["passed"] and report["random_cases"] == 100, report["text"]
+    text = failing(op, other_rule, precision="f32", random=100, seed=5)
+    assert "median" in text

@@ -607,16 +607,36 @@ pub fn generate(
 /// `generate --check`: the upstream profile's training step, seed 0.
 pub const TOY_FIXTURE: &str = "trace_toy_train_upstream.npz";
 
-/// The bytes of [`TOY_FIXTURE`].
+/// The bytes of [`TOY_FIXTURE`]: the members of `trace generate --size toy --seed 0`
+/// (upstream, training step), deflate-compressed as `numpy.savez_compressed` writes
+/// them (every reader of a trace, `np.load` included, reads both), so that the
+/// committed file stays in the tens of kilobytes (about 90 KB against 153 KB stored;
+/// float64 random draws compress little, the per-member headers much).
 pub fn toy_fixture_bytes() -> Result<Vec<u8>> {
-    trace_bytes(Profile::Upstream, Step::Train, ExampleSize::Toy, 0)
+    trace_bytes_as(Profile::Upstream, Step::Train, ExampleSize::Toy, 0, true)
 }
 
-/// A generated trace as the bytes of its `.npz` file (what `trace generate` writes).
+/// A generated trace as the bytes of its `.npz` file (what `trace generate` writes:
+/// uncompressed, so that a paper-size trace is read without inflating it).
 pub fn trace_bytes(profile: Profile, step: Step, size: ExampleSize, seed: u64) -> Result<Vec<u8>> {
+    trace_bytes_as(profile, step, size, seed, false)
+}
+
+fn trace_bytes_as(
+    profile: Profile,
+    step: Step,
+    size: ExampleSize,
+    seed: u64,
+    compressed: bool,
+) -> Result<Vec<u8>> {
     use ndarray_npy::NpzWriter;
     let h = header(profile, step, size, seed);
-    let mut writer = NpzWriter::new(std::io::Cursor::new(Vec::new()));
+    let cursor = std::io::Cursor::new(Vec::new());
+    let mut writer = if compressed {
+        NpzWriter::new_compressed(cursor)
+    } else {
+        NpzWriter::new(cursor)
+    };
     let bytes: ndarray::Array1<u8> = h.to_json().into_bytes().into();
     let fail = |e: ndarray_npy::WriteNpzError| Error::param("trace", e.to_string());
     writer

@@ -503,3 +503,44 @@ fn depth_metrics_compare_in_float32_mode() {
         r.get_mut("all_stats").unwrap()[[0, 1]] += 1e-3;
     });
 }
+
+// ------------------------------------------------------------------ the normalised grid
+
+/// `grid_round_trip_error` bounds what float32 does to a position sent through a
+/// normalised `align_corners=True` grid and back (both ways a port normalises: times a
+/// rounded `2/(W − 1)`, or `2x` divided by `W − 1`), on every quarter-pixel position of
+/// rows of 8, 312 and 1248 columns; and the round trip does move positions near the left
+/// border by far more than a direct float32 position's own rounding `u |x|` (the gap the
+/// plane-sweep model had).
+#[test]
+fn the_normalised_grid_round_trip_is_within_its_bound_and_needed() {
+    use liga_ref::float32::grid_round_trip_error;
+    for width in [8usize, 312, 1248] {
+        let s = (width - 1) as f32;
+        let mut beyond_direct = 0usize;
+        for q in -4..(4 * width as i64) {
+            let x = q as f64 / 4.0 - 0.013;
+            let xf = x as f32;
+            let by_product = xf * (2.0f32 / s) - 1.0;
+            let by_division = (2.0f32 * xf) / s - 1.0;
+            for xn in [by_product, by_division] {
+                let back = ((xn + 1.0) / 2.0) * s;
+                let moved = (back as f64 - xf as f64).abs();
+                let bound = grid_round_trip_error(x, width);
+                assert!(
+                    moved <= bound * (1.0 + 1e-6),
+                    "W = {width}, x = {x}: moved {moved:e} > bound {bound:e}"
+                );
+                if moved > 4.0 * UNIT_ROUNDOFF * x.abs() {
+                    beyond_direct += 1;
+                }
+            }
+        }
+        if width > 8 {
+            assert!(
+                beyond_direct > 0,
+                "W = {width}: the round trip never exceeded 4u|x|"
+            );
+        }
+    }
+}

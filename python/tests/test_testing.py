@@ -169,8 +169,8 @@ def test_every_op_is_judged_in_float32_mode():
 
         return fn
 
-    for op in liga_ref.ops():
-        report = check(op, rounded(op), precision="f32", random=10)
+    for op in liga_ref.ops():  # the cases of the Rust twin (tests/conformance.rs): seed 1, 40 random
+        report = check(op, rounded(op), precision="f32", random=40, seed=1)
         assert report["passed"], report["text"]
 
 

@@ -351,7 +351,7 @@ fn a_scalar_may_be_given_as_a_one_element_vector() {
             panic!("{}: the small inputs fail", op.name());
         };
         for (name, t) in &inputs {
-            if t.ndim() != 0 || matches!(op.name(), "loss-2d" | "imitation" | "imitation-adapter") {
+            if t.ndim() != 0 || matches!(op.name(), "imitation" | "imitation-adapter") {
                 continue;
             }
             let mut m = inputs.clone();

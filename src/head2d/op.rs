@@ -2,7 +2,7 @@
 //! `assign-2d`, `loss-2d` ([`crate::head2d`]).
 
 use nalgebra::Matrix3x4;
-use ndarray::{Array0, Array1, Array2, Array3, Ix0, Ix1, Ix2, Ix3};
+use ndarray::{Array0, Array1, Array2, Array3, ArrayBase, ArrayView1, Data, Ix0, Ix1, Ix2, Ix3};
 
 use crate::boxes::{boxes_from_rows, boxes_to_rows, Box3d};
 use crate::float32::F32Judgement;
@@ -13,9 +13,9 @@ use crate::head2d::f32_model;
 use crate::head2d::loss::{backward, forward, Loss2dCotangents, Loss2dInputs, Loss2dParams};
 use crate::head2d::targets::{targets, TargetParams};
 use crate::profile::Profile;
-use crate::registry::{parse_params, reject_unknown_inputs, ExampleSize, Op, OpInfo, TensorDoc};
+use crate::registry::{parse_params, result, ExampleSize, Inputs, Op, OpInfo, TensorDoc};
 use crate::rng::SeededRng;
-use crate::tensor::{ensure_finite, take, to_dyn, TensorMap};
+use crate::tensor::{ensure_finite, to_dyn, views_of, TensorMap, TensorSource, TensorViews};
 use crate::{Error, Result};
 
 /// Output tolerance of the 2D head's fixtures (f64 candidates): sums of a few thousand
@@ -54,11 +54,16 @@ pub fn example_projection() -> Matrix3x4<f64> {
     )
 }
 
-/// Reads `(N, 4)` boxes.
-pub fn boxes_2d(name: &str, t: &Array2<f64>) -> Result<Vec<Box2d>> {
+/// Reads boxes, one `[x1, y1, x2, y2]` row each (an op's tables state the layout; its
+/// inputs are checked against them before they get here).
+pub fn boxes_2d<S: Data<Elem = f64>>(name: &str, t: &ArrayBase<S, Ix2>) -> Result<Vec<Box2d>> {
     ensure_finite(name, t)?;
     if t.ncols() != 4 {
-        return Err(Error::shape(name, "(N, 4) [x1, y1, x2, y2]", t.shape()));
+        return Err(Error::shape(
+            name,
+            "4 columns [x1, y1, x2, y2] per box",
+            t.shape(),
+        ));
     }
     Ok(t.rows()
         .into_iter()
@@ -80,6 +85,15 @@ pub fn index_value(name: &str, i: usize, v: f64, lo: i64, hi: i64) -> Result<i64
         ));
     }
     Ok(v as i64)
+}
+
+/// The elements of an integer-valued vector (labels, indices, counts held as f64), each
+/// checked by [`index_value`] to lie in `[lo, hi)`.
+fn integers(name: &str, t: &ArrayView1<f64>, lo: i64, hi: i64) -> Result<Vec<i64>> {
+    t.iter()
+        .enumerate()
+        .map(|(i, &v)| index_value(name, i, v, lo, hi))
+        .collect()
 }
 
 fn scalar(v: f64) -> ndarray::ArrayD<f64> {
@@ -145,15 +159,9 @@ impl Op for Targets2dOp {
         source: &str,
     ) -> Result<TensorMap> {
         let p: TargetParams = parse_params(params, source)?;
-        reject_unknown_inputs(self, inputs, source)?;
-        let rows = take::<Ix2>(inputs, "gt_boxes", BOX_LAYOUT, source)?;
-        ensure_finite("gt_boxes", &rows)?;
-        let boxes = boxes_from_rows("gt_boxes", rows.view())?;
-        let proj = take::<Ix2>(inputs, "projection", "(3, 4)", source)?;
-        ensure_finite("projection", &proj)?;
-        if proj.dim() != (3, 4) {
-            return Err(Error::shape("projection", "(3, 4)", proj.shape()));
-        }
+        let x = Inputs::of(self, inputs, source)?;
+        let boxes = boxes_from_rows("gt_boxes", x.get::<Ix2>("gt_boxes")?)?;
+        let proj = x.get::<Ix2>("projection")?;
         let m = Matrix3x4::from_fn(|r, c| proj[[r, c]]);
         let t = targets(&p, &m, &boxes)?;
         let mut out = TensorMap::new();
@@ -208,15 +216,9 @@ impl Op for Targets2dOp {
     ) -> Result<Option<F32Judgement>> {
         let source = "float32 model";
         let p: TargetParams = parse_params(params, source)?;
-        let rows = take::<Ix2>(inputs, "gt_boxes", BOX_LAYOUT, source)?;
-        let proj = take::<Ix2>(inputs, "projection", "(3, 4)", source)?;
-        if rows.ncols() != 7 || proj.dim() != (3, 4) {
-            return Err(Error::shape(
-                "gt_boxes / projection",
-                "(M, 7) / (3, 4)",
-                rows.shape(),
-            ));
-        }
+        let x = Inputs::of(self, inputs, source)?;
+        let rows = x.get::<Ix2>("gt_boxes")?;
+        let proj = x.get::<Ix2>("projection")?;
         let boxes: Vec<[f64; 7]> = rows
             .rows()
             .into_iter()
@@ -285,7 +287,8 @@ impl Op for Anchors2dOp {
         source: &str,
     ) -> Result<TensorMap> {
         let p: AnchorParams = parse_params(params, source)?;
-        reject_unknown_inputs(self, inputs, source)?;
+        // No inputs: the table's empty input list rejects any tensor given.
+        Inputs::of(self, inputs, source)?;
         let a = generate(&p)?;
         let mut out = TensorMap::new();
         out.insert("anchors".into(), to_dyn(boxes_2d_to_array(&a.boxes)));
@@ -374,55 +377,41 @@ pub struct AssignInputs {
     pub gt_labels: Vec<usize>,
 }
 
-/// Parses `assign-2d`'s inputs (also used by `loss-2d`'s example inputs).
-pub fn parse_assign_inputs(
+/// Parses `assign-2d`'s inputs through its table (also used by `loss-2d`'s example
+/// inputs and the benchmarks): a name the table does not list is an error, and `M` is
+/// the row count of `gt_boxes_2d`, `gt_centers_2d` and `gt_labels` alike.
+pub fn parse_assign_inputs<S: TensorSource>(
     p: &AssignParams,
-    inputs: &TensorMap,
+    inputs: &S,
     source: &str,
 ) -> Result<AssignInputs> {
-    let anchors = boxes_2d(
-        "anchors",
-        &take::<Ix2>(inputs, "anchors", "(A, 4)", source)?,
+    let x = Inputs::of(&Assign2dOp, inputs, source)?;
+    let anchors = boxes_2d("anchors", &x.get::<Ix2>("anchors")?)?;
+    let num_level = integers(
+        "num_level_anchors",
+        &x.get::<Ix1>("num_level_anchors")?,
+        0,
+        1 << 40,
     )?;
-    let nl = take::<Ix1>(inputs, "num_level_anchors", "(L)", source)?;
-    let num_level = nl
-        .iter()
-        .enumerate()
-        .map(|(i, &v)| index_value("num_level_anchors", i, v, 0, 1 << 40).map(|x| x as usize))
-        .collect::<Result<Vec<_>>>()?;
-    let gt_boxes = boxes_2d(
-        "gt_boxes_2d",
-        &take::<Ix2>(inputs, "gt_boxes_2d", "(M, 4)", source)?,
+    let gt_boxes = boxes_2d("gt_boxes_2d", &x.get::<Ix2>("gt_boxes_2d")?)?;
+    let gt_centers = x
+        .get::<Ix2>("gt_centers_2d")?
+        .rows()
+        .into_iter()
+        .map(|r| [r[0], r[1]])
+        .collect();
+    let gt_labels = integers(
+        "gt_labels",
+        &x.get::<Ix1>("gt_labels")?,
+        0,
+        p.num_classes as i64,
     )?;
-    let c = take::<Ix2>(inputs, "gt_centers_2d", "(M, 2)", source)?;
-    ensure_finite("gt_centers_2d", &c)?;
-    if c.dim() != (gt_boxes.len(), 2) {
-        return Err(Error::shape(
-            "gt_centers_2d",
-            format!("(M, 2) = ({}, 2)", gt_boxes.len()),
-            c.shape(),
-        ));
-    }
-    let gt_centers = c.rows().into_iter().map(|r| [r[0], r[1]]).collect();
-    let l = take::<Ix1>(inputs, "gt_labels", "(M)", source)?;
-    if l.len() != gt_boxes.len() {
-        return Err(Error::shape(
-            "gt_labels",
-            format!("(M) = ({})", gt_boxes.len()),
-            l.shape(),
-        ));
-    }
-    let gt_labels = l
-        .iter()
-        .enumerate()
-        .map(|(i, &v)| index_value("gt_labels", i, v, 0, p.num_classes as i64).map(|x| x as usize))
-        .collect::<Result<Vec<_>>>()?;
     Ok(AssignInputs {
         anchors,
-        num_level,
+        num_level: num_level.into_iter().map(|n| n as usize).collect(),
         gt_boxes,
         gt_centers,
-        gt_labels,
+        gt_labels: gt_labels.into_iter().map(|l| l as usize).collect(),
     })
 }
 
@@ -454,9 +443,16 @@ impl Op for Assign2dOp {
         inputs: &TensorMap,
         source: &str,
     ) -> Result<TensorMap> {
+        self.run_views(params, &views_of(inputs), source)
+    }
+    fn run_views(
+        &self,
+        params: &serde_json::Value,
+        inputs: &TensorViews,
+        source: &str,
+    ) -> Result<TensorMap> {
         let p: AssignParams = parse_params(params, source)?;
         p.validate()?;
-        reject_unknown_inputs(self, inputs, source)?;
         let x = parse_assign_inputs(&p, inputs, source)?;
         let r = assign(
             &p,
@@ -504,7 +500,7 @@ impl Op for Assign2dOp {
         let source = "float32 model";
         let p: AssignParams = parse_params(params, source)?;
         let x = parse_assign_inputs(&p, inputs, source)?;
-        let t = take::<Ix1>(results, "iou_threshold", "(M)", source)?;
+        let t = result::<Ix1>(self, results, "iou_threshold")?;
         Ok(Some(f32_model::judge_assign(
             &p,
             &x.anchors,
@@ -670,6 +666,85 @@ const COTANGENTS: [&str; 4] = [
     "d_loss_2d",
 ];
 
+/// `loss-2d`'s inputs read through its table: what `run` and the float32 model take.
+/// `A` is shared by every per-anchor tensor and `K` by the logits and the deltas.
+struct LossTensors {
+    cls_logits: Vec<f64>,
+    box_deltas: Vec<f64>,
+    centerness_logits: Vec<f64>,
+    anchors: Vec<Box2d>,
+    gt_boxes: Vec<Box2d>,
+    labels: Vec<usize>,
+    assigned_gt: Vec<Option<usize>>,
+    /// The seeds `[d_loss_cls, d_loss_bbox, d_loss_centerness, d_loss_2d]`: all four
+    /// or none.
+    cotangents: Option<[f64; 4]>,
+}
+
+impl LossTensors {
+    fn read<S: TensorSource>(p: &Loss2dParams, x: &Inputs<S>) -> Result<Self> {
+        let k = p.num_classes;
+        let cls = x.get::<Ix2>("cls_logits")?;
+        if cls.ncols() != k {
+            return Err(Error::shape(
+                "cls_logits",
+                format!("K = num_classes = {k}"),
+                cls.shape(),
+            ));
+        }
+        let deltas = x.get::<Ix3>("box_deltas")?;
+        let ctr = x.get::<Ix1>("centerness_logits")?;
+        let anchors = boxes_2d("anchors", &x.get::<Ix2>("anchors")?)?;
+        let gt_boxes = boxes_2d("gt_boxes_2d", &x.get::<Ix2>("gt_boxes_2d")?)?;
+        let labels = integers("labels", &x.get::<Ix1>("labels")?, 0, k as i64 + 1)?;
+        let assigned = integers(
+            "assigned_gt",
+            &x.get::<Ix1>("assigned_gt")?,
+            -1,
+            gt_boxes.len() as i64,
+        )?;
+        let seeds = COTANGENTS
+            .iter()
+            .map(|c| x.optional_scalar(c))
+            .collect::<Result<Vec<_>>>()?;
+        let cotangents = match seeds.iter().flatten().count() {
+            0 => None,
+            4 => Some(std::array::from_fn(|i| seeds[i].unwrap_or_default())),
+            _ => {
+                return Err(Error::param(
+                    "cotangents",
+                    format!("give all of {} or none", COTANGENTS.join(", ")),
+                ))
+            }
+        };
+        Ok(LossTensors {
+            cls_logits: cls.iter().copied().collect(),
+            box_deltas: deltas.iter().copied().collect(),
+            centerness_logits: ctr.to_vec(),
+            anchors,
+            gt_boxes,
+            labels: labels.into_iter().map(|l| l as usize).collect(),
+            assigned_gt: assigned
+                .into_iter()
+                .map(|g| usize::try_from(g).ok())
+                .collect(),
+            cotangents,
+        })
+    }
+
+    fn inputs(&self) -> Loss2dInputs<'_> {
+        Loss2dInputs {
+            cls_logits: &self.cls_logits,
+            box_deltas: &self.box_deltas,
+            centerness_logits: &self.centerness_logits,
+            anchors: &self.anchors,
+            gt_boxes: &self.gt_boxes,
+            labels: &self.labels,
+            assigned_gt: &self.assigned_gt,
+        }
+    }
+}
+
 impl Op for Loss2dOp {
     fn info(&self) -> OpInfo {
         OpInfo {
@@ -694,80 +769,19 @@ impl Op for Loss2dOp {
         inputs: &TensorMap,
         source: &str,
     ) -> Result<TensorMap> {
+        self.run_views(params, &views_of(inputs), source)
+    }
+    fn run_views(
+        &self,
+        params: &serde_json::Value,
+        inputs: &TensorViews,
+        source: &str,
+    ) -> Result<TensorMap> {
         let p: Loss2dParams = parse_params(params, source)?;
         p.validate()?;
-        reject_unknown_inputs(self, inputs, source)?;
-        let k = p.num_classes;
-        let cls = take::<Ix2>(inputs, "cls_logits", "(A, K)", source)?;
-        ensure_finite("cls_logits", &cls)?;
-        let a = cls.nrows();
-        if cls.ncols() != k {
-            return Err(Error::shape(
-                "cls_logits",
-                format!("(A, K) with K = {k}"),
-                cls.shape(),
-            ));
-        }
-        let deltas = take::<Ix3>(inputs, "box_deltas", "(A, 4, K)", source)?;
-        ensure_finite("box_deltas", &deltas)?;
-        if deltas.dim() != (a, 4, k) {
-            return Err(Error::shape(
-                "box_deltas",
-                format!("(A, 4, K) = ({a}, 4, {k})"),
-                deltas.shape(),
-            ));
-        }
-        let ctr = take::<Ix1>(inputs, "centerness_logits", "(A)", source)?;
-        ensure_finite("centerness_logits", &ctr)?;
-        let anchors = boxes_2d(
-            "anchors",
-            &take::<Ix2>(inputs, "anchors", "(A, 4)", source)?,
-        )?;
-        let gt = boxes_2d(
-            "gt_boxes_2d",
-            &take::<Ix2>(inputs, "gt_boxes_2d", "(M, 4)", source)?,
-        )?;
-        let lab = take::<Ix1>(inputs, "labels", "(A)", source)?;
-        let asg = take::<Ix1>(inputs, "assigned_gt", "(A)", source)?;
-        for (name, len) in [
-            ("centerness_logits", ctr.len()),
-            ("anchors", anchors.len()),
-            ("labels", lab.len()),
-            ("assigned_gt", asg.len()),
-        ] {
-            if len != a {
-                return Err(Error::shape(
-                    name,
-                    format!("A = {a} (rows of cls_logits)"),
-                    &[len],
-                ));
-            }
-        }
-        let labels = lab
-            .iter()
-            .enumerate()
-            .map(|(i, &v)| index_value("labels", i, v, 0, k as i64 + 1).map(|x| x as usize))
-            .collect::<Result<Vec<_>>>()?;
-        let assigned = asg
-            .iter()
-            .enumerate()
-            .map(|(i, &v)| {
-                index_value("assigned_gt", i, v, -1, gt.len() as i64)
-                    .map(|x| usize::try_from(x).ok())
-            })
-            .collect::<Result<Vec<_>>>()?;
-        let cls_flat: Vec<f64> = cls.iter().copied().collect();
-        let deltas_flat: Vec<f64> = deltas.iter().copied().collect();
-        let ctr_flat: Vec<f64> = ctr.iter().copied().collect();
-        let x = Loss2dInputs {
-            cls_logits: &cls_flat,
-            box_deltas: &deltas_flat,
-            centerness_logits: &ctr_flat,
-            anchors: &anchors,
-            gt_boxes: &gt,
-            labels: &labels,
-            assigned_gt: &assigned,
-        };
+        let t = LossTensors::read(&p, &Inputs::of(self, inputs, source)?)?;
+        let x = t.inputs();
+        let (a, k) = (t.anchors.len(), p.num_classes);
         let f = forward(&p, &x)?;
         let mut out = TensorMap::new();
         out.insert("loss_cls".into(), scalar(f.loss_cls));
@@ -789,13 +803,7 @@ impl Op for Loss2dOp {
             to_dyn(boxes_2d_to_array(&f.pred_boxes)),
         );
         out.insert("giou".into(), vector(f.giou.clone()));
-        if COTANGENTS.iter().all(|c| inputs.contains_key(*c)) {
-            let mut g = [0.0; 4];
-            for (i, c) in COTANGENTS.iter().enumerate() {
-                let t = take::<Ix0>(inputs, c, "()", source)?;
-                ensure_finite(c, &t)?;
-                g[i] = t[()];
-            }
+        if let Some(g) = t.cotangents {
             let grads = backward(
                 &p,
                 &x,
@@ -818,11 +826,6 @@ impl Op for Loss2dOp {
                 "d_centerness_logits".into(),
                 vector(grads.d_centerness_logits),
             );
-        } else if COTANGENTS.iter().any(|c| inputs.contains_key(*c)) {
-            return Err(Error::param(
-                "cotangents",
-                format!("give all of {} or none", COTANGENTS.join(", ")),
-            ));
         }
         Ok(out)
     }
@@ -834,71 +837,39 @@ impl Op for Loss2dOp {
     ) -> Result<Option<F32Judgement>> {
         let source = "float32 model";
         let p: Loss2dParams = parse_params(params, source)?;
-        let k = p.num_classes as i64;
-        let flat = |name: &str, t: &TensorMap| -> Result<Vec<f64>> {
-            t.get(name)
-                .map(|a| a.iter().copied().collect())
-                .ok_or_else(|| Error::param(name, format!("missing in {source}")))
+        let t = LossTensors::read(&p, &Inputs::of(self, inputs, source)?)?;
+        let scalar_of = |name: &str| -> Result<f64> { Ok(result::<Ix0>(self, results, name)?[()]) };
+        let vector_of =
+            |name: &str| -> Result<Vec<f64>> { Ok(result::<Ix1>(self, results, name)?.to_vec()) };
+        let boxes_of = |name: &str| -> Result<Vec<Box2d>> {
+            boxes_2d(name, &result::<Ix2>(self, results, name)?)
         };
-        let anchors = boxes_2d(
-            "anchors",
-            &take::<Ix2>(inputs, "anchors", "(A, 4)", source)?,
-        )?;
-        let gt = boxes_2d(
-            "gt_boxes_2d",
-            &take::<Ix2>(inputs, "gt_boxes_2d", "(M, 4)", source)?,
-        )?;
-        let labels = flat("labels", inputs)?
-            .iter()
-            .enumerate()
-            .map(|(i, &v)| index_value("labels", i, v, 0, k + 1).map(|x| x as usize))
-            .collect::<Result<Vec<_>>>()?;
-        let assigned = flat("assigned_gt", inputs)?
-            .iter()
-            .enumerate()
-            .map(|(i, &v)| {
-                index_value("assigned_gt", i, v, -1, gt.len() as i64)
-                    .map(|x| usize::try_from(x).ok())
-            })
-            .collect::<Result<Vec<_>>>()?;
-        let cotangents = if COTANGENTS.iter().all(|c| inputs.contains_key(*c)) {
-            let mut g = [0.0; 4];
-            for (i, c) in COTANGENTS.iter().enumerate() {
-                g[i] = take::<Ix0>(inputs, c, "()", source)?[()];
-            }
-            Some(g)
+        let (targets, preds) = (boxes_of("target_boxes")?, boxes_of("pred_boxes")?);
+        let (ct, giou) = (vector_of("centerness_targets")?, vector_of("giou")?);
+        let grads = if results.contains_key("d_cls_logits") {
+            Some((
+                result::<Ix2>(self, results, "d_cls_logits")?
+                    .iter()
+                    .copied()
+                    .collect::<Vec<_>>(),
+                result::<Ix3>(self, results, "d_box_deltas")?
+                    .iter()
+                    .copied()
+                    .collect::<Vec<_>>(),
+                vector_of("d_centerness_logits")?,
+            ))
         } else {
             None
         };
-        let (cls, deltas, ctr) = (
-            flat("cls_logits", inputs)?,
-            flat("box_deltas", inputs)?,
-            flat("centerness_logits", inputs)?,
-        );
-        let scalar_of =
-            |name: &str| -> Result<f64> { Ok(take::<Ix0>(results, name, "()", source)?[()]) };
-        let boxes_of = |name: &str| -> Result<Vec<Box2d>> {
-            boxes_2d(name, &take::<Ix2>(results, name, "(A, 4)", source)?)
-        };
-        let (targets, preds) = (boxes_of("target_boxes")?, boxes_of("pred_boxes")?);
-        let (ct, giou) = (flat("centerness_targets", results)?, flat("giou", results)?);
-        let grads = match (
-            flat("d_cls_logits", results),
-            flat("d_box_deltas", results),
-            flat("d_centerness_logits", results),
-        ) {
-            (Ok(a), Ok(b), Ok(c)) => Some((a, b, c)),
-            _ => None,
-        };
         let x = f32_model::LossModelInputs {
-            cls_logits: &cls,
-            box_deltas: &deltas,
-            centerness_logits: &ctr,
-            anchors: &anchors,
-            gt_boxes: &gt,
-            labels: &labels,
-            assigned_gt: &assigned,
-            cotangents,
+            cls_logits: &t.cls_logits,
+            box_deltas: &t.box_deltas,
+            centerness_logits: &t.centerness_logits,
+            anchors: &t.anchors,
+            gt_boxes: &t.gt_boxes,
+            labels: &t.labels,
+            assigned_gt: &t.assigned_gt,
+            cotangents: t.cotangents,
         };
         let r = f32_model::LossModelResults {
             losses: [

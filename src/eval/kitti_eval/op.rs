@@ -39,13 +39,19 @@ pub const DET_COLUMNS: usize = 17;
 /// The KITTI metric in the registry.
 pub struct KittiEvalOp;
 
+/// The layout of the `gt` rows (the table's, and [`frames_from_rows`]'s check).
+const GT_LAYOUT: &str =
+    "(G, 16) [frame, class, trunc, occ, alpha, x1, y1, x2, y2, h, w, l, x, y, z, ry]";
+/// The layout of the `det` rows.
+const DET_LAYOUT: &str = "(D, 17) the gt columns + score";
+
 const TENSORS: &[TensorDoc] = &[
     TensorDoc::fixed_input(
         "gt",
-        "(G, 16) [frame, class, trunc, occ, alpha, x1, y1, x2, y2, h, w, l, x, y, z, ry]",
+        GT_LAYOUT,
         "ground-truth objects (class codes in spec/evaluation.md)",
     ),
-    TensorDoc::fixed_input("det", "(D, 17) the gt columns + score", "detections"),
+    TensorDoc::fixed_input("det", DET_LAYOUT, "detections"),
     TensorDoc::output(
         "ap_r11",
         "(C, 3, M, K)",
@@ -183,10 +189,10 @@ pub fn frames_from_rows(
     det: ndarray::ArrayView2<f64>,
 ) -> Result<Vec<Frame>> {
     if gt.ncols() != GT_COLUMNS {
-        return Err(Error::shape("gt", "(G, 16)", gt.shape()));
+        return Err(Error::shape("gt", GT_LAYOUT, gt.shape()));
     }
     if det.ncols() != DET_COLUMNS {
-        return Err(Error::shape("det", "(D, 17)", det.shape()));
+        return Err(Error::shape("det", DET_LAYOUT, det.shape()));
     }
     let mut tagged: Vec<(usize, bool, KittiObject)> = Vec::new();
     for (i, r) in gt.outer_iter().enumerate() {

@@ -368,11 +368,11 @@ fn run_command(cli: Cli) -> liga_ref::Result<Verdict> {
                     }
                     Err(e) => return Err(Error::io(&trace_path, e)),
                 }
-                println!(
+                emit_line(&format!(
                     "{}: {} files match the generator byte for byte",
                     out.display(),
                     rendered.len() + 1
-                );
+                ))?;
             } else {
                 fixtures::write_suite(&out, &rendered)?;
                 let tmp = out.join(format!(
@@ -383,12 +383,12 @@ fn run_command(cli: Cli) -> liga_ref::Result<Verdict> {
                 std::fs::write(&tmp, &trace_bytes).map_err(|e| Error::io(&tmp, e))?;
                 std::fs::rename(&tmp, &trace_path).map_err(|e| Error::io(&trace_path, e))?;
                 let cases: usize = suite.iter().map(|f| f.number_of_cases).sum();
-                println!(
+                emit_line(&format!(
                     "wrote {} files ({} cases, and the toy trace) to {}",
                     rendered.len() + 1,
                     cases,
                     out.display()
-                );
+                ))?;
             }
             Ok(Verdict::Ok)
         }
@@ -407,7 +407,7 @@ fn run_command(cli: Cli) -> liga_ref::Result<Verdict> {
                 precision: precision.into(),
             };
             let reports = verify(&fixtures, &candidate, &options)?;
-            print!("{}", render_reports(&reports));
+            emit(&render_reports(&reports))?;
             Ok(if reports.iter().all(|r| r.all_passed()) {
                 Verdict::Ok
             } else {
@@ -448,7 +448,7 @@ fn run_command(cli: Cli) -> liga_ref::Result<Verdict> {
                 chosen.iter().map(|&name| (name, &results[name])),
                 durability,
             )?;
-            println!("wrote {} ({})", out.display(), chosen.join(", "));
+            emit_line(&format!("wrote {} ({})", out.display(), chosen.join(", ")))?;
             Ok(Verdict::Ok)
         }
         Command::Compare {
@@ -517,7 +517,7 @@ fn run_command(cli: Cli) -> liga_ref::Result<Verdict> {
                     f64_unstable.as_ref(),
                 )?,
             };
-            print!("{}", render_compare(&report));
+            emit(&render_compare(&report))?;
             Ok(if report.all_passed() {
                 Verdict::Ok
             } else {
@@ -544,28 +544,25 @@ fn run_command(cli: Cli) -> liga_ref::Result<Verdict> {
                 AverageArg::R11 => report::Average::R11,
             };
             if json {
-                print!("{}", report::render_json(&result, avg, Some(&loaded)));
+                emit(&report::render_json(&result, avg, Some(&loaded)))?;
             } else {
-                println!(
+                emit_line(&format!(
                     "{} frames ({} without detections; {} detection files of no frame ignored)",
                     loaded.frames.len(),
                     loaded.without_det.len(),
                     loaded.unused_det.len()
-                );
-                print!("{}", report::render_text(&result, avg));
+                ))?;
+                emit(&report::render_text(&result, avg))?;
             }
             Ok(Verdict::Ok)
         }
         Command::List => {
-            print_list();
+            print_list()?;
             Ok(Verdict::Ok)
         }
         Command::Params { op, profile } => {
             let op = registry::by_name(&op)?;
-            print!(
-                "{}",
-                fixtures::json::render(&op.default_params(profile.into()))
-            );
+            emit(&fixtures::json::render(&op.default_params(profile.into())))?;
             Ok(Verdict::Ok)
         }
         Command::Inputs {
@@ -589,7 +586,7 @@ fn run_command(cli: Cli) -> liga_ref::Result<Verdict> {
                 .iter()
                 .map(|(k, v)| format!("{k} {:?}", v.shape()))
                 .collect();
-            println!("wrote {} ({})", out.display(), names.join(", "));
+            emit_line(&format!("wrote {} ({})", out.display(), names.join(", ")))?;
             Ok(Verdict::Ok)
         }
     }
@@ -612,18 +609,18 @@ fn run_trace(command: TraceCommand) -> liga_ref::Result<Verdict> {
             };
             let result = trace::check_file(&path, options)?;
             if json {
-                println!(
+                emit_line(&format!(
                     "{}",
                     serde_json::to_string_pretty(&trace::render_json(&result))
                         .map_err(|e| Error::param("json", e.to_string()))?
-                );
+                ))?;
             } else {
-                print!("{}", trace::render_text(&result));
+                emit(&trace::render_text(&result))?;
             }
             if let Some(dir) = report {
                 trace::report::write_report(&dir, &result)?;
                 if !json {
-                    println!("report: {}", dir.join("index.html").display());
+                    emit_line(&format!("report: {}", dir.join("index.html").display()))?;
                 }
             }
             let (pass, fail, _, bad) = result.counts();
@@ -662,12 +659,12 @@ fn run_trace(command: TraceCommand) -> liga_ref::Result<Verdict> {
                 writer.add(name, array)
             })?;
             writer.finish()?;
-            println!(
+            emit_line(&format!(
                 "wrote {} ({} step, {} profile, {count} tensors)",
                 out.display(),
                 step.name(),
                 profile
-            );
+            ))?;
             Ok(Verdict::Ok)
         }
     }
@@ -723,34 +720,66 @@ fn choose_results<'a>(
     Ok(chosen)
 }
 
-fn print_list() {
+fn print_list() -> liga_ref::Result<()> {
     for op in registry::all() {
-        println!("{} — {} ({})", op.name(), op.title(), op.equation());
-        println!(
+        emit_line(&format!(
+            "{} — {} ({})",
+            op.name(),
+            op.title(),
+            op.equation()
+        ))?;
+        emit_line(&format!(
             "  module: {}   spec: {}   fixtures: fixtures/{}.json",
             op.module(),
             op.spec_page(),
             op.id()
-        );
-        println!("  tensors:");
+        ))?;
+        emit_line("  tensors:")?;
         for t in op.tensors() {
-            println!(
-                "    {:<16} {:<22} {:<22} {}",
+            emit_line(&format!(
+                "    {:<16} {:<22} {:<22} {:<8} {}",
                 t.name,
                 t.layout,
                 t.role.label(),
+                t.kind.label(),
                 t.meaning
-            );
+            ))?;
         }
-        println!(
+        emit_line(&format!(
             "  parameters (paper profile; `liga-ref params {} --profile upstream` for the other):",
             op.name()
-        );
+        ))?;
         for line in fixtures::json::render(&op.default_params(Profile::Paper)).lines() {
-            println!("    {line}");
+            emit_line(&format!("    {line}"))?;
         }
-        println!();
+        emit_line("")?;
     }
+    Ok(())
+}
+
+/// What errors on standard output name as their path.
+const STDOUT: &str = "<standard output>";
+
+/// Writes `text` to standard output. A write error is an [`Error::Io`] on [`STDOUT`]; a
+/// reader that closed the pipe early (`liga-ref list | head -2`) makes it a broken pipe,
+/// which [`main`] ends quietly with status 0, as `head` expects of a writer.
+fn emit(text: &str) -> liga_ref::Result<()> {
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    out.write_all(text.as_bytes())
+        .and_then(|()| out.flush())
+        .map_err(|e| Error::io(STDOUT, e))
+}
+
+/// [`emit`] of `text` and a newline.
+fn emit_line(text: &str) -> liga_ref::Result<()> {
+    emit(&format!("{text}\n"))
+}
+
+/// Whether `e` is a write to standard output whose reader has gone.
+fn is_closed_stdout(e: &Error) -> bool {
+    matches!(e, Error::Io { path, source }
+        if path.as_os_str() == STDOUT && source.kind() == std::io::ErrorKind::BrokenPipe)
 }
 
 fn main() -> ExitCode {
@@ -769,6 +798,7 @@ fn main() -> ExitCode {
         Ok(Ok(Verdict::Ok)) => ExitCode::SUCCESS,
         Ok(Ok(Verdict::Failed)) => ExitCode::from(1),
         Ok(Ok(Verdict::BadInput)) => ExitCode::from(2),
+        Ok(Err(e)) if is_closed_stdout(&e) => ExitCode::SUCCESS,
         Ok(Err(Error::Drift(msg))) => {
             eprintln!("liga-ref: fixture drift: {msg}");
             ExitCode::from(1)

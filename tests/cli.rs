@@ -52,6 +52,51 @@ fn list_names_every_op_with_its_equation_and_spec_page() {
             t.contains(op.name()) && t.contains(op.equation()) && t.contains(op.spec_page()),
             "{t}"
         );
+        // Each tensor's row gives its role and its element kind.
+        for d in op.tensors() {
+            let row = format!(
+                "    {:<16} {:<22} {:<22} {:<8} ",
+                d.name,
+                d.layout,
+                d.role.label(),
+                d.kind.label()
+            );
+            assert!(t.contains(&row), "{}: no row {row:?}", op.name());
+        }
+    }
+}
+
+/// `liga-ref list | head -2`: a reader that closes the pipe early is not an error of
+/// liga-ref. Its next write to standard output fails with a broken pipe, which ends it
+/// quietly with status 0 (before, `println!` panicked and the process exited 3). The
+/// reader is closed as soon as the process starts, before it has written anything, and
+/// after one line, as `head` does.
+#[test]
+fn a_reader_closing_the_pipe_early_ends_list_quietly() {
+    use std::io::{BufRead, BufReader};
+    use std::process::Stdio;
+    for lines_read in [0, 1] {
+        let mut child = bin()
+            .arg("list")
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("the binary runs");
+        let stdout = child.stdout.take().expect("piped");
+        if lines_read > 0 {
+            let mut first = String::new();
+            BufReader::new(stdout).read_line(&mut first).unwrap();
+            assert!(first.contains(" — "), "{first}");
+        } else {
+            drop(stdout);
+        }
+        let o = child.wait_with_output().expect("the binary ends");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            o.status.success() && err.is_empty(),
+            "after {lines_read} line(s): {:?}: {err}",
+            o.status
+        );
     }
 }
 

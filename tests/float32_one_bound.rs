@@ -65,3 +65,44 @@ fn iou_loss_pred_boxes_allowance_is_box_decodes_boxes_allowance() {
         }
     }
 }
+
+/// `decode-detections` decodes its boxes with the decoder's one bound too: its `boxes`
+/// allowance is `box-decode`'s for the same codes and anchors in every parameter but the
+/// heading, whose allowance adds the direction fix's error to the decoder's (so it is
+/// never smaller), in both profiles (LiDAR and camera coder frames).
+#[test]
+fn decode_detections_boxes_allowance_is_box_decodes_before_the_direction_fix() {
+    use liga_ref::box_coder::BoxCoderParams;
+    use liga_ref::boxes::boxes_from_rows;
+    use liga_ref::registry::{self, ExampleSize};
+    let op = registry::by_name("decode-detections").unwrap();
+    for profile in [Profile::Upstream, Profile::Paper] {
+        let params = op.default_params(profile);
+        let inputs = op
+            .example_inputs(&params, ExampleSize::Toy, 19, false)
+            .unwrap();
+        let results = op.run(&params, &inputs, "test").unwrap();
+        let judged = op.f32_model(&params, &inputs, &results).unwrap().unwrap();
+        let coder: BoxCoderParams = serde_json::from_value(params["coder"].clone()).unwrap();
+        let codes = inputs["box_codes"].view().into_dimensionality().unwrap();
+        let anchors = boxes_from_rows(
+            "anchors",
+            inputs["anchors"].view().into_dimensionality().unwrap(),
+        )
+        .unwrap();
+        let decode = judge_decode(&coder, codes, &anchors, None);
+        let (Allowance::PerElement(a), Allowance::PerElement(b)) = (
+            &judged.tensors["boxes"].allowed,
+            &decode.tensors["boxes"].allowed,
+        ) else {
+            panic!("per-element allowances expected");
+        };
+        assert!(!anchors.is_empty());
+        for i in 0..anchors.len() {
+            for k in 0..6 {
+                assert_eq!(a[[i, k]], b[[i, k]], "{profile:?} [{i}, {k}]");
+            }
+            assert!(a[[i, 6]] >= b[[i, 6]], "{profile:?} heading of box {i}");
+        }
+    }
+}

@@ -4,10 +4,9 @@
 //! Per box, with `u = 2⁻²⁴`, inputs rounded, one rounding per operation ([`E`]):
 //!
 //! ```text
-//! BEV position   g = t · d_a + a,   d_a = sqrt(l² + w²)      (E's rules; sqrt one rounding)
-//! vertical       g = t · a_h + a_v                             (camera form: + the ½ h shift)
-//! sizes          g = exp(t) · a:    g (u |t| + 4u)
-//! heading        θ = t + a_θ (camera form: ∓ π/2 both ways), then the direction fix
+//! the decoded box   the decoder's one bound, box_coder::f32_model::decoded_box_errors
+//!                   (box-decode's `boxes`, and the box the IoU loss and L_det decode)
+//! heading        θ, that box's heading, then the direction fix
 //!                r = (θ − θ₀) − floor((θ − θ₀)/P + ρ) P,  θ' = r + θ₀ + P k (+ the wrap):
 //!                e(θ') = e(θ) + u (3|θ − θ₀| + 3|θ₀| + (|n| + k + 1) (P + 1) · 3 + 3|θ'|)
 //! scores         σ(x): the input envelope + 3u σ
@@ -26,6 +25,7 @@
 
 use ndarray::{ArrayD, ArrayView2, IxDyn};
 
+use crate::box_coder::f32_model::decoded_box_errors;
 use crate::box_coder::CoderFrame;
 use crate::boxes::Box3d;
 use crate::eval::decode::{argmax_first, sigmoid, DecodeParams};
@@ -59,41 +59,22 @@ pub fn judge(
     };
     for i in 0..n {
         let a = &anchors[i];
-        let t: [E; 7] = std::array::from_fn(|k| E::input(codes[[i, src[k]]]));
-        let ae: [E; 7] = std::array::from_fn(|k| E::input(a.to_array()[k]));
-        // The diagonal of the two BEV sizes (dx, dy in either form).
-        let diag = ae[3].mul(ae[3]).add(ae[4].mul(ae[4]));
-        let d_a = E {
-            v: libm::sqrt(diag.v),
-            e: 0.5 * diag.e / libm::sqrt(diag.v) + U * libm::sqrt(diag.v),
-        };
-        // BEV positions x, y (the camera form's z_c, −x_c are the same values).
-        for k in 0..2 {
-            let g = t[k].mul(d_a).add(ae[k]);
-            b_boxes[[i, k]] = g.e;
+        let code: [f64; 7] = std::array::from_fn(|k| codes[[i, k]]);
+        // The decoded box: the decoder's one bound, in canonical order.
+        let e_box = decoded_box_errors(&p.coder, &code, a);
+        for k in 0..6 {
+            b_boxes[[i, k]] = e_box[k];
         }
-        // Vertical: z = t · dz + z_a (LiDAR); camera: y_c = −(z − dz/2), back the same way.
-        let shift = if camera {
-            3.0 * U * (a.z.abs() + a.dz)
+        // Heading: the decoded heading (camera form: −(t_θ + (−a_θ − π/2)) − π/2), then
+        // the fix.
+        let theta = if camera {
+            a.heading - code[6]
         } else {
-            0.0
+            code[6] + a.heading
         };
-        let gz = t[2].mul(ae[5]).add(ae[2]);
-        b_boxes[[i, 2]] = gz.e + shift + if camera { 2.0 * U * boxes[[i, 5]] } else { 0.0 };
-        // Sizes.
-        for k in 3..6 {
-            let g = boxes[[i, k]];
-            b_boxes[[i, k]] = g.abs() * (U * t[k].v.abs() + 4.0 * U);
-        }
-        // Heading: the sum, the camera form's −θ − π/2 both ways, then the fix.
-        let half_pi = core::f64::consts::FRAC_PI_2;
-        let mut theta = t[6].add(ae[6]);
-        if camera {
-            theta.e += 4.0 * U * (theta.v.abs() + half_pi);
-        }
         let offset = p.dir_offset;
-        let x = theta.v - offset;
-        let e_x = theta.e + U * offset.abs() + U * x.abs();
+        let x = theta - offset;
+        let e_x = e_box[6] + U * offset.abs() + U * x.abs();
         let arg = x / period + p.dir_limit_offset;
         let e_arg = (e_x + U * period * x.abs() / period) / period + 2.0 * U * arg.abs();
         let near_int = |v: f64, e: f64| (v - libm::round(v)).abs() <= SAFETY * e;
@@ -127,6 +108,13 @@ pub fn judge(
         }
         // Gradients of the codes.
         if let Some((db, _)) = cot {
+            let ae: [E; 7] = std::array::from_fn(|k| E::input(a.to_array()[k]));
+            // The diagonal of the two BEV sizes (dx, dy in either form).
+            let diag = ae[3].mul(ae[3]).add(ae[4].mul(ae[4]));
+            let d_a = E {
+                v: libm::sqrt(diag.v),
+                e: 0.5 * diag.e / libm::sqrt(diag.v) + U * libm::sqrt(diag.v),
+            };
             let d: [f64; 7] = std::array::from_fn(|k| db[[i, k]]);
             let conv = if camera {
                 2.0 * U * (d[2].abs() + 0.5 * d[5].abs())

@@ -128,23 +128,7 @@ pub fn golden_cases(op: &str) -> Result<Vec<GoldenCase>> {
     let mut cases = Vec::with_capacity(file.number_of_cases);
     for (group, case) in file.cases() {
         let what = |part: &str| format!("{} case {} {part}", file.op, case.id);
-        let f32 = match &case.f32_tolerance {
-            None => None,
-            Some(tol) => {
-                let shapes: BTreeMap<String, Vec<usize>> = case
-                    .outputs
-                    .iter()
-                    .chain(case.gradients.iter())
-                    .map(|(k, t)| (k.clone(), t.shape.clone()))
-                    .collect();
-                Some(F32Judgement::from_json(
-                    tol,
-                    &case.f32_unstable,
-                    &shapes,
-                    &what("float32 tolerance"),
-                )?)
-            }
-        };
+        let f32 = case.f32_judgement(&what("float32 tolerance"))?;
         cases.push(GoldenCase {
             op: file.op.clone(),
             id: case.id,

@@ -577,35 +577,13 @@ fn verify_op(
     let mut worst_ratio = -1.0f64;
     for (group, case) in fixture.cases() {
         let mut reasons = Vec::new();
-        let f32_judgement = match (&options.precision, &case.f32_tolerance) {
-            (Precision::F32, Some(tol)) => {
-                let shapes: BTreeMap<String, Vec<usize>> = case
-                    .outputs
-                    .iter()
-                    .chain(case.gradients.iter())
-                    .map(|(k, t)| (k.clone(), t.shape.clone()))
-                    .collect();
-                Some(F32Judgement::from_json(
-                    tol,
-                    &case.f32_unstable,
-                    &shapes,
-                    &format!("{} case {}", fixture.file_name(), case.id),
-                )?)
-            }
+        let what = format!("{} case {}", fixture.file_name(), case.id);
+        let f32_judgement = match options.precision {
+            Precision::F32 => case.f32_judgement(&what)?,
             _ => None,
         };
         let f64_exempt = if options.precision == Precision::F64 {
-            let shapes: BTreeMap<String, Vec<usize>> = case
-                .outputs
-                .iter()
-                .chain(case.gradients.iter())
-                .map(|(k, t)| (k.clone(), t.shape.clone()))
-                .collect();
-            crate::float32::unstable_positions(
-                &case.f64_unstable,
-                &shapes,
-                &format!("{} case {}", fixture.file_name(), case.id),
-            )?
+            case.f64_unstable_positions(&what)?
         } else {
             BTreeMap::new()
         };

@@ -73,6 +73,11 @@ pub enum AxisRule {
 }
 
 impl AxisRule {
+    /// The paper's affine rule `index = (x − origin) / step`.
+    pub fn affine(origin: f64, step: f64) -> Self {
+        AxisRule::Affine { origin, step }
+    }
+
     /// The continuous index of coordinate `c` on an axis of `size` nodes.
     pub fn index(&self, c: f64, size: usize) -> f64 {
         match *self {
@@ -129,6 +134,18 @@ pub enum DepthRule {
 }
 
 impl DepthRule {
+    /// The paper's depth-bin rule over `count` levels of `v_d` from `z_min`, offset 0.
+    pub fn bins(z_min: f64, v_d: f64, count: usize) -> Self {
+        DepthRule::Bins {
+            levels: DepthBins {
+                z_min,
+                v_d,
+                count,
+                offset: 0.0,
+            },
+        }
+    }
+
     /// The continuous depth index of `z` in a tensor of `depth` levels.
     pub fn index(&self, z: f64, depth: usize) -> f64 {
         match *self {

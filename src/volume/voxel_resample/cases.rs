@@ -5,7 +5,6 @@
 //! centres and values so that sample positions land exactly on nodes and limits.
 
 use crate::cases::{build_fixture, case_rng, CaseSpec};
-use crate::depth_bins::DepthBins;
 use crate::fixtures::FixtureFile;
 use crate::profile::Profile;
 use crate::rng::SeededRng;
@@ -126,21 +125,6 @@ fn case(
     }
 }
 
-fn affine(origin: f64, step: f64) -> AxisRule {
-    AxisRule::Affine { origin, step }
-}
-
-fn bins(z_min: f64, v_d: f64, count: usize) -> DepthRule {
-    DepthRule::Bins {
-        levels: DepthBins {
-            z_min,
-            v_d,
-            count,
-            offset: 0.0,
-        },
-    }
-}
-
 /// A small synthetic camera: 24 x 8 image after a 2-row crop, focal 32 px, translation
 /// column (2, 0.25, 0.005); K_F at stride 4.
 pub const MINI_P2_CROPPED: [[f64; 4]; 3] = [
@@ -164,18 +148,18 @@ fn paper_mini_params(grid: VoxelGrid) -> VoxelResampleParams {
         profile: Profile::Paper,
         grid,
         stereo: VolumeIndex {
-            u: affine(0.0, 1.0),
-            v: affine(0.0, 1.0),
-            depth: bins(2.0, 1.0, 4),
+            u: AxisRule::affine(0.0, 1.0),
+            v: AxisRule::affine(0.0, 1.0),
+            depth: DepthRule::bins(2.0, 1.0, 4),
         },
         semantic: PixelIndex {
-            u: affine(0.0, 1.0),
-            v: affine(0.0, 1.0),
+            u: AxisRule::affine(0.0, 1.0),
+            v: AxisRule::affine(0.0, 1.0),
         },
         probability: VolumeIndex {
-            u: affine(0.0, 0.25),
-            v: affine(0.0, 0.25),
-            depth: bins(2.0, 1.0, 4),
+            u: AxisRule::affine(0.0, 0.25),
+            v: AxisRule::affine(0.0, 0.25),
+            depth: DepthRule::bins(2.0, 1.0, 4),
         },
         validity: Validity::All,
     }
@@ -234,18 +218,18 @@ pub fn paper_samples_on_nodes_first_and_last_level() -> CaseSpec {
         profile: Profile::Paper,
         grid,
         stereo: VolumeIndex {
-            u: affine(0.0, 1.0),
-            v: affine(0.0, 1.0),
-            depth: bins(2.0, 2.0, 2),
+            u: AxisRule::affine(0.0, 1.0),
+            v: AxisRule::affine(0.0, 1.0),
+            depth: DepthRule::bins(2.0, 2.0, 2),
         },
         semantic: PixelIndex {
-            u: affine(0.0, 1.0),
-            v: affine(0.0, 1.0),
+            u: AxisRule::affine(0.0, 1.0),
+            v: AxisRule::affine(0.0, 1.0),
         },
         probability: VolumeIndex {
-            u: affine(0.0, 0.5),
-            v: affine(0.0, 0.5),
-            depth: bins(2.0, 1.0, 3),
+            u: AxisRule::affine(0.0, 0.5),
+            v: AxisRule::affine(0.0, 0.5),
+            depth: DepthRule::bins(2.0, 1.0, 3),
         },
         validity: Validity::All,
     };

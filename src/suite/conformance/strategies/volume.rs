@@ -6,7 +6,6 @@ use serde_json::json;
 
 use super::{check_params, map_of, params_json, values, OpStrategy};
 use crate::conformance::Sizes;
-use crate::depth_bins::DepthBins;
 use crate::profile::Profile;
 use crate::registry::parse_params;
 use crate::sample_index::{AxisRule, DepthRule, PixelIndex, Validity, VolumeIndex};
@@ -57,21 +56,6 @@ impl OpStrategy for ProbVolumeStrategy {
     }
 }
 
-fn affine(origin: f64, step: f64) -> AxisRule {
-    AxisRule::Affine { origin, step }
-}
-
-fn bins(z_min: f64, v_d: f64, count: usize) -> DepthRule {
-    DepthRule::Bins {
-        levels: DepthBins {
-            z_min,
-            v_d,
-            count,
-            offset: 0.0,
-        },
-    }
-}
-
 /// Eq. 2 on small synthetic cameras. Paper: camera-frame grid of 1–3 voxels per axis
 /// (0.5 m, 0.5 m, 0.75 m from (−1.5, −0.5, 1.25)), 1–4 stereo and probability levels
 /// of 1 m from 2 m, `P_st` at 4× resolution. Upstream: LiDAR-frame grid of 1 m × 1 m ×
@@ -104,18 +88,18 @@ impl OpStrategy for VoxelResampleStrategy {
                             shape: [nx, ny, nz],
                         },
                         stereo: VolumeIndex {
-                            u: affine(0.0, 1.0),
-                            v: affine(0.0, 1.0),
-                            depth: bins(2.0, 1.0, d_st),
+                            u: AxisRule::affine(0.0, 1.0),
+                            v: AxisRule::affine(0.0, 1.0),
+                            depth: DepthRule::bins(2.0, 1.0, d_st),
                         },
                         semantic: PixelIndex {
-                            u: affine(0.0, 1.0),
-                            v: affine(0.0, 1.0),
+                            u: AxisRule::affine(0.0, 1.0),
+                            v: AxisRule::affine(0.0, 1.0),
                         },
                         probability: VolumeIndex {
-                            u: affine(0.0, 0.25),
-                            v: affine(0.0, 0.25),
-                            depth: bins(2.0, 1.0, d_p),
+                            u: AxisRule::affine(0.0, 0.25),
+                            v: AxisRule::affine(0.0, 0.25),
+                            depth: DepthRule::bins(2.0, 1.0, d_p),
                         },
                         validity: Validity::All,
                     },

@@ -708,23 +708,60 @@ fn edge_sources(graph: &Graph) -> BTreeSet<String> {
         .collect()
 }
 
-/// Checks a trace (see the module doc).
-pub fn check_trace(trace: &Trace, source: &str, options: CheckOptions) -> Result<TraceReport> {
-    let graph = &trace.graph;
+/// The node's own members (its inputs, cotangents and results).
+fn own_members(node: &Node) -> Vec<String> {
+    node.op
+        .tensors()
+        .iter()
+        .map(|d| member(node.name, d.name))
+        .collect()
+}
+
+/// The members the check of `node` reads: its own, its edges' sources, and the loss
+/// gradients recorded at `total-loss`.
+fn touched_members(node: &Node) -> Vec<String> {
+    let mut out = own_members(node);
+    for i in &node.inputs {
+        match i.source {
+            Source::Edge {
+                node: src, tensor, ..
+            } => out.push(member(src, tensor)),
+            Source::LossGradient(term) => out.push(member("total-loss", &format!("d_{term}"))),
+            _ => {}
+        }
+    }
+    out
+}
+
+/// Checks a trace (see the module doc). A trace opened with
+/// [`open_trace`](crate::trace::format::open_trace) is read node by node: before each node
+/// the members it reads, after it those no later node reads are freed, so memory holds
+/// about one node's tensors, not the whole file.
+pub fn check_trace(trace: &mut Trace, source: &str, options: CheckOptions) -> Result<TraceReport> {
+    let graph = trace.graph.clone();
+    let touched: Vec<Vec<String>> = graph.nodes.iter().map(touched_members).collect();
+    let mut last_use: BTreeMap<String, usize> = BTreeMap::new();
+    for (k, names) in touched.iter().enumerate() {
+        for name in names {
+            last_use.insert(name.clone(), k);
+        }
+    }
     let total_params = trace.params_of("total-loss").unwrap_or(Value::Null);
     let mut derived: Option<std::result::Result<TensorMap, String>> = None;
     let mut nodes = Vec::new();
-    for node in &graph.nodes {
-        let params = trace
+    for (k, node) in graph.nodes.iter().enumerate() {
+        trace.load(touched[k].iter().map(String::as_str))?;
+        let trace_now: &Trace = trace;
+        let params = trace_now
             .params_of(node.name)
             .ok_or_else(|| Error::param(node.name, "no parameters"))?;
-        let own = |m: &str| trace.tensors.get(m).map(|a| a.shape().to_vec());
+        let own = |m: &str| trace_now.shape_of(m).map(<[usize]>::to_vec);
         let mut loss_gradient = |term: &str| -> std::result::Result<ArrayD<f64>, String> {
-            if let Some(a) = trace.get("total-loss", &format!("d_{term}")) {
+            if let Some(a) = trace_now.get("total-loss", &format!("d_{term}")) {
                 return Ok(a.clone());
             }
             let d = derived.get_or_insert_with(|| {
-                derived_loss_gradients(graph, &total_params).map_err(|e| e.to_string())
+                derived_loss_gradients(&graph, &total_params).map_err(|e| e.to_string())
             });
             match d {
                 Ok(map) => map
@@ -735,18 +772,18 @@ pub fn check_trace(trace: &Trace, source: &str, options: CheckOptions) -> Result
             }
         };
         let plan = plan_node(node, &own, &own, &mut loss_gradient, true);
-        let recorded = recorded_results(node, trace);
+        let recorded = recorded_results(node, trace_now);
         let run = run_node(
             node,
             &params,
             &plan,
-            &trace.tensors,
+            &trace_now.tensors,
             &recorded,
             options.precision,
             false,
         );
         let mut notes = run.notes;
-        notes.extend(edge_mismatches(node, trace));
+        notes.extend(edge_mismatches(node, trace_now));
         nodes.push(NodeVerdict {
             node: node.name.to_string(),
             op: node.op.name().to_string(),
@@ -756,6 +793,7 @@ pub fn check_trace(trace: &Trace, source: &str, options: CheckOptions) -> Result
             run_seconds: run.run_seconds,
             chain_note: None,
         });
+        trace.release(|m| last_use.get(m).is_some_and(|&last| last > k));
     }
     if options.chain {
         chain(trace, options.precision, &mut nodes)?;
@@ -774,14 +812,14 @@ pub fn check_trace(trace: &Trace, source: &str, options: CheckOptions) -> Result
 /// `--chain`: runs the oracle forward (and backward) through the graph from the trace's
 /// cut, data and state tensors, each edge fed by the oracle's chained value, and records
 /// in each recorded tensor's verdict its distance from the chained value.
-fn chain(trace: &Trace, precision: Precision, nodes: &mut [NodeVerdict]) -> Result<()> {
-    let graph = &trace.graph;
-    let keep = edge_sources(graph);
+fn chain(trace: &mut Trace, precision: Precision, nodes: &mut [NodeVerdict]) -> Result<()> {
+    let graph = trace.graph.clone();
+    let keep = edge_sources(&graph);
     // The store the chain reads: the trace's external tensors under their members, and
     // the chained values of edge sources.
     let mut store: TensorMap = TensorMap::new();
     let total_params = trace.params_of("total-loss").unwrap_or(Value::Null);
-    let derived = derived_loss_gradients(graph, &total_params).map_err(|e| e.to_string());
+    let derived = derived_loss_gradients(&graph, &total_params).map_err(|e| e.to_string());
     // Two sweeps, as in `trace generate`: the forward in pipeline order, then every node
     // again in reverse order with the cotangents its later nodes' gradients give.
     for backward in [false, true] {
@@ -792,6 +830,8 @@ fn chain(trace: &Trace, precision: Precision, nodes: &mut [NodeVerdict]) -> Resu
         };
         for k in order {
             let node = &graph.nodes[k];
+            // The chain reads only the node's own members (external inputs, results).
+            trace.load(own_members(node).iter().map(String::as_str))?;
             let params = trace.params_of(node.name).unwrap_or(Value::Null);
             for i in &node.inputs {
                 if i.source.is_external() {
@@ -815,6 +855,7 @@ fn chain(trace: &Trace, precision: Precision, nodes: &mut [NodeVerdict]) -> Resu
             };
             let recorded = recorded_results(node, trace);
             let run = run_node(node, &params, &plan, &store, &recorded, precision, true);
+            trace.release(|_| false);
             if !backward {
                 if let Some(results) = run.results {
                     for (name, value) in results {

@@ -2,14 +2,17 @@
 //! `<node>/<tensor>` per recorded tensor and a member `__trace__` holding the UTF-8 JSON
 //! header `{"format": "liga-ref-trace", "version": 1, "profile", "step", "params"}`.
 //! Reading checks the header, every member's node and tensor against the step's graph,
-//! and the batch sizes, before any op runs.
+//! and the batch sizes, before any op runs. [`open_trace`] does this from the members'
+//! `.npy` headers alone and leaves the data in the file, to be read node by node
+//! ([`Trace::load`], [`Trace::release`]); [`read_trace`] also reads every member.
 
 use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::{BufReader, BufWriter, Write};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use ndarray::{Array1, ArrayD, IxDyn, OwnedRepr};
+use ndarray_npy::npy::header::Header as NpyHeader;
 use ndarray_npy::{NpzReader, NpzWriter, ReadNpzError};
 use serde_json::Value;
 
@@ -60,26 +63,72 @@ impl Header {
     }
 }
 
-/// A trace read from a file: header, graph, and the recorded tensors keyed
-/// `<node>/<tensor>` (every dtype widened exactly to f64).
+/// A trace read from a file: header, graph, the index of its members (shape and dtype,
+/// from their `.npy` headers) and the members read so far, keyed `<node>/<tensor>`
+/// (every dtype widened exactly to f64).
 #[derive(Clone, Debug)]
 pub struct Trace {
     /// The header.
     pub header: Header,
     /// The step's graph in the header's profile.
     pub graph: Graph,
-    /// The recorded tensors.
+    /// The recorded tensors read so far: every member after [`read_trace`]; after
+    /// [`open_trace`], those [`Trace::load`] has read and [`Trace::release`] not freed.
     pub tensors: TensorMap,
     /// The dtype each member had in the file (`float64`, `float32`, `int64`, …).
     pub dtypes: BTreeMap<String, &'static str>,
+    /// The shape of every member (read or not).
+    pub shapes: BTreeMap<String, Vec<usize>>,
     /// The step's batch size, if some batched tensor was recorded.
     pub batch: Option<usize>,
+    /// The file members are read from on demand (`None`: every member is in `tensors`).
+    pub lazy: Option<PathBuf>,
 }
 
 impl Trace {
-    /// The recorded tensor `tensor` of node `node`.
+    /// The recorded tensor `tensor` of node `node`, if it has been read.
     pub fn get(&self, node: &str, tensor: &str) -> Option<&ArrayD<f64>> {
         self.tensors.get(&member(node, tensor))
+    }
+
+    /// The shape of member `name`, whether it has been read or not.
+    pub fn shape_of(&self, name: &str) -> Option<&[usize]> {
+        self.shapes.get(name).map(Vec::as_slice)
+    }
+
+    /// Reads the members among `names` that the file has and that are not in memory
+    /// yet (a trace read whole has nothing to read).
+    pub fn load<'a>(&mut self, names: impl IntoIterator<Item = &'a str>) -> Result<()> {
+        let Some(path) = &self.lazy else {
+            return Ok(());
+        };
+        let wanted: Vec<&str> = names
+            .into_iter()
+            .filter(|n| self.shapes.contains_key(*n) && !self.tensors.contains_key(*n))
+            .collect();
+        if wanted.is_empty() {
+            return Ok(());
+        }
+        let source = path.display().to_string();
+        let mut reader = open_npz(path)?;
+        for name in wanted {
+            let (array, _) = read_member(&mut reader, name, &source)?;
+            let array = if array.is_standard_layout() {
+                array
+            } else {
+                array.as_standard_layout().into_owned()
+            };
+            self.tensors.insert(name.to_string(), array);
+        }
+        Ok(())
+    }
+
+    /// Frees the members read from the file that `keep` rejects (a trace read whole
+    /// keeps everything: there is no file to read them from again).
+    pub fn release(&mut self, keep: impl Fn(&str) -> bool) {
+        if self.lazy.is_some() {
+            self.tensors.retain(|name, _| keep(name));
+        }
     }
 
     /// The parameters of node `node`: the header's, else the node's defaults.
@@ -260,16 +309,80 @@ fn read_member(
     }
 }
 
-/// Reads and checks a trace file: the header, every member against the step's graph
-/// (node known, tensor of its op, no gradient or cotangent in an inference trace), the
-/// `params` keys, and one batch size over every batched tensor.
-pub fn read_trace(path: &Path) -> Result<Trace> {
-    let source = path.display().to_string();
+fn open_npz(path: &Path) -> Result<NpzReader<BufReader<File>>> {
     let file = File::open(path)
         .map(BufReader::new)
         .map_err(|e| Error::io(path, e))?;
-    let mut reader = NpzReader::new(file)
+    NpzReader::new(file).map_err(|e| Error::format(path, format!("not a valid .npz archive: {e}")))
+}
+
+/// The dtype name of an `.npy` type descriptor (as `py_literal` prints it), if this
+/// liga-ref reads it.
+fn dtype_of_descr(descr: &str) -> Option<&'static str> {
+    Some(match descr.trim_matches('\'') {
+        "<f8" | ">f8" => "float64",
+        "<f4" | ">f4" => "float32",
+        "<i8" | ">i8" => "int64",
+        "<i4" | ">i4" => "int32",
+        "|b1" => "bool",
+        "|u1" => "uint8",
+        _ => return None,
+    })
+}
+
+/// The shape and dtype of every member, from its `.npy` header alone (the data stay in
+/// the file).
+fn member_headers(path: &Path) -> Result<BTreeMap<String, (Vec<usize>, &'static str)>> {
+    let file = File::open(path)
+        .map(BufReader::new)
+        .map_err(|e| Error::io(path, e))?;
+    let mut archive = zip::ZipArchive::new(file)
         .map_err(|e| Error::format(path, format!("not a valid .npz archive: {e}")))?;
+    let raw: Vec<String> = archive.file_names().map(str::to_string).collect();
+    let mut out = BTreeMap::new();
+    for raw_name in raw {
+        // numpy.savez appends `.npy` to each member name.
+        let name = raw_name
+            .strip_suffix(".npy")
+            .unwrap_or(&raw_name)
+            .to_string();
+        if name == HEADER_MEMBER {
+            continue;
+        }
+        let mut entry = archive
+            .by_name(&raw_name)
+            .map_err(|e| Error::format(path, format!("member `{name}`: {e}")))?;
+        let header = NpyHeader::from_reader(&mut entry)
+            .map_err(|e| Error::format(path, format!("member `{name}`: {e}")))?;
+        let dtype = dtype_of_descr(&header.type_descriptor.to_string()).ok_or_else(|| {
+            Error::format(
+                path,
+                format!(
+                    "member `{name}`: dtype must be float64, float32, int64, int32, bool or uint8"
+                ),
+            )
+        })?;
+        out.insert(name, (header.shape, dtype));
+    }
+    Ok(out)
+}
+
+/// Reads and checks a whole trace file: [`open_trace`], then every member.
+pub fn read_trace(path: &Path) -> Result<Trace> {
+    let mut trace = open_trace(path)?;
+    let names: Vec<String> = trace.shapes.keys().cloned().collect();
+    trace.load(names.iter().map(String::as_str))?;
+    trace.lazy = None;
+    Ok(trace)
+}
+
+/// Opens and checks a trace file from its members' headers: the header, every member
+/// against the step's graph (node known, tensor of its op, no gradient or cotangent in an
+/// inference trace), the `params` keys, and one batch size over every batched tensor. No
+/// member's data is read: [`Trace::load`] reads them.
+pub fn open_trace(path: &Path) -> Result<Trace> {
+    let source = path.display().to_string();
+    let mut reader = open_npz(path)?;
     let names = reader
         .names()
         .map_err(|e| Error::format(path, e.to_string()))?;
@@ -310,8 +423,9 @@ pub fn read_trace(path: &Path) -> Result<Trace> {
             ));
         }
     }
-    let mut tensors = TensorMap::new();
+    let headers = member_headers(path)?;
     let mut dtypes = BTreeMap::new();
+    let mut shapes = BTreeMap::new();
     let mut batch: Option<(usize, String)> = None;
     for name in names.iter().filter(|n| n.as_str() != HEADER_MEMBER) {
         // numpy.savez appends `.npy` to each member name; ndarray-npy strips it.
@@ -360,14 +474,11 @@ pub fn read_trace(path: &Path) -> Result<Trace> {
                 ),
             ));
         }
-        let (array, dtype) = read_member(&mut reader, name, &source)?;
-        let array = if array.is_standard_layout() {
-            array
-        } else {
-            array.as_standard_layout().into_owned()
-        };
-        if node.is_batched_tensor(tensor) && array.ndim() >= 1 {
-            let n = array.shape()[0];
+        let (shape, dtype) = headers.get(name.as_str()).cloned().ok_or_else(|| {
+            Error::format(path, format!("member `{name}`: not found in the archive"))
+        })?;
+        if node.is_batched_tensor(tensor) && !shape.is_empty() {
+            let n = shape[0];
             match &batch {
                 None => batch = Some((n, name.clone())),
                 Some((b, first)) if *b != n => {
@@ -382,14 +493,16 @@ pub fn read_trace(path: &Path) -> Result<Trace> {
             }
         }
         dtypes.insert(name.clone(), dtype);
-        tensors.insert(name.clone(), array);
+        shapes.insert(name.clone(), shape);
     }
     Ok(Trace {
         header,
         graph: g,
-        tensors,
+        tensors: TensorMap::new(),
         dtypes,
+        shapes,
         batch: batch.map(|(b, _)| b),
+        lazy: Some(path.to_path_buf()),
     })
 }
 

@@ -16,11 +16,12 @@ pub mod graph;
 pub mod report;
 
 pub use check::{check_trace, render_json, render_text, CheckOptions, Status, TraceReport};
-pub use format::{read_trace, Header, Trace, TraceWriter};
+pub use format::{open_trace, read_trace, Header, Trace, TraceWriter};
 pub use graph::{graph, Graph, Node, Source, Step};
 
-/// Reads and checks the trace at `path` (see [`check_trace`]).
+/// Opens the trace at `path` and checks it, reading each node's members as the check
+/// reaches it (see [`check_trace`]).
 pub fn check_file(path: &std::path::Path, options: CheckOptions) -> crate::Result<TraceReport> {
-    let trace = read_trace(path)?;
-    check_trace(&trace, &path.display().to_string(), options)
+    let mut trace = open_trace(path)?;
+    check_trace(&mut trace, &path.display().to_string(), options)
 }

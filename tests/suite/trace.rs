@@ -44,8 +44,8 @@ fn write(path: &Path, header: &Header, tensors: &TensorMap) {
 }
 
 fn check(path: &Path, precision: Precision, chain: bool) -> TraceReport {
-    let t = read_trace(path).unwrap();
-    check_trace(&t, "test", CheckOptions { precision, chain }).unwrap()
+    let mut t = read_trace(path).unwrap();
+    check_trace(&mut t, "test", CheckOptions { precision, chain }).unwrap()
 }
 
 fn status<'a>(r: &'a TraceReport, node: &str) -> &'a Status {
@@ -104,6 +104,76 @@ fn the_oracles_own_toy_traces_pass_in_both_precisions_and_the_chain_does_not_dri
                 }
             }
             assert!(r.first_divergent().is_none());
+        }
+    }
+}
+
+/// A report as JSON without the timings (`run_seconds`), which differ run to run.
+fn without_timings(mut v: serde_json::Value) -> serde_json::Value {
+    match &mut v {
+        serde_json::Value::Object(map) => {
+            map.remove("run_seconds");
+            for x in map.values_mut() {
+                *x = without_timings(x.take());
+            }
+        }
+        serde_json::Value::Array(items) => {
+            for x in items.iter_mut() {
+                *x = without_timings(x.take());
+            }
+        }
+        _ => {}
+    }
+    v
+}
+
+#[test]
+fn a_trace_read_node_by_node_is_judged_as_one_read_whole_and_freed_as_it_goes() {
+    use liga_ref::trace::format::open_trace;
+    for (profile, step) in COMBOS {
+        let (path, header, mut tensors) = toy(
+            profile,
+            step,
+            &format!("lazy-{profile}-{}.npz", step.name()),
+        );
+        // A planted error, so that failing verdicts and their analyses are compared too.
+        let name = tensors
+            .keys()
+            .find(|k| k.ends_with("/volume") || k.ends_with("/boxes"))
+            .cloned();
+        if let Some(name) = name {
+            perturb(&mut tensors, &name, 1e-3, |ix| {
+                ix.iter().sum::<usize>() % 3 == 0
+            });
+            write(&path, &header, &tensors);
+        }
+        for precision in [Precision::F64, Precision::F32] {
+            for chain in [false, true] {
+                let options = CheckOptions { precision, chain };
+                let mut whole = read_trace(&path).unwrap();
+                let eager = check_trace(&mut whole, "t", options).unwrap();
+                // Read whole: nothing is freed.
+                assert_eq!(whole.tensors.len(), tensors.len());
+                let mut lazy = open_trace(&path).unwrap();
+                assert!(lazy.tensors.is_empty(), "open_trace reads no member's data");
+                assert_eq!(
+                    lazy.shapes.keys().collect::<Vec<_>>(),
+                    tensors.keys().collect::<Vec<_>>()
+                );
+                let by_node = check_trace(&mut lazy, "t", options).unwrap();
+                assert!(
+                    lazy.tensors.is_empty(),
+                    "{profile} {}: members left in memory after the check: {:?}",
+                    step.name(),
+                    lazy.tensors.keys().collect::<Vec<_>>()
+                );
+                assert_eq!(
+                    without_timings(render_json(&by_node)),
+                    without_timings(render_json(&eager)),
+                    "{profile} {} {precision:?} chain {chain}",
+                    step.name()
+                );
+            }
         }
     }
 }

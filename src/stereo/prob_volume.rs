@@ -233,7 +233,7 @@ pub fn forward(cost: ArrayView4<f64>, params: &ProbVolumeParams) -> Result<ProbV
 
 /// Softmax over the middle axis of `(n, depth, pixels)`: per pixel, `m = max`, then
 /// `e_w = exp(x_w − m)` (libm), `s = Σ_w e_w` (w ascending), `p_w = e_w / s`.
-fn softmax_depth(x: &[f64], n: usize, depth: usize, pixels: usize) -> Vec<f64> {
+pub fn softmax_depth(x: &[f64], n: usize, depth: usize, pixels: usize) -> Vec<f64> {
     let mut p = vec![0.0; x.len()];
     let mut m = vec![0.0; pixels];
     let mut s = vec![0.0; pixels];
@@ -340,31 +340,4 @@ pub fn backward(
         }
     }
     Ok(Array4::from_shape_vec((n, d, h, w), d_cost).expect("shape matches length"))
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn align_corners_taps_hit_both_ends() {
-        let t = align_corners_taps(72, 288);
-        assert_eq!((t[0].i0, t[0].w0, t[0].w1), (0, 1.0, 0.0));
-        assert_eq!((t[287].i0, t[287].i1, t[287].w0), (71, 71, 1.0));
-        let one = align_corners_taps(1, 4);
-        assert!(one.iter().all(|t| t.i0 == 0 && t.i1 == 0 && t.w0 == 1.0));
-        let single_out = align_corners_taps(5, 1);
-        assert_eq!(single_out[0].i0, 0);
-    }
-
-    #[test]
-    fn softmax_is_shift_invariant_and_sums_to_one() {
-        let x = vec![1.0, -2.0, 0.5, 700.0, 701.0, 699.0];
-        let p = softmax_depth(&x, 1, 3, 2);
-        for k in 0..2 {
-            let s: f64 = (0..3).map(|w| p[w * 2 + k]).sum();
-            assert!((s - 1.0).abs() < 1e-15);
-        }
-        assert!(p.iter().all(|v| v.is_finite()));
-    }
 }

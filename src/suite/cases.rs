@@ -200,15 +200,3 @@ pub fn build_fixture(
 pub fn suite() -> Result<Vec<FixtureFile>> {
     registry::REGISTRY.iter().map(|e| (e.fixture)()).collect()
 }
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn fnv1a64_matches_its_published_test_values() {
-        // From the FNV reference test suite: "" and "a".
-        assert_eq!(fnv1a64(""), 0xcbf29ce484222325);
-        assert_eq!(fnv1a64("a"), 0xaf63dc4c8601ec8c);
-    }
-}

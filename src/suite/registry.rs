@@ -715,22 +715,12 @@ pub fn ensure_finite_results(op: &dyn Op, results: &TensorMap) -> Result<()> {
             return Err(Error::NonFiniteResult {
                 op: op.name().to_string(),
                 output: name.clone(),
-                index: unravel(flat, tensor.shape()),
+                index: crate::gradcheck::unravel(flat, tensor.shape()),
                 value: *value,
             });
         }
     }
     Ok(())
-}
-
-/// The multi-index of row-major position `flat` in `shape`.
-fn unravel(mut flat: usize, shape: &[usize]) -> Vec<usize> {
-    let mut index = vec![0; shape.len()];
-    for axis in (0..shape.len()).rev() {
-        index[axis] = flat % shape[axis];
-        flat /= shape[axis];
-    }
-    index
 }
 
 /// An op's inputs read through its table: the one place an adapter takes its tensors

@@ -639,15 +639,3 @@ fn backward_checked(
             .expect("shape matches length"),
     })
 }
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn profile_defaults_validate() {
-        for p in Profile::ALL {
-            VoxelResampleParams::for_profile(p).validate().unwrap();
-        }
-    }
-}

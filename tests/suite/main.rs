@@ -36,4 +36,5 @@ mod reproducibility;
 mod robustness;
 mod total_loss;
 mod trace;
+mod unit;
 mod voxel_resample;

@@ -35,7 +35,7 @@
 use core::cmp::Ordering;
 
 /// The unit roundoff of f64, `2^-53`.
-pub(crate) const UNIT_ROUNDOFF: f64 = f64::EPSILON / 2.0;
+pub const UNIT_ROUNDOFF: f64 = f64::EPSILON / 2.0;
 
 /// Knuth's two-sum: `a + b = s + err` exactly (no overflow assumed).
 fn two_sum(a: f64, b: f64) -> (f64, f64) {
@@ -48,7 +48,7 @@ fn two_sum(a: f64, b: f64) -> (f64, f64) {
 /// The exact sign of `Σ terms` (at most 8 terms), by Shewchuk's grow-expansion with zero
 /// elimination: the sum is kept as a non-overlapping expansion, whose largest component has
 /// the sign of the sum. `None` if an intermediate overflowed (terms near `f64::MAX`).
-pub(crate) fn exact_sum_sign(terms: &[f64]) -> Option<Ordering> {
+pub fn exact_sum_sign(terms: &[f64]) -> Option<Ordering> {
     assert!(terms.len() <= 8, "exact_sum_sign takes at most 8 terms");
     let mut e = [0.0f64; 8];
     let mut n = 0;
@@ -81,13 +81,13 @@ pub(crate) fn exact_sum_sign(terms: &[f64]) -> Option<Ordering> {
 
 /// A sign and whether it is certain.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub(crate) struct Sign {
-    pub(crate) ord: Ordering,
-    pub(crate) certain: bool,
+pub struct Sign {
+    pub ord: Ordering,
+    pub certain: bool,
 }
 
 impl Sign {
-    pub(crate) fn exact(ord: Option<Ordering>) -> Self {
+    pub fn exact(ord: Option<Ordering>) -> Self {
         match ord {
             Some(ord) => Sign { ord, certain: true },
             None => Sign {
@@ -99,7 +99,7 @@ impl Sign {
 
     /// The sign of an f64 value `v` known to be within `bound` of a real number that is
     /// not zero: certain when `|v| > bound`.
-    pub(crate) fn bounded(v: f64, bound: f64) -> Self {
+    pub fn bounded(v: f64, bound: f64) -> Self {
         Sign {
             ord: v.partial_cmp(&0.0).unwrap_or(Ordering::Equal),
             certain: v.abs() > bound,
@@ -110,23 +110,23 @@ impl Sign {
 /// The overlap of two intervals on one axis: `a = [−ha, ha]` and `b = [δ − hb, δ + hb]`
 /// in `a`'s frame, decided from the signs of `δ + σ_a ha + σ_b hb` (σ = ±1).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub(crate) struct Axis {
+pub struct Axis {
     /// `a`'s upper end bounds the overlap: `hi_a <= hi_b` (a tie goes to `a`).
-    pub(crate) top_a: bool,
+    pub top_a: bool,
     /// `a`'s lower end bounds the overlap: `lo_a >= lo_b` (a tie goes to `a`).
-    pub(crate) bottom_a: bool,
+    pub bottom_a: bool,
     /// The sign of the overlap length `min(hi) − max(lo)`: `Less` separated, `Equal`
     /// touching, `Greater` overlapping.
-    pub(crate) arg: Ordering,
+    pub arg: Ordering,
     /// `hi_a = hi_b` or `lo_a = lo_b` exactly.
-    pub(crate) tie: bool,
+    pub tie: bool,
     /// Every sign used was certain.
-    pub(crate) certain: bool,
+    pub certain: bool,
 }
 
 impl Axis {
     /// Decides the axis from `sign(σ_a, σ_b)` = the sign of `δ + σ_a ha + σ_b hb`.
-    pub(crate) fn decide(sign: impl Fn(f64, f64) -> Sign) -> Self {
+    pub fn decide(sign: impl Fn(f64, f64) -> Sign) -> Self {
         let hi = sign(-1.0, 1.0); // hi_b − hi_a
         let lo = sign(1.0, -1.0); // lo_b − lo_a
         let top_a = hi.ord != Ordering::Less;
@@ -156,7 +156,7 @@ impl Axis {
 
     /// The axis of two f64 intervals given by centre and full extent, `c_a ± e_a/2` and
     /// `c_b ± e_b/2`, decided exactly (the height axis; the BEV axes at heading 0).
-    pub(crate) fn exact(c_a: f64, e_a: f64, c_b: f64, e_b: f64) -> Self {
+    pub fn exact(c_a: f64, e_a: f64, c_b: f64, e_b: f64) -> Self {
         Axis::decide(|sa, sb| {
             Sign::exact(exact_sum_sign(&[c_b, -c_a, sa * 0.5 * e_a, sb * 0.5 * e_b]))
         })
@@ -169,7 +169,7 @@ impl Axis {
 /// strictly separated (0 in a neighbourhood) or when two factors touch (the product is
 /// second order); it has a kink when exactly one factor touches, or when all overlap and
 /// some end points tie.
-pub(crate) fn has_kink(axes: &[Axis]) -> bool {
+pub fn has_kink(axes: &[Axis]) -> bool {
     if axes.iter().any(|a| a.arg == Ordering::Less) {
         return false;
     }
@@ -177,36 +177,5 @@ pub(crate) fn has_kink(axes: &[Axis]) -> bool {
         0 => axes.iter().any(|a| a.tie),
         1 => true,
         _ => false,
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn exact_sign_sees_what_rounding_hides() {
-        // 1e16 + 1 − 1e16 rounds to 0 (or 2) in f64; the exact sum is 1.
-        assert_eq!(exact_sum_sign(&[1e16, 1.0, -1e16]), Some(Ordering::Greater));
-        // The f64 values 0.1 + 0.2 exceed the f64 value 0.3 by 2.8e-17.
-        assert_eq!(exact_sum_sign(&[0.1, 0.2, -0.3]), Some(Ordering::Greater));
-        assert_eq!(exact_sum_sign(&[0.5, 0.25, -0.75]), Some(Ordering::Equal));
-        assert_eq!(exact_sum_sign(&[]), Some(Ordering::Equal));
-        assert_eq!(exact_sum_sign(&[f64::MAX, f64::MAX]), None);
-    }
-
-    #[test]
-    fn axis_rules() {
-        // a = [−1, 1], b = [0, 2]: a bounds the bottom, b the top... b's top is 2 > 1.
-        let ax = Axis::exact(0.0, 2.0, 1.0, 2.0);
-        assert!(ax.top_a && !ax.bottom_a && ax.arg == Ordering::Greater && !ax.tie);
-        // Touching: b = [1, 3].
-        let ax = Axis::exact(0.0, 2.0, 2.0, 2.0);
-        assert_eq!(ax.arg, Ordering::Equal);
-        // Tied tops: b = [0, 1].
-        let ax = Axis::exact(0.0, 2.0, 0.5, 1.0);
-        assert!(ax.tie && ax.top_a && !ax.bottom_a);
-        // Separated.
-        assert_eq!(Axis::exact(0.0, 2.0, 5.0, 2.0).arg, Ordering::Less);
     }
 }

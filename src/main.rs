@@ -261,6 +261,20 @@ enum TraceCommand {
         #[arg(long)]
         report: Option<PathBuf>,
     },
+    /// Write nodes of a trace as files `run` and `compare` take: for each node, the
+    /// inputs the check feeds it (`inputs.npz`), its parameters (`params.json`) and its
+    /// recorded results (`recorded.npz`), in `OUT/<node>/` (`:` in a node name becomes
+    /// `_`).
+    Extract {
+        /// The trace.
+        trace: PathBuf,
+        /// Only this node (repeatable); every node if absent.
+        #[arg(long = "node")]
+        nodes: Vec<String>,
+        /// The directory to write into (created if missing).
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Write the oracle's complete trace of one step (cut tensors drawn from the seed).
     Generate {
         /// Toy (tens of KB) or paper size.
@@ -634,6 +648,50 @@ fn run_trace(command: TraceCommand) -> liga_ref::Result<Verdict> {
             } else {
                 Verdict::Ok
             })
+        }
+        TraceCommand::Extract {
+            trace: path,
+            nodes,
+            out,
+        } => {
+            let mut t = trace::open_trace(&path)?;
+            let names: Vec<String> = if nodes.is_empty() {
+                t.graph.nodes.iter().map(|n| n.name.to_string()).collect()
+            } else {
+                nodes
+            };
+            for name in &names {
+                let node = trace::check::extract_node(&mut t, name)?;
+                let dir = out.join(name.replace(':', "_"));
+                std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
+                let inputs = dir.join("inputs.npz");
+                let params = dir.join("params.json");
+                let recorded = dir.join("recorded.npz");
+                liga_ref::npz::write_npz(&inputs, &node.inputs)?;
+                liga_ref::npz::write_npz(&recorded, &node.recorded)?;
+                let text = serde_json::to_string_pretty(&node.params)
+                    .map_err(|e| Error::param("params", e.to_string()))?;
+                let tmp = dir.join(".params.json.tmp");
+                std::fs::write(&tmp, text + "\n").map_err(|e| Error::io(&tmp, e))?;
+                std::fs::rename(&tmp, &params).map_err(|e| Error::io(&params, e))?;
+                let mut line = format!(
+                    "{name}: liga-ref compare {} --inputs {} --params {} --candidate {}",
+                    node.op,
+                    inputs.display(),
+                    params.display(),
+                    recorded.display()
+                );
+                if !node.missing.is_empty() {
+                    line += &format!("  (cannot run: missing {})", node.missing.join(", "));
+                } else if !node.missing_cotangents.is_empty() {
+                    line += &format!(
+                        "  (forward only: missing {})",
+                        node.missing_cotangents.join(", ")
+                    );
+                }
+                emit_line(&line)?;
+            }
+            Ok(Verdict::Ok)
         }
         TraceCommand::Generate {
             size,

@@ -765,6 +765,33 @@ fn trace_check<'py>(
     Ok((py_of_json(py, &json)?, text))
 }
 
+/// One node of the trace file at `path`, as `liga-ref trace extract` writes it: a dict
+/// with `node`, `op`, `params`, `inputs` (what `trace check` feeds the op), `recorded`
+/// (the node's recorded results), `missing` and `missing_cotangents`. `liga_ref.run(op,
+/// inputs, params)` on it gives the oracle's values the check judges `recorded` against.
+/// The Python wrapper `liga_ref.trace.extract` calls this.
+#[pyfunction]
+fn trace_extract<'py>(py: Python<'py>, path: &str, node: &str) -> PyResult<Bound<'py, PyDict>> {
+    let path = std::path::PathBuf::from(path);
+    let node = node.to_string();
+    let n = py.detach(|| {
+        guarded(|| {
+            let mut t = liga_ref::trace::open_trace(&path)?;
+            liga_ref::trace::check::extract_node(&mut t, &node)
+        })
+    })?;
+    let op = guarded(|| registry::by_name(n.op))?;
+    let d = PyDict::new(py);
+    d.set_item("node", &n.node)?;
+    d.set_item("op", n.op)?;
+    d.set_item("params", py_of_json(py, &n.params)?)?;
+    d.set_item("inputs", dict_of_arrays(py, op, n.inputs)?)?;
+    d.set_item("recorded", dict_of_arrays(py, op, n.recorded)?)?;
+    d.set_item("missing", n.missing)?;
+    d.set_item("missing_cotangents", n.missing_cotangents)?;
+    Ok(d)
+}
+
 /// Seeded random inputs for `op`, the same values bit for bit as `liga-ref inputs op
 /// --size SIZE --seed SEED [--no-cotangents]` writes (integer-valued tensors as
 /// int64; the `.npz` file holds the same values as float64). `params`: a dict, JSON
@@ -1109,6 +1136,7 @@ fn native_module(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(verify, m)?)?;
     m.add_function(wrap_pyfunction!(fixtures, m)?)?;
     m.add_function(wrap_pyfunction!(trace_check, m)?)?;
+    m.add_function(wrap_pyfunction!(trace_extract, m)?)?;
     m.add_function(wrap_pyfunction!(inputs, m)?)?;
     m.add_function(wrap_pyfunction!(check, m)?)?;
     Ok(())

@@ -245,6 +245,54 @@ def check(trace: Any, precision: str = "f64", chain: bool = False, binary: Optio
     return _check_with_cli(binary, path, precision, chain)
 
 
+def extract(trace: Any, node: str, binary: Optional[str] = None) -> Dict[str, Any]:
+    """One node of a trace as `liga-ref trace extract` writes it: a dict with `node`,
+    `op`, `params`, `inputs` (the inputs `check` feeds the op), `recorded` (the node's
+    recorded results), `missing` and `missing_cotangents`. Feed `inputs` and `params` to
+    `liga_ref.run` (or `liga_ref.testing`) to take one failing op apart. `trace` is a
+    path or a `Recorder`; the compiled module is used when present, else the binary."""
+    if isinstance(trace, Recorder):
+        with tempfile.TemporaryDirectory() as d:
+            return extract(trace.save(os.path.join(d, "trace.npz")), node, binary=binary)
+    path = os.fspath(trace)
+    if binary is None:
+        try:
+            from liga_ref import _liga_ref as native  # the compiled module
+        except ImportError:
+            native = None
+        if native is not None and hasattr(native, "trace_extract"):
+            return native.trace_extract(path, node)
+    binary = binary or os.environ.get("LIGA_REF_BIN")
+    if not binary:
+        raise ImportError("liga_ref.trace.extract needs the compiled module or a liga-ref binary (binary=... or LIGA_REF_BIN)")
+    import subprocess
+
+    with tempfile.TemporaryDirectory() as d:
+        done = subprocess.run([binary, "trace", "extract", path, "--node", node, "--out", d], capture_output=True, text=True)
+        if done.returncode != 0:
+            raise TraceError(f"liga-ref trace extract (exit {done.returncode}): {done.stderr.strip()}")
+        line = done.stdout.strip().splitlines()[-1]
+        words = line.split()
+        where = os.path.join(d, node.replace(":", "_"))
+        with open(os.path.join(where, "params.json")) as f:
+            params = json.load(f)
+        with np.load(os.path.join(where, "inputs.npz")) as z:
+            inputs = {k: z[k] for k in z.files}
+        with np.load(os.path.join(where, "recorded.npz")) as z:
+            recorded = {k: z[k] for k in z.files}
+    missing = re.findall(r"cannot run: missing (.*)\)$", line)
+    forward = re.findall(r"forward only: missing (.*)\)$", line)
+    return {
+        "node": node,
+        "op": words[3],
+        "params": params,
+        "inputs": inputs,
+        "recorded": recorded,
+        "missing": missing[0].split(", ") if missing else [],
+        "missing_cotangents": forward[0].split(", ") if forward else [],
+    }
+
+
 def _check_with_cli(binary: str, path: str, precision: str, chain: bool) -> Tuple[Dict[str, Any], str]:
     import subprocess
 

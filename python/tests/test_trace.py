@@ -466,6 +466,31 @@ def test_python_check_names_the_planted_bug_like_the_cli(trace_cli, measured, tm
     assert report["first_divergent"] == "bev"
 
 
+def test_extract_gives_one_node_as_the_check_feeds_it(trace_cli, measured, tmp_path):
+    rec, _ = measured[("upstream", "bev_merge_transposed", "f64")]
+    path = rec.save(tmp_path / "t.npz")
+    got = tr.extract(path, "bev", binary=trace_cli)
+    assert (got["node"], got["op"]) == ("bev", "bev")
+    assert sorted(got["inputs"]) == ["d_bev", "volume"] and sorted(got["recorded"]) == ["bev", "d_volume"]
+    for name, part in [("volume", "inputs"), ("d_bev", "inputs"), ("bev", "recorded"), ("d_volume", "recorded")]:
+        np.testing.assert_array_equal(got[part][name], np.asarray(rec.tensors[f"bev/{name}"], dtype=np.float64))
+    assert got["missing"] == [] and got["missing_cotangents"] == []
+    assert got["params"] == rec.header()["params"].get("bev", got["params"])
+    try:
+        from liga_ref import _liga_ref  # noqa: F401
+    except ImportError:
+        _liga_ref = None
+    if _liga_ref is not None:  # the compiled module gives the same node
+        native = tr.extract(path, "bev")
+        assert native["params"] == got["params"]
+        for part in ("inputs", "recorded"):
+            assert sorted(native[part]) == sorted(got[part])
+            for k in got[part]:
+                np.testing.assert_array_equal(native[part][k], got[part][k])
+    with pytest.raises(tr.TraceError, match="not a node"):
+        tr.extract(path, "no-such-node", binary=trace_cli)
+
+
 def test_python_check_without_a_judge_says_what_it_needs(monkeypatch, tmp_path):
     try:
         from liga_ref import _liga_ref  # noqa: F401

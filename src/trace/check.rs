@@ -733,6 +733,100 @@ fn touched_members(node: &Node) -> Vec<String> {
     out
 }
 
+/// The check's plan for `node` from the trace's members (read by now): its own members
+/// first, then its edges' sources, the recorded or derived loss gradients, and zeros.
+/// `derived` caches the derived loss gradients across nodes.
+fn plan_in_trace(
+    trace: &Trace,
+    node: &Node,
+    total_params: &Value,
+    derived: &mut Option<std::result::Result<TensorMap, String>>,
+) -> Plan {
+    let own = |m: &str| trace.shape_of(m).map(<[usize]>::to_vec);
+    let mut loss_gradient = |term: &str| -> std::result::Result<ArrayD<f64>, String> {
+        if let Some(a) = trace.get("total-loss", &format!("d_{term}")) {
+            return Ok(a.clone());
+        }
+        let d = derived.get_or_insert_with(|| {
+            derived_loss_gradients(&trace.graph, total_params).map_err(|e| e.to_string())
+        });
+        match d {
+            Ok(map) => map
+                .get(&format!("d_{term}"))
+                .cloned()
+                .ok_or_else(|| format!("total-loss gives no d_{term}")),
+            Err(e) => Err(format!("cannot derive d_{term}: {e}")),
+        }
+    };
+    plan_node(node, &own, &own, &mut loss_gradient, true)
+}
+
+/// One node of a trace as `liga-ref run` and `liga-ref compare` take it
+/// ([`extract_node`]).
+#[derive(Clone, Debug)]
+pub struct ExtractedNode {
+    /// The node's name in the graph.
+    pub node: String,
+    /// Its op (`liga-ref list`).
+    pub op: &'static str,
+    /// Its parameters (the trace header's, else the graph's defaults).
+    pub params: Value,
+    /// The inputs `trace check` feeds the op, named as the op names them.
+    pub inputs: TensorMap,
+    /// The node's recorded results (outputs, gradients, intermediates).
+    pub recorded: TensorMap,
+    /// Inputs the trace cannot supply: the node cannot run.
+    pub missing: Vec<String>,
+    /// Cotangents the trace cannot supply: the node runs forward only.
+    pub missing_cotangents: Vec<String>,
+}
+
+/// The node `name` of a trace, resolved as `trace check` resolves it, so that
+/// `liga-ref compare <op> --inputs … --params … --candidate …` on the result judges
+/// the node exactly as the check does (`liga-ref trace extract`).
+pub fn extract_node(trace: &mut Trace, name: &str) -> Result<ExtractedNode> {
+    let node = trace.graph.node(name).cloned().ok_or_else(|| {
+        Error::param(
+            "--node",
+            format!(
+                "`{name}` is not a node of this trace's graph; nodes: {}",
+                trace
+                    .graph
+                    .nodes
+                    .iter()
+                    .map(|n| n.name)
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ),
+        )
+    })?;
+    let names = touched_members(&node);
+    trace.load(names.iter().map(String::as_str))?;
+    let total_params = trace.params_of("total-loss").unwrap_or(Value::Null);
+    let plan = plan_in_trace(trace, &node, &total_params, &mut None);
+    let inputs: TensorMap = views_of_plan(&node, &plan, &trace.tensors)?
+        .into_iter()
+        .map(|(k, v)| (k, v.to_owned()))
+        .collect();
+    let recorded: TensorMap = recorded_results(&node, trace)
+        .into_iter()
+        .map(|(k, _, v)| (k.to_string(), v.clone()))
+        .collect();
+    let extracted = ExtractedNode {
+        node: node.name.to_string(),
+        op: node.op.name(),
+        params: trace
+            .params_of(node.name)
+            .ok_or_else(|| Error::param(node.name, "no parameters"))?,
+        inputs,
+        recorded,
+        missing: plan.missing.clone(),
+        missing_cotangents: plan.missing_cotangents.clone(),
+    };
+    trace.release(|_| false);
+    Ok(extracted)
+}
+
 /// Checks a trace (see the module doc). A trace opened with
 /// [`open_trace`](crate::trace::format::open_trace) is read node by node: before each node
 /// the members it reads, after it those no later node reads are freed, so memory holds
@@ -755,23 +849,7 @@ pub fn check_trace(trace: &mut Trace, source: &str, options: CheckOptions) -> Re
         let params = trace_now
             .params_of(node.name)
             .ok_or_else(|| Error::param(node.name, "no parameters"))?;
-        let own = |m: &str| trace_now.shape_of(m).map(<[usize]>::to_vec);
-        let mut loss_gradient = |term: &str| -> std::result::Result<ArrayD<f64>, String> {
-            if let Some(a) = trace_now.get("total-loss", &format!("d_{term}")) {
-                return Ok(a.clone());
-            }
-            let d = derived.get_or_insert_with(|| {
-                derived_loss_gradients(&graph, &total_params).map_err(|e| e.to_string())
-            });
-            match d {
-                Ok(map) => map
-                    .get(&format!("d_{term}"))
-                    .cloned()
-                    .ok_or_else(|| format!("total-loss gives no d_{term}")),
-                Err(e) => Err(format!("cannot derive d_{term}: {e}")),
-            }
-        };
-        let plan = plan_node(node, &own, &own, &mut loss_gradient, true);
+        let plan = plan_in_trace(trace_now, node, &total_params, &mut derived);
         let recorded = recorded_results(node, trace_now);
         let run = run_node(
             node,

@@ -179,6 +179,65 @@ fn a_trace_read_node_by_node_is_judged_as_one_read_whole_and_freed_as_it_goes() 
 }
 
 #[test]
+fn extracted_nodes_are_judged_by_compare_as_the_check_judges_them() {
+    let bin = env!("CARGO_BIN_EXE_liga-ref");
+    for (profile, step) in COMBOS {
+        let label = format!("{profile}-{}", step.name());
+        let (path, header, mut tensors) = toy(profile, step, &format!("extract-{label}.npz"));
+        let planted = tensors
+            .keys()
+            .find(|k| k.ends_with("/volume") || k.ends_with("/boxes"))
+            .cloned()
+            .unwrap();
+        perturb(&mut tensors, &planted, 1e-3, |ix| {
+            ix.iter().sum::<usize>() % 3 == 0
+        });
+        write(&path, &header, &tensors);
+        let report = check(&path, Precision::F64, false);
+        assert!(
+            report.first_divergent().is_some(),
+            "{label}: the planted error is seen"
+        );
+        let out = tmp(&format!("extract-{label}"));
+        let o = Command::new(bin)
+            .args(["trace", "extract"])
+            .arg(&path)
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let text = String::from_utf8(o.stdout).unwrap();
+        for n in &report.nodes {
+            let line = text
+                .lines()
+                .find(|l| l.starts_with(&format!("{}: ", n.node)))
+                .unwrap_or_else(|| panic!("{label}: no line for {}:\n{text}", n.node));
+            let command = line.split_once(": ").unwrap().1;
+            let command = command.split("  (").next().unwrap();
+            let args: Vec<&str> = command.split_whitespace().skip(1).collect();
+            let c = Command::new(bin).args(&args).output().unwrap();
+            let expected = match n.status {
+                Status::Pass => Some(0),
+                Status::Fail => Some(1),
+                _ => None,
+            };
+            if let Some(code) = expected {
+                assert_eq!(
+                    c.status.code(),
+                    Some(code),
+                    "{label} {}: compare disagrees with the check ({:?})\n{}{}",
+                    n.node,
+                    n.status,
+                    String::from_utf8_lossy(&c.stdout),
+                    String::from_utf8_lossy(&c.stderr)
+                );
+            }
+        }
+    }
+}
+
+#[test]
 fn the_toy_fixture_is_the_generators_output_and_reproducible() {
     let a = toy_fixture_bytes().unwrap();
     let b = toy_fixture_bytes().unwrap();

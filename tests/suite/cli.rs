@@ -68,27 +68,35 @@ fn list_names_every_op_with_its_equation_and_spec_page() {
 
 /// `liga-ref list | head -2`: a reader that closes the pipe early is not an error of
 /// liga-ref. Its next write to standard output fails with a broken pipe, which ends it
-/// quietly with status 0 (before, `println!` panicked and the process exited 3). The
-/// reader is closed as soon as the process starts, before it has written anything, and
-/// after one line, as `head` does.
+/// quietly with status 0 (before, `println!` panicked and the process exited 3). First
+/// with the read end closed before the process starts, so that its first write fails
+/// whatever the timing; then as `head` does it, the reader closing after one line (the
+/// process may have written everything into the pipe by then: it must end quietly too).
 #[test]
 fn a_reader_closing_the_pipe_early_ends_list_quietly() {
     use std::io::{BufRead, BufReader};
     use std::process::Stdio;
     for lines_read in [0, 1] {
-        let mut child = bin()
-            .arg("list")
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .expect("the binary runs");
-        let stdout = child.stdout.take().expect("piped");
-        if lines_read > 0 {
-            let mut first = String::new();
-            BufReader::new(stdout).read_line(&mut first).unwrap();
-            assert!(first.contains(" — "), "{first}");
+        let (reader, writer) = std::io::pipe().expect("a pipe");
+        let reader = if lines_read == 0 {
+            drop(reader);
+            None
         } else {
-            drop(stdout);
+            Some(reader)
+        };
+        let mut command = bin();
+        command
+            .arg("list")
+            .stdout(Stdio::from(writer))
+            .stderr(Stdio::piped());
+        let child = command.spawn().expect("the binary runs");
+        // The parent's copy of the write end went into `command`: drop it, so that the
+        // child holds the only one.
+        drop(command);
+        if let Some(reader) = reader {
+            let mut first = String::new();
+            BufReader::new(reader).read_line(&mut first).unwrap();
+            assert!(first.contains(" — "), "{first}");
         }
         let o = child.wait_with_output().expect("the binary ends");
         let err = String::from_utf8_lossy(&o.stderr);

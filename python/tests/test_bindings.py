@@ -475,3 +475,56 @@ def test_the_module_documents_itself():
     for name in ("ops", "params", "tensors", "run", "compare", "verify", "fixtures", "inputs", "_check"):
         assert hasattr(native, name) and f"def {name}(" in stub, name
     assert Path(liga_ref.__file__).with_name("py.typed").exists()
+
+
+# ------------------------------------------------- traces, in process (liga_ref.trace)
+
+
+def _without_timings(value):
+    if isinstance(value, dict):
+        return {k: _without_timings(v) for k, v in value.items() if k != "run_seconds"}
+    if isinstance(value, list):
+        return [_without_timings(v) for v in value]
+    return value
+
+
+def test_trace_check_and_extract_in_process_match_the_binary(repo, liga_ref_bin, tmp_path):
+    """The compiled module's `trace_check` and `trace_extract` (what `liga_ref.trace.check`
+    and `extract` use when the module is installed) give the binary's report and files,
+    on the golden toy trace and on a copy with a planted error in `bev/bev`."""
+    import subprocess
+
+    from liga_ref import _liga_ref as native
+    from liga_ref import trace as tr
+
+    golden = repo / "fixtures" / "trace_toy_train_upstream.npz"
+    with np.load(golden) as z:
+        members = {k: z[k] for k in z.files}
+    members["bev/bev"] = members["bev/bev"] + 1e-3
+    planted = tmp_path / "planted.npz"
+    np.savez(planted, **members)
+    for path, first in [(golden, None), (planted, "bev")]:
+        for precision in ["f64", "f32"]:
+            report, text = tr.check(path, precision=precision)  # the module
+            direct, direct_text = native.trace_check(str(path), precision=precision)
+            assert _without_timings(direct) == _without_timings(report) and direct_text.splitlines()[0] == text.splitlines()[0]
+            done = subprocess.run(
+                [str(liga_ref_bin), "trace", "check", str(path), "--precision", precision, "--json"],
+                capture_output=True, text=True,
+            )
+            assert _without_timings(report) == _without_timings(json.loads(done.stdout)), (path, precision)
+            assert report["first_divergent"] == first and tr.first_divergent(report) == first
+            assert ("bev" in text) and (first is None or "FAIL" in text)
+        in_process = tr.extract(path, "bev")
+        by_binary = tr.extract(path, "bev", binary=str(liga_ref_bin))
+        assert in_process["op"] == by_binary["op"] == "bev"
+        assert in_process["params"] == by_binary["params"]
+        assert in_process["missing"] == by_binary["missing"] == []
+        for part in ("inputs", "recorded"):
+            assert sorted(in_process[part]) == sorted(by_binary[part])
+            for k, v in by_binary[part].items():
+                np.testing.assert_array_equal(np.asarray(in_process[part][k], dtype=np.float64), v)
+        with np.load(path) as z:
+            np.testing.assert_array_equal(in_process["recorded"]["bev"], z["bev/bev"])
+    with pytest.raises(Exception, match="not a node"):
+        tr.extract(golden, "no-such-node")

@@ -97,7 +97,7 @@ impl BoxCoderParams {
         if !(self.size_floor.is_finite() && self.size_floor >= 0.0) {
             return Err(Error::param(
                 "size_floor",
-                format!("must be finite and >= 0, got {}", self.size_floor),
+                format!("must be finite and >= 0, got {:?}", self.size_floor),
             ));
         }
         Ok(())

@@ -105,7 +105,7 @@ impl Iou3dParams {
         if !(self.union_floor.is_finite() && self.union_floor >= 0.0) {
             return Err(Error::param(
                 "union_floor",
-                format!("must be finite and >= 0, got {}", self.union_floor),
+                format!("must be finite and >= 0, got {:?}", self.union_floor),
             ));
         }
         Ok(())

@@ -75,7 +75,7 @@ impl IouLossParams {
         if !(self.fd_step.is_finite() && self.fd_step > 0.0) {
             return Err(Error::param(
                 "fd_step",
-                format!("must be finite and > 0, got {}", self.fd_step),
+                format!("must be finite and > 0, got {:?}", self.fd_step),
             ));
         }
         Ok(())

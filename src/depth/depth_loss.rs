@@ -236,7 +236,7 @@ impl DepthLossParams {
             return Err(Error::param(
                 "valid_min",
                 format!(
-                    "need finite valid_min < valid_max, got {} and {}",
+                    "need finite valid_min < valid_max, got {:?} and {:?}",
                     self.valid_min, self.valid_max
                 ),
             ));

@@ -106,7 +106,7 @@ impl DepthMetricsParams {
             return Err(Error::param(
                 "valid_min",
                 format!(
-                    "need finite valid_min < valid_max, got {} and {}",
+                    "need finite valid_min < valid_max, got {:?} and {:?}",
                     self.valid_min, self.valid_max
                 ),
             ));

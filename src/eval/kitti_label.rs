@@ -113,7 +113,7 @@ pub fn parse_line(line: &str) -> std::result::Result<KittiObject, String> {
     }
     if name != DONT_CARE && !(label.h > 0.0 && label.w > 0.0 && label.l > 0.0) {
         return Err(format!(
-            "sizes h, w, l must be > 0, got {}, {}, {}",
+            "sizes h, w, l must be > 0, got {:?}, {:?}, {:?}",
             label.h, label.w, label.l
         ));
     }

@@ -147,7 +147,7 @@ impl AnchorParams {
                 return Err(Error::param(
                     format!("range[{axis}]"),
                     format!(
-                        "min must be < max, got {} and {}",
+                        "min must be < max, got {:?} and {:?}",
                         self.range[axis],
                         self.range[axis + 3]
                     ),
@@ -178,7 +178,7 @@ impl AnchorParams {
             if !cls.bottom_z.is_finite() {
                 return Err(Error::param(
                     format!("classes[{c}].bottom_z"),
-                    format!("must be finite, got {}", cls.bottom_z),
+                    format!("must be finite, got {:?}", cls.bottom_z),
                 ));
             }
         }

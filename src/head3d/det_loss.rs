@@ -183,14 +183,14 @@ impl DetLossParams {
         if !(0.0..=1.0).contains(&self.alpha) {
             return Err(Error::param(
                 "alpha",
-                format!("must be in [0, 1], got {}", self.alpha),
+                format!("must be in [0, 1], got {:?}", self.alpha),
             ));
         }
         finite("gamma", self.gamma)?;
         if self.gamma < 0.0 {
             return Err(Error::param(
                 "gamma",
-                format!("must be >= 0, got {}", self.gamma),
+                format!("must be >= 0, got {:?}", self.gamma),
             ));
         }
         if let RegLoss::SmoothL1 { beta } = self.reg_loss {

@@ -583,7 +583,7 @@ impl ScaleUpdateParams {
         if !(self.momentum.is_finite() && (0.0..=1.0).contains(&self.momentum)) {
             return Err(Error::param(
                 "momentum",
-                format!("must be in [0, 1], got {}", self.momentum),
+                format!("must be in [0, 1], got {:?}", self.momentum),
             ));
         }
         Ok(())

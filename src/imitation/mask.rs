@@ -148,7 +148,7 @@ impl ForegroundMaskParams {
                 return Err(Error::param(
                     format!("range[{axis}]"),
                     format!(
-                        "min must be < max, got {} and {}",
+                        "min must be < max, got {:?} and {:?}",
                         self.range[axis],
                         self.range[axis + 3]
                     ),

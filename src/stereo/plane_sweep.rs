@@ -107,12 +107,11 @@ impl PlaneSweepParams {
     /// Checks every field.
     pub fn validate(&self) -> Result<()> {
         self.depth_bins.validate("depth_bins")?;
-        if !(self.feature_stride.is_finite() && self.feature_stride > 0.0) {
-            return Err(Error::param(
-                "feature_stride",
-                format!("must be finite and > 0, got {}", self.feature_stride),
-            ));
-        }
+        crate::domain::positive_at_most(
+            "feature_stride",
+            self.feature_stride,
+            crate::domain::MAX_EXTENT,
+        )?;
         if self.subsample == 0 {
             return Err(Error::param("subsample", "must be at least 1"));
         }

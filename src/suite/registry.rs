@@ -572,51 +572,29 @@ pub fn by_name(name: &str) -> Result<&'static dyn Op> {
         .ok_or_else(|| Error::UnknownOp(name.to_string()))
 }
 
-/// Parses an op's parameter struct from JSON. The error is an [`Error::Param`] named
-/// `parameters` (the command line names the parameters file in it, see
-/// [`name_parameters_source`]); `_source` is where the inputs came from, which a
+/// Parses an op's parameter struct from JSON. A value of the wrong type (e.g. `1e308`,
+/// `-1` or `2.5` for a count) is an [`Error::Param`] named by its path in the JSON
+/// (`decode.num_dir_bins`, `grid.shape[2]`); an error about the whole (a missing or
+/// unknown field) is named `parameters` (the command line names the parameters file in
+/// it, see [`name_parameters_source`]). `_source` is where the inputs came from, which a
 /// parameter error is not about.
 pub fn parse_params<T: DeserializeOwned>(params: &serde_json::Value, _source: &str) -> Result<T> {
-    serde_json::from_value(params.clone()).map_err(|e| {
-        let message = e.to_string();
-        match number_field_of(params, &message) {
-            Some(path) => Error::param(path, message.replace("usize", "an integer >= 0")),
-            None => Error::param("parameters", message),
+    serde_path_to_error::deserialize(params).map_err(|e| {
+        let message = e.inner().to_string().replace("usize", "an integer >= 0");
+        let path = e.path().to_string();
+        // A missing or unknown field is reported at the struct that lacks or refuses it.
+        let whole = message.starts_with("missing field") || message.starts_with("unknown field");
+        if path == "." || whole {
+            let at = if path == "." {
+                String::new()
+            } else {
+                format!(" (in `{path}`)")
+            };
+            Error::param("parameters", format!("{message}{at}"))
+        } else {
+            Error::param(path, message)
         }
     })
-}
-
-/// The field a JSON parse error is about, when it is a number of the wrong type (e.g.
-/// `1e308` or `-1` for a count): serde's message names the value, not the field, so the
-/// field is the numeric leaf of `params` holding that value written the same way (a
-/// float or an integer), the first in document order when several do.
-fn number_field_of(params: &serde_json::Value, message: &str) -> Option<String> {
-    let (is_float, rest) = [(true, "floating point `"), (false, "integer `")]
-        .iter()
-        .find_map(|&(is_float, kind)| message.split(kind).nth(1).map(|rest| (is_float, rest)))?;
-    let value: f64 = rest.split('`').next()?.parse().ok()?;
-    let key = (is_float, value);
-    fn find(v: &serde_json::Value, key: (bool, f64), path: &mut Vec<String>) -> Option<String> {
-        match v {
-            serde_json::Value::Number(n) if (n.is_f64(), n.as_f64()) == (key.0, Some(key.1)) => {
-                Some(path.join("."))
-            }
-            serde_json::Value::Object(map) => map.iter().find_map(|(k, child)| {
-                path.push(k.clone());
-                let found = find(child, key, path);
-                path.pop();
-                found
-            }),
-            serde_json::Value::Array(items) => items.iter().enumerate().find_map(|(i, child)| {
-                path.push(i.to_string());
-                let found = find(child, key, path);
-                path.pop();
-                found
-            }),
-            _ => None,
-        }
-    }
-    find(params, key, &mut Vec::new())
 }
 
 /// Names the parameters' source (a file, or `paper defaults`) in an error about the

@@ -338,6 +338,79 @@ fn parameter_probe_never_yields_non_finite_results() {
     eprintln!("parameter probe: {runs} runs, {refused} refused with a parameter error");
 }
 
+/// A parameter's path as the errors name it: `decode.num_dir_bins`, `grid.shape[2]`.
+fn path_display(path: &[String]) -> String {
+    let mut out = String::new();
+    for k in path {
+        if k.parse::<usize>().is_ok() {
+            out += &format!("[{k}]");
+        } else {
+            if !out.is_empty() {
+                out.push('.');
+            }
+            out += k;
+        }
+    }
+    out
+}
+
+/// Every integer parameter (a count, an index, a size) written as a float, `2.5` or
+/// `0.0` (what a hand-written JSON or Python's `json.dumps(float(n))` gives), is refused
+/// with an error named by that parameter's exact path, never by another field that
+/// happens to hold the same value.
+#[test]
+fn an_integer_parameter_written_as_a_float_is_named_by_its_path() {
+    let mut runs = 0;
+    let mut failures = Vec::new();
+    for op in registry::all() {
+        for profile in Profile::ALL {
+            let (params, inputs) = small_inputs_for(op, profile);
+            let mut paths = Vec::new();
+            numeric_leaves(&params, &mut Vec::new(), &mut paths);
+            for path in &paths {
+                let mut leaf = &params;
+                for k in path {
+                    leaf = match leaf {
+                        serde_json::Value::Array(items) => &items[k.parse::<usize>().unwrap()],
+                        other => &other[k.as_str()],
+                    };
+                }
+                if leaf.as_u64().is_none() && leaf.as_i64().is_none() {
+                    continue;
+                }
+                let want = path_display(path);
+                for x in [2.5, 0.0] {
+                    let mut p = params.clone();
+                    let mut cur = &mut p;
+                    for k in path {
+                        cur = match cur {
+                            serde_json::Value::Array(items) => {
+                                &mut items[k.parse::<usize>().unwrap()]
+                            }
+                            other => other.get_mut(k).expect("path exists"),
+                        };
+                    }
+                    *cur = serde_json::Value::Number(serde_json::Number::from_f64(x).unwrap());
+                    runs += 1;
+                    let what = format!("{} ({profile}) {want} = {x:?}", op.name());
+                    match registry::run_checked_owned(op, &p, &inputs, &what) {
+                        Err(liga_ref::Error::Param { name, .. }) if name == want => {}
+                        Err(e) => failures.push(format!("{what}: {e}")),
+                        Ok(_) => failures.push(format!("{what}: accepted")),
+                    }
+                }
+            }
+        }
+    }
+    assert!(
+        failures.is_empty(),
+        "{} of {runs}:\n{}",
+        failures.len(),
+        failures.join("\n")
+    );
+    assert!(runs > 100, "only {runs} runs");
+}
+
 /// A rank-0 tensor given as a one-element vector (what NumPy's `ascontiguousarray`
 /// makes of a scalar) is read as the scalar, by every op that reads its inputs through
 /// its table (`registry::Inputs`): the results are bit for bit those of the rank-0

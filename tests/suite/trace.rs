@@ -523,7 +523,10 @@ fn bad_inputs_are_per_node_verdicts_never_passes() {
         s => panic!("{s:?}"),
     }
     match status(&r, "bev") {
-        Status::BadInput(m) => assert!(m.contains("bev") && m.contains("param"), "{m}"),
+        Status::BadInput(m) => assert!(
+            m.contains("invalid parameter `vertical_axis`") && m.contains("\"two\""),
+            "{m}"
+        ),
         s => panic!("{s:?}"),
     }
     assert_eq!(*status(&r, "total-loss"), Status::Pass);

@@ -693,11 +693,21 @@ fn bad_inputs_get_named_errors() {
     let mut params = op.default_params(Profile::Paper);
     params["validity"] = serde_json::json!("everything");
     let case = vr_cases::paper_samples_on_nodes_first_and_last_level();
-    // A parameter error names the parameters (the CLI adds the file), not the inputs.
+    // A parameter error names the parameter by its path in the JSON, not the inputs.
     assert!(matches!(
         op.run(&params, &case.inputs, "test"),
-        Err(Error::Param { ref name, .. }) if name == "parameters"
+        Err(Error::Param { ref name, .. }) if name == "validity"
     ));
+    // An unknown field is an error about the parameters as a whole (the CLI adds the file).
+    let mut params = op.default_params(Profile::Paper);
+    params["grid"]["no_such_field"] = serde_json::json!(1);
+    match op.run(&params, &case.inputs, "test") {
+        Err(Error::Param { name, reason }) => {
+            assert_eq!(name, "parameters");
+            assert!(reason.contains("no_such_field"), "{reason}");
+        }
+        other => panic!("{other:?}"),
+    }
 }
 
 // ---- Probability volume ----------------------------------------------------------

@@ -51,21 +51,7 @@ Example
 (1, 4, 72, 3, 8)
 """
 
-from ._liga_ref import (
-    Error,
-    __version__,
-    compare,
-    fixtures,
-    inputs,
-    ops,
-    params,
-    run,
-    tensors,
-    verify,
-)
-from . import testing, trace
-
-__all__ = [
+_NATIVE = (
     "Error",
     "__version__",
     "compare",
@@ -75,7 +61,40 @@ __all__ = [
     "params",
     "run",
     "tensors",
-    "testing",
-    "trace",
     "verify",
-]
+)
+
+try:
+    from ._liga_ref import (
+        Error,
+        __version__,
+        compare,
+        fixtures,
+        inputs,
+        ops,
+        params,
+        run,
+        tensors,
+        verify,
+    )
+except ImportError as _e:
+    # A source checkout without the compiled module (`pip install .` builds it):
+    # `liga_ref.trace` still records traces and checks them through the `liga-ref`
+    # binary (binary=... or LIGA_REF_BIN); everything else says what it needs.
+    _NATIVE_ERROR = _e
+else:
+    _NATIVE_ERROR = None
+    from . import testing
+from . import trace
+
+
+def __getattr__(name):
+    if _NATIVE_ERROR is not None and name in _NATIVE + ("testing",):
+        raise ImportError(
+            f"liga_ref.{name} needs the compiled module (`pip install .` or `maturin develop` "
+            f"from a clone builds it): {_NATIVE_ERROR}"
+        )
+    raise AttributeError(f"module 'liga_ref' has no attribute {name!r}")
+
+
+__all__ = list(_NATIVE) + ["testing", "trace"]

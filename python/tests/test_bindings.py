@@ -14,6 +14,7 @@ import pytest
 
 try:
     import liga_ref
+    from liga_ref import _liga_ref  # noqa: F401  (the package imports without it)
 except ImportError as e:  # pragma: no cover - depends on the environment
     if os.environ.get("LIGA_REF_REQUIRE_MODULE") == "1":
         raise

@@ -491,6 +491,38 @@ def test_extract_gives_one_node_as_the_check_feeds_it(trace_cli, measured, tmp_p
         tr.extract(path, "no-such-node", binary=trace_cli)
 
 
+def test_the_package_imports_without_the_compiled_module_and_traces_through_the_binary(trace_cli, measured, tmp_path, repo):
+    """A clone without the compiled module: `import liga_ref` works, `liga_ref.trace`
+    records and checks through the binary, and the in-process functions say what they
+    need (run in a fresh interpreter, with only python/ on the path)."""
+    import sys
+
+    try:
+        from liga_ref import _liga_ref  # noqa: F401
+        pytest.skip("the compiled module is installed")
+    except ImportError:
+        pass
+    rec, _ = measured[("upstream", "bev_merge_transposed", "f64")]
+    path = rec.save(tmp_path / "t.npz")
+    program = f"""
+import liga_ref
+from liga_ref.trace import check, extract
+report, text = check({str(path)!r}, binary={str(trace_cli)!r})
+assert report["first_divergent"] == "bev", report["first_divergent"]
+assert extract({str(path)!r}, "bev", binary={str(trace_cli)!r})["op"] == "bev"
+try:
+    liga_ref.run
+except ImportError as e:
+    assert "needs the compiled module" in str(e), e
+else:
+    raise AssertionError("liga_ref.run without the module")
+print("ok")
+"""
+    env = dict(os.environ, PYTHONPATH=str(repo / "python"))
+    done = subprocess.run([sys.executable, "-c", program], capture_output=True, text=True, env=env, cwd=tmp_path)
+    assert done.returncode == 0 and done.stdout.strip() == "ok", done.stderr
+
+
 def test_python_check_without_a_judge_says_what_it_needs(monkeypatch, tmp_path):
     try:
         from liga_ref import _liga_ref  # noqa: F401

@@ -300,12 +300,10 @@ BUGS: Dict[str, Tuple[str, str, Tuple[str, ...]]] = {
     "nms_threshold": ("nms-bev", "NMS: IoU threshold 0.5 instead of 0.25", PROFILES),
 }
 INFERENCE_BUGS = {"nms_threshold"}
-# Bugs that float32 cannot see, and why: the float32 model exempts what float32 may decide
-# either way, and an exact f64 tie is such a decision. `assign_no_forced` is the
-# target-assignment bug that float32 does see.
-FLOAT32_INVISIBLE = {
-    "assign_tie_flipped": "an exact tie in f64 is within float32 error: the model exempts the tied anchors' assignment",
-}
+# Bugs that float32 cannot see, and why (the float32 model exempts what float32 may decide
+# either way). None now: the tie of `assign_tie_flipped` is of dyadic boxes, whose
+# intersections and unions are exact in float32 too, so the model judges it strictly.
+FLOAT32_INVISIBLE: dict = {}
 
 
 def _implementation(precision, bug):

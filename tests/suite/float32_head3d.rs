@@ -500,9 +500,10 @@ fn a_float32_rounded_oracle_passes_every_target_assign_case() {
     rounded_oracle_passes_every_case("target_assign");
 }
 
-/// The golden cases that sit on a decision (`tie_forced`, `tie_argmax`,
-/// `threshold_equality`) carry exemptions; the others (random scenes, padding, boxes
-/// outside the grid, a forced anchor taking its own best box) carry none.
+/// The golden cases that sit on a decision float32 can flip (`threshold_equality`, and a
+/// tie of IoUs computed from different numbers) carry exemptions; the dyadic ties, exact
+/// in float32, and the others (random scenes, padding, boxes outside the grid, a forced
+/// anchor taking its own best box) carry none.
 #[test]
 fn target_assign_exempts_exactly_the_cases_at_a_decision() {
     let file = liga_ref::verify::read_suite(&committed())
@@ -515,15 +516,20 @@ fn target_assign_exempts_exactly_the_cases_at_a_decision() {
             .flags
             .iter()
             .any(|f| ["tie_forced", "tie_argmax", "threshold_equality"].contains(&f.as_str()));
+        // The `ties_*` cases are dyadic: every intersection and union is exact in float32
+        // too, so the tied IoUs have the same float32 bits and the tie rules are judged
+        // strictly (`exact_in_f32`). A threshold equality still depends on the rounded
+        // threshold, and `rotated_gt_upstream`'s tie is of different numbers.
+        let exact_in_f32 = case.name.starts_with("ties_");
         let exempt: usize = case.f32_unstable.values().map(Vec::len).sum();
         assert_eq!(
             exempt > 0,
-            at_decision,
+            at_decision && !exact_in_f32,
             "case {} ({}): {exempt}",
             case.id,
             case.name
         );
-        if at_decision {
+        if at_decision && !exact_in_f32 {
             assert!(case.f32_unstable.contains_key("labels"), "case {}", case.id);
         }
     }

@@ -105,7 +105,30 @@ fn exact_mul(a: f64, b: f64) -> Option<f64> {
 /// intersection, both areas and the union are exact f64 operations. This holds for the
 /// dyadic golden cases, not for random scenes.
 pub fn exact_in_f64(matching: Matching, a: &Box3d, g: &Box3d) -> bool {
+    exact_in(false, matching, a, g).is_some()
+}
+
+/// [`exact_in_f64`] for float32: the same exact operations, and besides every input,
+/// corner, offset, length, area and the union representable in float32 (so the float32
+/// operation, correctly rounded, gives the exact value too), a rotated-BEV heading
+/// exactly 0, and a nearest-BEV snap at least `1e-3` rad from its `π/4` switch (far
+/// beyond float32's error in reducing the heading). Dyadic scenes with small integers
+/// of quarter metres, as the planted-bug traces use, are exact in float32.
+pub fn exact_in_f32(matching: Matching, a: &Box3d, g: &Box3d) -> bool {
+    exact_in(true, matching, a, g).is_some()
+}
+
+/// The exact intersection and union of the pair when [`exact_in_f64`] (`in_f32`: false)
+/// or [`exact_in_f32`] (true) holds.
+fn exact_in(in_f32: bool, matching: Matching, a: &Box3d, g: &Box3d) -> Option<(f64, f64)> {
+    let fits = |v: f64| !in_f32 || (v as f32) as f64 == v;
+    let exact_add = |x: f64, y: f64| exact_add(x, y).filter(|&s| fits(s));
+    let exact_mul = |x: f64, y: f64| exact_mul(x, y).filter(|&p| fits(p));
+    let snap_margin = if in_f32 { 1e-3 } else { 1e-9 };
     let rect = |b: &Box3d| -> Option<[f64; 4]> {
+        if ![b.x, b.y, b.dx, b.dy].into_iter().all(fits) {
+            return None;
+        }
         let (d0, d1) = match matching {
             Matching::RotatedBev => {
                 if b.heading != 0.0 {
@@ -115,7 +138,7 @@ pub fn exact_in_f64(matching: Matching, a: &Box3d, g: &Box3d) -> bool {
             }
             Matching::NearestBev => {
                 let r = limit_period(b.heading, 0.5, core::f64::consts::PI).abs();
-                if (r - core::f64::consts::FRAC_PI_4).abs() <= 1e-9 {
+                if (r - core::f64::consts::FRAC_PI_4).abs() <= snap_margin {
                     return None;
                 }
                 if r < core::f64::consts::FRAC_PI_4 {
@@ -136,7 +159,7 @@ pub fn exact_in_f64(matching: Matching, a: &Box3d, g: &Box3d) -> bool {
             exact_add(b.y, h1)?,
         ])
     };
-    let check = || -> Option<()> {
+    let check = || -> Option<(f64, f64)> {
         let (ra, rg) = (rect(a)?, rect(g)?);
         // Offsets of every corner from either centre (clipping in a box's own frame).
         for (r, c) in [(&ra, g), (&rg, a)] {
@@ -153,10 +176,10 @@ pub fn exact_in_f64(matching: Matching, a: &Box3d, g: &Box3d) -> bool {
         let area_g = exact_mul(exact_add(rg[2], -rg[0])?, exact_add(rg[3], -rg[1])?)?;
         exact_mul(a.dx, a.dy)?;
         exact_mul(g.dx, g.dy)?;
-        exact_add(exact_add(area_a, area_g)?, -inter)?;
-        Some(())
+        let union = exact_add(exact_add(area_a, area_g)?, -inter)?;
+        Some((inter, union))
     };
-    check().is_some()
+    check()
 }
 
 /// The numbers upstream's `boxes_iou_normal` builds the nearest-BEV IoU of a pair from:
@@ -271,12 +294,26 @@ fn nearest_bev_error(arith: Arithmetic, a: &Box3d, g: &Box3d, iou: f64) -> f64 {
 /// The IoU of a pair and its error in the arithmetic `arith`: for the rotated BEV IoU the
 /// model of the rotated IoU ([`bev_iou_error_in`], `spec/iou3d.md`) with the boxes' input
 /// errors (`u |p_k|` when rounded, 0 in f64); for the nearest-BEV IoU
-/// `nearest_bev_error`. In f64 a pair whose IoU every straightforward evaluation computes
-/// exactly ([`exact_in_f64`]) has error 0.
-fn iou_and_error(arith: Arithmetic, p: &TargetAssignParams, a: &Box3d, g: &Box3d) -> (f64, f64) {
+/// `nearest_bev_error`. A pair whose intersection and union every straightforward
+/// evaluation computes exactly ([`exact_in_f64`], [`exact_in_f32`]) has error 0 in f64
+/// (the quotient is the oracle's own correctly rounded one) and `u · IoU` in float32 (one
+/// rounding of the quotient), and carries its exact `(intersection, union)` as a key:
+/// pairs with the same key get the same bits in either arithmetic, so a tie among them is
+/// stable.
+fn iou_and_error(
+    arith: Arithmetic,
+    p: &TargetAssignParams,
+    a: &Box3d,
+    g: &Box3d,
+) -> (f64, f64, Option<(u64, u64)>) {
     let iou = match_iou(p.matching, a, g);
-    if !arith.rounds_inputs && exact_in_f64(p.matching, a, g) {
-        return (iou, 0.0);
+    if let Some((inter, union)) = exact_in(arith.rounds_inputs, p.matching, a, g) {
+        let key = Some((inter.to_bits(), union.to_bits()));
+        return if arith.rounds_inputs {
+            (iou, arith.u * iou, key)
+        } else {
+            (iou, 0.0, key)
+        };
     }
     let err = match p.matching {
         Matching::RotatedBev => {
@@ -289,7 +326,7 @@ fn iou_and_error(arith: Arithmetic, p: &TargetAssignParams, a: &Box3d, g: &Box3d
         }
         Matching::NearestBev => nearest_bev_error(arith, a, g, iou),
     };
-    (iou, err)
+    (iou, err, None)
 }
 
 /// The float32 judgement of one case: `anchors` in flat order (`n_class` classes,
@@ -333,8 +370,10 @@ pub fn judge_in(
             }
             let class_anchors: Vec<usize> = (0..n_a).filter(|&a| class_of(a) == c).collect();
             // IoU and error of every pair near enough to overlap in float32.
-            // pairs[j] = (anchor, IoU, err)
+            // pairs[j] = (anchor, IoU, err); keys[(j, anchor)]: the exact pair's key.
             let mut pairs: Vec<Vec<(usize, f64, f64)>> = vec![Vec::new(); gts.len()];
+            let mut keys: std::collections::BTreeMap<(usize, usize), (u64, u64)> =
+                std::collections::BTreeMap::new();
             for (jj, g) in gts.iter().enumerate() {
                 let gr = bounding_rect(&g.bbox);
                 for &a in &class_anchors {
@@ -346,8 +385,11 @@ pub fn judge_in(
                     {
                         continue;
                     }
-                    let (iou, err) = iou_and_error(arith, p, &anchors[a], &g.bbox);
+                    let (iou, err, key) = iou_and_error(arith, p, &anchors[a], &g.bbox);
                     pairs[jj].push((a, iou, err));
+                    if let Some(key) = key {
+                        keys.insert((jj, a), key);
+                    }
                 }
             }
             // Per anchor: its pairs' (j, IoU, err).
@@ -385,7 +427,14 @@ pub fn judge_in(
                         nearest_operands(&anchors[w[0]], &gts[jj].bbox)
                             == nearest_operands(&anchors[w[1]], &gts[jj].bbox)
                     });
+                // So is a tie of exact pairs with one exact intersection and union (the
+                // same bits in float32 too).
+                let near_keys: Vec<Option<&(u64, u64)>> =
+                    near.iter().map(|&a| keys.get(&(jj, a))).collect();
+                let same_key = near_keys.iter().all(|k| k.is_some())
+                    && near_keys.windows(2).all(|w| w[0] == w[1]);
                 let exact_tie = same_operands
+                    || same_key
                     || list
                         .iter()
                         .filter(|v| near.contains(&v.0))
@@ -419,7 +468,13 @@ pub fn judge_in(
                 let at_unmatched = !stably && e_ut > 0.0 && (m - unmatched).abs() <= SAFETY * e_ut;
                 let label = out.labels[[b, a]];
                 let may_be_positive = label > 0.0 || forced_unstable || at_matched;
-                let argmax_tie = near.len() >= 2 && e_m > 0.0;
+                // Boxes tied for the best with one exact intersection and union give
+                // the same bits in either arithmetic: the first-index rule is reproduced.
+                let near_keys: Vec<Option<&(u64, u64)>> =
+                    near.iter().map(|v| keys.get(&(v.0, a))).collect();
+                let same_key = near_keys.iter().all(|k| k.is_some())
+                    && near_keys.windows(2).all(|w| w[0] == w[1]);
+                let argmax_tie = near.len() >= 2 && e_m > 0.0 && !same_key;
                 let flat = b * n_a + a;
                 if forced_unstable {
                     j.unstable("forced", flat);

@@ -1218,14 +1218,14 @@ pub fn render_error_analysis(name: &str, a: &ErrorAnalysis) -> String {
     out
 }
 
-/// The table `liga-ref compare --precision f32` prints: the allowance at the worst
-/// element and the exempt count per tensor.
+/// The table `liga-ref compare --precision f32` prints: per tensor the elements out of
+/// their allowance and the exempt ones, and the allowance at the worst element.
 fn render_compare_f32(report: &CompareReport, f32: &Float32Judged) -> String {
     let mut out = String::new();
     let _ = writeln!(
         out,
-        "{:<18} {:<24} {:>12} {:>12} {:>6} {:>8}  worst element (allowed)",
-        "tensor", "shape", "max |err|", "max rel err", "pass", "exempt"
+        "{:<18} {:<24} {:>12} {:>12} {:>6} {:>8} {:>8}  worst element (allowed)",
+        "tensor", "shape", "max |err|", "max rel err", "pass", "failed", "exempt"
     );
     for row in &report.rows {
         let cmp = &row.comparison;
@@ -1239,12 +1239,13 @@ fn render_compare_f32(report: &CompareReport, f32: &Float32Judged) -> String {
         };
         let _ = writeln!(
             out,
-            "{:<18} {:<24} {:>12.3e} {:>12.3e} {:>6} {:>8}  {}",
+            "{:<18} {:<24} {:>12.3e} {:>12.3e} {:>6} {:>8} {:>8}  {}",
             cmp.name,
             format!("{:?}", row.shape),
             cmp.max_abs,
             cmp.max_rel,
             if cmp.passed { "yes" } else { "NO" },
+            cmp.failed_elements,
             row.exempt.len(),
             worst
         );

@@ -337,6 +337,16 @@ fn compare_in_float32_mode_judges_by_the_model() {
     let o = run(args(&bad));
     assert_eq!(o.status.code(), Some(1), "{}", text(&o));
     assert!(text(&o).contains("volume"), "{}", text(&o));
+    // The table counts, per tensor, the elements out of their allowance (issue 20).
+    let t = text(&o);
+    let header = t.lines().next().unwrap();
+    let columns: Vec<&str> = header.split_whitespace().collect();
+    assert!(columns.contains(&"failed") && columns.contains(&"exempt"), "{header}");
+    let row = t.lines().find(|l| l.starts_with("volume ")).unwrap();
+    let cells: Vec<&str> = row.split_whitespace().collect();
+    let pass_at = cells.iter().position(|c| *c == "NO").unwrap();
+    let failed: usize = cells[pass_at + 1].parse().unwrap();
+    assert!(failed > 0, "{row}");
     // --atol with --precision f32 is a usage error.
     let mut both = args(&good);
     both.extend(["--atol".to_string(), "1".to_string()]);

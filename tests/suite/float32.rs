@@ -341,7 +341,10 @@ fn compare_in_float32_mode_judges_by_the_model() {
     let t = text(&o);
     let header = t.lines().next().unwrap();
     let columns: Vec<&str> = header.split_whitespace().collect();
-    assert!(columns.contains(&"failed") && columns.contains(&"exempt"), "{header}");
+    assert!(
+        columns.contains(&"failed") && columns.contains(&"exempt"),
+        "{header}"
+    );
     let row = t.lines().find(|l| l.starts_with("volume ")).unwrap();
     let cells: Vec<&str> = row.split_whitespace().collect();
     let pass_at = cells.iter().position(|c| *c == "NO").unwrap();

@@ -94,22 +94,50 @@ fn heat_svg(path: &Path, rows: usize, cols: usize, v: &[f64]) -> Result<(usize, 
     Ok((pr, pc))
 }
 
-/// A profile as a line of `log10(ratio)` (clamped to [-3, 6]) against the index, with
-/// the allowance (ratio 1) as a horizontal line.
+/// A profile as a line of `log10(ratio)` (clamped to [-3, 6]) against the index, in a
+/// frame with a grey line at every power of ten, the allowance (ratio 1) as a red line,
+/// a tick under every index (every tenth past 60 indices), and the points clamped at the
+/// top (a ratio above 10⁶, or not finite) marked by dark red squares.
 fn profile_svg(path: &Path, p: &[f64]) -> Result<()> {
-    let (w, h) = (480i32, 160i32);
+    let (w, h) = (480i32, 170i32);
+    let (left, right, top, bottom) = (8i32, w - 8, 8i32, h - 18);
     let root = SVGBackend::new(path, (w as u32, h as u32)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| draw_err(e, path))?;
     let (lo, hi) = (-3.0f64, 6.0f64);
+    let clamped = |r: f64| !r.is_finite() || (r > 0.0 && r.log10() > hi);
+    let y_of_log = |l: f64| bottom - ((l - lo) / (hi - lo) * (bottom - top) as f64) as i32;
     let y_of = |r: f64| {
         let l = if r > 0.0 { r.log10() } else { lo };
-        let l = if l.is_finite() { l.clamp(lo, hi) } else { hi };
-        (h - 8) - ((l - lo) / (hi - lo) * (h - 16) as f64) as i32
+        y_of_log(if l.is_finite() { l.clamp(lo, hi) } else { hi })
     };
     let n = p.len().max(1);
-    let x_of = |i: usize| 8 + ((i as f64 + 0.5) / n as f64 * (w - 16) as f64) as i32;
+    let x_of = |i: usize| left + ((i as f64 + 0.5) / n as f64 * (right - left) as f64) as i32;
+    let grey = RGBColor(225, 225, 225);
+    for decade in (lo as i32)..=(hi as i32) {
+        let y = y_of_log(decade as f64);
+        root.draw(&PathElement::new(
+            vec![(left, y), (right, y)],
+            grey.stroke_width(1),
+        ))
+        .map_err(|e| draw_err(e, path))?;
+    }
+    root.draw(&Rectangle::new(
+        [(left, top), (right, bottom)],
+        BLACK.stroke_width(1),
+    ))
+    .map_err(|e| draw_err(e, path))?;
+    let step = if n <= 60 { 1 } else { 10 };
+    for i in (0..n).step_by(step) {
+        let long = i % (5 * step) == 0;
+        let x = x_of(i);
+        root.draw(&PathElement::new(
+            vec![(x, bottom), (x, bottom + if long { 8 } else { 4 })],
+            BLACK.stroke_width(1),
+        ))
+        .map_err(|e| draw_err(e, path))?;
+    }
     root.draw(&PathElement::new(
-        vec![(8, y_of(1.0)), (w - 8, y_of(1.0))],
+        vec![(left, y_of(1.0)), (right, y_of(1.0))],
         RED.stroke_width(1),
     ))
     .map_err(|e| draw_err(e, path))?;
@@ -123,8 +151,18 @@ fn profile_svg(path: &Path, p: &[f64]) -> Result<()> {
         root.draw(&Circle::new((x, y), 3, BLUE.filled()))
             .map_err(|e| draw_err(e, path))?;
     } else {
-        root.draw(&PathElement::new(points, BLUE.stroke_width(2)))
+        root.draw(&PathElement::new(points.clone(), BLUE.stroke_width(2)))
             .map_err(|e| draw_err(e, path))?;
+    }
+    for (i, &r) in p.iter().enumerate() {
+        if clamped(r) {
+            let (x, y) = points[i];
+            root.draw(&Rectangle::new(
+                [(x - 3, y - 3), (x + 3, y + 3)],
+                RGBColor(120, 0, 0).filled(),
+            ))
+            .map_err(|e| draw_err(e, path))?;
+        }
     }
     root.present().map_err(|e| draw_err(e, path))?;
     Ok(())
@@ -165,8 +203,12 @@ fn tensor_section(out: &mut String, dir: &Path, node: &str, t: &TensorVerdict) -
                 profile_svg(&dir.join(&file), p)?;
                 let _ = writeln!(
                     out,
-                    "<p>Axis {k} (size {}): max |err| / allowed over the other axes against the index; log scale 10<sup>-3</sup> to 10<sup>6</sup>, the red line is the allowance.</p><img src=\"{file}\" alt=\"axis {k} profile\">",
-                    p.len()
+                    "<p>Axis {k} (size {}): max |err| / allowed over the other axes against the index 0 to {} (a tick per index{}, a long one every {}); log scale 10<sup>-3</sup> to 10<sup>6</sup> with a grey line per power of ten; the red line is the allowance; dark red squares are values clamped at the top (above 10<sup>6</sup> or not finite: {} of them).</p><img src=\"{file}\" alt=\"axis {k} profile\">",
+                    p.len(),
+                    p.len().saturating_sub(1),
+                    if p.len() <= 60 { "" } else { " tenth" },
+                    if p.len() <= 60 { 5 } else { 50 },
+                    p.iter().filter(|&&r| !r.is_finite() || (r > 0.0 && r.log10() > 6.0)).count()
                 );
             }
         }

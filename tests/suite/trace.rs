@@ -317,7 +317,14 @@ fn a_planted_error_is_localised_to_its_op_and_axis() {
         assert!(html.contains(file), "{file} not shown");
         let svg = std::fs::read_to_string(dir.join(file)).unwrap();
         assert!(svg.contains("<svg") && svg.contains("</svg>"), "{file}");
+        if file.contains("_axis") {
+            // A frame, a grey line per power of ten (10^-3 to 10^6), the allowance in red.
+            assert!(svg.matches("stroke=\"#E1E1E1\"").count() == 10, "{file}");
+            assert!(svg.contains("stroke=\"#FF0000\""), "{file}");
+            assert!(svg.contains("fill=\"none\" stroke=\"#000000\""), "{file}");
+        }
     }
+    assert!(html.contains("a grey line per power of ten"));
     // The same in float32 mode: a 1e-3 error is far beyond the float32 allowance, and
     // no other node is flagged.
     let r = check(&bad, Precision::F32, false);

@@ -477,7 +477,15 @@ pub fn open_trace(path: &Path) -> Result<Trace> {
         let (shape, dtype) = headers.get(name.as_str()).cloned().ok_or_else(|| {
             Error::format(path, format!("member `{name}`: not found in the archive"))
         })?;
-        if node.is_batched_tensor(tensor) && !shape.is_empty() {
+        // A member of the wrong rank is left to its node's own shape check (a per-node
+        // verdict naming the tensor and its layout), not read as a batch size.
+        let rank_fits = node
+            .op
+            .tensors()
+            .iter()
+            .find(|d| d.name == tensor)
+            .is_some_and(|d| d.layout_axes().accepts_rank(shape.len()));
+        if node.is_batched_tensor(tensor) && !shape.is_empty() && rank_fits {
             let n = shape[0];
             match &batch {
                 None => batch = Some((n, name.clone())),

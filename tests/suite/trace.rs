@@ -512,6 +512,11 @@ fn bad_inputs_are_per_node_verdicts_never_passes() {
         "voxel-resample/projection".into(),
         ArrayD::zeros(IxDyn(&[1, 3, 3])),
     );
+    // A batched tensor without its batch axis: the node's own shape check, not a batch
+    // size mismatch read off its first axis.
+    let gt = t["depth-loss/depth_gt"].clone();
+    let dropped = gt.index_axis(ndarray::Axis(0), 0).to_owned();
+    t.insert("depth-loss/depth_gt".into(), dropped);
     // Unparsable parameters.
     header
         .params
@@ -527,6 +532,10 @@ fn bad_inputs_are_per_node_verdicts_never_passes() {
     }
     match status(&r, "voxel-resample") {
         Status::BadInput(m) => assert!(m.contains("projection"), "{m}"),
+        s => panic!("{s:?}"),
+    }
+    match status(&r, "depth-loss") {
+        Status::BadInput(m) => assert!(m.contains("depth_gt") && m.contains("(N, H, W)"), "{m}"),
         s => panic!("{s:?}"),
     }
     match status(&r, "bev") {

@@ -276,7 +276,7 @@ def failing_tensors(compare_text):
     """[(tensor, worst element)] of the rows `compare` marks NO."""
     rows = []
     for line in compare_text.splitlines():
-        m = re.match(r"^(\S+)\s+\[[^\]]*\]\s+\S+\s+\S+\s+NO\s+(?:\d+\s+)?(.*)$", line)
+        m = re.match(r"^(\S+)\s+\[[^\]]*\]\s+\S+\s+\S+\s+NO\s+(?:\d+\s+){0,2}(.*)$", line)
         if not m:
             continue
         rest = m.group(2)

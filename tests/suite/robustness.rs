@@ -263,9 +263,8 @@ fn numeric_leaves(v: &serde_json::Value, prefix: &mut Vec<String>, out: &mut Vec
     }
 }
 
-/// Sets the leaf at `path` to `x`: as a JSON integer when the leaf holds an integer and
-/// `x` is one (a count set to 0 or −1 is probed as a count), else as a float.
-fn set_leaf(v: &mut serde_json::Value, path: &[String], x: f64) {
+/// The value at `path` (object keys and array indices).
+fn leaf_mut<'a>(v: &'a mut serde_json::Value, path: &[String]) -> &'a mut serde_json::Value {
     let mut cur = v;
     for k in path {
         cur = match cur {
@@ -273,6 +272,34 @@ fn set_leaf(v: &mut serde_json::Value, path: &[String], x: f64) {
             other => other.get_mut(k).expect("path exists"),
         };
     }
+    cur
+}
+
+/// Every op in both profiles with its parameters, its smallest golden case's inputs
+/// and the paths of its numeric parameter leaves: what the parameter probes walk.
+fn probe_sites() -> Vec<(
+    &'static dyn registry::Op,
+    Profile,
+    serde_json::Value,
+    TensorMap,
+    Vec<Vec<String>>,
+)> {
+    let mut sites = Vec::new();
+    for op in registry::all() {
+        for profile in Profile::ALL {
+            let (params, inputs) = small_inputs_for(op, profile);
+            let mut paths = Vec::new();
+            numeric_leaves(&params, &mut Vec::new(), &mut paths);
+            sites.push((op, profile, params, inputs, paths));
+        }
+    }
+    sites
+}
+
+/// Sets the leaf at `path` to `x`: as a JSON integer when the leaf holds an integer and
+/// `x` is one (a count set to 0 or −1 is probed as a count), else as a float.
+fn set_leaf(v: &mut serde_json::Value, path: &[String], x: f64) {
+    let cur = leaf_mut(v, path);
     let integer_leaf = cur.as_i64().is_some() || cur.as_u64().is_some();
     *cur = if integer_leaf && (x == 0.0 || x == -1.0) {
         serde_json::Value::from(x as i64)
@@ -291,38 +318,33 @@ fn parameter_probe_never_yields_non_finite_results() {
     let mut runs = 0;
     let mut refused = 0;
     let mut failures = Vec::new();
-    for op in registry::all() {
-        for profile in Profile::ALL {
-            let (params, inputs) = small_inputs_for(op, profile);
-            let mut paths = Vec::new();
-            numeric_leaves(&params, &mut Vec::new(), &mut paths);
-            for path in &paths {
-                for v in [1e308, -1e308, -1.0, 0.0, 1e-300] {
-                    let mut p = params.clone();
-                    set_leaf(&mut p, path, v);
-                    let what = format!("{} ({profile}) {} = {v:e}", op.name(), path.join("."));
-                    let r = catch_unwind(AssertUnwindSafe(|| {
-                        registry::run_checked_owned(op, &p, &inputs, &what)
-                    }));
-                    runs += 1;
-                    let leaf = path
-                        .iter()
-                        .rev()
-                        .find(|k| k.parse::<usize>().is_err())
-                        .unwrap();
-                    match r {
-                        Err(_) => failures.push(format!("{what}: panicked")),
-                        Ok(Ok(_)) => {}
-                        Ok(Err(liga_ref::Error::Param { name, reason })) => {
-                            refused += 1;
-                            if !name.contains(leaf.as_str()) && !reason.contains(leaf.as_str()) {
-                                failures.push(format!(
-                                    "{what}: refused without naming `{leaf}`: `{name}`: {reason}"
-                                ));
-                            }
+    for (op, profile, params, inputs, paths) in probe_sites() {
+        for path in &paths {
+            for v in [1e308, -1e308, -1.0, 0.0, 1e-300] {
+                let mut p = params.clone();
+                set_leaf(&mut p, path, v);
+                let what = format!("{} ({profile}) {} = {v:e}", op.name(), path.join("."));
+                let r = catch_unwind(AssertUnwindSafe(|| {
+                    registry::run_checked_owned(op, &p, &inputs, &what)
+                }));
+                runs += 1;
+                let leaf = path
+                    .iter()
+                    .rev()
+                    .find(|k| k.parse::<usize>().is_err())
+                    .unwrap();
+                match r {
+                    Err(_) => failures.push(format!("{what}: panicked")),
+                    Ok(Ok(_)) => {}
+                    Ok(Err(liga_ref::Error::Param { name, reason })) => {
+                        refused += 1;
+                        if !name.contains(leaf.as_str()) && !reason.contains(leaf.as_str()) {
+                            failures.push(format!(
+                                "{what}: refused without naming `{leaf}`: `{name}`: {reason}"
+                            ));
                         }
-                        Ok(Err(e)) => failures.push(format!("{what}: not a parameter error: {e}")),
                     }
+                    Ok(Err(e)) => failures.push(format!("{what}: not a parameter error: {e}")),
                 }
             }
         }
@@ -362,42 +384,23 @@ fn path_display(path: &[String]) -> String {
 fn an_integer_parameter_written_as_a_float_is_named_by_its_path() {
     let mut runs = 0;
     let mut failures = Vec::new();
-    for op in registry::all() {
-        for profile in Profile::ALL {
-            let (params, inputs) = small_inputs_for(op, profile);
-            let mut paths = Vec::new();
-            numeric_leaves(&params, &mut Vec::new(), &mut paths);
-            for path in &paths {
-                let mut leaf = &params;
-                for k in path {
-                    leaf = match leaf {
-                        serde_json::Value::Array(items) => &items[k.parse::<usize>().unwrap()],
-                        other => &other[k.as_str()],
-                    };
-                }
-                if leaf.as_u64().is_none() && leaf.as_i64().is_none() {
-                    continue;
-                }
-                let want = path_display(path);
-                for x in [2.5, 0.0] {
-                    let mut p = params.clone();
-                    let mut cur = &mut p;
-                    for k in path {
-                        cur = match cur {
-                            serde_json::Value::Array(items) => {
-                                &mut items[k.parse::<usize>().unwrap()]
-                            }
-                            other => other.get_mut(k).expect("path exists"),
-                        };
-                    }
-                    *cur = serde_json::Value::Number(serde_json::Number::from_f64(x).unwrap());
-                    runs += 1;
-                    let what = format!("{} ({profile}) {want} = {x:?}", op.name());
-                    match registry::run_checked_owned(op, &p, &inputs, &what) {
-                        Err(liga_ref::Error::Param { name, .. }) if name == want => {}
-                        Err(e) => failures.push(format!("{what}: {e}")),
-                        Ok(_) => failures.push(format!("{what}: accepted")),
-                    }
+    for (op, profile, params, inputs, paths) in probe_sites() {
+        for path in &paths {
+            let leaf = leaf_mut(&mut params.clone(), path).clone();
+            if leaf.as_u64().is_none() && leaf.as_i64().is_none() {
+                continue;
+            }
+            let want = path_display(path);
+            for x in [2.5, 0.0] {
+                let mut p = params.clone();
+                *leaf_mut(&mut p, path) =
+                    serde_json::Value::Number(serde_json::Number::from_f64(x).unwrap());
+                runs += 1;
+                let what = format!("{} ({profile}) {want} = {x:?}", op.name());
+                match registry::run_checked_owned(op, &p, &inputs, &what) {
+                    Err(liga_ref::Error::Param { name, .. }) if name == want => {}
+                    Err(e) => failures.push(format!("{what}: {e}")),
+                    Ok(_) => failures.push(format!("{what}: accepted")),
                 }
             }
         }

@@ -59,6 +59,16 @@ pub enum Error {
         reason: String,
     },
 
+    /// A tensor holds a value the op does not accept (a class id, a label, an anchor box,
+    /// a focal length), at the index its name gives.
+    #[error("invalid value in `{tensor}`: {reason}")]
+    Value {
+        /// The tensor and index, e.g. `labels[0, 3]`.
+        tensor: String,
+        /// What is wrong.
+        reason: String,
+    },
+
     /// A required tensor is absent from an input or candidate file.
     #[error("missing tensor `{name}` in {file}")]
     MissingTensor {
@@ -115,6 +125,14 @@ impl Error {
     pub fn param(name: impl Into<String>, reason: impl Into<String>) -> Self {
         Error::Param {
             name: name.into(),
+            reason: reason.into(),
+        }
+    }
+
+    /// An [`Error::Value`]: `tensor` names the tensor and index.
+    pub fn value(tensor: impl Into<String>, reason: impl Into<String>) -> Self {
+        Error::Value {
+            tensor: tensor.into(),
             reason: reason.into(),
         }
     }

@@ -223,7 +223,7 @@ pub fn forward(
     let mut num_boxes = 0usize;
     for ((n, v, u), &b) in box_id.indexed_iter() {
         if !(b.is_finite() && b >= 0.0 && b.fract() == 0.0 && b <= MAX_BOX_ID as f64) {
-            return Err(Error::param(
+            return Err(Error::value(
                 format!("box_id[{n}, {v}, {u}]"),
                 format!("must be an integer in [0, {MAX_BOX_ID}], got {b}"),
             ));

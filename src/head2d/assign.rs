@@ -164,7 +164,7 @@ pub fn validate_anchors(anchors: &[Box2d], num_level: &[usize]) -> Result<()> {
     }
     for (l, &n) in num_level.iter().enumerate() {
         if n == 0 {
-            return Err(Error::param(
+            return Err(Error::value(
                 format!("num_level_anchors[{l}]"),
                 "a level with no anchors",
             ));
@@ -179,7 +179,7 @@ pub fn validate_anchors(anchors: &[Box2d], num_level: &[usize]) -> Result<()> {
     }
     for (a, b) in anchors.iter().enumerate() {
         if !(b[2] > b[0] && b[3] > b[1]) {
-            return Err(Error::param(
+            return Err(Error::value(
                 format!("anchors[{a}]"),
                 format!("anchor must have x2 > x1 and y2 > y1, got {b:?}"),
             ));
@@ -248,7 +248,7 @@ pub fn assign(
     }
     for (j, &c) in gt_labels.iter().enumerate() {
         if c >= p.num_classes {
-            return Err(Error::param(
+            return Err(Error::value(
                 format!("gt_labels[{j}]"),
                 format!("class {c} is outside 0..{}", p.num_classes),
             ));

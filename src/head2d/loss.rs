@@ -375,7 +375,7 @@ pub fn centerness_target(anchor: &Box2d, t: &Box2d, a: usize) -> Result<f64> {
     let c = centre(anchor);
     let (l, tp, r, b) = (c[0] - t[0], c[1] - t[1], t[2] - c[0], t[3] - c[1]);
     if !(l > 0.0 && tp > 0.0 && r > 0.0 && b > 0.0) {
-        return Err(Error::param(
+        return Err(Error::value(
             format!("anchors[{a}]"),
             format!("positive anchor's centre {c:?} is not inside its target box {t:?}"),
         ));
@@ -427,7 +427,7 @@ fn validate(p: &Loss2dParams, x: &Loss2dInputs) -> Result<()> {
     }
     for (a, b) in x.anchors.iter().enumerate() {
         if !(b[2] > b[0] && b[3] > b[1]) {
-            return Err(Error::param(
+            return Err(Error::value(
                 format!("anchors[{a}]"),
                 format!("anchor must have x2 > x1 and y2 > y1, got {b:?}"),
             ));
@@ -446,7 +446,7 @@ fn validate(p: &Loss2dParams, x: &Loss2dInputs) -> Result<()> {
             (true, Some(j)) if j < x.gt_boxes.len() => {}
             (false, None) if x.labels[a] == k => {}
             _ => {
-                return Err(Error::param(
+                return Err(Error::value(
                     format!("labels[{a}] / assigned_gt[{a}]"),
                     format!(
                         "label {} with assigned ground truth {:?}: a positive needs a label < {k} and a box index < {}, background needs label {k} and −1",
@@ -500,7 +500,7 @@ fn forward_impl(p: &Loss2dParams, x: &Loss2dInputs, with_cls: bool) -> Result<Lo
         let (b, _, _) = decode(p, &x.anchors[a], d);
         let (g, _) = giou_and_gradient(&b, &t, p.giou_eps);
         if !g.is_finite() {
-            return Err(Error::param(
+            return Err(Error::value(
                 format!("box_deltas[{a}]"),
                 format!("the decoded box {b:?} gives a non-finite GIoU"),
             ));

@@ -412,7 +412,7 @@ fn check(params: &DetLossParams, x: &DetLossInputs) -> Result<Checked> {
         for a in 0..n_a {
             let l = x.labels[[b, a]];
             if l.fract() != 0.0 || l < -1.0 || l > n_k as f64 {
-                return Err(Error::param(
+                return Err(Error::value(
                     format!("labels[{b}, {a}]"),
                     format!("must be an integer in -1..={n_k}, got {l}"),
                 ));

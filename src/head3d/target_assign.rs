@@ -182,7 +182,7 @@ pub fn gt_from_tensors(
             }
             if k == 0.0 {
                 if a.iter().any(|&v| v != 0.0) {
-                    return Err(Error::param(
+                    return Err(Error::value(
                         format!("gt_classes[{b}, {m}]"),
                         "class 0 marks a padding row, but gt_boxes[b, m] is not all zeros",
                     ));
@@ -190,7 +190,7 @@ pub fn gt_from_tensors(
                 continue;
             }
             if k.fract() != 0.0 || k < 1.0 || k > n_class as f64 {
-                return Err(Error::param(
+                return Err(Error::value(
                     format!("gt_classes[{b}, {m}]"),
                     format!("class id must be an integer in 1..={n_class} (0 = padding), got {k}"),
                 ));

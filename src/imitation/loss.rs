@@ -360,7 +360,7 @@ fn prepare<'a>(x: &PairInputs<'a>, params: &ImitationParams) -> Result<Prepared<
             ensure_shape("scale", &s, &[lay.c_out], "(C_out)")?;
             for (c, &v) in s.iter().enumerate() {
                 if !(v.is_finite() && v > 0.0) {
-                    return Err(Error::param(
+                    return Err(Error::value(
                         format!("scale[{c}]"),
                         format!("must be finite and > 0, got {v}"),
                     ));

@@ -242,7 +242,7 @@ fn check_inputs(
     ensure_finite("feat_right", feat_right)?;
     for (i, &fl) in focal_baseline.iter().enumerate() {
         if !(fl.is_finite() && fl > 0.0) {
-            return Err(Error::param(
+            return Err(Error::value(
                 format!("focal_baseline[{i}]"),
                 format!("f·L must be finite and > 0 (image pixels), got {fl}"),
             ));

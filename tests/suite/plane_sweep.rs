@@ -536,7 +536,7 @@ mod errors {
         for bad in [0.0, -1.0, f64::NAN, f64::INFINITY] {
             let fl = Array1::from_vec(vec![bad]);
             assert!(
-                matches!(forward(l.view(), r.view(), fl.view(), &p), Err(Error::Param { name, .. }) if name == "focal_baseline[0]")
+                matches!(forward(l.view(), r.view(), fl.view(), &p), Err(Error::Value { tensor, .. }) if tensor == "focal_baseline[0]")
             );
         }
         let fl = Array1::from_vec(vec![1.0, 2.0]);

@@ -2,7 +2,7 @@
 //! oracle on `.npz` tensors, evaluate KITTI detections (`eval`). Exit status: 0 success, 1 a candidate failed (or the
 //! fixtures drifted), 2 bad input or usage, 3 an internal error (a bug: please report).
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand, ValueEnum};
@@ -389,13 +389,7 @@ fn run_command(cli: Cli) -> liga_ref::Result<Verdict> {
                 ))?;
             } else {
                 fixtures::write_suite(&out, &rendered)?;
-                let tmp = out.join(format!(
-                    ".{}.tmp-{}",
-                    liga_ref::trace::generate::TOY_FIXTURE,
-                    std::process::id()
-                ));
-                std::fs::write(&tmp, &trace_bytes).map_err(|e| Error::io(&tmp, e))?;
-                std::fs::rename(&tmp, &trace_path).map_err(|e| Error::io(&trace_path, e))?;
+                write_atomically(&trace_path, &trace_bytes)?;
                 let cases: usize = suite.iter().map(|f| f.number_of_cases).sum();
                 emit_line(&format!(
                     "wrote {} files ({} cases, and the toy trace) to {}",
@@ -671,9 +665,7 @@ fn run_trace(command: TraceCommand) -> liga_ref::Result<Verdict> {
                 liga_ref::npz::write_npz(&recorded, &node.recorded)?;
                 let text = serde_json::to_string_pretty(&node.params)
                     .map_err(|e| Error::param("params", e.to_string()))?;
-                let tmp = dir.join(".params.json.tmp");
-                std::fs::write(&tmp, text + "\n").map_err(|e| Error::io(&tmp, e))?;
-                std::fs::rename(&tmp, &params).map_err(|e| Error::io(&params, e))?;
+                write_atomically(&params, (text + "\n").as_bytes())?;
                 let mut line = format!(
                     "{name}: liga-ref compare {} --inputs {} --params {} --candidate {}",
                     node.op,
@@ -827,6 +819,17 @@ fn emit(text: &str) -> liga_ref::Result<()> {
     out.write_all(text.as_bytes())
         .and_then(|()| out.flush())
         .map_err(|e| Error::io(STDOUT, e))
+}
+
+/// Writes `bytes` to a temporary file beside `path`, then renames it into place, so that
+/// `path` is never left half-written.
+fn write_atomically(path: &Path, bytes: &[u8]) -> liga_ref::Result<()> {
+    let name = path
+        .file_name()
+        .map_or("out".into(), |n| n.to_string_lossy());
+    let tmp = path.with_file_name(format!(".{name}.tmp-{}", std::process::id()));
+    std::fs::write(&tmp, bytes).map_err(|e| Error::io(&tmp, e))?;
+    std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
 }
 
 /// [`emit`] of `text` and a newline.

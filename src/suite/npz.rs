@@ -47,14 +47,14 @@ pub const MAX_EXACT_INTEGER: u64 = 1 << 53;
 
 /// The element type an array had in the file.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-enum StoredAs {
+pub(crate) enum StoredAs {
     Float,
     Integer,
     Bool,
 }
 
 /// Opens an `.npz` archive (reads its directory only).
-fn open_npz(path: &Path) -> Result<NpzReader<BufReader<File>>> {
+pub(crate) fn open_npz(path: &Path) -> Result<NpzReader<BufReader<File>>> {
     let file = File::open(path)
         .map(BufReader::new)
         .map_err(|e| Error::io(path, e))?;
@@ -156,9 +156,30 @@ fn read_stored(path: &Path) -> Result<Vec<(String, ArrayD<f64>, StoredAs)>> {
     Ok(arrays)
 }
 
+/// The NumPy name of an `.npy` type descriptor (as `py_literal` prints it, quotes
+/// included or not) that [`read_one`] reads, either byte order; `None` for any other.
+pub(crate) fn dtype_of_descr(descr: &str) -> Option<&'static str> {
+    let d = descr.trim_matches('\'');
+    let d = d.strip_prefix(['<', '>', '|', '=']).unwrap_or(d);
+    Some(match d {
+        "f8" => "float64",
+        "f4" => "float32",
+        "i8" => "int64",
+        "u8" => "uint64",
+        "i4" => "int32",
+        "u4" => "uint32",
+        "i2" => "int16",
+        "u2" => "uint16",
+        "i1" => "int8",
+        "u1" => "uint8",
+        "b1" => "bool",
+        _ => return None,
+    })
+}
+
 /// Reads one array as f64, trying float64 first (the common case, read without a
 /// conversion), then float32, the integer widths and bool.
-fn read_one(
+pub(crate) fn read_one(
     reader: &mut NpzReader<BufReader<File>>,
     name: &str,
     path: &Path,

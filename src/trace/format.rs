@@ -11,11 +11,12 @@ use std::fs::File;
 use std::io::{BufReader, BufWriter, Write};
 use std::path::{Path, PathBuf};
 
-use ndarray::{Array1, ArrayD, IxDyn, OwnedRepr};
+use ndarray::{Array1, ArrayD};
 use ndarray_npy::npy::header::Header as NpyHeader;
-use ndarray_npy::{NpzReader, NpzWriter, ReadNpzError};
+use ndarray_npy::NpzWriter;
 use serde_json::Value;
 
+use crate::npz::{dtype_of_descr, open_npz, read_one};
 use crate::profile::Profile;
 use crate::registry::Role;
 use crate::tensor::TensorMap;
@@ -109,10 +110,10 @@ impl Trace {
         if wanted.is_empty() {
             return Ok(());
         }
-        let source = path.display().to_string();
-        let mut reader = open_npz(path)?;
+        let path = path.clone();
+        let mut reader = open_npz(&path)?;
         for name in wanted {
-            let (array, _) = read_member(&mut reader, name, &source)?;
+            let (array, _) = read_one(&mut reader, name, &path)?;
             let array = if array.is_standard_layout() {
                 array
             } else {
@@ -252,84 +253,6 @@ pub fn parse_header(text: &str, source: &str) -> Result<Header> {
     })
 }
 
-/// Reads one array of any supported dtype, widened exactly to f64.
-fn read_member(
-    reader: &mut NpzReader<BufReader<File>>,
-    name: &str,
-    source: &str,
-) -> Result<(ArrayD<f64>, &'static str)> {
-    fn wrong(e: &ReadNpzError) -> bool {
-        matches!(
-            e,
-            ReadNpzError::Npy(ndarray_npy::ReadNpyError::WrongDescriptor(_))
-        )
-    }
-    let fail = |e: ReadNpzError| Error::format(source, format!("member `{name}`: {e}"));
-    match reader.by_name::<OwnedRepr<f64>, IxDyn>(name) {
-        Ok(a) => return Ok((a, "float64")),
-        Err(e) if !wrong(&e) => return Err(fail(e)),
-        Err(_) => {}
-    }
-    match reader.by_name::<OwnedRepr<f32>, IxDyn>(name) {
-        Ok(a) => return Ok((a.mapv(f64::from), "float32")),
-        Err(e) if !wrong(&e) => return Err(fail(e)),
-        Err(_) => {}
-    }
-    match reader.by_name::<OwnedRepr<i64>, IxDyn>(name) {
-        Ok(a) => {
-            const LIMIT: i64 = 1 << 53;
-            if let Some(v) = a.iter().find(|v| v.abs() > LIMIT) {
-                return Err(Error::format(
-                    source,
-                    format!("member `{name}`: int64 value {v} is not exact in f64"),
-                ));
-            }
-            return Ok((a.mapv(|v| v as f64), "int64"));
-        }
-        Err(e) if !wrong(&e) => return Err(fail(e)),
-        Err(_) => {}
-    }
-    match reader.by_name::<OwnedRepr<i32>, IxDyn>(name) {
-        Ok(a) => return Ok((a.mapv(f64::from), "int32")),
-        Err(e) if !wrong(&e) => return Err(fail(e)),
-        Err(_) => {}
-    }
-    match reader.by_name::<OwnedRepr<bool>, IxDyn>(name) {
-        Ok(a) => return Ok((a.mapv(|b| if b { 1.0 } else { 0.0 }), "bool")),
-        Err(e) if !wrong(&e) => return Err(fail(e)),
-        Err(_) => {}
-    }
-    match reader.by_name::<OwnedRepr<u8>, IxDyn>(name) {
-        Ok(a) => Ok((a.mapv(f64::from), "uint8")),
-        Err(e) if wrong(&e) => Err(Error::format(
-            source,
-            format!("member `{name}`: dtype must be float64, float32, int64, int32, bool or uint8"),
-        )),
-        Err(e) => Err(fail(e)),
-    }
-}
-
-fn open_npz(path: &Path) -> Result<NpzReader<BufReader<File>>> {
-    let file = File::open(path)
-        .map(BufReader::new)
-        .map_err(|e| Error::io(path, e))?;
-    NpzReader::new(file).map_err(|e| Error::format(path, format!("not a valid .npz archive: {e}")))
-}
-
-/// The dtype name of an `.npy` type descriptor (as `py_literal` prints it), if this
-/// liga-ref reads it.
-fn dtype_of_descr(descr: &str) -> Option<&'static str> {
-    Some(match descr.trim_matches('\'') {
-        "<f8" | ">f8" => "float64",
-        "<f4" | ">f4" => "float32",
-        "<i8" | ">i8" => "int64",
-        "<i4" | ">i4" => "int32",
-        "|b1" => "bool",
-        "|u1" => "uint8",
-        _ => return None,
-    })
-}
-
 /// The shape and dtype of every member, from its `.npy` header alone (the data stay in
 /// the file).
 fn member_headers(path: &Path) -> Result<BTreeMap<String, (Vec<usize>, &'static str)>> {
@@ -358,7 +281,7 @@ fn member_headers(path: &Path) -> Result<BTreeMap<String, (Vec<usize>, &'static 
             Error::format(
                 path,
                 format!(
-                    "member `{name}`: dtype must be float64, float32, int64, int32, bool or uint8"
+                    "member `{name}`: expected dtype float64, float32, an integer type or bool"
                 ),
             )
         })?;

@@ -108,6 +108,20 @@ fn the_oracles_own_toy_traces_pass_in_both_precisions_and_the_chain_does_not_dri
     }
 }
 
+/// Adds 1e-3 to every third element of the step's first volume (training) or its boxes
+/// (inference) and writes the trace to `path` again.
+fn plant_error(path: &Path, header: &Header, tensors: &mut TensorMap) {
+    let planted = tensors
+        .keys()
+        .find(|k| k.ends_with("/volume") || k.ends_with("/boxes"))
+        .cloned()
+        .expect("a volume or boxes member");
+    perturb(tensors, &planted, 1e-3, |ix| {
+        ix.iter().sum::<usize>() % 3 == 0
+    });
+    write(path, header, tensors);
+}
+
 /// A report as JSON without the timings (`run_seconds`), which differ run to run.
 fn without_timings(mut v: serde_json::Value) -> serde_json::Value {
     match &mut v {
@@ -137,16 +151,7 @@ fn a_trace_read_node_by_node_is_judged_as_one_read_whole_and_freed_as_it_goes() 
             &format!("lazy-{profile}-{}.npz", step.name()),
         );
         // A planted error, so that failing verdicts and their analyses are compared too.
-        let name = tensors
-            .keys()
-            .find(|k| k.ends_with("/volume") || k.ends_with("/boxes"))
-            .cloned();
-        if let Some(name) = name {
-            perturb(&mut tensors, &name, 1e-3, |ix| {
-                ix.iter().sum::<usize>() % 3 == 0
-            });
-            write(&path, &header, &tensors);
-        }
+        plant_error(&path, &header, &mut tensors);
         for precision in [Precision::F64, Precision::F32] {
             for chain in [false, true] {
                 let options = CheckOptions { precision, chain };
@@ -184,15 +189,7 @@ fn extracted_nodes_are_judged_by_compare_as_the_check_judges_them() {
     for (profile, step) in COMBOS {
         let label = format!("{profile}-{}", step.name());
         let (path, header, mut tensors) = toy(profile, step, &format!("extract-{label}.npz"));
-        let planted = tensors
-            .keys()
-            .find(|k| k.ends_with("/volume") || k.ends_with("/boxes"))
-            .cloned()
-            .unwrap();
-        perturb(&mut tensors, &planted, 1e-3, |ix| {
-            ix.iter().sum::<usize>() % 3 == 0
-        });
-        write(&path, &header, &tensors);
+        plant_error(&path, &header, &mut tensors);
         let report = check(&path, Precision::F64, false);
         assert!(
             report.first_divergent().is_some(),

@@ -329,6 +329,15 @@ fn iou_and_error(
     (iou, err, None)
 }
 
+/// Whether every pair has a key (it is exact, [`iou_and_error`]) and all keys are one:
+/// the pairs' IoUs then have the same bits in either arithmetic.
+fn one_key<'a>(mut keys: impl Iterator<Item = Option<&'a (u64, u64)>>) -> bool {
+    match keys.next() {
+        Some(Some(first)) => keys.all(|k| k == Some(first)),
+        _ => false,
+    }
+}
+
 /// The float32 judgement of one case: `anchors` in flat order (`n_class` classes,
 /// `n_rot` rotations per cell), the samples' boxes `gt`, and the oracle's assignment.
 pub fn judge(
@@ -429,10 +438,7 @@ pub fn judge_in(
                     });
                 // So is a tie of exact pairs with one exact intersection and union (the
                 // same bits in float32 too).
-                let near_keys: Vec<Option<&(u64, u64)>> =
-                    near.iter().map(|&a| keys.get(&(jj, a))).collect();
-                let same_key = near_keys.iter().all(|k| k.is_some())
-                    && near_keys.windows(2).all(|w| w[0] == w[1]);
+                let same_key = one_key(near.iter().map(|&a| keys.get(&(jj, a))));
                 let exact_tie = same_operands
                     || same_key
                     || list
@@ -470,10 +476,7 @@ pub fn judge_in(
                 let may_be_positive = label > 0.0 || forced_unstable || at_matched;
                 // Boxes tied for the best with one exact intersection and union give
                 // the same bits in either arithmetic: the first-index rule is reproduced.
-                let near_keys: Vec<Option<&(u64, u64)>> =
-                    near.iter().map(|v| keys.get(&(v.0, a))).collect();
-                let same_key = near_keys.iter().all(|k| k.is_some())
-                    && near_keys.windows(2).all(|w| w[0] == w[1]);
+                let same_key = one_key(near.iter().map(|v| keys.get(&(v.0, a))));
                 let argmax_tie = near.len() >= 2 && e_m > 0.0 && !same_key;
                 let flat = b * n_a + a;
                 if forced_unstable {
